@@ -1,0 +1,67 @@
+"""Every TensorDict key equievo reads or writes, declared once.
+
+Components take these constants as constructor defaults, so a user can remap any
+of them (``set_keys`` on losses, ``*_key`` arguments elsewhere). Nested keys are
+tuples. The layout of each entry (shape, dtype, meaning) is documented in
+``docs/design.md``; ``B`` is the batch size and ``N`` the padded node count
+(``max_nodes``).
+"""
+
+from __future__ import annotations
+
+from tensordict.utils import NestedKey
+
+# --- morphology: a padded tree, one row per node (docs/design.md §1) -------------
+MORPHOLOGY: NestedKey = "morphology"
+NODE_MASK: NestedKey = (MORPHOLOGY, "node_mask")  # [B, N] bool
+PARENT: NestedKey = (MORPHOLOGY, "parent")  # [B, N] int64, -1 for root and padding
+DEPTH: NestedKey = (MORPHOLOGY, "depth")  # [B, N] int64, root 0
+BONE: NestedKey = (MORPHOLOGY, "bone")  # [B, N, 3] float, in the parent's frame
+RADIUS: NestedKey = (MORPHOLOGY, "radius")  # [B, N] float
+JOINT_MASK: NestedKey = (MORPHOLOGY, "joint_mask")  # [B, N, 3] bool, hinge present
+JOINT_AXIS: NestedKey = (MORPHOLOGY, "joint_axis")  # [B, N, 3, 3] float, row k = axis k
+JOINT_RANGE: NestedKey = (MORPHOLOGY, "joint_range")  # [B, N, 3, 2] float, radians
+GEAR: NestedKey = (MORPHOLOGY, "gear")  # [B, N, 3] float
+
+# --- observation: the subequivariant graph (docs/design.md §2) -------------------
+OBSERVATION: NestedKey = "observation"
+NODE_SCALARS: NestedKey = (OBSERVATION, "node_scalars")  # [B, N, S] invariant
+NODE_VECTORS: NestedKey = (OBSERVATION, "node_vectors")  # [B, N, 3, C] world frame
+NODE_POSITIONS: NestedKey = (OBSERVATION, "node_positions")  # [B, N, 3] minus root
+GRAVITY: NestedKey = (OBSERVATION, "gravity")  # [B, 3] unit vector, (0, 0, -1)
+GOAL: NestedKey = (OBSERVATION, "goal")  # [B, 3] goal minus root position
+ACTUATOR_MASK: NestedKey = (OBSERVATION, "actuator_mask")  # [B, N, 3] bool
+
+# --- design stages (docs/design.md §3) ------------------------------------------
+DESIGN: NestedKey = "design"
+STAGE: NestedKey = (DESIGN, "stage")  # [B] int64, see equievo.envs.stage.Stage
+STRUCTURE_STEPS_LEFT: NestedKey = (DESIGN, "structure_steps_left")  # [B] int64
+ATTRIBUTE_STEPS_LEFT: NestedKey = (DESIGN, "attribute_steps_left")  # [B] int64
+STRUCTURE_ACTION: NestedKey = (DESIGN, "structure_action")  # [B, N] int64 in {0,1,2}
+STRUCTURE_MASK: NestedKey = (DESIGN, "structure_mask")  # [B, N, 3] bool, valid choices
+ATTRIBUTE_ACTION: NestedKey = (DESIGN, "attribute_action")  # [B, N, A] in [-1, 1]
+INVALID_ACTIONS: NestedKey = (DESIGN, "invalid_actions")  # [B] int64, episode count
+
+# --- control ---------------------------------------------------------------------
+ACTION: NestedKey = "action"  # [B, N, 3] per-hinge torque in [-1, 1]
+REWARD: NestedKey = "reward"  # [B, 1]
+DONE: NestedKey = "done"  # [B, 1]
+TERMINATED: NestedKey = "terminated"  # [B, 1]
+TRUNCATED: NestedKey = "truncated"  # [B, 1]
+REWARD_TERMS: NestedKey = "reward_terms"  # sub-TensorDict, one [B, 1] entry per term
+INFO: NestedKey = "info"
+GOALS_REACHED: NestedKey = (INFO, "goals_reached")  # [B, 1] int64, this episode
+CONTROL_STEPS: NestedKey = (INFO, "control_steps")  # [B, 1] int64, this episode
+END_REASON: NestedKey = (INFO, "end_reason")  # [B, 1] int64, see envs.EndReason
+
+# --- policy and value ------------------------------------------------------------
+LOC: NestedKey = "loc"  # [B, N, 3] control mean
+SCALE: NestedKey = "scale"  # [B, N, 3] control std
+STRUCTURE_LOGITS: NestedKey = (DESIGN, "structure_logits")  # [B, N, 3]
+ATTRIBUTE_LOC: NestedKey = (DESIGN, "attribute_loc")  # [B, N, A]
+ATTRIBUTE_SCALE: NestedKey = (DESIGN, "attribute_scale")  # [B, N, A]
+LOG_PROB: NestedKey = "sample_log_prob"  # [B] sum over the stage's valid nodes
+STATE_VALUE: NestedKey = "state_value"  # [B, 1]
+ADVANTAGE: NestedKey = "advantage"  # [B, 1]
+VALUE_TARGET: NestedKey = "value_target"  # [B, 1]
+LRF: NestedKey = "lrf"  # [B, 3, 3], columns e1, e2, e3
