@@ -1,0 +1,117 @@
+"""Advantages for co-evolution PPO: TorchRL's GAE across stage boundaries (SPEC §6).
+
+Design steps carry reward 0 and are not done, so GAE needs nothing special: the credit
+of the control stage flows back into the structure and attribute steps of the same
+episode through the recursion (paper §3.2).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.objectives.value import GAE
+
+from equievo import keys
+
+
+class FlatBatchModule(TensorDictModuleBase):
+    """Calls a module on a one-dimensional view of the batch and writes its outputs back.
+
+    Graph critics are written for a ``[B]`` batch; GAE calls its value network on
+    ``[B, T]`` collector batches. This wrapper reshapes the input to ``[B * T]``, calls
+    the module and reshapes every output entry back to the input batch shape.
+
+    Args:
+        module: a TensorDict module with ``in_keys`` and ``out_keys``.
+    """
+
+    def __init__(self, module: TensorDictModuleBase) -> None:
+        super().__init__()
+        self.module = module
+        self.in_keys = list(module.in_keys)
+        self.out_keys = list(module.out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Runs the wrapped module on the flattened batch.
+
+        Args:
+            tensordict: input of any batch shape.
+
+        Returns:
+            ``tensordict`` with the module's output entries set, shaped like the batch.
+        """
+        if tensordict.batch_dims <= 1:
+            return self.module(tensordict)
+        batch_size = tensordict.batch_size
+        flat = self.module(tensordict.select(*self.in_keys, strict=False).reshape(-1))
+        for key in self.out_keys:
+            value = flat.get(key)
+            tensordict.set(key, value.reshape(*batch_size, *value.shape[1:]))
+        return tensordict
+
+
+def make_advantage_module(
+    critic: TensorDictModuleBase,
+    gamma: float = 0.995,
+    lmbda: float = 0.95,
+    *,
+    advantage_key: NestedKey = keys.ADVANTAGE,
+    value_target_key: NestedKey = keys.VALUE_TARGET,
+    value_key: NestedKey = keys.STATE_VALUE,
+    reward_key: NestedKey = keys.REWARD,
+    done_key: NestedKey = keys.DONE,
+    terminated_key: NestedKey = keys.TERMINATED,
+    value_chunk_size: int | None = None,
+) -> GAE:
+    """Builds TorchRL's GAE over equievo's keys (paper Table 2 defaults).
+
+    The returned module reads ``("next", reward_key)``, ``("next", done_key)`` and
+    ``("next", terminated_key)`` (``[*B, T, 1]``), calls ``critic`` on the batch and on
+    ``"next"`` (through :class:`FlatBatchModule`, so the critic sees a 1-D batch) and
+    writes ``advantage_key`` and ``value_target_key`` (``[*B, T, 1]``). The time
+    dimension is the last batch dimension. Advantages are not standardised here
+    (``average_gae=False``): the loss standardises per minibatch. Truncated episodes
+    bootstrap from the value of their final observation; terminated ones do not.
+
+    Args:
+        critic: a TensorDict module writing ``value_key``.
+        gamma: discount. Defaults to 0.995.
+        lmbda: GAE lambda. Defaults to 0.95.
+        advantage_key: where the advantage is written.
+        value_target_key: where the value target is written.
+        value_key: the critic's output key.
+        reward_key: the reward key (read under ``"next"``).
+        done_key: the done key (read under ``"next"``).
+        terminated_key: the terminated key (read under ``"next"``).
+        value_chunk_size: if given, the critic is called on chunks of this many
+            trajectories, to bound memory on large batches.
+
+    Returns:
+        A configured :class:`torchrl.objectives.value.GAE`. Call it under
+        ``torch.no_grad()`` on a collected batch.
+
+    Raises:
+        ValueError: if ``gamma`` or ``lmbda`` is outside ``[0, 1]``.
+    """
+    for name, value in (("gamma", gamma), ("lmbda", lmbda)):
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name}: expected a value in [0, 1], got {value}.")
+    gae = GAE(
+        gamma=torch.tensor(float(gamma)),
+        lmbda=torch.tensor(float(lmbda)),
+        value_network=FlatBatchModule(critic),
+        average_gae=False,
+        deactivate_vmap=True,
+        value_chunk_size=value_chunk_size,
+    )
+    gae.set_keys(
+        advantage=advantage_key,
+        value_target=value_target_key,
+        value=value_key,
+        reward=reward_key,
+        done=done_key,
+        terminated=terminated_key,
+    )
+    return gae

@@ -1,0 +1,154 @@
+"""Optimisers and the guarded PPO update step (paper Table 2, SPEC §6).
+
+Policy and value have their own Adam optimiser and learning rate and share no
+weights; each optimiser's gradients are clipped to a global norm separately. A
+minibatch whose loss (or gradient norm) is non-finite is skipped, logged and counted
+by the caller, instead of poisoning the parameters.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import torch
+from tensordict import TensorDictBase
+
+logger = logging.getLogger(__name__)
+
+
+def make_optimizers(
+    actor: torch.nn.Module,
+    critic: torch.nn.Module,
+    policy_lr: float = 5e-5,
+    value_lr: float = 3e-4,
+) -> tuple[torch.optim.Adam, torch.optim.Adam]:
+    """Builds one Adam optimiser for the policy and one for the value function.
+
+    Args:
+        actor: the policy network.
+        critic: the value network; must share no parameter with ``actor``.
+        policy_lr: policy learning rate. Defaults to 5e-5.
+        value_lr: value learning rate. Defaults to 3e-4.
+
+    Returns:
+        ``(policy_optimizer, value_optimizer)``.
+
+    Raises:
+        ValueError: if a learning rate is not positive, a network has no parameters,
+            or the two networks share a parameter.
+    """
+    for name, lr in (("policy_lr", policy_lr), ("value_lr", value_lr)):
+        if not lr > 0:
+            raise ValueError(f"{name}: expected > 0, got {lr}.")
+    actor_params = list(actor.parameters())
+    critic_params = list(critic.parameters())
+    for name, params in (("actor", actor_params), ("critic", critic_params)):
+        if not params:
+            raise ValueError(f"{name}: expected trainable parameters, got none.")
+    shared = {id(p) for p in actor_params} & {id(p) for p in critic_params}
+    if shared:
+        raise ValueError(
+            f"actor and critic share {len(shared)} parameter tensor(s); equievo trains "
+            "policy and value without weight sharing (SPEC §6)."
+        )
+    return torch.optim.Adam(actor_params, lr=policy_lr), torch.optim.Adam(critic_params, lr=value_lr)
+
+
+def clip_grad_norm(optimizer: torch.optim.Optimizer, max_norm: float = 40.0) -> torch.Tensor:
+    """Clips the gradients of one optimiser's parameters to a global norm.
+
+    Args:
+        optimizer: the optimiser whose parameter groups are clipped together.
+        max_norm: the largest allowed global L2 norm. Defaults to 40 (Table 2).
+
+    Returns:
+        The total gradient norm before clipping (a scalar tensor).
+    """
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    return torch.nn.utils.clip_grad_norm_(params, max_norm)
+
+
+def is_finite_loss(loss_td: TensorDictBase) -> bool:
+    """Whether every ``loss_*`` entry of a loss output is finite.
+
+    Args:
+        loss_td: the output of a TorchRL loss module.
+
+    Returns:
+        ``True`` when all ``loss_*`` entries are finite (and there is at least one).
+
+    Raises:
+        KeyError: if ``loss_td`` holds no ``loss_*`` entry.
+    """
+    names = [k for k in loss_td.keys() if isinstance(k, str) and k.startswith("loss_")]
+    if not names:
+        raise KeyError(f"is_finite_loss: no 'loss_*' entry in {list(loss_td.keys())}.")
+    return all(bool(torch.isfinite(loss_td.get(k)).all()) for k in names)
+
+
+def total_loss(loss_td: TensorDictBase) -> torch.Tensor:
+    """Sums the ``loss_*`` entries of a loss output."""
+    names = [k for k in loss_td.keys() if isinstance(k, str) and k.startswith("loss_")]
+    if not names:
+        raise KeyError(f"total_loss: no 'loss_*' entry in {list(loss_td.keys())}.")
+    return sum(loss_td.get(k) for k in names)
+
+
+def ppo_update(
+    loss_module: torch.nn.Module,
+    minibatch: TensorDictBase,
+    optimizers: tuple[torch.optim.Optimizer, ...],
+    max_grad_norm: float | None = 40.0,
+    names: tuple[str, ...] = ("policy", "value"),
+) -> tuple[TensorDictBase, bool]:
+    """One guarded gradient step on a minibatch.
+
+    Computes the loss, and unless a ``loss_*`` entry or a gradient norm is non-finite,
+    back-propagates the sum of the ``loss_*`` entries, clips each optimiser's
+    gradients to ``max_grad_norm`` and steps every optimiser. A skipped step is logged
+    as a warning and leaves the parameters and the optimiser states unchanged.
+
+    Args:
+        loss_module: e.g. :class:`~equievo.objectives.CoEvolutionPPOLoss`.
+        minibatch: the loss input.
+        optimizers: the optimisers to step (policy and value).
+        max_grad_norm: per-optimiser global norm clip; ``None`` disables clipping.
+        names: one name per optimiser, used for the ``grad_norm_<name>`` entries.
+
+    Returns:
+        ``(loss_td, applied)``: the detached loss output with ``grad_norm_<name>``
+        entries (one per optimiser, NaN when not computed) and whether the step was
+        applied.
+
+    Raises:
+        ValueError: if ``names`` and ``optimizers`` differ in length.
+    """
+    if len(names) != len(optimizers):
+        raise ValueError(
+            f"names: expected one name per optimiser ({len(optimizers)}), got {list(names)}."
+        )
+    loss_td = loss_module(minibatch)
+    for opt in optimizers:
+        opt.zero_grad(set_to_none=True)
+    applied = is_finite_loss(loss_td)
+    norms = [torch.tensor(math.nan) for _ in optimizers]
+    if applied:
+        total_loss(loss_td).backward()
+        if max_grad_norm is not None:
+            norms = [clip_grad_norm(opt, max_grad_norm) for opt in optimizers]
+            applied = all(bool(torch.isfinite(n)) for n in norms)
+        if applied:
+            for opt in optimizers:
+                opt.step()
+        else:
+            logger.warning("ppo_update: non-finite gradient norm %s; update skipped.", norms)
+    else:
+        bad = {k: float(v) for k, v in loss_td.items() if k.startswith("loss_")}
+        logger.warning("ppo_update: non-finite loss %s; update skipped.", bad)
+    for opt in optimizers:
+        opt.zero_grad(set_to_none=True)
+    loss_td = loss_td.detach()
+    for name, norm in zip(names, norms):
+        loss_td.set(f"grad_norm_{name}", norm.detach().to(torch.float32))
+    return loss_td, applied
