@@ -144,7 +144,7 @@ def ppo_update(
         else:
             logger.warning("ppo_update: non-finite gradient norm %s; update skipped.", norms)
     else:
-        bad = {k: float(v) for k, v in loss_td.items() if k.startswith("loss_")}
+        bad = {k: float(v.detach()) for k, v in loss_td.items() if k.startswith("loss_")}
         logger.warning("ppo_update: non-finite loss %s; update skipped.", bad)
     for opt in optimizers:
         opt.zero_grad(set_to_none=True)
