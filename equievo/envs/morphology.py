@@ -13,9 +13,10 @@ Conventions (shared with the scene builder, ``equievo.envs.builder``):
   given "in the parent's frame" is also its world direction at rest.
 * The body origin of a node is the end of its parent's bone; the limb is a capsule
   from the body origin to the node's own bone end. The root's bone may be zero.
-* Hinge axes are stored as unit vectors: ``to_tensordict`` normalises them, and
-  ``from_tensordict`` returns what it stored, so a round trip quantises floats to
-  float32 and normalises axes once; after that it is exact (a fixed point).
+* Hinge axes are stored as unit vectors: ``to_tensordict`` normalises every axis whose
+  length is not 1 within 1e-6, and ``from_tensordict`` returns what was stored. A round
+  trip thus quantises floats to float32 and normalises axes once; from then on it is
+  exact (``from_tensordict(m.to_tensordict())`` is a fixed point).
 * Node names are a convenience for MuJoCo element names: the tensor form does not
   store them, and they are ignored by ``==``.
 """
@@ -69,6 +70,18 @@ class MorphologyError(ValueError):
 
 def _finite(values: Sequence[float]) -> bool:
     return all(math.isfinite(float(v)) for v in values)
+
+
+_UNIT_TOLERANCE = 1e-6
+
+
+def _stored_axis(hinge: Hinge) -> tuple[float, float, float]:
+    """The axis as stored: unit length; an axis already unit within 1e-6 is kept as is, so
+    that float32-rounded unit axes read back from a TensorDict are a fixed point."""
+    norm = math.sqrt(sum(float(a) ** 2 for a in hinge.axis))
+    if abs(norm - 1.0) <= _UNIT_TOLERANCE:
+        return tuple(float(a) for a in hinge.axis)  # type: ignore[return-value]
+    return hinge.unit_axis()
 
 
 @dataclass
@@ -303,13 +316,9 @@ class Morphology:
         for i, node in enumerate(self.nodes):
             for k, hinge in enumerate(node.hinges):
                 joint_mask[i, k] = True
-                axis[i, k] = torch.tensor(hinge.unit_axis(), dtype=torch.float64)
+                axis[i, k] = torch.tensor(_stored_axis(hinge), dtype=torch.float64)
                 rng[i, k] = torch.tensor(tuple(map(float, hinge.range)), dtype=torch.float64)
                 gear[i, k] = float(hinge.gear)
-        axis = axis.float()
-        # float32 rounding can make a normalised axis slightly non-unit: renormalise in float32.
-        norm = axis.norm(dim=-1, keepdim=True)
-        axis = torch.where(norm > 0, axis / norm.clamp_min(1e-30), axis)
         return TensorDict(
             {
                 NODE_MASK_KEY: mask,
@@ -318,7 +327,7 @@ class Morphology:
                 BONE_KEY: bone,
                 RADIUS_KEY: radius,
                 JOINT_MASK_KEY: joint_mask,
-                JOINT_AXIS_KEY: axis,
+                JOINT_AXIS_KEY: axis.float(),
                 JOINT_RANGE_KEY: rng.float(),
                 GEAR_KEY: gear.float(),
             },
