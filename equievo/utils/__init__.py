@@ -1,0 +1,1 @@
+"""Pipeline utilities: checkpoints, configuration, loggers and per-iteration metrics."""

@@ -1,0 +1,180 @@
+"""Atomic, weights_only-safe training checkpoints.
+
+A checkpoint is a plain nested dict of tensors and primitives (model and optimiser
+``state_dict``\\ s, normaliser state, RNG states, iteration, frames and the config as
+``Config.to_dict()``), so it loads with ``torch.load(weights_only=True)``: loading
+executes no code from the file. Writing goes to a temporary file in the same
+directory, is flushed to disk and then renamed over the target, so an interrupted
+write leaves the previous checkpoint intact.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import random
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+logger = logging.getLogger(__name__)
+
+_PRIMITIVES = (str, int, float, bool, type(None), torch.Tensor, torch.Size, torch.dtype)
+
+
+def check_weights_only_safe(obj: Any, where: str = "state") -> None:
+    """Checks that ``obj`` holds only what ``torch.load(weights_only=True)`` reads.
+
+    Allowed: dicts with str or int keys, lists, tuples, tensors, ``torch.Size``,
+    ``torch.dtype``, str, int, float, bool and ``None``.
+
+    Args:
+        obj: the object to check.
+        where: the path of ``obj`` inside the state, used in the error message.
+
+    Raises:
+        TypeError: naming the path and the type of the first unsafe entry.
+    """
+    if isinstance(obj, _PRIMITIVES):
+        return
+    if isinstance(obj, Mapping):
+        for key, value in obj.items():
+            if not isinstance(key, (str, int)):
+                raise TypeError(
+                    f"{where}: checkpoint dict keys must be str or int, got {type(key).__name__}."
+                )
+            check_weights_only_safe(value, f"{where}[{key!r}]")
+        return
+    if isinstance(obj, (list, tuple)):
+        for i, value in enumerate(obj):
+            check_weights_only_safe(value, f"{where}[{i}]")
+        return
+    raise TypeError(
+        f"{where}: {type(obj).__module__}.{type(obj).__qualname__} cannot be stored in a "
+        "weights_only checkpoint; convert it to tensors and primitives (e.g. a config via "
+        "to_dict(), a numpy array via torch.as_tensor)."
+    )
+
+
+def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> Path:
+    """Writes ``state`` to ``path`` atomically.
+
+    Args:
+        path: the checkpoint file; its directory is created if needed.
+        state: a nested dict of tensors and primitives (see
+            :func:`check_weights_only_safe`).
+
+    Returns:
+        The path written.
+
+    Raises:
+        TypeError: if ``state`` holds something a weights_only load would refuse.
+    """
+    path = Path(path)
+    check_weights_only_safe(state)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(dict(state), f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+    try:  # make the rename itself durable; not all platforms allow fsync on a directory
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    except OSError:
+        pass
+    logger.info("saved checkpoint %s", path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Loads a checkpoint with ``torch.load(weights_only=True)``.
+
+    Args:
+        path: the checkpoint file.
+        map_location: where tensors are loaded. Defaults to the CPU.
+
+    Returns:
+        The state dict that was saved.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: if the file holds objects a weights_only load refuses.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist.")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise ValueError(
+            f"checkpoint {str(path)!r} is not weights_only-safe (it holds objects other "
+            f"than tensors and primitives): {err}"
+        ) from err
+    if not isinstance(state, dict):
+        raise ValueError(
+            f"checkpoint {str(path)!r}: expected a dict at the top level, got {type(state).__name__}."
+        )
+    return state
+
+
+def get_rng_states() -> dict[str, Any]:
+    """Captures the global RNG states (torch CPU, Python ``random``, numpy) as primitives.
+
+    A ``torch.Generator`` owned by an env or a module is saved with
+    ``generator.get_state()`` (a uint8 tensor) beside these.
+
+    Returns:
+        A weights_only-safe dict for :func:`set_rng_states`.
+    """
+    version, internal, gauss = random.getstate()
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "python": [version, list(internal), gauss],
+        "numpy": {
+            "name": str(np_name),
+            "keys": torch.as_tensor(np_keys.astype(np.int64)),
+            "pos": int(np_pos),
+            "has_gauss": int(np_has_gauss),
+            "gauss": float(np_gauss),
+        },
+    }
+
+
+def set_rng_states(states: Mapping[str, Any]) -> None:
+    """Restores the global RNG states captured by :func:`get_rng_states`.
+
+    Args:
+        states: the dict returned by :func:`get_rng_states` (possibly after a
+            save/load round trip).
+    """
+    torch.set_rng_state(states["torch"])
+    version, internal, gauss = states["python"]
+    random.setstate((version, tuple(internal), gauss))
+    npst = states["numpy"]
+    np.random.set_state(
+        (
+            npst["name"],
+            npst["keys"].numpy().astype(np.uint32),
+            npst["pos"],
+            npst["has_gauss"],
+            npst["gauss"],
+        )
+    )

@@ -1,0 +1,103 @@
+"""Atomic, weights_only-safe checkpoints."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from equievo.utils import checkpoint as ckpt
+
+
+def make_state(value: float = 1.0) -> dict:
+    model = torch.nn.Linear(3, 2)
+    torch.nn.init.constant_(model.weight, value)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model(torch.randn(4, 3)).sum().backward()
+    opt.step()
+    gen = torch.Generator().manual_seed(7)
+    return {
+        "policy": model.state_dict(),
+        "policy_optimizer": opt.state_dict(),
+        "normalizer": {"mean": torch.zeros(5), "var": torch.ones(5), "count": 10},
+        "rng": {"global": ckpt.get_rng_states(), "env": gen.get_state()},
+        "iteration": 3,
+        "frames": 1234,
+        "config": {"ppo": {"lr_policy": 5e-5, "epochs": 10}, "method": {"name": "equievo"},
+                   "network": {"hidden": (64, 64)}, "clip_value": None},
+    }
+
+
+def assert_same(a, b):
+    if isinstance(a, torch.Tensor):
+        assert torch.equal(a, b)
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert_same(a[k], b[k])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_same(x, y)
+    else:
+        assert a == b
+
+
+def test_round_trip(tmp_path):
+    state = make_state()
+    path = ckpt.save_checkpoint(tmp_path / "run" / "ckpt.pt", state)
+    loaded = ckpt.load_checkpoint(path)
+    assert_same(state, loaded)
+    model = torch.nn.Linear(3, 2)
+    model.load_state_dict(loaded["policy"])
+    opt = torch.optim.Adam(model.parameters())
+    opt.load_state_dict(loaded["policy_optimizer"])
+    assert [p.name for p in tmp_path.joinpath("run").iterdir()] == ["ckpt.pt"]
+
+
+def test_interrupted_write_keeps_previous_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "ckpt.pt"
+    ckpt.save_checkpoint(path, make_state(1.0))
+    real_save = torch.save
+
+    def crashing_save(obj, f, *args, **kwargs):
+        f.write(b"partial garbage")
+        raise KeyboardInterrupt("killed mid-write")
+
+    monkeypatch.setattr(ckpt.torch, "save", crashing_save)
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.save_checkpoint(path, make_state(2.0))
+    monkeypatch.setattr(ckpt.torch, "save", real_save)
+    loaded = ckpt.load_checkpoint(path)
+    assert torch.all(loaded["policy"]["weight"] != 2.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]  # temp file removed
+
+
+class NotSafe:
+    pass
+
+
+def test_unsafe_content_rejected(tmp_path):
+    with pytest.raises(TypeError, match=r"state\['config'\]\['obj'\].*NotSafe"):
+        ckpt.save_checkpoint(tmp_path / "a.pt", {"config": {"obj": NotSafe()}})
+    with pytest.raises(TypeError, match="numpy"):
+        ckpt.save_checkpoint(tmp_path / "a.pt", {"x": np.zeros(3)})
+    assert not (tmp_path / "a.pt").exists()
+    # A file written by plain torch.save with an arbitrary object is refused on load.
+    torch.save({"obj": NotSafe()}, tmp_path / "b.pt")
+    with pytest.raises(ValueError, match="weights_only"):
+        ckpt.load_checkpoint(tmp_path / "b.pt")
+    with pytest.raises(FileNotFoundError):
+        ckpt.load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_rng_states_round_trip(tmp_path):
+    torch.manual_seed(0), random.seed(0), np.random.seed(0)
+    ckpt.save_checkpoint(tmp_path / "r.pt", {"rng": ckpt.get_rng_states()})
+    expected = (torch.rand(3), random.random(), np.random.rand())
+    torch.manual_seed(1), random.seed(1), np.random.seed(1)
+    ckpt.set_rng_states(ckpt.load_checkpoint(tmp_path / "r.pt")["rng"])
+    got = (torch.rand(3), random.random(), np.random.rand())
+    assert torch.equal(expected[0], got[0]) and expected[1:] == got[1:]
