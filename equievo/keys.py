@@ -65,3 +65,7 @@ STATE_VALUE: NestedKey = "state_value"  # [B, 1]
 ADVANTAGE: NestedKey = "advantage"  # [B, 1]
 VALUE_TARGET: NestedKey = "value_target"  # [B, 1]
 LRF: NestedKey = "lrf"  # [B, 3, 3], columns e1, e2, e3
+
+# --- raw samples behind clamped actions (equievo.modules.CoEvolutionActor) ---------
+ACTION_SAMPLE: NestedKey = "action_sample"  # [B, N, 3] unclamped Gaussian sample
+ATTRIBUTE_SAMPLE: NestedKey = (DESIGN, "attribute_sample")  # [B, N, A] unclamped sample

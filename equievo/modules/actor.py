@@ -1,0 +1,276 @@
+"""The co-evolution actor: structure, attribute and control heads picked by stage.
+
+Contract (what any policy swapped in for ``CoEvolutionActor`` must satisfy; see
+docs/design.md §2, §5). Reads:
+
+* ``keys.NODE_SCALARS`` ``[B, N, S]``, ``keys.NODE_VECTORS`` ``[B, N, 3, C]``,
+  ``keys.NODE_POSITIONS`` ``[B, N, 3]``, ``keys.GRAVITY`` ``[B, 3]``, ``keys.GOAL`` ``[B, 3]``;
+* ``keys.NODE_MASK``, ``keys.PARENT`` ``[B, N]``; ``keys.ACTUATOR_MASK`` ``[B, N, 3]``;
+* ``keys.STAGE`` ``[B]`` (missing means CONTROL) and ``keys.STRUCTURE_MASK``
+  ``[B, N, 3]`` (missing means every choice valid).
+
+Writes: ``keys.ACTION`` ``[B, N, 3]`` (clamped to [-1, 1]), ``keys.STRUCTURE_ACTION``
+``[B, N]`` int64, ``keys.ATTRIBUTE_ACTION`` ``[B, N, A]`` (clamped), each zero for the
+samples of the other stages and on invalid entries; the parameters ``keys.LOC``,
+``keys.SCALE``, ``keys.STRUCTURE_LOGITS``, ``keys.ATTRIBUTE_LOC``, ``keys.ATTRIBUTE_SCALE``;
+the unclamped samples ``keys.ACTION_SAMPLE`` and ``keys.ATTRIBUTE_SAMPLE``; ``keys.LRF``
+``[B, 3, 3]``; and ``keys.LOG_PROB`` ``[B]``: the log-probability of the *unclamped*
+sample of the sample's own stage, summed over that stage's valid entries (actuated
+hinges for control, real nodes for design). For PPO it also offers
+``log_prob_and_entropy(td) -> (log_prob [B], entropy [B])`` on stored actions
+(``equievo.objectives.StageAwareActor``).
+
+Deterministic mode (loc / argmax) is on when torchrl's
+``set_exploration_type(ExplorationType.DETERMINISTIC)`` (or ``MODE`` / ``MEAN``) is set.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from equievo import keys
+from equievo.envs.stage import Stage
+from equievo.modules import heads
+from equievo.modules.graph_conv import JSMLP, GraphConvNet
+from equievo.modules.inputs import NUM_STAGES, GraphInputs, node_features, read_graph
+from equievo.modules.normalizer import GraphObsNormalizer
+
+_DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
+NUM_STRUCTURE_CHOICES = 3  # no-op, add child, remove
+HINGES = 3
+
+
+class CoEvolutionActor(TensorDictModuleBase):
+    """Stage-switched policy (paper Eqs. 3, 13; Algorithm 1).
+
+    Design heads are topological GNNs on the invariant node scalars and the stage
+    (Transform2Act's design policies); the control head is a GraphConv GNN on the
+    node scalars and the node vectors projected into ``frame`` (Eq. 12), with a
+    Gaussian per actuated hinge. Every head is computed for every sample; each sample
+    keeps its own stage's.
+
+    Args:
+        num_scalars: ``S``.
+        num_vectors: ``C``.
+        attribute_dim: ``A``, attribute action width (0: no attribute head).
+        max_nodes: ``N`` (needed by the JSMLP head).
+        frame: frame module (``LocalReferenceFrame``, ``GoalFrame``, ``HeadingFrame``,
+            ``IdentityFrame``).
+        control_hidden: control GNN widths (Table 2: (64, 64, 64)).
+        structure_hidden: structure GNN widths (Table 2: (64, 64, 64)).
+        attribute_hidden: attribute GNN widths (Table 2: (64, 64, 64)).
+        jsmlp: use a JSMLP output head for control instead of a shared linear map.
+        jsmlp_hidden: hidden widths of the JSMLP.
+        init_log_std: initial state-independent log standard deviation.
+        normalizer: optional ``GraphObsNormalizer`` (``update_normalizer`` feeds it).
+        clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
+    """
+
+    def __init__(
+        self,
+        num_scalars: int,
+        num_vectors: int,
+        attribute_dim: int,
+        max_nodes: int,
+        frame: nn.Module,
+        control_hidden: tuple[int, ...] = (64, 64, 64),
+        structure_hidden: tuple[int, ...] = (64, 64, 64),
+        attribute_hidden: tuple[int, ...] = (64, 64, 64),
+        jsmlp: bool = False,
+        jsmlp_hidden: tuple[int, ...] = (64,),
+        init_log_std: float = -1.0,
+        normalizer: GraphObsNormalizer | None = None,
+        clamp_actions: bool = True,
+    ) -> None:
+        super().__init__()
+        self.in_keys = [
+            keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
+            keys.NODE_MASK, keys.PARENT, keys.ACTUATOR_MASK, keys.STAGE, keys.STRUCTURE_MASK,
+        ]  # fmt: skip
+        self.out_keys = [
+            keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE,
+            keys.STRUCTURE_ACTION, keys.STRUCTURE_LOGITS,
+            keys.ATTRIBUTE_ACTION, keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE,
+            keys.LOG_PROB, keys.LRF,
+        ]  # fmt: skip
+        self.attribute_dim = attribute_dim
+        self.clamp_actions = clamp_actions
+        self.frame = frame
+        self.normalizer = normalizer
+        design_in = num_scalars + NUM_STAGES
+        self.control_gnn = GraphConvNet(num_scalars + 3 * num_vectors + NUM_STAGES, control_hidden)
+        width = self.control_gnn.out_features
+        self.control_out = JSMLP(max_nodes, width, jsmlp_hidden, HINGES) if jsmlp else nn.Linear(width, HINGES)
+        self.control_log_std = nn.Parameter(torch.full((HINGES,), float(init_log_std)))
+        self.structure_gnn = GraphConvNet(design_in, structure_hidden)
+        self.structure_out = nn.Linear(self.structure_gnn.out_features, NUM_STRUCTURE_CHOICES)
+        if attribute_dim > 0:
+            self.attribute_gnn = GraphConvNet(design_in, attribute_hidden)
+            self.attribute_out = nn.Linear(self.attribute_gnn.out_features, attribute_dim)
+            self.attribute_log_std = nn.Parameter(torch.full((attribute_dim,), float(init_log_std)))
+
+    # --- parameters -----------------------------------------------------------------
+    def distribution_params(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
+        """Computes every head's distribution parameters (batch flattened to ``[B]``).
+
+        Args:
+            td: observation TensorDict (see the module docstring).
+
+        Returns:
+            Dict with ``inputs`` (``GraphInputs``), ``frame``, ``loc``, ``scale``,
+            ``logits`` (masked), ``attr_loc``, ``attr_scale``, ``actuator_mask``.
+        """
+        inputs = read_graph(td, self.normalizer)
+        flat = td.reshape(-1) if td.batch_dims != 1 else td
+        frame = self.frame(
+            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
+            inputs.parent, inputs.node_mask, inputs.goal,
+        )  # fmt: skip
+        control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
+        loc = self.control_out(control)
+        scale = self.control_log_std.exp().expand_as(loc)
+        design_in = self._design_input(inputs)
+        logits = self.structure_out(self.structure_gnn(design_in, inputs.parent, inputs.node_mask))
+        valid = flat.get(keys.STRUCTURE_MASK, None)
+        if valid is None:
+            valid = torch.ones_like(logits, dtype=torch.bool)
+        logits = heads.masked_logits(logits, valid & inputs.node_mask[..., None])
+        b, n = inputs.node_mask.shape
+        if self.attribute_dim > 0:
+            attr = self.attribute_gnn(design_in, inputs.parent, inputs.node_mask)
+            attr_loc = self.attribute_out(attr)
+            attr_scale = self.attribute_log_std.exp().expand_as(attr_loc)
+        else:
+            attr_loc = loc.new_zeros(b, n, 0)
+            attr_scale = loc.new_ones(b, n, 0)
+        actuator = flat.get(keys.ACTUATOR_MASK) & inputs.node_mask[..., None]
+        return dict(
+            inputs=inputs, frame=frame, loc=loc, scale=scale, logits=logits,
+            attr_loc=attr_loc, attr_scale=attr_scale, actuator_mask=actuator,
+        )  # fmt: skip
+
+    @staticmethod
+    def _design_input(inputs: GraphInputs) -> torch.Tensor:
+        n = inputs.scalars.shape[1]
+        one_hot = nn.functional.one_hot(inputs.stage.long(), NUM_STAGES).to(inputs.scalars.dtype)
+        feats = torch.cat([inputs.scalars, one_hot[:, None].expand(-1, n, -1)], -1)
+        return feats * inputs.node_mask[..., None].to(feats.dtype)
+
+    # --- log-probabilities ------------------------------------------------------------
+    def stage_log_probs(self, params: dict, control, structure, attribute) -> tuple[torch.Tensor, ...]:
+        """Log-probabilities and entropies of each head, ``[B]`` each.
+
+        Args:
+            params: from ``distribution_params``.
+            control: ``[B, N, 3]`` control sample. structure: ``[B, N]`` choices.
+            attribute: ``[B, N, A]`` attribute sample.
+
+        Returns:
+            ``((lp_structure, lp_attribute, lp_control), (ent_structure, ent_attribute, ent_control))``.
+        """
+        node_mask = params["inputs"].node_mask
+        attr_mask = node_mask[..., None].expand_as(params["attr_loc"])
+        lp = (
+            heads.categorical_log_prob(params["logits"], structure, node_mask),
+            heads.gaussian_log_prob(attribute, params["attr_loc"], params["attr_scale"], attr_mask),
+            heads.gaussian_log_prob(control, params["loc"], params["scale"], params["actuator_mask"]),
+        )
+        ent = (
+            heads.categorical_entropy(params["logits"], node_mask),
+            heads.gaussian_entropy(params["attr_scale"], attr_mask),
+            heads.gaussian_entropy(params["scale"], params["actuator_mask"]),
+        )
+        return lp, ent
+
+    @staticmethod
+    def select_stage(stage: torch.Tensor, per_stage: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """Picks ``per_stage[stage[b]][b]`` for every sample (stage-id order)."""
+        return torch.stack(per_stage, -1).gather(-1, stage.long().unsqueeze(-1)).squeeze(-1)
+
+    def log_prob_and_entropy(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Log-probability of the stored actions and entropy under the current parameters.
+
+        Reads the unclamped samples (``keys.ACTION_SAMPLE``, ``keys.ATTRIBUTE_SAMPLE``)
+        when present, else ``keys.ACTION`` / ``keys.ATTRIBUTE_ACTION``.
+
+        Args:
+            td: transitions with the observation and the stored actions.
+
+        Returns:
+            ``(log_prob, entropy)`` shaped like ``td.batch_size``, each the sample's own
+            stage's value summed over that stage's valid entries.
+        """
+        params = self.distribution_params(td)
+        flat = td.reshape(-1) if td.batch_dims != 1 else td
+        control = flat.get(keys.ACTION_SAMPLE, None)
+        control = flat.get(keys.ACTION) if control is None else control
+        attribute = flat.get(keys.ATTRIBUTE_SAMPLE, None)
+        if attribute is None:
+            attribute = flat.get(keys.ATTRIBUTE_ACTION, None)
+        if attribute is None:
+            attribute = torch.zeros_like(params["attr_loc"])
+        lp, ent = self.stage_log_probs(params, control, flat.get(keys.STRUCTURE_ACTION), attribute)
+        stage = params["inputs"].stage
+        return (
+            self.select_stage(stage, lp).reshape(td.batch_size),
+            self.select_stage(stage, ent).reshape(td.batch_size),
+        )
+
+    # --- acting -------------------------------------------------------------------------
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        """Samples (or takes the mode of) every head and writes the stage's action.
+
+        Args:
+            td: observation TensorDict (module docstring).
+
+        Returns:
+            ``td`` with the out keys written.
+        """
+        params = self.distribution_params(td)
+        deterministic = exploration_type() in _DETERMINISTIC
+        loc, scale, logits = params["loc"], params["scale"], params["logits"]
+        attr_loc, attr_scale = params["attr_loc"], params["attr_scale"]
+        if deterministic:
+            control, structure, attribute = loc, logits.argmax(-1), attr_loc
+        else:
+            control = loc + scale * torch.randn_like(loc)
+            attribute = attr_loc + attr_scale * torch.randn_like(attr_loc)
+            structure = torch.distributions.Categorical(logits=logits).sample()
+        inputs = params["inputs"]
+        stage = inputs.stage
+        control = control * params["actuator_mask"].to(control.dtype)
+        attribute = attribute * inputs.node_mask[..., None].to(attribute.dtype)
+        structure = structure * inputs.node_mask.long()
+        lp, _ = self.stage_log_probs(params, control, structure, attribute)
+        log_prob = self.select_stage(stage, lp)
+        is_c = (stage == int(Stage.CONTROL))[:, None, None].to(control.dtype)
+        is_a = (stage == int(Stage.ATTRIBUTE))[:, None, None].to(attribute.dtype)
+        control, attribute = control * is_c, attribute * is_a
+        structure = structure * (stage == int(Stage.STRUCTURE)).long()[:, None]
+        clamp = (lambda x: x.clamp(-1.0, 1.0)) if self.clamp_actions else (lambda x: x)
+        shape = td.batch_size
+        out = {
+            keys.ACTION: clamp(control), keys.ACTION_SAMPLE: control, keys.LOC: loc, keys.SCALE: scale,
+            keys.STRUCTURE_ACTION: structure, keys.STRUCTURE_LOGITS: logits,
+            keys.ATTRIBUTE_ACTION: clamp(attribute), keys.ATTRIBUTE_SAMPLE: attribute,
+            keys.ATTRIBUTE_LOC: attr_loc, keys.ATTRIBUTE_SCALE: attr_scale,
+            keys.LOG_PROB: log_prob, keys.LRF: params["frame"],
+        }  # fmt: skip
+        for key, value in out.items():
+            td.set(key, value.reshape(*shape, *value.shape[1:]))
+        return td
+
+    @torch.no_grad()
+    def update_normalizer(self, td: TensorDictBase) -> None:
+        """Feeds a batch of observations to the normaliser (no-op without one).
+
+        Args:
+            td: observation TensorDict, any batch shape.
+        """
+        if self.normalizer is not None:
+            raw = read_graph(td)
+            self.normalizer.update(raw.scalars, raw.vectors, raw.positions, raw.goal, raw.node_mask)

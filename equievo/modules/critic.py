@@ -1,0 +1,80 @@
+"""The co-evolution critic (paper Eq. 14): own frame, GraphConv GNN, MLP at the root.
+
+Reads the same observation keys as ``CoEvolutionActor`` (see its module docstring)
+and writes ``keys.STATE_VALUE`` ``[B, 1]``. Its frame network is separate from the
+actor's (no weight sharing, §4.2); the stage enters as a one-hot node feature.
+"""
+
+from __future__ import annotations
+
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+
+from equievo import keys
+from equievo.modules.graph_conv import GraphConvNet
+from equievo.modules.inputs import NUM_STAGES, node_features, read_graph
+from equievo.modules.normalizer import GraphObsNormalizer
+from equievo.modules.subequivariant import make_mlp
+
+
+class CoEvolutionCritic(TensorDictModuleBase):
+    """``V = MLP(GraphConv(LRF(G))[root])``.
+
+    Args:
+        num_scalars: ``S``.
+        num_vectors: ``C``.
+        frame: frame module (as for the actor, but its own instance).
+        gnn_hidden: GraphConv widths (Table 2: (64, 64, 64)).
+        mlp_hidden: MLP widths (Table 2: (512, 256)).
+        normalizer: optional ``GraphObsNormalizer``.
+    """
+
+    def __init__(
+        self,
+        num_scalars: int,
+        num_vectors: int,
+        frame: nn.Module,
+        gnn_hidden: tuple[int, ...] = (64, 64, 64),
+        mlp_hidden: tuple[int, ...] = (512, 256),
+        normalizer: GraphObsNormalizer | None = None,
+    ) -> None:
+        super().__init__()
+        self.in_keys = [
+            keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
+            keys.NODE_MASK, keys.PARENT, keys.STAGE,
+        ]  # fmt: skip
+        self.out_keys = [keys.STATE_VALUE]
+        self.frame = frame
+        self.normalizer = normalizer
+        self.gnn = GraphConvNet(num_scalars + 3 * num_vectors + NUM_STAGES, gnn_hidden)
+        self.mlp = make_mlp(self.gnn.out_features, mlp_hidden, 1, nn.Tanh)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        """Writes ``keys.STATE_VALUE``.
+
+        Args:
+            td: observation TensorDict, any batch shape.
+
+        Returns:
+            ``td`` with ``STATE_VALUE`` shaped ``[*batch, 1]``.
+        """
+        inputs = read_graph(td, self.normalizer)
+        frame = self.frame(
+            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
+            inputs.parent, inputs.node_mask, inputs.goal,
+        )  # fmt: skip
+        h = self.gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
+        value = self.mlp(h[:, 0])
+        td.set(keys.STATE_VALUE, value.reshape(*td.batch_size, 1))
+        return td
+
+    def update_normalizer(self, td: TensorDictBase) -> None:
+        """Feeds a batch of observations to the normaliser (no-op without one).
+
+        Args:
+            td: observation TensorDict, any batch shape.
+        """
+        if self.normalizer is not None:
+            raw = read_graph(td)
+            self.normalizer.update(raw.scalars, raw.vectors, raw.positions, raw.goal, raw.node_mask)

@@ -1,0 +1,231 @@
+"""Factories for the actors and critics the experiments compare (paper §4.2, §4.4).
+
+Methods (SPEC §8): ``"plain"`` (X), ``"equi"`` (EquiX), ``"evo"`` (EvoX), ``"equievo"``
+(EquiEvoX). "Equi" is the network side: the control head and the critic see the
+node vectors through a learned subequivariant LRF (``frame="learned"``) instead of as
+raw world-frame numbers (``frame="none"``). "Evo" is the environment side (the
+``StructureStage`` / ``AttributeStage`` transforms): every actor has all three heads
+and picks by ``keys.STAGE``; without design transforms the stage is always CONTROL,
+so ``"plain"`` and ``"evo"`` build the same networks, as do ``"equi"`` and
+``"equievo"``. Ablations: ``frame="goal"`` (Evo+DN), ``frame="heading"`` (Evo+HN),
+``equi_actor`` / ``equi_critic`` (EquiActor, EquiCritic), ``jsmlp``.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+from torch import nn
+
+from equievo import keys
+from equievo.modules.actor import CoEvolutionActor
+from equievo.modules.critic import CoEvolutionCritic
+from equievo.modules.frames import GoalFrame, HeadingFrame, IdentityFrame, LocalReferenceFrame
+from equievo.modules.normalizer import GraphObsNormalizer
+
+logger = logging.getLogger(__name__)
+
+Method = Literal["plain", "equi", "evo", "equievo"]
+Frame = Literal["learned", "goal", "heading", "none"]
+METHODS: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
+FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
+#: Vector channel used as ``v`` by the hand-crafted frames (linear velocity, docs/design.md §2).
+VELOCITY_CHANNEL = 1
+
+
+def graph_dims(
+    env=None,
+    num_scalars: int | None = None,
+    num_vectors: int | None = None,
+    attribute_dim: int | None = None,
+    max_nodes: int | None = None,
+) -> dict[str, int]:
+    """Reads ``S``, ``C``, ``A``, ``N`` from an env's specs, or takes them explicitly.
+
+    Args:
+        env: optional env with ``observation_spec`` and ``full_action_spec``.
+        num_scalars: ``S`` (overrides the env).
+        num_vectors: ``C`` (overrides the env).
+        attribute_dim: ``A`` (overrides the env; 0 if the env has no attribute action).
+        max_nodes: ``N`` (overrides the env).
+
+    Returns:
+        Dict with ``num_scalars``, ``num_vectors``, ``attribute_dim``, ``max_nodes``.
+    """
+    dims = dict(num_scalars=num_scalars, num_vectors=num_vectors, attribute_dim=attribute_dim, max_nodes=max_nodes)
+    if env is not None:
+        obs, act = env.observation_spec, env.full_action_spec
+        from_env = {
+            "num_scalars": obs[keys.NODE_SCALARS].shape[-1],
+            "num_vectors": obs[keys.NODE_VECTORS].shape[-1],
+            "max_nodes": obs[keys.NODE_MASK].shape[-1],
+            "attribute_dim": act[keys.ATTRIBUTE_ACTION].shape[-1] if keys.ATTRIBUTE_ACTION in act.keys(True) else 0,
+        }
+        dims = {k: (v if v is not None else from_env[k]) for k, v in dims.items()}
+    if dims["attribute_dim"] is None:
+        dims["attribute_dim"] = 0
+    missing = [k for k, v in dims.items() if v is None]
+    if missing:
+        raise ValueError(f"graph dims: {missing} not given and no env to read them from")
+    return {k: int(v) for k, v in dims.items()}
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {list(choices)}, got {value!r}")
+
+
+def resolve_frame(method: str, frame: str | None, equivariant: bool | None, role: str) -> str:
+    """Maps (method, frame, equi switch) to a frame name; see the module docstring.
+
+    Args:
+        method: one of ``METHODS``.
+        frame: explicit frame or ``None``.
+        equivariant: the ``equi_actor`` / ``equi_critic`` switch or ``None``.
+        role: ``"actor"`` or ``"critic"`` (for error messages).
+
+    Returns:
+        One of ``FRAMES``.
+    """
+    _check_choice("method", method, METHODS)
+    if frame is not None:
+        _check_choice("frame", frame, FRAMES)
+    equi = equivariant if equivariant is not None else method in ("equi", "equievo")
+    if frame is None:
+        return "learned" if equi else "none"
+    if equivariant is False and frame != "none":
+        raise ValueError(f"equi_{role}=False needs frame 'none' or None, got frame={frame!r}")
+    return frame
+
+
+def _heading_channel(env, heading_channel: int | None) -> int:
+    if heading_channel is not None:
+        return heading_channel
+    names = getattr(env, "vector_channel_names", None)
+    if names is not None and "heading" in names:
+        return list(names).index("heading")
+    logger.warning(
+        "frame='heading': no 'heading' vector channel found (env.vector_channel_names); "
+        "using the root's linear velocity channel %d as the heading", VELOCITY_CHANNEL
+    )
+    return VELOCITY_CHANNEL
+
+
+def make_frame(
+    name: str,
+    num_scalars: int,
+    num_vectors: int,
+    env=None,
+    heading_channel: int | None = None,
+    **lrf_kwargs,
+) -> nn.Module:
+    """Builds a frame module by name.
+
+    Args:
+        name: one of ``FRAMES``.
+        num_scalars: ``S``. num_vectors: ``C``.
+        env: optional env (channel names for the heading frame).
+        heading_channel: root vector channel of the heading (``frame="heading"``).
+        **lrf_kwargs: forwarded to ``LocalReferenceFrame``.
+
+    Returns:
+        The frame module.
+    """
+    _check_choice("frame", name, FRAMES)
+    if name == "learned":
+        return LocalReferenceFrame(num_vectors, num_scalars, **lrf_kwargs)
+    if name == "goal":
+        return GoalFrame(second_channel=VELOCITY_CHANNEL)
+    if name == "heading":
+        channel = _heading_channel(env, heading_channel)
+        second = VELOCITY_CHANNEL if channel != VELOCITY_CHANNEL else 0
+        return HeadingFrame(channel, second_channel=second)
+    return IdentityFrame()
+
+
+def make_actor(
+    env=None,
+    method: Method = "equievo",
+    frame: Frame | None = None,
+    equi_actor: bool | None = None,
+    jsmlp: bool = False,
+    normalize: bool = True,
+    heading_channel: int | None = None,
+    num_scalars: int | None = None,
+    num_vectors: int | None = None,
+    attribute_dim: int | None = None,
+    max_nodes: int | None = None,
+    **kwargs,
+) -> CoEvolutionActor:
+    """Builds the actor of a method / ablation.
+
+    Mapping: ``frame=None`` means ``"learned"`` when the actor is equivariant
+    (``equi_actor``, default: method in {"equi", "equievo"}) and ``"none"`` otherwise;
+    ``"plain"`` / ``"evo"`` differ only through the env's design stages (module
+    docstring). Examples: EquiEvo = ``method="equievo"``; Evo+DN = ``method="evo",
+    frame="goal"``; EquiCritic (plain actor) = ``method="equievo", equi_actor=False``.
+
+    Args:
+        env: env to read dims from (``observation_spec``, ``full_action_spec``).
+        method: one of ``"plain", "equi", "evo", "equievo"``.
+        frame: one of ``"learned", "goal", "heading", "none"`` or ``None``.
+        equi_actor: force the actor (non-)equivariant (ablations).
+        jsmlp: JSMLP control output head.
+        normalize: attach a ``GraphObsNormalizer``.
+        heading_channel: root vector channel for ``frame="heading"``.
+        num_scalars: ``S`` without env. num_vectors: ``C``. attribute_dim: ``A``.
+        max_nodes: ``N``.
+        **kwargs: forwarded to ``CoEvolutionActor``.
+
+    Returns:
+        A ``CoEvolutionActor``.
+
+    Raises:
+        ValueError: unknown method or frame, or contradictory switches.
+    """
+    name = resolve_frame(method, frame, equi_actor, "actor")
+    dims = graph_dims(env, num_scalars, num_vectors, attribute_dim, max_nodes)
+    frame_module = make_frame(name, dims["num_scalars"], dims["num_vectors"], env, heading_channel)
+    normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
+    return CoEvolutionActor(
+        dims["num_scalars"], dims["num_vectors"], dims["attribute_dim"], dims["max_nodes"],
+        frame_module, jsmlp=jsmlp, normalizer=normalizer, **kwargs,
+    )  # fmt: skip
+
+
+def make_critic(
+    env=None,
+    method: Method = "equievo",
+    frame: Frame | None = None,
+    equi_critic: bool | None = None,
+    normalize: bool = True,
+    heading_channel: int | None = None,
+    num_scalars: int | None = None,
+    num_vectors: int | None = None,
+    max_nodes: int | None = None,
+    **kwargs,
+) -> CoEvolutionCritic:
+    """Builds the critic of a method / ablation (same mapping as ``make_actor``).
+
+    Args:
+        env: env to read dims from.
+        method: one of ``"plain", "equi", "evo", "equievo"``.
+        frame: one of ``"learned", "goal", "heading", "none"`` or ``None``.
+        equi_critic: force the critic (non-)equivariant (ablations).
+        normalize: attach a ``GraphObsNormalizer``.
+        heading_channel: root vector channel for ``frame="heading"``.
+        num_scalars: ``S`` without env. num_vectors: ``C``. max_nodes: ``N``.
+        **kwargs: forwarded to ``CoEvolutionCritic``.
+
+    Returns:
+        A ``CoEvolutionCritic``.
+
+    Raises:
+        ValueError: unknown method or frame, or contradictory switches.
+    """
+    name = resolve_frame(method, frame, equi_critic, "critic")
+    dims = graph_dims(env, num_scalars, num_vectors, 0, max_nodes if max_nodes is not None else 1)
+    frame_module = make_frame(name, dims["num_scalars"], dims["num_vectors"], env, heading_channel)
+    normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
+    return CoEvolutionCritic(dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, **kwargs)
