@@ -1,0 +1,232 @@
+"""Tests of StructureStage and AttributeStage (equievo.envs.stages).
+
+``_ContractEnv`` is a physics-free task env that follows docs/design.md §3 to the
+letter (no physics for design elements, model compiled at the step into control, next
+stage from the counters), so the transforms are tested independently of the real task
+envs; ``test_stages_ant.py``-style tests against ``AntNavigation`` are at the end.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from equievo import keys
+from equievo.envs import design_ops as D
+from equievo.envs.builder import compile_scene, to_mjcf
+from equievo.envs.morphology import Morphology, stack_morphologies
+from equievo.envs.presets import preset
+from equievo.envs.stage import Stage, stage_from_counters
+from equievo.envs.stages import AttributeStage, StructureStage
+
+N = 12
+
+
+class _ContractEnv(EnvBase):
+    """A task env without physics that implements the stage contract of docs/design.md §3."""
+
+    batch_locked = True
+
+    def __init__(self, batch_size: int = 4, morphology: str = "atomic", episode_len: int = 3):
+        super().__init__(batch_size=torch.Size([batch_size]))
+        self.initial = stack_morphologies([preset(morphology)] * batch_size, max_nodes=N)
+        self.episode_len = episode_len
+        self.compiled: list[int] = []  # node counts of the models compiled at control starts
+        b = (batch_size,)
+        morph = Composite(
+            {k: Unbounded(shape=v.shape, dtype=v.dtype) for k, v in self.initial.items()}, shape=b
+        )
+        counter = Unbounded(shape=b, dtype=torch.int64)
+        self.observation_spec = Composite(
+            {
+                keys.MORPHOLOGY: morph,
+                keys.NODE_SCALARS: Unbounded(shape=(batch_size, N, 2)),
+                keys.STAGE: Bounded(low=0, high=2, shape=b, dtype=torch.int64),
+                keys.STRUCTURE_STEPS_LEFT: counter.clone(),
+                keys.ATTRIBUTE_STEPS_LEFT: counter.clone(),
+                keys.CONTROL_STEPS: Unbounded(shape=(batch_size, 1), dtype=torch.int64),
+            },
+            shape=b,
+        )
+        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(batch_size, N, 3))
+        self.reward_spec = Unbounded(shape=(batch_size, 1))
+
+    def _observe(self, morphology, structure, attribute, steps):
+        bone = morphology[D.BONE_KEY].norm(dim=-1)
+        out = TensorDict(
+            {
+                keys.MORPHOLOGY: morphology,
+                keys.NODE_SCALARS: torch.stack([bone, morphology[D.RADIUS_KEY]], -1),
+                keys.STRUCTURE_STEPS_LEFT: structure,
+                keys.ATTRIBUTE_STEPS_LEFT: attribute,
+                keys.STAGE: stage_from_counters(structure, attribute),
+                keys.CONTROL_STEPS: steps,
+            },
+            batch_size=self.batch_size,
+        )
+        return out
+
+    def _reset(self, tensordict):
+        zeros = torch.zeros(self.batch_size, dtype=torch.int64)
+        return self._observe(self.initial.clone(), zeros, zeros.clone(), zeros[:, None].clone())
+
+    def _step(self, tensordict):
+        stage = tensordict[keys.STAGE]
+        structure, attribute = tensordict[keys.STRUCTURE_STEPS_LEFT], tensordict[keys.ATTRIBUTE_STEPS_LEFT]
+        morphology = tensordict[keys.MORPHOLOGY]
+        design = stage != int(Stage.CONTROL)
+        start = design & (structure == 0) & (attribute == 0)
+        for i in start.nonzero().flatten().tolist():
+            body = Morphology.from_tensordict(morphology[i])
+            compile_scene([body], max_nodes=N)
+            self.compiled.append(body.num_nodes)
+        steps = tensordict[keys.CONTROL_STEPS]
+        control = ~design[:, None]
+        steps = torch.where(control, steps + 1, torch.zeros_like(steps))
+        out = self._observe(morphology.clone(), structure.clone(), attribute.clone(), steps)
+        out.set(keys.REWARD, control.float())
+        done = control & (steps >= self.episode_len)
+        out.set(keys.DONE, done)
+        out.set(keys.TERMINATED, done.clone())
+        return out
+
+    def _set_seed(self, seed):
+        torch.manual_seed(seed)
+
+
+def _stages(variant: str):
+    if variant == "both":
+        return Compose(StructureStage(5), AttributeStage(1))
+    if variant == "attribute":
+        return Compose(AttributeStage(1, mode="competevo"))
+    return Compose()
+
+
+@pytest.mark.parametrize("variant", ["both", "attribute", "none"])
+def test_check_env_specs(variant):
+    env = TransformedEnv(_ContractEnv(morphology="ant" if variant == "attribute" else "atomic"), _stages(variant))
+    check_env_specs(env, seed=0)
+
+
+def test_specs_added():
+    env = TransformedEnv(_ContractEnv(batch_size=3), Compose(StructureStage(5), AttributeStage(1)))
+    assert env.full_action_spec[keys.STRUCTURE_ACTION].shape == (3, N)
+    assert env.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, D.attribute_dim())
+    assert env.full_observation_spec[keys.STRUCTURE_MASK].shape == (3, N, 3)
+    assert env.full_observation_spec[keys.INVALID_ACTIONS].dtype == torch.int64
+    competevo = TransformedEnv(_ContractEnv(batch_size=3, morphology="ant"), AttributeStage(1, mode="competevo"))
+    assert competevo.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, 5)
+    assert keys.STRUCTURE_ACTION not in competevo.full_action_spec.keys(True)
+
+
+@pytest.mark.parametrize(
+    ("variant", "expected"),
+    [("both", [0] * 5 + [1] + [2] * 3), ("attribute", [1] + [2] * 3), ("none", [2] * 3)],
+)
+def test_episode_timing(variant, expected):
+    base = _ContractEnv(batch_size=2, morphology="ant" if variant == "attribute" else "atomic")
+    env = TransformedEnv(base, _stages(variant))
+    torch.manual_seed(0)
+    rollout = env.rollout(len(expected) + 2, break_when_any_done=False)
+    stages = rollout[keys.STAGE][0].tolist()
+    assert stages[: len(expected)] == expected
+    assert stages[len(expected)] == expected[0]  # the next episode starts again
+    reward = rollout[("next", keys.REWARD)][0, :, 0]
+    design = torch.tensor(stages) != int(Stage.CONTROL)
+    assert reward[design].eq(0).all() and reward[~design].eq(1).all()
+    # one model per element and episode is compiled, at the step into control
+    into_control = rollout[keys.STAGE].ne(int(Stage.CONTROL)) & rollout["next", keys.STAGE].eq(int(Stage.CONTROL))
+    assert len(base.compiled) == int(into_control.sum())
+    assert (len(base.compiled) > 0) == (variant != "none")
+
+
+def test_structure_changes_morphology_and_caller_keeps_pre_action_state():
+    env = TransformedEnv(_ContractEnv(batch_size=8), Compose(StructureStage(5), AttributeStage(1)))
+    td = env.reset()
+    before = td.clone()
+    td.set(keys.STRUCTURE_ACTION, torch.ones(8, N, dtype=torch.int64))  # add everywhere
+    out = env.step(td)
+    # the caller's root entries are unchanged (transitions keep the pre-action state)
+    for key in (keys.MORPHOLOGY, keys.STRUCTURE_STEPS_LEFT, keys.INVALID_ACTIONS):
+        assert (out.get(key) == before.get(key)).all()
+    nxt = out["next"]
+    assert nxt[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).eq(2).all()
+    assert nxt[keys.STRUCTURE_STEPS_LEFT].eq(4).all() and nxt[keys.STAGE].eq(int(Stage.STRUCTURE)).all()
+    # N - 1 padding rows chose "add": all invalid
+    assert nxt[keys.INVALID_ACTIONS].eq(N - 1).all()
+    assert nxt[keys.STRUCTURE_MASK][:, 1].tolist() == [[True, True, True]] * 8  # new leaf hip
+    # the mask in the observation matches the next morphology
+    torch.testing.assert_close(nxt[keys.STRUCTURE_MASK], D.structure_mask(nxt[keys.MORPHOLOGY]))
+
+
+def test_only_elements_in_the_stage_are_edited():
+    env = TransformedEnv(_ContractEnv(batch_size=2), Compose(StructureStage(5), AttributeStage(1)))
+    td = env.reset()
+    td.set(keys.STAGE, torch.tensor([int(Stage.STRUCTURE), int(Stage.ATTRIBUTE)]))
+    td.set(keys.STRUCTURE_ACTION, torch.ones(2, N, dtype=torch.int64))
+    td.set(keys.ATTRIBUTE_ACTION, torch.ones(2, N, D.attribute_dim()))
+    edited = env.transform.inv(td)
+    assert edited[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).tolist() == [2, 1]
+    assert edited[keys.STRUCTURE_STEPS_LEFT].tolist() == [4, 5]
+    assert edited[keys.ATTRIBUTE_STEPS_LEFT].tolist() == [1, 0]
+    # element 1: attribute action 1 pushes the torso radius to its upper bound
+    radius = edited[keys.MORPHOLOGY][D.RADIUS_KEY]
+    assert radius[0, 0] == pytest.approx(0.25) and radius[1, 0] == pytest.approx(0.35)
+    assert edited[keys.INVALID_ACTIONS].tolist() == [N - 1, 0]
+
+
+def test_design_result_converts_to_mjcf():
+    env = TransformedEnv(_ContractEnv(batch_size=6), Compose(StructureStage(5), AttributeStage(1)))
+    torch.manual_seed(3)
+    td = env.reset()
+    for _ in range(6):
+        td = env.rand_step(td)
+        for i in range(6):
+            body = Morphology.from_tensordict(td["next", keys.MORPHOLOGY][i])
+            model = mujoco.MjModel.from_xml_string(to_mjcf([body]))
+            assert model.nu == body.num_hinges
+        td = step_mdp(td)
+    assert td[keys.STAGE].eq(int(Stage.CONTROL)).all()
+
+
+def test_collector_runs_through_stage_transitions():
+    env = TransformedEnv(_ContractEnv(batch_size=4, episode_len=4), Compose(StructureStage(5), AttributeStage(1)))
+    collector = Collector(env, None, frames_per_batch=4 * 25, total_frames=4 * 50, auto_register_policy_transforms=False)
+    seen = set()
+    for batch in collector:
+        seen.update(batch[keys.STAGE].flatten().tolist())
+        assert batch[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).le(N).all()
+        done = batch["next", keys.DONE][..., 0]
+        # every episode ends with a control step, and the step after a done is a fresh structure step
+        assert batch[keys.STAGE][done].eq(int(Stage.CONTROL)).all()
+        after = done[:, :-1]
+        assert batch[keys.STAGE][:, 1:][after].eq(int(Stage.STRUCTURE)).all()
+        assert batch[keys.STRUCTURE_STEPS_LEFT][:, 1:][after].eq(5).all()
+    collector.shutdown()
+    assert seen == {0, 1, 2}
+
+
+def test_arguments_are_checked():
+    with pytest.raises(ValueError, match="StructureStage.n_steps"):
+        StructureStage(0)
+    with pytest.raises(ValueError, match="max_depth"):
+        StructureStage(5, max_depth=0)
+    with pytest.raises(ValueError, match="AttributeStage.mode"):
+        AttributeStage(1, mode="random")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="AttributeStage.n_steps"):
+        AttributeStage(2, mode="competevo")
+    with pytest.raises(ValueError, match="edit_range"):
+        AttributeStage(1, mode="competevo", edit_range=True)
+
+
+def test_inverse_pass_needs_stage():
+    env = TransformedEnv(_ContractEnv(batch_size=2), StructureStage(5))
+    td = env.reset().exclude(keys.STAGE)
+    with pytest.raises(KeyError, match="STAGE"):
+        env.transform.inv(td)
