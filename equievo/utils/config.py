@@ -1,0 +1,442 @@
+"""The configuration of a training run: one documented object, built from the command line.
+
+``make_config(["task=ant_navigation", "method=equievo", "preset=quick",
+"ppo.lr_policy=1e-4"])`` builds a :class:`Config` in four layers, each overriding the
+one before:
+
+1. the dataclass defaults below (paper Table 2 where the paper gives a value);
+2. the task group: ``task=<name>`` picks the task's defaults from :data:`TASKS`;
+3. the preset: ``preset=<name>`` applies :data:`PRESETS` (``quick`` by default);
+4. the method: ``method=<name>`` applies :data:`METHODS`;
+5. every other ``key=value`` (dotted for sections: ``ppo.epochs=4``), converted to
+   the field's type.
+
+Unknown tasks, methods, presets or keys, and values of the wrong type, raise
+:class:`~equievo.utils.overrides.ConfigError` listing the valid choices.
+``Config.to_dict()`` gives a plain nested dict (for checkpoints and loggers) and
+``Config.from_dict()`` reads it back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, Literal
+
+from equievo.utils.overrides import (
+    ConfigError,
+    dataclass_from_dict,
+    parse_overrides,
+    set_from_text,
+    set_value,
+)
+
+MethodName = Literal["plain", "equi", "evo", "equievo"]
+FrameKind = Literal["learned", "goal", "heading", "none"]
+
+
+@dataclasses.dataclass
+class TaskConfig:
+    """The environment and its reward (SPEC §7); a task's registry entry sets defaults.
+
+    Attributes:
+        name: the task's registry name (see :data:`TASKS`).
+        max_nodes: padded node count ``N`` of every graph.
+        max_control_steps: control steps per episode (1000 for navigation).
+        timestep: physics timestep in seconds.
+        frame_skip: physics steps per control step.
+        structure_steps: structure-transform steps per episode (0: attributes only).
+        attribute_steps: attribute-transform steps per episode.
+        max_depth: deepest node allowed by the structure transform (root = 0).
+        max_children: children per node allowed by the structure transform.
+        initial_morphology: morphology preset design stages start from.
+        fixed_morphology: morphology preset used by methods that do not evolve.
+        goal_distance: ``(low, high)`` of the uniform goal distance.
+        goal_radius: distance at which a goal counts as reached.
+        success_reward: reward for reaching a goal.
+        distance_weight: weight of the decrease in goal distance per second.
+        ctrl_cost_weight: weight of the squared-action cost.
+        survive_reward: reward per control step alive.
+        forward_reward_weight: weight of ``heading . velocity`` (0 disables; the
+            paper's forward-reward ablation uses 5).
+        healthy_z: ``(low, high)`` torso height bounds; leaving them terminates.
+        init_noise: half-width of the uniform noise on the initial joint state.
+    """
+
+    name: str = "ant_navigation"
+    max_nodes: int = 32
+    max_control_steps: int = 1000
+    timestep: float = 0.003
+    frame_skip: int = 5
+    structure_steps: int = 5
+    attribute_steps: int = 1
+    max_depth: int = 3
+    max_children: int = 2
+    initial_morphology: str = "atomic"
+    fixed_morphology: str = "ant"
+    goal_distance: tuple[float, ...] = (3.0, 4.0)
+    goal_radius: float = 0.5
+    success_reward: float = 1000.0
+    distance_weight: float = 10.0
+    ctrl_cost_weight: float = 0.01
+    survive_reward: float = 1.0
+    forward_reward_weight: float = 0.0
+    healthy_z: tuple[float, ...] = (0.28, 0.8)
+    init_noise: float = 0.1
+
+
+@dataclasses.dataclass
+class MethodConfig:
+    """Which method and ablation switches (SPEC §8); ``method=<name>`` sets the first two.
+
+    Attributes:
+        name: ``plain`` (neither), ``equi`` (subequivariance only), ``evo`` (design
+            stages only) or ``equievo`` (both).
+        evolve: run the structure and attribute stages.
+        frame: the frame the networks canonicalise by: ``learned`` (the LRF),
+            ``goal`` or ``heading`` (hand-crafted, Evo+DN / Evo+HN) or ``none``.
+        equi_actor_only: only the actor uses the frame (EquiActor ablation).
+        equi_critic_only: only the critic uses the frame (EquiCritic ablation).
+        jsmlp: add the joint-specific MLP head.
+    """
+
+    name: MethodName = "equievo"
+    evolve: bool = True
+    frame: FrameKind = "learned"
+    equi_actor_only: bool = False
+    equi_critic_only: bool = False
+    jsmlp: bool = False
+
+    @property
+    def actor_frame(self) -> FrameKind:
+        """The frame the actor uses."""
+        return "none" if self.equi_critic_only else self.frame
+
+    @property
+    def critic_frame(self) -> FrameKind:
+        """The frame the critic uses."""
+        return "none" if self.equi_actor_only else self.frame
+
+
+@dataclasses.dataclass
+class NetworkConfig:
+    """Network sizes (paper Table 2, SPEC §5).
+
+    Attributes:
+        structure_hidden: topological GNN widths of the structure head.
+        attribute_hidden: topological GNN widths of the attribute head.
+        control_hidden: topological GNN widths of the control head.
+        vector_channels: vector channels of the geometric (LRF) GNN layers.
+        scalar_channels: scalar channels of the geometric (LRF) GNN layers.
+        value_hidden: GNN widths of the critic.
+        value_mlp: MLP widths of the critic's head.
+        control_log_std: initial log standard deviation of the control Gaussian.
+    """
+
+    structure_hidden: tuple[int, ...] = (64, 64, 64)
+    attribute_hidden: tuple[int, ...] = (64, 64, 64)
+    control_hidden: tuple[int, ...] = (64, 64, 64)
+    vector_channels: tuple[int, ...] = (16, 16, 16)
+    scalar_channels: tuple[int, ...] = (32, 32, 32)
+    value_hidden: tuple[int, ...] = (64, 64, 64)
+    value_mlp: tuple[int, ...] = (512, 256)
+    control_log_std: float = 0.0
+
+
+@dataclasses.dataclass
+class PPOConfig:
+    """PPO hyper-parameters (paper Table 2, SPEC §6).
+
+    Attributes:
+        lr_policy: policy learning rate.
+        lr_value: value learning rate.
+        clip_epsilon: ratio clip.
+        gamma: discount.
+        lmbda: GAE lambda.
+        epochs: optimisation epochs per batch.
+        minibatch_size: samples per gradient step.
+        max_grad_norm: gradient-norm clip per optimiser.
+        entropy_coef: entropy bonus (all stages).
+        critic_coef: value-loss weight.
+        loss_critic_type: value-loss distance.
+        normalize_advantage: standardise advantages per minibatch.
+        clip_value: value clipping around the stored value, ``None`` disables it.
+    """
+
+    lr_policy: float = 5e-5
+    lr_value: float = 3e-4
+    clip_epsilon: float = 0.2
+    gamma: float = 0.995
+    lmbda: float = 0.95
+    epochs: int = 10
+    minibatch_size: int = 2048
+    max_grad_norm: float = 40.0
+    entropy_coef: float = 0.0
+    critic_coef: float = 0.5
+    loss_critic_type: Literal["l2", "smooth_l1"] = "l2"
+    normalize_advantage: bool = True
+    clip_value: float | None = None
+
+
+@dataclasses.dataclass
+class CollectorConfig:
+    """Data collection.
+
+    Attributes:
+        num_envs: scenes stepped together (the env batch size ``B``).
+        frames_per_batch: transitions per iteration (a multiple of ``num_envs``).
+        iterations: collect-and-update iterations.
+        device: torch device of the networks and the collector.
+        num_threads: torch and physics threads.
+    """
+
+    num_envs: int = 50
+    frames_per_batch: int = 50_000
+    iterations: int = 500
+    device: str = "cpu"
+    num_threads: int = 2
+
+    @property
+    def frames_per_env(self) -> int:
+        """Time steps ``T`` of one batch per env."""
+        return self.frames_per_batch // self.num_envs
+
+    @property
+    def total_frames(self) -> int:
+        """Transitions over the whole run."""
+        return self.frames_per_batch * self.iterations
+
+
+@dataclasses.dataclass
+class LoggingConfig:
+    """Where results go and how often.
+
+    Attributes:
+        backend: ``csv`` (no account needed) or ``wandb``.
+        output_dir: root directory of runs (logs, checkpoints, videos).
+        exp_name: run name; empty means ``<task>_<method>_seed<seed>``.
+        wandb_project: wandb project name.
+        wandb_offline: keep wandb offline (sync later with ``wandb sync``).
+        checkpoint_every: iterations between checkpoints (one is always written at the end).
+        progress_bar: show a tqdm progress bar.
+        eval_episodes: deterministic evaluation episodes at the end.
+    """
+
+    backend: Literal["csv", "wandb"] = "csv"
+    output_dir: str = "outputs"
+    exp_name: str = ""
+    wandb_project: str = "equievo"
+    wandb_offline: bool = True
+    checkpoint_every: int = 10
+    progress_bar: bool = True
+    eval_episodes: int = 5
+
+
+@dataclasses.dataclass
+class Config:
+    """A whole training run; build it with :func:`make_config`.
+
+    Attributes:
+        preset: the preset the run started from (see :data:`PRESETS`).
+        seed: the run's seed.
+        task: the environment.
+        method: the method and its ablation switches.
+        network: network sizes.
+        ppo: PPO hyper-parameters.
+        collector: data collection.
+        logging: output and logging.
+    """
+
+    preset: str = "quick"
+    seed: int = 0
+    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
+    logging: LoggingConfig = dataclasses.field(default_factory=LoggingConfig)
+
+    @property
+    def run_name(self) -> str:
+        """``logging.exp_name`` or ``<task>_<method>_seed<seed>``."""
+        return self.logging.exp_name or f"{self.task.name}_{self.method.name}_seed{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain nested dict of primitives (tuples as lists), e.g. for checkpoints."""
+
+        def plain(value):
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [plain(v) for v in value]
+            return value
+
+        return plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Config:
+        """Reads a dict written by :meth:`to_dict`, checking keys and types.
+
+        Raises:
+            ConfigError: on an unknown key, a bad value or an invalid combination.
+        """
+        config = dataclass_from_dict(cls, data)
+        config.validate()
+        return config
+
+    def validate(self) -> None:
+        """Checks cross-field constraints.
+
+        Raises:
+            ConfigError: naming the offending fields and values.
+        """
+        c, p, t, m = self.collector, self.ppo, self.task, self.method
+        checks = [
+            (t.name in TASKS, f"task.name: unknown task {t.name!r}; choose one of {sorted(TASKS)}."),
+            (self.preset in PRESETS, f"preset: unknown preset {self.preset!r}; choose one of {sorted(PRESETS)}."),
+            (c.num_envs >= 1, f"collector.num_envs: expected >= 1, got {c.num_envs}."),
+            (c.frames_per_batch % c.num_envs == 0 and c.frames_per_batch > 0,
+             f"collector.frames_per_batch: expected a positive multiple of collector.num_envs "
+             f"({c.num_envs}), got {c.frames_per_batch}."),
+            (c.iterations >= 1, f"collector.iterations: expected >= 1, got {c.iterations}."),
+            (1 <= p.minibatch_size <= c.frames_per_batch,
+             f"ppo.minibatch_size: expected in [1, collector.frames_per_batch={c.frames_per_batch}], "
+             f"got {p.minibatch_size}."),
+            (p.epochs >= 1, f"ppo.epochs: expected >= 1, got {p.epochs}."),
+            (0 <= p.gamma <= 1 and 0 <= p.lmbda <= 1,
+             f"ppo.gamma, ppo.lmbda: expected in [0, 1], got {p.gamma}, {p.lmbda}."),
+            (p.lr_policy > 0 and p.lr_value > 0,
+             f"ppo.lr_policy, ppo.lr_value: expected > 0, got {p.lr_policy}, {p.lr_value}."),
+            (p.clip_epsilon > 0, f"ppo.clip_epsilon: expected > 0, got {p.clip_epsilon}."),
+            (not (m.equi_actor_only and m.equi_critic_only),
+             "method.equi_actor_only and method.equi_critic_only: at most one may be true."),
+            (m.frame != "none" or not (m.equi_actor_only or m.equi_critic_only),
+             f"method.equi_actor_only / equi_critic_only need a frame, got method.frame='none' "
+             f"(method {m.name!r})."),
+            (len(t.goal_distance) == 2 and 0 <= t.goal_distance[0] <= t.goal_distance[1],
+             f"task.goal_distance: expected (low, high) with 0 <= low <= high, got {t.goal_distance}."),
+            (len(t.healthy_z) == 2 and t.healthy_z[0] < t.healthy_z[1],
+             f"task.healthy_z: expected (low, high) with low < high, got {t.healthy_z}."),
+            (t.max_control_steps >= 1, f"task.max_control_steps: expected >= 1, got {t.max_control_steps}."),
+            (self.logging.checkpoint_every >= 1,
+             f"logging.checkpoint_every: expected >= 1, got {self.logging.checkpoint_every}."),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+
+def _ant_navigation() -> TaskConfig:
+    return TaskConfig(name="ant_navigation")
+
+
+#: Task group: registry name -> task defaults. ``humanoid_navigation`` (attributes only,
+#: ``structure_steps=0``) and ``ants_sumo`` register here when their envs exist.
+TASKS: dict[str, Callable[[], TaskConfig]] = {"ant_navigation": _ant_navigation}
+
+#: Method name -> the method fields it sets (the ablation switches stay user-settable).
+METHODS: dict[str, dict[str, Any]] = {
+    "plain": {"name": "plain", "evolve": False, "frame": "none"},
+    "equi": {"name": "equi", "evolve": False, "frame": "learned"},
+    "evo": {"name": "evo", "evolve": True, "frame": "none"},
+    "equievo": {"name": "equievo", "evolve": True, "frame": "learned"},
+}
+
+_TINY_WIDTHS = (8, 8)
+
+#: Preset name -> dotted overrides applied on top of the task defaults.
+PRESETS: dict[str, dict[str, Any]] = {
+    # Paper Table 2 (Ant: 500 iterations of 50,000 steps).
+    "paper": {
+        "collector.num_envs": 50,
+        "collector.frames_per_batch": 50_000,
+        "collector.iterations": 500,
+        "ppo.minibatch_size": 2048,
+        "ppo.epochs": 10,
+        "task.max_control_steps": 1000,
+    },
+    # Under 10 minutes on 2 CPU cores; tune here.
+    "quick": {
+        "collector.num_envs": 16,
+        "collector.frames_per_batch": 4096,
+        "collector.iterations": 15,
+        "ppo.minibatch_size": 512,
+        "ppo.epochs": 4,
+        "ppo.lr_policy": 1e-4,
+        "task.max_control_steps": 200,
+        "logging.checkpoint_every": 5,
+        "logging.eval_episodes": 3,
+    },
+    # Smoke tests: a few hundred frames, two iterations, small networks.
+    "tiny": {
+        "collector.num_envs": 2,
+        "collector.frames_per_batch": 64,
+        "collector.iterations": 2,
+        "ppo.minibatch_size": 32,
+        "ppo.epochs": 1,
+        "task.max_control_steps": 20,
+        "task.max_nodes": 16,
+        "network.structure_hidden": _TINY_WIDTHS,
+        "network.attribute_hidden": _TINY_WIDTHS,
+        "network.control_hidden": _TINY_WIDTHS,
+        "network.vector_channels": (4, 4),
+        "network.scalar_channels": _TINY_WIDTHS,
+        "network.value_hidden": _TINY_WIDTHS,
+        "network.value_mlp": (16,),
+        "logging.checkpoint_every": 1,
+        "logging.eval_episodes": 1,
+        "logging.progress_bar": False,
+    },
+}
+
+_GROUP_ALIASES = {"task.name": "task", "method.name": "method"}
+
+
+def _choose(registry: Mapping[str, Any], kind: str, name: str) -> str:
+    if name not in registry:
+        raise ConfigError(f"unknown {kind} {name!r}; choose one of {sorted(registry)}.")
+    return name
+
+
+def make_config(overrides: Sequence[str] = ()) -> Config:
+    """Builds a validated :class:`Config` from ``key=value`` strings.
+
+    Args:
+        overrides: e.g. ``["task=ant_navigation", "method=evo", "preset=tiny",
+            "ppo.lr_policy=1e-4", "method.frame=goal", "seed=3"]``. ``task``,
+            ``method`` and ``preset`` select groups (in any position); other keys
+            are field paths.
+
+    Returns:
+        The config.
+
+    Raises:
+        ConfigError: on an unknown task, method, preset or key, or a bad value; the
+            message lists the valid choices.
+
+    Examples:
+        >>> cfg = make_config(["method=plain", "preset=tiny", "ppo.epochs=2"])
+        >>> (cfg.method.evolve, cfg.ppo.epochs, cfg.collector.iterations)
+        (False, 2, 2)
+    """
+    groups = {"task": "ant_navigation", "method": "equievo", "preset": "quick"}
+    fields = []
+    for key, text in parse_overrides(overrides):
+        key = _GROUP_ALIASES.get(key, key)
+        if key in groups:
+            groups[key] = text.strip()
+        else:
+            fields.append((key, text))
+    _choose(TASKS, "task", groups["task"])
+    _choose(METHODS, "method", groups["method"])
+    _choose(PRESETS, "preset", groups["preset"])
+
+    config = Config(preset=groups["preset"], task=TASKS[groups["task"]]())
+    for key, value in PRESETS[groups["preset"]].items():
+        set_value(config, key, value)
+    for name, value in METHODS[groups["method"]].items():
+        set_value(config, f"method.{name}", value)
+    for key, text in fields:
+        set_from_text(config, key, text)
+    config.validate()
+    return config

@@ -1,0 +1,123 @@
+"""make_config: groups, presets, typed overrides, errors and the dict round trip."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from equievo.utils.checkpoint import check_weights_only_safe
+from equievo.utils.config import METHODS, PRESETS, TASKS, Config, make_config
+from equievo.utils.overrides import ConfigError
+
+
+def test_defaults_are_quick_equievo_ant():
+    cfg = make_config()
+    assert (cfg.preset, cfg.task.name, cfg.method.name) == ("quick", "ant_navigation", "equievo")
+    assert cfg.method.evolve and cfg.method.frame == "learned"
+    assert cfg.collector.frames_per_batch == 4096 and cfg.task.max_control_steps == 200
+
+
+def test_paper_preset_matches_table_2():
+    cfg = make_config(["preset=paper"])
+    c, p = cfg.collector, cfg.ppo
+    assert (c.frames_per_batch, p.minibatch_size, p.epochs, c.iterations) == (50_000, 2048, 10, 500)
+    assert (p.gamma, p.lmbda, p.lr_policy, p.lr_value) == (0.995, 0.95, 5e-5, 3e-4)
+    assert (p.clip_epsilon, p.max_grad_norm) == (0.2, 40.0)
+    assert cfg.task.max_control_steps == 1000
+    assert cfg.collector.frames_per_env == 1000 and c.total_frames == 25_000_000
+
+
+def test_tiny_preset_is_small():
+    cfg = make_config(["preset=tiny"])
+    assert cfg.collector.total_frames <= 500 and cfg.collector.iterations == 2
+    assert cfg.network.control_hidden == (8, 8)
+
+
+@pytest.mark.parametrize(
+    "method, evolve, frame",
+    [("plain", False, "none"), ("equi", False, "learned"), ("evo", True, "none"), ("equievo", True, "learned")],
+)
+def test_methods(method, evolve, frame):
+    cfg = make_config([f"method={method}"])
+    assert (cfg.method.name, cfg.method.evolve, cfg.method.frame) == (method, evolve, frame)
+
+
+def test_typed_overrides():
+    cfg = make_config([
+        "ppo.lr_policy=1e-4", "ppo.epochs=3", "seed=7", "method=evo", "method.frame=goal",
+        "method.jsmlp=true", "ppo.clip_value=none", "network.value_mlp=(128, 64)",
+        "task.forward_reward_weight=5", "collector.frames_per_batch=8e3", "logging.backend=wandb",
+        "ppo.loss_critic_type=smooth_l1", "task.goal_distance=2.5,3",
+    ])
+    assert cfg.ppo.lr_policy == 1e-4 and isinstance(cfg.ppo.epochs, int) and cfg.ppo.epochs == 3
+    assert cfg.seed == 7 and cfg.method.name == "evo" and cfg.method.frame == "goal"
+    assert cfg.method.jsmlp is True and cfg.ppo.clip_value is None
+    assert cfg.network.value_mlp == (128, 64) and cfg.task.forward_reward_weight == 5.0
+    assert cfg.collector.frames_per_batch == 8000 and cfg.logging.backend == "wandb"
+    assert cfg.task.goal_distance == (2.5, 3.0)
+    assert make_config(["ppo.clip_value=0.3"]).ppo.clip_value == 0.3
+
+
+def test_user_override_beats_preset_and_method():
+    cfg = make_config(["task.max_control_steps=50", "preset=paper", "method.frame=heading", "method=equi"])
+    assert cfg.task.max_control_steps == 50 and cfg.method.frame == "heading"
+
+
+def test_ablation_frames():
+    cfg = make_config(["method.equi_actor_only=true"])
+    assert (cfg.method.actor_frame, cfg.method.critic_frame) == ("learned", "none")
+    cfg = make_config(["method.equi_critic_only=yes"])
+    assert (cfg.method.actor_frame, cfg.method.critic_frame) == ("none", "learned")
+    with pytest.raises(ConfigError, match="at most one"):
+        make_config(["method.equi_actor_only=1", "method.equi_critic_only=1"])
+    with pytest.raises(ConfigError, match="need a frame"):
+        make_config(["method=plain", "method.equi_actor_only=true"])
+
+
+@pytest.mark.parametrize(
+    "args, pattern",
+    [
+        (["task=humanoid_walk"], r"unknown task 'humanoid_walk'; choose one of \['ant_navigation'\]"),
+        (["method=equievo2"], r"unknown method.*\['equi', 'equievo', 'evo', 'plain'\]"),
+        (["preset=huge"], r"unknown preset.*'paper', 'quick', 'tiny'"),
+        (["ppo.learning_rate=1"], r"unknown config key 'ppo.learning_rate'.*ppo.lr_policy"),
+        (["sed=1"], r"unknown config key 'sed'.*seed"),
+        (["ppo.epochs=ten"], r"ppo.epochs: expected int, got 'ten'"),
+        (["ppo.epochs=2.5"], r"ppo.epochs: expected int"),
+        (["method.frame=lrf"], r"method.frame: expected one of 'learned', 'goal', 'heading', 'none'"),
+        (["method.jsmlp=maybe"], r"method.jsmlp: expected bool"),
+        (["ppo=3"], r"ppo: is a section"),
+        (["ppo.epochs.x=3"], r"'epochs' is a value"),
+        (["epochs"], r"expected key=value"),
+        (["collector.frames_per_batch=100", "collector.num_envs=16"], r"multiple of collector.num_envs"),
+        (["ppo.minibatch_size=100000"], r"ppo.minibatch_size"),
+    ],
+)
+def test_errors_name_key_and_choices(args, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        make_config(args)
+
+
+def test_dict_round_trip_and_safety():
+    cfg = make_config(["method=evo", "preset=tiny", "ppo.clip_value=0.1", "seed=4"])
+    data = cfg.to_dict()
+    check_weights_only_safe(data)
+    assert json.loads(json.dumps(data)) == data
+    back = Config.from_dict(json.loads(json.dumps(data)))
+    assert back == cfg
+    assert back.network.value_mlp == (16,)
+    data["ppo"]["epochs"] = "3"
+    with pytest.raises(ConfigError, match="config.ppo.epochs: expected int"):
+        Config.from_dict(data)
+    data["ppo"]["epochs"] = 3
+    data["ppo"]["epoch"] = 3
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['epoch'\]"):
+        Config.from_dict(data)
+
+
+def test_run_name_and_registries():
+    assert make_config(["seed=2", "method=plain"]).run_name == "ant_navigation_plain_seed2"
+    assert make_config(["logging.exp_name=abc"]).run_name == "abc"
+    assert set(METHODS) == {"plain", "equi", "evo", "equievo"}
+    assert set(PRESETS) >= {"paper", "quick", "tiny"} and "ant_navigation" in TASKS
