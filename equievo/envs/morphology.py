@@ -217,7 +217,8 @@ class Morphology:
             raise MorphologyError("morphology field 'nodes': expected at least the root node, got none")
         if n > max_nodes:
             raise MorphologyError(
-                f"morphology field 'nodes': {n} nodes exceed max_nodes={max_nodes} (node {max_nodes} is the first extra)"
+                f"morphology field 'nodes': {n} nodes exceed max_nodes={max_nodes} "
+                f"(node {max_nodes} is the first extra)"
             )
         root = self.nodes[0]
         if root.parent != -1:
@@ -298,27 +299,27 @@ class Morphology:
             MorphologyError: the morphology is invalid.
         """
         self.validate(max_nodes=max_nodes)
-        n = self.num_nodes
-        parent = torch.full((max_nodes,), -1, dtype=torch.int64)
-        depth = torch.zeros(max_nodes, dtype=torch.int64)
-        mask = torch.zeros(max_nodes, dtype=torch.bool)
-        mask[:n] = True
-        parent[:n] = torch.tensor([node.parent for node in self.nodes], dtype=torch.int64)
-        depth[:n] = torch.tensor(self.depth(), dtype=torch.int64)
-        bone = torch.zeros(max_nodes, 3)
-        bone[:n] = torch.tensor([tuple(map(float, node.bone)) for node in self.nodes], dtype=torch.float64).float()
-        radius = torch.zeros(max_nodes)
-        radius[:n] = torch.tensor([float(node.radius) for node in self.nodes], dtype=torch.float64).float()
-        joint_mask = torch.zeros(max_nodes, MAX_HINGES, dtype=torch.bool)
-        axis = torch.zeros(max_nodes, MAX_HINGES, 3, dtype=torch.float64)
-        rng = torch.zeros(max_nodes, MAX_HINGES, 2, dtype=torch.float64)
-        gear = torch.zeros(max_nodes, MAX_HINGES, dtype=torch.float64)
-        for i, node in enumerate(self.nodes):
-            for k, hinge in enumerate(node.hinges):
-                joint_mask[i, k] = True
-                axis[i, k] = torch.tensor(_stored_axis(hinge), dtype=torch.float64)
-                rng[i, k] = torch.tensor(tuple(map(float, hinge.range)), dtype=torch.float64)
-                gear[i, k] = float(hinge.gear)
+        n, pad = self.num_nodes, max_nodes - self.num_nodes
+        no_hinge = ((0.0, 0.0, 0.0), (0.0, 0.0), 0.0, False)
+        rows = []  # per node, MAX_HINGES tuples (axis, range, gear, present)
+        for node in self.nodes:
+            row = [(_stored_axis(h), tuple(map(float, h.range)), float(h.gear), True) for h in node.hinges]
+            rows.append(row + [no_hinge] * (MAX_HINGES - len(row)))
+        rows += [[no_hinge] * MAX_HINGES] * pad
+
+        def table(values, dtype):
+            # Build in float64 and round once, so float32 values are the nearest to the inputs.
+            return torch.tensor(values, dtype=torch.float64).to(dtype)
+
+        mask = torch.tensor([True] * n + [False] * pad)
+        parent = torch.tensor([node.parent for node in self.nodes] + [-1] * pad, dtype=torch.int64)
+        depth = torch.tensor(self.depth() + [0] * pad, dtype=torch.int64)
+        bone = table([tuple(map(float, node.bone)) for node in self.nodes] + [(0.0, 0.0, 0.0)] * pad, torch.float32)
+        radius = table([float(node.radius) for node in self.nodes] + [0.0] * pad, torch.float32)
+        joint_mask = torch.tensor([[h[3] for h in row] for row in rows], dtype=torch.bool)
+        axis = table([[h[0] for h in row] for row in rows], torch.float32)
+        rng = table([[h[1] for h in row] for row in rows], torch.float32)
+        gear = table([[h[2] for h in row] for row in rows], torch.float32)
         return TensorDict(
             {
                 NODE_MASK_KEY: mask,
@@ -327,9 +328,9 @@ class Morphology:
                 BONE_KEY: bone,
                 RADIUS_KEY: radius,
                 JOINT_MASK_KEY: joint_mask,
-                JOINT_AXIS_KEY: axis.float(),
-                JOINT_RANGE_KEY: rng.float(),
-                GEAR_KEY: gear.float(),
+                JOINT_AXIS_KEY: axis,
+                JOINT_RANGE_KEY: rng,
+                GEAR_KEY: gear,
             },
             batch_size=[],
         )

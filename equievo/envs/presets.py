@@ -13,8 +13,9 @@ which is the same 30..70 deg band about a valid rest pose. Limb radius 0.08, gea
 ``humanoid`` is a humanoid-like body with a pelvis root (sphere), abdomen and chest
 upward (2 + 2 hinges), a head, shoulder and hip offset nodes (1 small-range hinge each),
 upper arms (2 hinges), forearms (elbow, 1), thighs (3), shins (knee, 1) and feet (ankle,
-2): 18 nodes, 27 hinges; the pelvis stands at 1.13 m, the head top at about 1.8 m. Sizes and gears follow the
-gym humanoid loosely; use it with ``SceneOptions(density=1000.0)``.
+2): 18 nodes, 27 hinges; the pelvis (the root, whose height the task bounds) stands at
+1.13 m, the head top at about 1.8 m. Sizes and gears follow the gym humanoid loosely;
+use it with ``SceneOptions(density=1000.0)`` (about 70 kg).
 """
 
 from __future__ import annotations
@@ -105,7 +106,8 @@ def _humanoid() -> Morphology:
             f"thigh_{side}",
         )
         shin = add(thigh, (0.0, 0.0, -0.5), 0.045, [Hinge(_Y, _deg(-2, 160), 200.0)], f"shin_{side}")
-        add(shin, (0.14, 0.0, 0.0), 0.05, [Hinge(_Y, _deg(-50, 50), 50.0), Hinge(_X, _deg(-30, 30), 30.0)], f"foot_{side}")
+        ankle = [Hinge(_Y, _deg(-50, 50), 50.0), Hinge(_X, _deg(-30, 30), 30.0)]
+        add(shin, (0.14, 0.0, 0.0), 0.05, ankle, f"foot_{side}")
     return Morphology(nodes)
 
 

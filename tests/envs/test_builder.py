@@ -232,7 +232,11 @@ def test_arena_cylinder_and_scene_options():
 
 @pytest.mark.parametrize(
     "kwargs, field",
-    [({"integrator": "Verlet"}, "integrator"), ({"timestep": 0.0}, "timestep"), ({"arena_radius": -1.0}, "arena_radius")],
+    [
+        ({"integrator": "Verlet"}, "integrator"),
+        ({"timestep": 0.0}, "timestep"),
+        ({"arena_radius": -1.0}, "arena_radius"),
+    ],
 )
 def test_scene_options_are_checked(kwargs, field):
     with pytest.raises(ValueError, match=f"'{field}'"):
