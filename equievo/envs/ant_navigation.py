@@ -1,0 +1,175 @@
+"""Ant Navigation (3DS-MB, paper §4.1, App. E.1; SPEC §7).
+
+Each element starts at a random position and yaw and must reach a goal drawn at a
+horizontal distance ``U(goal_distance)`` in a random direction from its root. Reaching
+it (horizontal distance below ``goal_radius``) pays ``success_weight`` and draws a new
+goal from the current root position. Reward terms, each also written under
+``(keys.REWARD_TERMS, name)``:
+
+* ``success``: ``success_weight`` on the step a goal is reached;
+* ``distance``: ``distance_weight * (d_prev - d) / dt``, the decrease of the horizontal
+  distance to the goal per second of control time (``dt = timestep * frame_skip``);
+* ``control``: ``-control_weight * sum(a^2)`` over the actuated hinges;
+* ``survive``: ``survive_weight`` per control step;
+* ``forward``: ``forward_weight * heading . velocity`` with ``heading`` the root's x
+  axis projected onto the horizontal plane (unit) and ``velocity`` the root's world
+  velocity (paper Fig. 9 uses weight 5; default 0).
+
+An episode terminates when the state is non-finite or the torso height leaves
+``height_bounds`` and is truncated after ``max_steps`` control steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import torch
+
+from equievo.envs.base import MorphologyTaskEnv
+from equievo.envs.builder import SceneOptions
+from equievo.envs.morphology import Morphology
+from equievo.envs.observation import BodyState
+
+_HORIZONTAL_EPS = 1e-6
+
+
+class AntNavigation(MorphologyTaskEnv):
+    """Batched Ant Navigation as a TorchRL ``EnvBase`` with ``batch_size=[B]``.
+
+    Args:
+        batch_size: ``[B]``.
+        morphology: ``"ant"`` (default), another preset name, a ``Morphology`` or a list
+            of ``B`` of them.
+        max_nodes: padded node count ``N``.
+        timestep: physics timestep (s).
+        frame_skip: physics substeps per control step.
+        max_steps: control steps before truncation.
+        success_weight: reward for reaching a goal.
+        distance_weight: weight of the distance-decrease rate.
+        control_weight: weight of the squared-action cost.
+        survive_weight: reward per control step.
+        forward_weight: weight of the heading-velocity reward.
+        goal_distance: ``(low, high)`` horizontal distance of a new goal from the root.
+        goal_radius: horizontal distance under which a goal counts as reached.
+        height_bounds: ``(low, high)`` torso height outside which the episode terminates.
+        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        num_threads: physics threads (``None``: all cores).
+        device: device of the output tensors.
+        seed: seed of the env's generator; ``None``: non-deterministic.
+        **kwargs: further ``MorphologyTaskEnv`` arguments (``start_xy_range``,
+            ``start_lift``, ``integrator``, ``scene_options``).
+
+    Example:
+        >>> env = AntNavigation(batch_size=[2], seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "reward"].shape
+        torch.Size([2, 3, 1])
+    """
+
+    reward_terms = ("success", "distance", "control", "survive", "forward")
+
+    def __init__(
+        self,
+        batch_size: Sequence[int] | torch.Size = (1,),
+        morphology: str | Morphology | Sequence[Morphology | str] = "ant",
+        *,
+        max_nodes: int = 32,
+        timestep: float = 0.003,
+        frame_skip: int = 5,
+        max_steps: int = 1000,
+        success_weight: float = 1000.0,
+        distance_weight: float = 10.0,
+        control_weight: float = 0.01,
+        survive_weight: float = 1.0,
+        forward_weight: float = 0.0,
+        goal_distance: tuple[float, float] = (3.0, 4.0),
+        goal_radius: float = 0.5,
+        height_bounds: tuple[float, float] = (0.28, 0.8),
+        start_noise: float = 0.1,
+        num_threads: int | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+        **kwargs,
+    ):
+        weights = {
+            "success_weight": success_weight,
+            "distance_weight": distance_weight,
+            "control_weight": control_weight,
+            "survive_weight": survive_weight,
+            "forward_weight": forward_weight,
+        }
+        for name, value in weights.items():
+            if not math.isfinite(value):
+                raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
+        low, high = (float(v) for v in goal_distance)
+        if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
+            raise ValueError(f"argument 'goal_distance': expected finite (low, high) with 0 <= low <= high, got {goal_distance}")
+        if not (math.isfinite(goal_radius) and goal_radius > 0):
+            raise ValueError(f"argument 'goal_radius': expected a finite positive value, got {goal_radius!r}")
+        self.weights = {name[: -len("_weight")]: float(v) for name, v in weights.items()}
+        self.goal_distance = (low, high)
+        self.goal_radius = float(goal_radius)
+        batch = torch.Size(batch_size)
+        b = batch[0] if len(batch) == 1 else 1
+        self._prev_distance = torch.zeros(b)
+        super().__init__(
+            batch_size,
+            morphology,
+            max_nodes=max_nodes,
+            timestep=timestep,
+            frame_skip=frame_skip,
+            max_steps=max_steps,
+            height_bounds=height_bounds,
+            start_noise=start_noise,
+            num_threads=num_threads,
+            device=device,
+            seed=seed,
+            **kwargs,
+        )
+
+    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
+        return dataclasses.replace(options, goal_marker=True)
+
+    def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:
+        """Draws new goals for elements ``ids`` around their root positions ``root [k, 3]``."""
+        k = ids.numel()
+        low, high = self.goal_distance
+        radius = low + (high - low) * torch.rand(k, generator=self._rng)
+        angle = (torch.rand(k, generator=self._rng) * 2 - 1) * math.pi
+        goal = torch.zeros(k, 3)
+        goal[:, 0] = root[:, 0] + radius * torch.cos(angle)
+        goal[:, 1] = root[:, 1] + radius * torch.sin(angle)
+        self._target[ids] = goal
+        self._prev_distance[ids] = (goal[:, :2] - root[:, :2]).norm(dim=-1)
+        self._on_target_changed(ids.tolist())
+
+    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
+        self._draw_goals(ids, state.position[ids, 0])
+
+    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+        w = self.weights
+        root = state.position[:, 0]
+        distance = (self._target[:, :2] - root[:, :2]).norm(dim=-1)
+        progress = (self._prev_distance - distance) / self.control_dt
+        heading = state.rotation[:, 0, :, 0] * torch.tensor([1.0, 1.0, 0.0])
+        heading = heading / heading.norm(dim=-1, keepdim=True).clamp_min(_HORIZONTAL_EPS)
+        forward = (heading * state.linear_velocity[:, 0]).sum(dim=-1)
+        reached = stepped & (distance < self.goal_radius)
+        terms = {
+            "success": reached.float() * w["success"],
+            "distance": progress * w["distance"],
+            "control": -w["control"] * action.square().flatten(1).sum(dim=1),
+            "survive": torch.full_like(distance, w["survive"]),
+            "forward": forward * w["forward"],
+        }
+        self._prev_distance = torch.where(stepped, distance, self._prev_distance)
+        if bool(reached.any()):
+            ids = reached.nonzero().squeeze(-1)
+            self._goals_reached[ids] += 1
+            self._draw_goals(ids, root[ids])
+        return terms
+
+
+__all__ = ["AntNavigation"]

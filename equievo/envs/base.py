@@ -1,0 +1,566 @@
+"""``MorphologyTaskEnv``: the batched TorchRL base of every 3DS-MB task.
+
+B independent MuJoCo scenes, one agent each, stepped together in C
+(``equievo.envs.physics``). The morphology is data in the TensorDict
+(``keys.MORPHOLOGY``, part of the observation spec); the MuJoCo models and datas are
+runtime state that mirrors it. Design stages (docs/design.md §3) are handled here:
+elements whose input ``STAGE`` is not CONTROL run no physics and observe their edited
+morphology in its rest pose; when their counters reach 0 their control episode starts
+in the same step, on a model compiled from the input morphology.
+
+A task subclass sets ``reward_terms`` and overrides the hooks:
+
+* ``_task_scene_options(options)``: task objects in the scene (goal marker, arena).
+* ``_sample_start(ids)``: start root position, yaw and hinge noise (default:
+  ``U(-start_xy_range, start_xy_range)`` xy, uniform yaw, ``U(-start_noise, start_noise)``
+  on hinge positions and velocities, root at rest height plus ``start_lift``).
+* ``_reset_task(ids, state)``: task state at the start of a control episode (goal).
+* ``_task_rewards(state, action, stepped)``: reward terms ``{name: [B]}``.
+* ``_task_termination(state)``: terminated mask and ``EndReason`` (default: torso height
+  outside ``height_bounds``).
+* ``_target_position()``: ``[B, 3]`` world target read into the observation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from equievo import keys
+from equievo.envs.builder import AgentIndex, SceneOptions, compile_scene, to_mjcf
+from equievo.envs.morphology import (
+    JOINT_MASK_KEY,
+    MORPHOLOGY_LEAVES,
+    Morphology,
+    MorphologyError,
+    stack_morphologies,
+)
+from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, BodyState, graph_observation, rest_pose_state
+from equievo.envs.physics import BatchedPhysics
+from equievo.envs.presets import preset
+from equievo.envs.render import SceneRenderer
+from equievo.envs.stage import EndReason, Stage, stage_from_counters
+
+logger = logging.getLogger(__name__)
+
+_MODEL_CACHE_SIZE = 256
+
+
+def _leaf(key) -> str:
+    return key[-1] if isinstance(key, tuple) else key
+
+
+def _content_key(row: TensorDictBase) -> bytes:
+    return b"".join(row[name].numpy().tobytes() for name in MORPHOLOGY_LEAVES)
+
+
+def _resolve_morphologies(morphology, batch: int) -> list[Morphology]:
+    if isinstance(morphology, str):
+        base = preset(morphology)
+        return [base] * batch
+    if isinstance(morphology, Morphology):
+        return [morphology] * batch
+    if isinstance(morphology, Sequence):
+        items = list(morphology)
+        if len(items) != batch:
+            raise ValueError(f"argument 'morphology': expected {batch} morphologies (batch size), got {len(items)}")
+        out = []
+        for i, item in enumerate(items):
+            if isinstance(item, str):
+                item = preset(item)
+            if not isinstance(item, Morphology):
+                raise ValueError(f"argument 'morphology'[{i}]: expected a Morphology or preset name, got {type(item)}")
+            out.append(item)
+        return out
+    raise ValueError(
+        f"argument 'morphology': expected a preset name, a Morphology or a list of them, got {type(morphology)}"
+    )
+
+
+def _check_positive(name: str, value, integer: bool = False) -> None:
+    if integer and (not isinstance(value, int) or isinstance(value, bool)):
+        raise ValueError(f"argument {name!r}: expected a positive int, got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"argument {name!r}: expected a finite positive value, got {value!r}")
+
+
+class MorphologyTaskEnv(EnvBase):
+    """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
+
+    Args:
+        batch_size: ``[B]``, the number of independent scenes.
+        morphology: a preset name, a ``Morphology``, or a list of ``B`` of them: each
+            element's initial morphology, restored on every reset.
+        max_nodes: padded node count ``N``.
+        timestep: physics timestep (s).
+        frame_skip: physics substeps per control step.
+        max_steps: control steps before truncation.
+        height_bounds: ``(low, high)`` root height outside which an episode terminates.
+        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        start_xy_range: half-width of the uniform start position in x and y.
+        start_lift: height added to the rest height at the start.
+        integrator: MuJoCo integrator (``SceneOptions.integrator``).
+        scene_options: further scene settings; ``timestep`` and ``integrator`` above win.
+        num_threads: physics threads (``None``: all cores).
+        device: device of the output tensors (physics runs on the CPU).
+        seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
+    """
+
+    reward_terms: tuple[str, ...] = ()
+    _has_frame_skip = True  # substeps run natively in C: no FrameSkipTransform
+
+    def __init__(
+        self,
+        batch_size: Sequence[int] | torch.Size = (1,),
+        morphology: str | Morphology | Sequence[Morphology | str] = "ant",
+        *,
+        max_nodes: int = 32,
+        timestep: float = 0.003,
+        frame_skip: int = 5,
+        max_steps: int = 1000,
+        height_bounds: tuple[float, float] = (0.28, 0.8),
+        start_noise: float = 0.1,
+        start_xy_range: float = 1.0,
+        start_lift: float = 0.02,
+        integrator: str = "RK4",
+        scene_options: SceneOptions | None = None,
+        num_threads: int | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ):
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"argument 'batch_size': expected [B] with B >= 1, got {list(batch_size)}")
+        _check_positive("max_nodes", max_nodes, integer=True)
+        _check_positive("timestep", timestep)
+        _check_positive("frame_skip", frame_skip, integer=True)
+        _check_positive("max_steps", max_steps, integer=True)
+        low, high = (float(v) for v in height_bounds)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
+        for name, value in (("start_noise", start_noise), ("start_xy_range", start_xy_range), ("start_lift", start_lift)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
+        if num_threads is not None:
+            _check_positive("num_threads", num_threads, integer=True)
+        super().__init__(device=device, batch_size=batch_size)
+        b = batch_size[0]
+        self.max_nodes = max_nodes
+        self.frame_skip = frame_skip
+        self.max_steps = max_steps
+        self.control_dt = timestep * frame_skip
+        self.height_bounds = (low, high)
+        self.start_noise = float(start_noise)
+        self.start_xy_range = float(start_xy_range)
+        self.start_lift = float(start_lift)
+        options = scene_options if scene_options is not None else SceneOptions()
+        self.scene_options = self._task_scene_options(
+            dataclasses.replace(options, timestep=float(timestep), integrator=integrator)
+        )
+        self._rng = torch.Generator()
+        if seed is None:
+            self._rng.seed()
+        else:
+            self._rng.manual_seed(int(seed))
+        self._initial_morphologies = _resolve_morphologies(morphology, b)
+        self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)
+        self._model_cache: dict[bytes, tuple[mujoco.MjModel, AgentIndex, int]] = {}
+        self._initial_models = []
+        pinned: dict[int, tuple[mujoco.MjModel, AgentIndex, int]] = {}
+        for i, morph in enumerate(self._initial_morphologies):
+            if id(morph) not in pinned:
+                pinned[id(morph)] = self._compile_cached(morph, _content_key(self._initial_td[i]))
+            self._initial_models.append(pinned[id(morph)])
+        self._physics = BatchedPhysics(b, max_nodes, frame_skip, num_threads)
+        self._renderer = SceneRenderer()
+        self._goal_mocap = np.full(b, -1, dtype=np.int64)
+        self._morph = self._initial_td.clone()
+        zeros = torch.zeros(b, dtype=torch.int64)
+        self._stage = torch.full((b,), int(Stage.CONTROL), dtype=torch.int64)
+        self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
+        self._steps, self._goals_reached, self._end_reason = zeros.clone(), zeros.clone(), zeros.clone()
+        self._target = torch.zeros(b, 3)
+        self._gravity = torch.tensor([0.0, 0.0, -1.0]).expand(b, 3).clone()
+        for i, (model, index, mocap) in enumerate(self._initial_models):
+            self._physics.set_element(i, model, index)
+            self._goal_mocap[i] = mocap
+        self._physics.forward(range(b))
+        self._make_spec()
+
+    # ------------------------------------------------------------------ hooks
+    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
+        """Adds the task's objects to the scene options (default: unchanged)."""
+        return options
+
+    def _sample_start(self, count: int) -> dict[str, torch.Tensor]:
+        """Draws ``count`` start states: ``xy [k, 2]``, ``yaw [k]``, hinge ``qpos``/``qvel`` noise ``[k, N, 3]``."""
+        g, n = self._rng, self.max_nodes
+        return {
+            "xy": (torch.rand(count, 2, generator=g, dtype=torch.float64) * 2 - 1) * self.start_xy_range,
+            "yaw": (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * math.pi,
+            "qpos": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
+            "qvel": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
+        }
+
+    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
+        """Sets the task state (goal ...) of elements ``ids`` whose control episode starts."""
+
+    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Reward terms ``{name: [B]}`` for the elements that ``stepped`` (others are zeroed)."""
+        raise NotImplementedError
+
+    def _task_termination(self, state: BodyState) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B]`` terminated mask and ``[B]`` ``EndReason``: torso height outside ``height_bounds``."""
+        height = state.position[:, 0, 2]
+        out = (height < self.height_bounds[0]) | (height > self.height_bounds[1])
+        return out, torch.full_like(self._steps, int(EndReason.OUT_OF_BOUNDS))
+
+    def _target_position(self) -> torch.Tensor:
+        """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
+        return self._target
+
+    # ------------------------------------------------------------------ specs
+    def _make_spec(self) -> None:
+        b, n = self.batch_size[0], self.max_nodes
+        f32 = torch.float32
+        morph = Composite(
+            {
+                _leaf(keys.NODE_MASK): Binary(n=n, shape=(b, n), dtype=torch.bool),
+                _leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(b, n), dtype=torch.int64),
+                _leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(b, n), dtype=torch.int64),
+                _leaf(keys.BONE): Unbounded(shape=(b, n, 3), dtype=f32),
+                _leaf(keys.RADIUS): Unbounded(shape=(b, n), dtype=f32),
+                _leaf(keys.JOINT_MASK): Binary(n=3, shape=(b, n, 3), dtype=torch.bool),
+                _leaf(keys.JOINT_AXIS): Unbounded(shape=(b, n, 3, 3), dtype=f32),
+                _leaf(keys.JOINT_RANGE): Unbounded(shape=(b, n, 3, 2), dtype=f32),
+                _leaf(keys.GEAR): Unbounded(shape=(b, n, 3), dtype=f32),
+            },
+            shape=(b,),
+        )
+        obs = Composite(shape=(b,))
+        obs[keys.MORPHOLOGY] = morph
+        obs[keys.NODE_SCALARS] = Unbounded(shape=(b, n, NUM_SCALARS), dtype=f32)
+        obs[keys.NODE_VECTORS] = Unbounded(shape=(b, n, 3, NUM_VECTORS), dtype=f32)
+        obs[keys.NODE_POSITIONS] = Unbounded(shape=(b, n, 3), dtype=f32)
+        obs[keys.GRAVITY] = Unbounded(shape=(b, 3), dtype=f32)
+        obs[keys.GOAL] = Unbounded(shape=(b, 3), dtype=f32)
+        obs[keys.ACTUATOR_MASK] = Binary(n=3, shape=(b, n, 3), dtype=torch.bool)
+        obs[keys.STAGE] = Categorical(n=len(Stage), shape=(b,), dtype=torch.int64)
+        obs[keys.STRUCTURE_STEPS_LEFT] = Unbounded(shape=(b,), dtype=torch.int64)
+        obs[keys.ATTRIBUTE_STEPS_LEFT] = Unbounded(shape=(b,), dtype=torch.int64)
+        for key in (keys.GOALS_REACHED, keys.CONTROL_STEPS, keys.END_REASON):
+            obs[key] = Unbounded(shape=(b, 1), dtype=torch.int64)
+        for name in self.reward_terms:
+            obs[(keys.REWARD_TERMS, name)] = Unbounded(shape=(b, 1), dtype=f32)
+        self.observation_spec = obs
+        self.action_spec = Composite(
+            {keys.ACTION: Bounded(low=-1.0, high=1.0, shape=(b, n, 3), dtype=f32)}, shape=(b,)
+        )
+        self.reward_spec = Composite({keys.REWARD: Unbounded(shape=(b, 1), dtype=f32)}, shape=(b,))
+        self.done_spec = Composite(
+            {
+                key: Categorical(n=2, shape=(b, 1), dtype=torch.bool)
+                for key in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+            },
+            shape=(b,),
+        )
+
+    # ------------------------------------------------------------------ models
+    def _compile_cached(self, morph: Morphology, key: bytes) -> tuple[mujoco.MjModel, AgentIndex, int]:
+        hit = self._model_cache.get(key)
+        if hit is not None:
+            return hit
+        model, scene = compile_scene([morph], self.scene_options, max_nodes=self.max_nodes)
+        entry = (model, scene[0], int(scene.goal_mocap_id))
+        if len(self._model_cache) >= _MODEL_CACHE_SIZE:
+            self._model_cache.pop(next(iter(self._model_cache)))
+        self._model_cache[key] = entry
+        return entry
+
+    def _start_control(self, ids: list[int]) -> None:
+        """Draws start states for elements ``ids`` (models already set) and resets their episode."""
+        draw = self._sample_start(len(ids))
+        xy, yaw = draw["xy"].numpy(), draw["yaw"].numpy()
+        qnoise, vnoise = draw["qpos"].numpy(), draw["qvel"].numpy()
+        for j, i in enumerate(ids):
+            data, index = self._physics.datas[i], self._physics.indices[i]
+            adr = index.root_qpos_adr
+            data.qpos[adr : adr + 3] = (xy[j, 0], xy[j, 1], index.rest_height + self.start_lift)
+            data.qpos[adr + 3 : adr + 7] = (math.cos(yaw[j] / 2), 0.0, 0.0, math.sin(yaw[j] / 2))
+            valid = index.qpos_adr >= 0
+            data.qpos[index.qpos_adr[valid]] += qnoise[j][valid]
+            data.qvel[index.dof_adr[valid]] += vnoise[j][valid]
+        self._physics.forward(ids)
+        idx = torch.as_tensor(ids, dtype=torch.int64)
+        self._stage[idx] = int(Stage.CONTROL)
+        self._steps[idx] = 0
+        self._goals_reached[idx] = 0
+        self._end_reason[idx] = int(EndReason.RUNNING)
+        self._reset_task(idx, self._physics.body_state())
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, design_rest: torch.Tensor | None) -> tuple[TensorDict, torch.Tensor]:
+        """Builds the observation entries of every element.
+
+        Args:
+            design_rest: ``[B]`` bool, elements observed in their rest pose (design
+                stages); ``None``: none.
+
+        Returns:
+            The output TensorDict (observation, morphology, design, info entries) and the
+            ``[B]`` finite mask of the physics state.
+        """
+        state, finite = self._physics.body_state().zero_non_finite()
+        valid = None
+        if design_rest is not None:
+            state = state.where(~design_rest, rest_pose_state(self._morph))
+            valid = ~design_rest
+        graph = graph_observation(state, self._morph, self._target_position(), valid)
+        b = self.batch_size[0]
+        obs_root, design_root, info_root = keys.OBSERVATION, keys.DESIGN, keys.INFO
+        out = TensorDict(
+            {
+                keys.MORPHOLOGY: self._morph,
+                obs_root: {
+                    _leaf(keys.NODE_SCALARS): graph["node_scalars"],
+                    _leaf(keys.NODE_VECTORS): graph["node_vectors"],
+                    _leaf(keys.NODE_POSITIONS): graph["node_positions"],
+                    _leaf(keys.GRAVITY): self._gravity,
+                    _leaf(keys.GOAL): graph["goal"],
+                    _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
+                },
+                design_root: {
+                    _leaf(keys.STAGE): self._stage.clone(),
+                    _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
+                    _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
+                },
+                info_root: {
+                    _leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
+                    _leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
+                    _leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
+                },
+            },
+            batch_size=[b],
+        )
+        return out, finite
+
+    def _with_rewards(self, out: TensorDict, terms: dict[str, torch.Tensor] | None) -> None:
+        b = self.batch_size[0]
+        zeros = torch.zeros(b, 1)
+        sub = {}
+        total = torch.zeros(b)
+        for name in self.reward_terms:
+            value = terms[name] if terms is not None else None
+            if value is None:
+                sub[name] = zeros
+            else:
+                sub[name] = value.unsqueeze(-1)
+                total = total + value
+        out.set(keys.REWARD_TERMS, TensorDict(sub, batch_size=[b]))
+        if terms is not None:
+            out.set(keys.REWARD, total.unsqueeze(-1))
+
+    def _finalise(self, out: TensorDict) -> TensorDict:
+        return out if self.device == torch.device("cpu") else out.to(self.device)
+
+    # ------------------------------------------------------------------ EnvBase hooks
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            self._rng.seed()
+        else:
+            self._rng.manual_seed(int(seed))
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        b = self.batch_size[0]
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = torch.ones(b, dtype=torch.bool) if reset is None else reset.reshape(b).cpu().bool()
+        ids = mask.nonzero().squeeze(-1).tolist()
+        if ids:
+            self._morph = self._morph.where(~mask, self._initial_td)
+            for i in ids:
+                model, index, mocap = self._initial_models[i]
+                self._physics.set_element(i, model, index)
+                self._goal_mocap[i] = mocap
+            self._structure_left[mask] = 0
+            self._attribute_left[mask] = 0
+            self._start_control(ids)
+        design = self._stage != int(Stage.CONTROL)
+        out, _ = self._observe(design if bool(design.any()) else None)
+        self._with_rewards(out, None)
+        return self._finalise(out)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        b = self.batch_size[0]
+        action = tensordict.get(keys.ACTION).cpu()
+        stage_in = tensordict.get(keys.STAGE, None)
+        stage_in = self._stage if stage_in is None else stage_in.reshape(b).cpu()
+        s_left = tensordict.get(keys.STRUCTURE_STEPS_LEFT, None)
+        a_left = tensordict.get(keys.ATTRIBUTE_STEPS_LEFT, None)
+        s_left = self._structure_left if s_left is None else s_left.reshape(b).cpu()
+        a_left = self._attribute_left if a_left is None else a_left.reshape(b).cpu()
+        control = stage_in == int(Stage.CONTROL)
+        design = ~control
+        any_design = bool(design.any())
+        starting = design & (s_left == 0) & (a_left == 0)
+        compile_failed = torch.zeros(b, dtype=torch.bool)
+        if any_design:
+            morph_in = tensordict.get(keys.MORPHOLOGY).cpu()
+            self._morph = self._morph.where(control, morph_in)
+            if bool(starting.any()):
+                compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())
+        self._structure_left, self._attribute_left = s_left.clone(), a_left.clone()
+
+        joint_mask = self._morph[JOINT_MASK_KEY]
+        masked = torch.where(joint_mask, action, 0.0)
+        bad_action = control & ~torch.isfinite(masked).flatten(1).all(dim=1)
+        stepped = control & ~bad_action
+        ctrl = torch.where(torch.isfinite(masked), masked, 0.0).clamp(-1.0, 1.0)
+        if bool(stepped.any()):
+            self._physics.set_control(ctrl.flatten(1).double().numpy())
+            self._physics.step(stepped.numpy())
+        self._steps = self._steps + stepped.long()
+
+        state, finite = self._physics.body_state().zero_non_finite()
+        terms = self._task_rewards(state, ctrl, stepped & finite)
+        terms = {name: torch.where(stepped & finite, value, 0.0) for name, value in terms.items()}
+        out_of_task, task_reason = self._task_termination(state)
+        non_finite = stepped & ~finite
+        task_end = stepped & finite & out_of_task
+        terminated = non_finite | task_end | bad_action | compile_failed
+        truncated = stepped & ~terminated & (self._steps >= self.max_steps)
+        reason = torch.zeros_like(self._steps)
+        reason = torch.where(truncated, int(EndReason.TRUNCATED), reason)
+        reason = torch.where(task_end, task_reason, reason)
+        reason = torch.where(non_finite, int(EndReason.NON_FINITE_STATE), reason)
+        reason = torch.where(bad_action, int(EndReason.NON_FINITE_ACTION), reason)
+        reason = torch.where(compile_failed, int(EndReason.COMPILE_FAILED), reason)
+        self._end_reason = reason
+        self._stage = stage_from_counters(s_left, a_left)
+        if bool(compile_failed.any()):
+            self._stage = torch.where(compile_failed, int(Stage.CONTROL), self._stage)
+
+        rest = design & ~starting if any_design else None
+        out, _ = self._observe(rest)
+        self._with_rewards(out, terms)
+        done = (terminated | truncated).unsqueeze(-1)
+        out.set(keys.DONE, done)
+        out.set(keys.TERMINATED, terminated.unsqueeze(-1))
+        out.set(keys.TRUNCATED, truncated.unsqueeze(-1))
+        return self._finalise(out)
+
+    def _rebuild(self, ids: list[int]) -> torch.Tensor:
+        """Compiles the current morphology of elements ``ids`` and starts their control episode.
+
+        Returns:
+            ``[B]`` bool, elements whose morphology failed to compile.
+        """
+        failed = torch.zeros(self.batch_size[0], dtype=torch.bool)
+        started = []
+        for i in ids:
+            row = self._morph[i]
+            try:
+                morph = Morphology.from_tensordict(row)
+                model, index, mocap = self._compile_cached(morph, _content_key(row))
+            except (MorphologyError, ValueError) as error:
+                logger.warning("element %d: morphology failed to compile, ending its episode: %s", i, error)
+                failed[i] = True
+                continue
+            self._physics.set_element(i, model, index)
+            self._goal_mocap[i] = mocap
+            started.append(i)
+        if started:
+            self._start_control(started)
+        return failed
+
+    # ------------------------------------------------------------------ user helpers
+    def set_state(
+        self,
+        index: int,
+        root_position: Sequence[float],
+        root_quaternion: Sequence[float],
+        joint_position: np.ndarray | None = None,
+        target: Sequence[float] | None = None,
+    ) -> TensorDict:
+        """Sets element ``index``'s physics state explicitly (tests, demos) and returns the observation.
+
+        Args:
+            index: batch element.
+            root_position: root xyz (world).
+            root_quaternion: root orientation, wxyz.
+            joint_position: ``[N, 3]`` hinge angles (padding ignored); ``None``: zeros.
+            target: world target position; ``None``: unchanged.
+
+        Returns:
+            The observation TensorDict of the whole batch.
+        """
+        data, idx = self._physics.datas[index], self._physics.indices[index]
+        adr = idx.root_qpos_adr
+        data.qpos[adr : adr + 3] = np.asarray(root_position, dtype=np.float64)
+        data.qpos[adr + 3 : adr + 7] = np.asarray(root_quaternion, dtype=np.float64)
+        data.qvel[:] = 0.0
+        valid = idx.qpos_adr >= 0
+        data.qpos[idx.qpos_adr[valid]] = 0.0 if joint_position is None else np.asarray(joint_position)[valid]
+        if target is not None:
+            self._target[index] = torch.as_tensor(target, dtype=torch.float32)
+            self._on_target_changed([index])
+        self._physics.forward([index])
+        out, _ = self._observe(None)
+        self._with_rewards(out, None)
+        return self._finalise(out)
+
+    def _on_target_changed(self, ids: Sequence[int]) -> None:
+        """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""
+        for i in ids:
+            mocap = int(self._goal_mocap[i])
+            if mocap >= 0:
+                goal = self._target[i].tolist()
+                self._physics.datas[i].mocap_pos[mocap] = (goal[0], goal[1], self.scene_options.goal_size)
+
+    def morphology(self, index: int) -> Morphology:
+        """The current morphology of element ``index`` (as used by its model)."""
+        return Morphology.from_tensordict(self._morph[index])
+
+    def morphology_to_mjcf(self, index: int = 0) -> str:
+        """MJCF XML of element ``index``'s current (possibly evolved) morphology in the task scene."""
+        return to_mjcf([self.morphology(index)], self.scene_options)
+
+    def render(
+        self,
+        index: int = 0,
+        width: int = 320,
+        height: int = 240,
+        camera: int | str | mujoco.MjvCamera | None = None,
+    ) -> np.ndarray:
+        """Renders element ``index`` offscreen (``MUJOCO_GL=egl``) to ``uint8 [height, width, 3]``.
+
+        Args:
+            index: batch element.
+            width: image width (at most ``scene_options.offscreen_size[0]``).
+            height: image height.
+            camera: camera id or name, an ``MjvCamera``, or ``None`` for the agent's
+                tracking camera.
+        """
+        if not 0 <= index < self.batch_size[0]:
+            raise ValueError(f"render argument 'index': expected 0 <= index < {self.batch_size[0]}, got {index}")
+        model, data = self._physics.models[index], self._physics.datas[index]
+        if camera is None:
+            camera = self._physics.indices[index].camera_id
+        return self._renderer.render(model, data, width=width, height=height, camera=camera)
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Closes the renderers and the physics thread pool."""
+        self._renderer.close()
+        self._physics.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+__all__ = ["MorphologyTaskEnv"]

@@ -1,0 +1,251 @@
+"""The subequivariant graph observation (docs/design.md §2), built for a whole batch.
+
+Inputs are padded per-node tensors (``BodyState``) gathered from MuJoCo for all
+elements at once, or computed from a morphology in its rest pose; every function is a
+fixed set of tensor ops over ``[B, N, ...]`` with no Python loop over elements or nodes.
+
+``NODE_SCALARS`` ``[B, N, S]``, ``S = 26`` invariant scalars per node (``SCALAR_LAYOUT``):
+
+====== ===== ==================================================================
+index  size  content
+====== ===== ==================================================================
+0:3    3     hinge angles (rad), hinge k of the node's joint to its parent
+3:6    3     hinge velocities (rad/s)
+6:9    3     hinge mask (1.0 where hinge k exists)
+9      1     node height z: world z of the body origin
+10:13  3     bone vector in the parent's frame (morphology attribute)
+13     1     bone length
+14     1     limb radius (root: torso radius)
+15:18  3     gear of hinge k
+18:24  6     hinge ranges, ``[low0, high0, low1, high1, low2, high2]`` (rad)
+24     1     depth in the tree
+25     1     is-root (1.0 for node 0)
+====== ===== ==================================================================
+
+``NODE_VECTORS`` ``[B, N, 3, C]``, ``C = 8`` world-frame vectors per node, xyz on dim 2,
+channels on the last dim (``VECTOR_LAYOUT``):
+
+====== ==================================================================
+index  content
+====== ==================================================================
+0      body origin minus root origin
+1      linear velocity of the body origin (world frame, from ``cvel``)
+2      angular velocity of the body (world frame)
+3      bone vector in world: the body frame times the bone (the limb's current axis)
+4      target (goal) position minus body origin
+5:8    hinge k's axis in world (zero where the hinge is absent)
+====== ==================================================================
+
+All entries are zero on padding rows. Scalars are invariant and vectors equivariant
+under any rotation about the gravity axis and any reflection through a vertical plane:
+heights, lengths and morphology attributes are frame-free, and every vector comes from
+world-frame quantities (never the free joint's body-frame ``qvel[3:6]``, SPEC §9).
+During design stages (rest pose) the dynamic entries are zero and the target channels
+(channel 4 and ``GOAL``) are zero too, since no goal is drawn before control starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+from tensordict import TensorDictBase
+
+from equievo.envs.morphology import (
+    BONE_KEY,
+    DEPTH_KEY,
+    GEAR_KEY,
+    JOINT_AXIS_KEY,
+    JOINT_MASK_KEY,
+    JOINT_RANGE_KEY,
+    NODE_MASK_KEY,
+    PARENT_KEY,
+    RADIUS_KEY,
+)
+
+SCALAR_LAYOUT: dict[str, slice] = {
+    "joint_position": slice(0, 3),
+    "joint_velocity": slice(3, 6),
+    "hinge_mask": slice(6, 9),
+    "height": slice(9, 10),
+    "bone": slice(10, 13),
+    "bone_length": slice(13, 14),
+    "radius": slice(14, 15),
+    "gear": slice(15, 18),
+    "range": slice(18, 24),
+    "depth": slice(24, 25),
+    "is_root": slice(25, 26),
+}
+"""Channel slices of ``NODE_SCALARS``."""
+NUM_SCALARS = 26
+
+VECTOR_LAYOUT: dict[str, slice] = {
+    "position": slice(0, 1),
+    "linear_velocity": slice(1, 2),
+    "angular_velocity": slice(2, 3),
+    "bone": slice(3, 4),
+    "target": slice(4, 5),
+    "hinge_axes": slice(5, 8),
+}
+"""Channel slices of ``NODE_VECTORS`` (last dim)."""
+NUM_VECTORS = 8
+
+
+@dataclass
+class BodyState:
+    """Per-node kinematic state of a batch, world frame, padded to ``N`` nodes.
+
+    Attributes:
+        position: ``[B, N, 3]`` body origins.
+        rotation: ``[B, N, 3, 3]`` body frames (columns are the body axes in world).
+        linear_velocity: ``[B, N, 3]`` velocity of each body origin.
+        angular_velocity: ``[B, N, 3]`` angular velocity of each body.
+        joint_position: ``[B, N, 3]`` hinge angles (zero where absent).
+        joint_velocity: ``[B, N, 3]`` hinge velocities (zero where absent).
+    """
+
+    position: torch.Tensor
+    rotation: torch.Tensor
+    linear_velocity: torch.Tensor
+    angular_velocity: torch.Tensor
+    joint_position: torch.Tensor
+    joint_velocity: torch.Tensor
+
+    def finite(self) -> torch.Tensor:
+        """``[B]`` bool: every entry of the element is finite."""
+        flat = [getattr(self, f.name).flatten(1) for f in fields(self)]
+        return torch.isfinite(torch.cat(flat, dim=1)).all(dim=1)
+
+    def where(self, keep: torch.Tensor, other: BodyState) -> BodyState:
+        """Per element: this state where ``keep`` ``[B]`` is true, else ``other``'s."""
+        out = {}
+        for f in fields(self):
+            mine = getattr(self, f.name)
+            shape = (-1,) + (1,) * (mine.dim() - 1)
+            out[f.name] = torch.where(keep.view(shape), mine, getattr(other, f.name))
+        return BodyState(**out)
+
+    def zero_non_finite(self) -> tuple[BodyState, torch.Tensor]:
+        """Zeroes every element that holds a non-finite entry.
+
+        Returns:
+            The cleaned state and the ``[B]`` finite mask (before cleaning).
+        """
+        finite = self.finite()
+        if bool(finite.all()):
+            return self, finite
+        zeros = BodyState(**{f.name: torch.zeros_like(getattr(self, f.name)) for f in fields(self)})
+        return self.where(finite, zeros), finite
+
+
+def rest_pose_state(morphology: TensorDictBase) -> BodyState:
+    """The rest pose of a batch of morphologies, standing on ``z = 0``, root at the origin in xy.
+
+    Body frames are the identity (rest orientation relative to the parent), origins
+    follow the bones (``origin_i = origin_parent + bone_parent``), and the root is
+    lifted so the lowest limb point touches the floor (as ``Morphology.rest_height``).
+    Velocities and hinge angles are zero.
+
+    Args:
+        morphology: ``[B]`` TensorDict with the morphology leaves (docs/design.md §1).
+
+    Returns:
+        The rest-pose ``BodyState``.
+    """
+    mask = morphology[NODE_MASK_KEY]
+    parent = morphology[PARENT_KEY]
+    bone = morphology[BONE_KEY].float()
+    radius = morphology[RADIUS_KEY].float()
+    depth = morphology[DEPTH_KEY]
+    b, n = mask.shape
+    has_parent = (mask & (parent >= 0)).unsqueeze(-1)
+    safe_parent = parent.clamp_min(0).unsqueeze(-1).expand(b, n, 3)
+    parent_bone = torch.gather(bone, 1, safe_parent)
+    origin = torch.zeros(b, n, 3, dtype=bone.dtype)
+    # After r passes every node of depth <= r has its final origin (parents precede children).
+    for _ in range(int(depth.max()) if depth.numel() else 0):
+        origin = torch.where(has_parent, torch.gather(origin, 1, safe_parent) + parent_bone, 0.0)
+    low = torch.minimum(origin[..., 2], origin[..., 2] + bone[..., 2]) - radius
+    low = torch.where(mask, low, torch.inf)
+    origin = origin.clone()
+    origin[..., 2] -= low.min(dim=1).values.unsqueeze(1)
+    origin = origin * mask.unsqueeze(-1)
+    zeros3 = torch.zeros(b, n, 3, dtype=bone.dtype)
+    rotation = torch.eye(3, dtype=bone.dtype).expand(b, n, 3, 3).clone()
+    return BodyState(origin, rotation, zeros3, zeros3.clone(), zeros3.clone(), zeros3.clone())
+
+
+def graph_observation(
+    state: BodyState,
+    morphology: TensorDictBase,
+    target: torch.Tensor,
+    target_valid: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Builds the graph observation of a batch.
+
+    Args:
+        state: per-node world-frame state (finite).
+        morphology: ``[B]`` TensorDict with the morphology leaves.
+        target: ``[B, 3]`` world position of the task target (the goal).
+        target_valid: ``[B]`` bool; where false the target channels and ``goal`` are
+            zero (design stages). ``None``: all valid.
+
+    Returns:
+        A dict with ``"node_scalars"`` ``[B, N, 26]``, ``"node_vectors"`` ``[B, N, 3, 8]``,
+        ``"node_positions"`` ``[B, N, 3]`` and ``"goal"`` ``[B, 3]`` (target minus root),
+        all float32.
+    """
+    mask = morphology[NODE_MASK_KEY]
+    joint_mask = morphology[JOINT_MASK_KEY]
+    bone = morphology[BONE_KEY].float()
+    axis = morphology[JOINT_AXIS_KEY].float()
+    node_f = mask.unsqueeze(-1).float()
+    hinge_f = joint_mask.float()
+    rot = state.rotation
+    root = state.position[:, 0]
+    rel = (state.position - root.unsqueeze(1)) * node_f
+    goal = target - root
+    to_target = target.unsqueeze(1) - state.position
+    if target_valid is not None:
+        valid = target_valid.view(-1, 1).float()
+        goal = goal * valid
+        to_target = to_target * valid.unsqueeze(-1)
+    bone_world = torch.einsum("bnij,bnj->bni", rot, bone)
+    axes_world = torch.einsum("bnij,bnkj->bnik", rot, axis) * hinge_f.unsqueeze(2)  # [B, N, xyz, k]
+    vectors = torch.cat(
+        [
+            torch.stack([rel, state.linear_velocity, state.angular_velocity, bone_world, to_target], dim=-1),
+            axes_world,
+        ],
+        dim=-1,
+    ) * node_f.unsqueeze(-1)
+    n = mask.shape[1]
+    is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
+    scalars = torch.cat(
+        [
+            state.joint_position * hinge_f,
+            state.joint_velocity * hinge_f,
+            hinge_f,
+            state.position[..., 2:3],
+            bone,
+            bone.norm(dim=-1, keepdim=True),
+            morphology[RADIUS_KEY].float().unsqueeze(-1),
+            morphology[GEAR_KEY].float(),
+            morphology[JOINT_RANGE_KEY].float().flatten(-2),
+            morphology[DEPTH_KEY].float().unsqueeze(-1),
+            is_root.float().unsqueeze(-1),
+        ],
+        dim=-1,
+    ) * node_f
+    return {"node_scalars": scalars, "node_vectors": vectors, "node_positions": rel, "goal": goal}
+
+
+__all__ = [
+    "BodyState",
+    "NUM_SCALARS",
+    "NUM_VECTORS",
+    "SCALAR_LAYOUT",
+    "VECTOR_LAYOUT",
+    "graph_observation",
+    "rest_pose_state",
+]
