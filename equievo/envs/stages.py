@@ -39,7 +39,8 @@ def _set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
     would also change the caller's TensorDict.
     """
     if isinstance(key, tuple) and len(key) > 1:
-        child = td.get(key[0]).clone(recurse=False)
+        child = td.get(key[0], None)
+        child = td.empty() if child is None else child.clone(recurse=False)
         _set_owned(child, key[1:] if len(key) > 2 else key[1], value)
         td.set(key[0], child)
     else:

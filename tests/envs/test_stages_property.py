@@ -1,0 +1,107 @@
+"""Property test: random design episodes always yield valid, compilable morphologies.
+
+2,000 episodes (5 structure steps and 1 attribute step each) run through the stages'
+inverse passes on one large batch, half with uniformly random choices (many invalid)
+and half with choices drawn from the valid-choice mask, from two start bodies (the
+atomic torso and the ant), with ``max_nodes`` small enough that the node limit is hit.
+After every step the tree invariants are checked on the whole batch; at the end every
+morphology is converted back and compiled by the scene builder.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose
+
+from equievo import keys
+from equievo.envs import design_ops as D
+from equievo.envs.builder import compile_scene
+from equievo.envs.morphology import Morphology, depth_from_parent, stack_morphologies
+from equievo.envs.presets import preset
+from equievo.envs.stage import Stage, stage_from_counters
+from equievo.envs.stages import AttributeStage, StructureStage
+
+EPISODES = 2000
+N = 12
+LIMITS = dict(max_depth=4, max_children=2, root_max_children=4)
+
+
+def _check_tree(morphology: TensorDict, limits: D.StructureLimits) -> None:
+    node_mask = morphology[D.NODE_MASK_KEY]
+    parent = morphology[D.PARENT_KEY]
+    depth = morphology[D.DEPTH_KEY]
+    n_real = node_mask.sum(-1)
+    rows = torch.arange(N)
+    assert (n_real >= 1).all() and (n_real <= N).all()
+    assert torch.equal(node_mask, rows < n_real[:, None]), "real nodes must come first"
+    assert parent[:, 0].eq(-1).all() and parent[~node_mask].eq(-1).all()
+    limb = node_mask & (rows > 0)
+    assert ((parent >= 0) & (parent < rows))[limb].all(), "parents must precede children"
+    torch.testing.assert_close(depth, depth_from_parent(parent, node_mask))
+    assert (depth[node_mask] < limits.max_depth).all()
+    children = D.child_counts(morphology)
+    assert (children[:, 0] <= limits.root_max_children).all()
+    assert (children[:, 1:] <= limits.max_children).all()
+    mask = D.structure_mask(morphology, limits)
+    assert torch.equal(mask[..., 2], limb & (children == 0)), "remove only for non-root leaves"
+    assert not mask[~node_mask][:, 1:].any(), "padding rows: only no-op"
+    for key in (D.BONE_KEY, D.RADIUS_KEY, D.JOINT_AXIS_KEY, D.JOINT_RANGE_KEY, D.GEAR_KEY):
+        assert torch.isfinite(morphology[key]).all(), key
+    joints = morphology[D.JOINT_MASK_KEY]
+    assert joints[limb].any(-1).all() and not joints[~limb].any()
+    assert (morphology[D.BONE_KEY][limb].norm(dim=-1) > 0).all()
+    assert (morphology[D.RADIUS_KEY][node_mask] > 0).all() and (morphology[D.GEAR_KEY][joints] > 0).all()
+    ranges = morphology[D.JOINT_RANGE_KEY][joints]
+    assert (ranges[:, 0] < ranges[:, 1]).all()
+
+
+def _sample_structure(gen: torch.Generator, mask: torch.Tensor) -> torch.Tensor:
+    uniform = torch.randint(0, 3, mask.shape[:-1], generator=gen)
+    logits = torch.where(mask, 0.0, float("-inf"))
+    masked = torch.distributions.Categorical(logits=logits).sample()
+    half = torch.arange(mask.shape[0])[:, None] % 2 == 0
+    return torch.where(half, uniform, masked)
+
+
+def test_random_design_episodes_stay_valid():
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    starts = [preset("atomic"), preset("ant")]
+    initial = stack_morphologies([starts[i % 4 == 3] for i in range(EPISODES)], max_nodes=N)
+    structure = StructureStage(5, **LIMITS)
+    attribute = AttributeStage(1, edit_range=True)
+    stages = Compose(structure, attribute)
+    td = TensorDict({keys.MORPHOLOGY: initial}, batch_size=[EPISODES])
+    td = stages._reset(td, td)
+    assert td[keys.STAGE].eq(int(Stage.STRUCTURE)).all()
+    grew = torch.zeros(EPISODES, dtype=torch.bool)
+    for step in range(6):
+        stage = td[keys.STAGE]
+        td.set(keys.STRUCTURE_ACTION, _sample_structure(gen, td[keys.STRUCTURE_MASK]))
+        action = torch.rand(EPISODES, N, attribute.action_dim, generator=gen) * 2 - 1
+        action[::7] = action[::7].sign()  # saturating actions
+        action[::11, 0, 0] = float("nan")
+        td.set(keys.ATTRIBUTE_ACTION, action)
+        edited = stages.inv(td)
+        morphology = edited[keys.MORPHOLOGY]
+        _check_tree(morphology, structure.limits)
+        if step < 5:
+            assert stage.eq(int(Stage.STRUCTURE)).all()
+            grew |= morphology[D.NODE_MASK_KEY].sum(-1) > initial[D.NODE_MASK_KEY].sum(-1)
+        else:
+            assert stage.eq(int(Stage.ATTRIBUTE)).all()
+            torch.testing.assert_close(morphology[D.PARENT_KEY], td[keys.MORPHOLOGY][D.PARENT_KEY])
+        # what the task env does (docs/design.md §3): next stage from the counters
+        nxt = edited.clone(False)
+        nxt.set(keys.STAGE, stage_from_counters(edited[keys.STRUCTURE_STEPS_LEFT], edited[keys.ATTRIBUTE_STEPS_LEFT]))
+        td = stages._step(edited, nxt)
+        torch.testing.assert_close(td[keys.STRUCTURE_MASK], D.structure_mask(morphology, structure.limits))
+    assert td[keys.STAGE].eq(int(Stage.CONTROL)).all()
+    n_real = td[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1)
+    assert grew.float().mean() > 0.5 and n_real.max() == N, "the random episodes should grow and hit max_nodes"
+    assert td[keys.INVALID_ACTIONS][::2].gt(0).all() and td[keys.INVALID_ACTIONS][1::2].sum() < EPISODES
+    for i in range(EPISODES):
+        body = Morphology.from_tensordict(td[keys.MORPHOLOGY][i])
+        model, _ = compile_scene([body], max_nodes=N)
+        assert model.nu == body.num_hinges
