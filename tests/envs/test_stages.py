@@ -3,7 +3,7 @@
 ``_ContractEnv`` is a physics-free task env that follows docs/design.md §3 to the
 letter (no physics for design elements, model compiled at the step into control, next
 stage from the counters), so the transforms are tested independently of the real task
-envs; ``test_stages_ant.py``-style tests against ``AntNavigation`` are at the end.
+envs; tests against the real ``AntNavigation`` are at the end.
 """
 
 from __future__ import annotations
@@ -230,3 +230,97 @@ def test_inverse_pass_needs_stage():
     td = env.reset().exclude(keys.STAGE)
     with pytest.raises(KeyError, match="STAGE"):
         env.transform.inv(td)
+
+
+# --- the real task env ---------------------------------------------------------------
+
+
+def _ant_env(variant: str, batch: int = 3, **kwargs):
+    from equievo.envs.ant_navigation import AntNavigation
+
+    morphology = "ant" if variant == "attribute" else "atomic"
+    base = AntNavigation(batch_size=[batch], morphology=morphology, max_nodes=N, seed=0, num_threads=1, **kwargs)
+    return base, TransformedEnv(base, _stages(variant))
+
+
+@pytest.mark.parametrize("variant", ["both", "attribute", "none"])
+def test_ant_navigation_specs_and_timing(variant):
+    base, env = _ant_env(variant, max_steps=4, height_bounds=(-10.0, 10.0))
+    check_env_specs(env, seed=0)
+    expected = {"both": [0] * 5 + [1] + [2] * 4, "attribute": [1] + [2] * 4, "none": [2] * 4}[variant]
+    torch.manual_seed(1)
+    rollout = env.rollout(len(expected) + 1, break_when_any_done=False)
+    stages = rollout[keys.STAGE]
+    assert stages[0].tolist()[: len(expected)] == expected and stages[0, len(expected)] == expected[0]
+    design = stages != int(Stage.CONTROL)
+    assert rollout["next", keys.REWARD][..., 0][design].eq(0).all()
+    assert rollout["next", keys.DONE][..., 0][design].logical_not().all()
+    first = len(expected) - 4  # the first control step of the episode
+    steps = rollout["next", keys.CONTROL_STEPS][:, first:len(expected), 0]
+    assert steps.tolist() == [[1, 2, 3, 4]] * 3
+    for key in (keys.NODE_SCALARS, keys.NODE_VECTORS, keys.GOAL):
+        assert torch.isfinite(rollout["next", key]).all()
+    # the control episode runs the evolved body: actuators and the MuJoCo model follow it
+    control_morph = rollout[keys.MORPHOLOGY][:, first]
+    torch.testing.assert_close(rollout[keys.ACTUATOR_MASK][:, first], control_morph[D.JOINT_MASK_KEY])
+    env.set_seed(0)
+    torch.manual_seed(1)
+    partial = env.rollout(len(expected) - 1, break_when_any_done=False)  # ends inside the control episode
+    for i in range(3):
+        body = Morphology.from_tensordict(partial["next", keys.MORPHOLOGY][i, -1])
+        assert base.morphology(i) == body
+        assert base._physics.models[i].nu == body.num_hinges
+        assert mujoco.MjModel.from_xml_string(to_mjcf([body])).nu == body.num_hinges
+    if variant != "none":
+        assert not (partial["next", keys.MORPHOLOGY][:, -1] == partial[keys.MORPHOLOGY][:, 0]).all()
+
+
+def test_ant_navigation_reset_restores_initial_morphology():
+    base, env = _ant_env("both")
+    td = env.reset()
+    initial = td[keys.MORPHOLOGY].clone()
+    for _ in range(3):
+        td = env.rand_action(td).set(keys.STRUCTURE_ACTION, torch.ones(3, N, dtype=torch.int64))
+        td = step_mdp(env.step(td))
+    assert td[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).gt(1).all()
+    again = env.reset()
+    assert (again[keys.MORPHOLOGY] == initial).all()
+    assert again[keys.STRUCTURE_STEPS_LEFT].eq(5).all() and again[keys.STAGE].eq(int(Stage.STRUCTURE)).all()
+
+
+def test_ant_navigation_collector_through_stages():
+    _, env = _ant_env("both", batch=4, max_steps=6)
+    collector = Collector(env, None, frames_per_batch=4 * 15, total_frames=4 * 30, auto_register_policy_transforms=False)
+    stages = set()
+    for batch in collector:
+        stages.update(batch[keys.STAGE].flatten().tolist())
+        assert torch.isfinite(batch["next", keys.NODE_SCALARS]).all()
+        assert batch["next", keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).le(N).all()
+        mask = batch["next", keys.STRUCTURE_MASK]
+        torch.testing.assert_close(mask, D.structure_mask(batch["next", keys.MORPHOLOGY].reshape(-1)).reshape(mask.shape))
+    collector.shutdown()
+    assert stages == {0, 1, 2}
+
+
+def test_ant_navigation_compile_failure_ends_episode(monkeypatch):
+    from equievo.envs.morphology import MorphologyError
+
+    base, env = _ant_env("attribute")
+    real = base._compile_cached
+    calls = []
+
+    def failing_first(morph, key):
+        calls.append(key)
+        if len(calls) == 1:
+            raise MorphologyError("forced compile failure")
+        return real(morph, key)
+
+    monkeypatch.setattr(base, "_compile_cached", failing_first)
+    td = env.rand_step(env.reset())
+    nxt = td["next"]
+    assert nxt[keys.DONE][:, 0].tolist() == [True, False, False]
+    assert nxt[keys.END_REASON][:, 0].tolist() == [4, 0, 0]
+    assert nxt[keys.STAGE].eq(int(Stage.CONTROL)).all()
+    # the rest of the batch goes on with its control episode
+    td = env.rand_step(step_mdp(td))
+    assert td["next", keys.CONTROL_STEPS][1:, 0].eq(1).all()
