@@ -105,3 +105,31 @@ def test_random_design_episodes_stay_valid():
         body = Morphology.from_tensordict(td[keys.MORPHOLOGY][i])
         model, _ = compile_scene([body], max_nodes=N)
         assert model.nu == body.num_hinges
+
+
+def test_random_episodes_through_ant_navigation():
+    """A smaller number of full episodes through the real task env and a collector."""
+    from torchrl.collectors import Collector
+    from torchrl.envs import TransformedEnv
+
+    from equievo.envs.ant_navigation import AntNavigation
+
+    batch, episode = 16, 5 + 1 + 3
+    base = AntNavigation(batch_size=[batch], morphology="atomic", max_nodes=N, max_steps=3, seed=0, num_threads=1)
+    env = TransformedEnv(base, Compose(StructureStage(5, **LIMITS), AttributeStage(1, edit_range=True)))
+    env.set_seed(0)
+    collector = Collector(
+        env, None, frames_per_batch=batch * episode * 2, total_frames=batch * episode * 4,
+        auto_register_policy_transforms=False,
+    )
+    limits = D.StructureLimits(**LIMITS)
+    starts = 0
+    for data in collector:
+        nxt = data["next"]
+        for key in (keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GOAL, keys.REWARD):
+            assert torch.isfinite(nxt[key]).all(), key
+        _check_tree(nxt[keys.MORPHOLOGY].reshape(-1), limits)
+        assert nxt[keys.END_REASON].ne(4).all(), "an evolved model failed to compile"
+        starts += int((data[keys.STAGE].ne(int(Stage.CONTROL)) & nxt[keys.STAGE].eq(int(Stage.CONTROL))).sum())
+    collector.shutdown()
+    assert starts >= batch * 3
