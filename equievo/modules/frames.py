@@ -65,7 +65,7 @@ def orthonormal_frame(
     v: torch.Tensor,
     gravity: torch.Tensor,
     fallbacks: torch.Tensor | None = None,
-    eps: float = 1e-6,
+    eps: float = 1e-8,
     tiny: float = 1e-12,
 ) -> torch.Tensor:
     """Eqs. 9-11: Gram-Schmidt with ``e3`` along the gravity axis, guarded.
@@ -99,7 +99,7 @@ def orthonormal_frame(
         x = horizontal(x)
         return x - (x * e1).sum(-1, keepdim=True) * e1
 
-    b = _blend(perpendicular(v), fallbacks, perpendicular, eps)
+    b = perpendicular(_blend(perpendicular(v), fallbacks, perpendicular, eps))  # twice is enough
     b = torch.where(b.square().sum(-1, keepdim=True) > tiny, b, torch.linalg.cross(e3, e1, dim=-1))
     e2 = b / _safe_norm(b, tiny)
     return torch.stack([e1, e2, e3], dim=-1)
@@ -150,7 +150,7 @@ class LocalReferenceFrame(nn.Module):
         num_layers: int = 3,
         hidden: tuple[int, ...] = (32,),
         basis_vectors: int | None = 16,
-        eps: float = 1e-6,
+        eps: float = 1e-8,
     ) -> None:
         super().__init__()
         self.gnn = SubequivariantGNN(
@@ -225,7 +225,7 @@ class GoalFrame(nn.Module):
         eps: guard blend scale.
     """
 
-    def __init__(self, second_channel: int = 1, eps: float = 1e-6) -> None:
+    def __init__(self, second_channel: int = 1, eps: float = 1e-8) -> None:
         super().__init__()
         self.second_channel = second_channel
         self.eps = eps
@@ -261,7 +261,7 @@ class HeadingFrame(nn.Module):
         eps: guard blend scale.
     """
 
-    def __init__(self, heading_channel: int, second_channel: int = 1, eps: float = 1e-6) -> None:
+    def __init__(self, heading_channel: int, second_channel: int = 1, eps: float = 1e-8) -> None:
         super().__init__()
         self.heading_channel = heading_channel
         self.second_channel = second_channel
