@@ -123,3 +123,49 @@ def batch_factory():
 @pytest.fixture
 def critic_factory():
     return make_critic
+
+
+# Row 0: design, design, design, control x3 (terminated at t=5), then a new episode's design.
+# Row 1: control x4 (truncated at t=3), new episode: design x3, control.
+TRAJ_STAGES = [[0, 0, 1, 2, 2, 2, 0, 1], [2, 2, 2, 2, 0, 0, 1, 2]]
+TERMINATED = [[0, 0, 0, 0, 0, 1, 0, 0], [0] * 8]
+TRUNCATED = [[0] * 8, [0, 0, 0, 1, 0, 0, 0, 0]]
+
+
+def _collector_like_batch(seed: int = 0) -> TensorDict:
+    """A [2, 8] collector-shaped batch: stage boundaries, a termination, a truncation."""
+    g = torch.Generator().manual_seed(seed)
+    b, t = 2, 8
+    stage = torch.tensor(TRAJ_STAGES)
+    next_stage = torch.cat([stage[:, 1:], torch.full((b, 1), 2)], 1)
+    terminated = torch.tensor(TERMINATED, dtype=torch.bool)[..., None]
+    truncated = torch.tensor(TRUNCATED, dtype=torch.bool)[..., None]
+    done = terminated | truncated
+    next_stage = torch.where(done[..., 0], 2, next_stage)  # the episode's final control obs
+    obs = torch.randn(b, t + 1, N_NODES, N_SCALARS, generator=g)
+    next_obs = obs[:, 1:].clone()
+    next_obs[done[..., 0]] = torch.randn(int(done.sum()), N_NODES, N_SCALARS, generator=g)
+    reward = torch.randn(b, t, 1, generator=g) * (stage == 2)[..., None]
+    mask = torch.ones(b, t, N_NODES, dtype=torch.bool)
+    return TensorDict(
+        {
+            keys.NODE_SCALARS: obs[:, :-1],
+            keys.NODE_MASK: mask,
+            keys.STAGE: stage,
+            "next": {
+                keys.NODE_SCALARS: next_obs,
+                keys.NODE_MASK: mask,
+                keys.STAGE: next_stage,
+                keys.REWARD: reward,
+                keys.DONE: done,
+                keys.TERMINATED: terminated,
+                keys.TRUNCATED: truncated,
+            },
+        },
+        batch_size=[b, t],
+    )
+
+
+@pytest.fixture
+def collector_like_batch():
+    return _collector_like_batch

@@ -5,52 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 
 from equievo import keys
 from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module
-
-N_NODES, N_SCALARS = 4, 5  # the sizes of the TinyCritic in conftest.py
-
 GAMMA, LMBDA = 0.995, 0.95
-# Row 0: design, design, design, control x3 (terminated at t=5), then a new episode's design.
-# Row 1: control x4 (truncated at t=3), new episode: design x3, control.
-STAGES = [[0, 0, 1, 2, 2, 2, 0, 1], [2, 2, 2, 2, 0, 0, 1, 2]]
-TERMINATED = [[0, 0, 0, 0, 0, 1, 0, 0], [0] * 8]
-TRUNCATED = [[0] * 8, [0, 0, 0, 1, 0, 0, 0, 0]]
-
-
-def collector_like_batch(seed: int = 0) -> TensorDict:
-    g = torch.Generator().manual_seed(seed)
-    b, t = 2, 8
-    stage = torch.tensor(STAGES)
-    next_stage = torch.cat([stage[:, 1:], torch.full((b, 1), 2)], 1)
-    terminated = torch.tensor(TERMINATED, dtype=torch.bool)[..., None]
-    truncated = torch.tensor(TRUNCATED, dtype=torch.bool)[..., None]
-    done = terminated | truncated
-    next_stage = torch.where(done[..., 0], 2, next_stage)  # the episode's final control obs
-    obs = torch.randn(b, t + 1, N_NODES, N_SCALARS, generator=g)
-    next_obs = obs[:, 1:].clone()
-    next_obs[done[..., 0]] = torch.randn(int(done.sum()), N_NODES, N_SCALARS, generator=g)
-    reward = torch.randn(b, t, 1, generator=g) * (stage == 2)[..., None]
-    mask = torch.ones(b, t, N_NODES, dtype=torch.bool)
-    return TensorDict(
-        {
-            keys.NODE_SCALARS: obs[:, :-1],
-            keys.NODE_MASK: mask,
-            keys.STAGE: stage,
-            "next": {
-                keys.NODE_SCALARS: next_obs,
-                keys.NODE_MASK: mask,
-                keys.STAGE: next_stage,
-                keys.REWARD: reward,
-                keys.DONE: done,
-                keys.TERMINATED: terminated,
-                keys.TRUNCATED: truncated,
-            },
-        },
-        batch_size=[b, t],
-    )
 
 
 def numpy_gae(value, next_value, reward, done, terminated, gamma, lmbda):
@@ -64,7 +22,7 @@ def numpy_gae(value, next_value, reward, done, terminated, gamma, lmbda):
     return adv, adv + value
 
 
-def test_gae_matches_numpy_across_stages_and_episode_ends(critic):
+def test_gae_matches_numpy_across_stages_and_episode_ends(critic, collector_like_batch):
     td = collector_like_batch()
     gae = make_advantage_module(critic, GAMMA, LMBDA)
     with torch.no_grad():
@@ -98,7 +56,7 @@ def test_gae_matches_numpy_across_stages_and_episode_ends(critic):
     assert gain[5:].abs().max() < 1e-5  # a new episode starts after the termination
 
 
-def test_gae_chunked_equals_unchunked(critic):
+def test_gae_chunked_equals_unchunked(critic, collector_like_batch):
     td1, td2 = collector_like_batch(1), collector_like_batch(1)
     with torch.no_grad():
         make_advantage_module(critic)(td1)
@@ -106,7 +64,7 @@ def test_gae_chunked_equals_unchunked(critic):
     torch.testing.assert_close(td1[keys.ADVANTAGE], td2[keys.ADVANTAGE])
 
 
-def test_gae_custom_keys(critic):
+def test_gae_custom_keys(critic, collector_like_batch):
     td = collector_like_batch(2)
     td["next"].rename_key_(keys.REWARD, ("terms", "r"))
     gae = make_advantage_module(critic, reward_key=("terms", "r"), advantage_key="adv")
@@ -122,7 +80,7 @@ def test_gae_rejects_bad_hyperparameters(critic):
         make_advantage_module(critic, lmbda=-0.1)
 
 
-def test_loss_value_estimator_uses_remapped_keys(actor, critic):
+def test_loss_value_estimator_uses_remapped_keys(actor, critic, collector_like_batch):
     loss = CoEvolutionPPOLoss(actor, critic)
     loss.make_value_estimator(gamma=GAMMA, lmbda=LMBDA)
     loss.set_keys(advantage="adv_x")
