@@ -308,68 +308,74 @@ class MorphologyTaskEnv(EnvBase):
         self._reset_task(idx, self._physics.body_state())
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, design_rest: torch.Tensor | None) -> tuple[TensorDict, torch.Tensor]:
-        """Builds the observation entries of every element.
+    def _state(self) -> tuple[BodyState, torch.Tensor]:
+        """The gathered physics state (non-finite elements zeroed) and its ``[B]`` finite mask."""
+        state = self._physics.body_state()
+        finite = self._physics.finite()
+        if bool(finite.all()):
+            return state, finite
+        return state.where(finite, state.zeros_like()), finite
+
+    def _output(
+        self,
+        state: BodyState,
+        design_rest: torch.Tensor | None,
+        terms: dict[str, torch.Tensor] | None = None,
+        done: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> TensorDict:
+        """Builds the output TensorDict of every element in one go.
 
         Args:
+            state: the (finite) physics state.
             design_rest: ``[B]`` bool, elements observed in their rest pose (design
                 stages); ``None``: none.
-
-        Returns:
-            The output TensorDict (observation, morphology, design, info entries) and the
-            ``[B]`` finite mask of the physics state.
+            terms: reward terms ``{name: [B]}``; ``None`` at reset (terms written as 0,
+                no reward entry).
+            done: ``(terminated, truncated)`` ``[B]`` masks; ``None`` at reset.
         """
-        state, finite = self._physics.body_state().zero_non_finite()
         valid = None
         if design_rest is not None:
             state = state.where(~design_rest, rest_pose_state(self._morph))
             valid = ~design_rest
         graph = graph_observation(state, self._morph, self._target_position(), valid)
-        b = self.batch_size[0]
-        obs_root, design_root, info_root = keys.OBSERVATION, keys.DESIGN, keys.INFO
-        out = TensorDict(
-            {
-                keys.MORPHOLOGY: self._morph,
-                obs_root: {
-                    _leaf(keys.NODE_SCALARS): graph["node_scalars"],
-                    _leaf(keys.NODE_VECTORS): graph["node_vectors"],
-                    _leaf(keys.NODE_POSITIONS): graph["node_positions"],
-                    _leaf(keys.GRAVITY): self._gravity,
-                    _leaf(keys.GOAL): graph["goal"],
-                    _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
-                },
-                design_root: {
-                    _leaf(keys.STAGE): self._stage.clone(),
-                    _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
-                    _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
-                },
-                info_root: {
-                    _leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
-                    _leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
-                    _leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
-                },
+        b = self.batch_size
+        if terms is None:
+            zeros = torch.zeros(b[0], 1)
+            term_out = {name: zeros for name in self.reward_terms}
+        else:
+            term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
+        source = {
+            _leaf(keys.MORPHOLOGY): self._morph,
+            _leaf(keys.OBSERVATION): {
+                _leaf(keys.NODE_SCALARS): graph["node_scalars"],
+                _leaf(keys.NODE_VECTORS): graph["node_vectors"],
+                _leaf(keys.NODE_POSITIONS): graph["node_positions"],
+                _leaf(keys.GRAVITY): self._gravity,
+                _leaf(keys.GOAL): graph["goal"],
+                _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
             },
-            batch_size=[b],
-        )
-        return out, finite
-
-    def _with_rewards(self, out: TensorDict, terms: dict[str, torch.Tensor] | None) -> None:
-        b = self.batch_size[0]
-        zeros = torch.zeros(b, 1)
-        sub = {}
-        total = torch.zeros(b)
-        for name in self.reward_terms:
-            value = terms[name] if terms is not None else None
-            if value is None:
-                sub[name] = zeros
-            else:
-                sub[name] = value.unsqueeze(-1)
-                total = total + value
-        out.set(keys.REWARD_TERMS, TensorDict(sub, batch_size=[b]))
+            _leaf(keys.DESIGN): {
+                _leaf(keys.STAGE): self._stage.clone(),
+                _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
+                _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
+            },
+            _leaf(keys.INFO): {
+                _leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
+                _leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
+                _leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
+            },
+            _leaf(keys.REWARD_TERMS): term_out,
+        }
         if terms is not None:
-            out.set(keys.REWARD, total.unsqueeze(-1))
-
-    def _finalise(self, out: TensorDict) -> TensorDict:
+            total = torch.stack([terms[name] for name in self.reward_terms], dim=-1).sum(-1, keepdim=True)
+            source[keys.REWARD] = total
+        if done is not None:
+            terminated, truncated = done
+            source[keys.DONE] = (terminated | truncated).unsqueeze(-1)
+            source[keys.TERMINATED] = terminated.unsqueeze(-1)
+            source[keys.TRUNCATED] = truncated.unsqueeze(-1)
+        # All values are fresh CPU tensors of batch [B]: skip TensorDict's checks.
+        out = TensorDict._new_unsafe(source, batch_size=b, device=torch.device("cpu"))
         return out if self.device == torch.device("cpu") else out.to(self.device)
 
     # ------------------------------------------------------------------ EnvBase hooks
@@ -394,9 +400,8 @@ class MorphologyTaskEnv(EnvBase):
             self._attribute_left[mask] = 0
             self._start_control(ids)
         design = self._stage != int(Stage.CONTROL)
-        out, _ = self._observe(design if bool(design.any()) else None)
-        self._with_rewards(out, None)
-        return self._finalise(out)
+        state, _ = self._state()
+        return self._output(state, design if bool(design.any()) else None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
@@ -429,7 +434,7 @@ class MorphologyTaskEnv(EnvBase):
             self._physics.step(stepped.numpy())
         self._steps = self._steps + stepped.long()
 
-        state, finite = self._physics.body_state().zero_non_finite()
+        state, finite = self._state()
         terms = self._task_rewards(state, ctrl, stepped & finite)
         terms = {name: torch.where(stepped & finite, value, 0.0) for name, value in terms.items()}
         out_of_task, task_reason = self._task_termination(state)
@@ -449,13 +454,7 @@ class MorphologyTaskEnv(EnvBase):
             self._stage = torch.where(compile_failed, int(Stage.CONTROL), self._stage)
 
         rest = design & ~starting if any_design else None
-        out, _ = self._observe(rest)
-        self._with_rewards(out, terms)
-        done = (terminated | truncated).unsqueeze(-1)
-        out.set(keys.DONE, done)
-        out.set(keys.TERMINATED, terminated.unsqueeze(-1))
-        out.set(keys.TRUNCATED, truncated.unsqueeze(-1))
-        return self._finalise(out)
+        return self._output(state, rest, terms, (terminated, truncated))
 
     def _rebuild(self, ids: list[int]) -> torch.Tensor:
         """Compiles the current morphology of elements ``ids`` and starts their control episode.
@@ -513,9 +512,23 @@ class MorphologyTaskEnv(EnvBase):
             self._target[index] = torch.as_tensor(target, dtype=torch.float32)
             self._on_target_changed([index])
         self._physics.forward([index])
-        out, _ = self._observe(None)
-        self._with_rewards(out, None)
-        return self._finalise(out)
+        return self.observe()
+
+    def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:
+        """The current observation of the whole batch, without stepping.
+
+        Args:
+            rest_pose: ``[B]`` bool, elements to observe in the rest pose of their
+                current morphology (design stages, no goal); ``None``: the stage each
+                element is in decides (design stages observe the rest pose).
+
+        Returns:
+            The observation entries (as at reset: reward terms 0, no reward or done).
+        """
+        if rest_pose is None:
+            rest_pose = self._stage != int(Stage.CONTROL)
+        rest_pose = rest_pose.reshape(self.batch_size[0]).cpu().bool()
+        return self._output(self._state()[0], rest_pose if bool(rest_pose.any()) else None)
 
     def _on_target_changed(self, ids: Sequence[int]) -> None:
         """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""

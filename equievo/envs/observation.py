@@ -125,6 +125,10 @@ class BodyState:
             out[f.name] = torch.where(keep.view(shape), mine, getattr(other, f.name))
         return BodyState(**out)
 
+    def zeros_like(self) -> BodyState:
+        """A state of zeros with the same shapes."""
+        return BodyState(**{f.name: torch.zeros_like(getattr(self, f.name)) for f in fields(self)})
+
     def zero_non_finite(self) -> tuple[BodyState, torch.Tensor]:
         """Zeroes every element that holds a non-finite entry.
 
@@ -134,8 +138,7 @@ class BodyState:
         finite = self.finite()
         if bool(finite.all()):
             return self, finite
-        zeros = BodyState(**{f.name: torch.zeros_like(getattr(self, f.name)) for f in fields(self)})
-        return self.where(finite, zeros), finite
+        return self.where(finite, self.zeros_like()), finite
 
 
 def rest_pose_state(morphology: TensorDictBase) -> BodyState:

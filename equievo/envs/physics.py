@@ -250,6 +250,11 @@ class BatchedPhysics:
             joint_velocity.float(),
         )
 
+    def finite(self) -> torch.Tensor:
+        """``[B]`` bool: the element's ``qpos`` and ``qvel`` are finite and below ``1e8`` (sane)."""
+        raw = self.raw
+        return (raw.qpos.abs() < 1e8).all(dim=1) & (raw.qvel.abs() < 1e8).all(dim=1)
+
     def close(self) -> None:
         """Stops the thread pool."""
         if self._executor is not None:

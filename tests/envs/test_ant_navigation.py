@@ -275,7 +275,7 @@ def test_observation_rotates_with_the_scene():
     # free-joint angular velocity qvel[3:6] is body-frame: unchanged under a world rotation
     env._physics.datas[0].qvel[:] = qvel
     env._physics.forward([0, 1])
-    obs, _ = env._observe(None)
+    obs = env.observe()
     s, v = obs[keys.NODE_SCALARS], obs[keys.NODE_VECTORS]
     torch.testing.assert_close(s[1], s[0], atol=1e-4, rtol=1e-4)
     r = torch.tensor(rot, dtype=torch.float32)

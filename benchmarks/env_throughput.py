@@ -1,0 +1,125 @@
+"""Control steps per second of AntNavigation beside raw MuJoCo stepping of the same models.
+
+Usage::
+
+    python benchmarks/env_throughput.py             # B=64, 300 control steps
+    python benchmarks/env_throughput.py --quick     # smoke size
+
+Each measurement is one function returning control steps per second (batch elements
+times control steps, per wall-clock second), so further sections (e.g. design stages)
+can be added beside them. ``raw`` steps the very models of the env's elements with the
+same integrator, timestep, frame_skip, thread count and batching method (thread pool
+over ``mj_step(m, d, nstep=frame_skip)``), setting controls only: no kinematics
+refresh, no gather, no observation, no TensorDict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+import torch
+
+from equievo import keys
+from equievo.envs import AntNavigation
+from equievo.envs.physics import BatchedPhysics
+
+
+def _actions(steps: int, batch: int, max_nodes: int, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(steps, batch, max_nodes, 3, generator=g) * 2 - 1
+
+
+def make_env(args: argparse.Namespace) -> AntNavigation:
+    """The environment under test."""
+    return AntNavigation(
+        batch_size=[args.batch_size],
+        morphology=args.morphology,
+        num_threads=args.num_threads,
+        frame_skip=args.frame_skip,
+        timestep=args.timestep,
+        seed=0,
+    )
+
+
+def measure_env(env: AntNavigation, steps: int, warmup: int) -> float:
+    """Steps the env through ``step_and_maybe_reset`` (the collector path) with random actions."""
+    b = env.batch_size[0]
+    actions = _actions(steps + warmup, b, env.max_nodes)
+    td = env.reset()
+    for t in range(warmup):
+        td.set(keys.ACTION, actions[t])
+        _, td = env.step_and_maybe_reset(td)
+    start = time.perf_counter()
+    for t in range(warmup, warmup + steps):
+        td.set(keys.ACTION, actions[t])
+        _, td = env.step_and_maybe_reset(td)
+    return b * steps / (time.perf_counter() - start)
+
+
+def measure_raw(env: AntNavigation, steps: int, warmup: int) -> float:
+    """Steps copies of the env's models with the same batching method, controls only."""
+    b = env.batch_size[0]
+    physics = BatchedPhysics(b, env.max_nodes, env.frame_skip, env._physics.num_threads)
+    for i in range(b):
+        physics.set_element(i, env._physics.models[i], env._physics.indices[i])
+        data = physics.datas[i]
+        data.qpos[:] = env._physics.datas[i].qpos
+        data.qvel[:] = env._physics.datas[i].qvel
+    physics.forward(range(b))
+    actions = _actions(steps + warmup, b, env.max_nodes).flatten(2).double().numpy()
+    active = np.ones(b, dtype=bool)
+    for t in range(warmup):
+        physics.set_control(actions[t])
+        physics.step(active, copy_out=False)
+    start = time.perf_counter()
+    for t in range(warmup, warmup + steps):
+        physics.set_control(actions[t])
+        physics.step(active, copy_out=False)
+    rate = b * steps / (time.perf_counter() - start)
+    physics.close()
+    return rate
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--warmup", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=3, help="alternating env/raw runs; medians reported")
+    parser.add_argument("--num-threads", type=int, default=None)
+    parser.add_argument("--frame-skip", type=int, default=5)
+    parser.add_argument("--timestep", type=float, default=0.003)
+    parser.add_argument("--morphology", default="ant")
+    parser.add_argument("--quick", action="store_true", help="tiny run for smoke tests")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.batch_size, args.steps, args.warmup, args.repeats = 4, 5, 2, 1
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    """Runs the measurements, prints them and returns ``{"env", "raw", "ratio"}``."""
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    env = make_env(args)
+    env_rates, raw_rates = [], []
+    for _ in range(args.repeats):
+        env_rates.append(measure_env(env, args.steps, args.warmup))
+        raw_rates.append(measure_raw(env, args.steps, args.warmup))
+    env.close()
+    result = {"env": float(np.median(env_rates)), "raw": float(np.median(raw_rates))}
+    result["ratio"] = result["env"] / result["raw"]
+    threads = env._physics.num_threads
+    print(
+        f"AntNavigation B={args.batch_size} frame_skip={args.frame_skip} timestep={args.timestep} "
+        f"threads={threads}: env {result['env']:.0f} control steps/s, raw MuJoCo {result['raw']:.0f}, "
+        f"ratio {result['ratio']:.2f} (runs env {[round(r) for r in env_rates]}, raw {[round(r) for r in raw_rates]})"
+    )
+    return result
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
