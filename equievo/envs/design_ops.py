@@ -499,7 +499,7 @@ def select_elements(active: torch.Tensor, new: TensorDictBase, old: TensorDictBa
     """Per element ``new`` where ``active`` else ``old`` (``[B]`` bool), all morphology fields."""
 
     def pick(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return torch.where(active.reshape(active.shape + (1,) * (a.dim() - 1)), a, b)
+        return torch.where(active.reshape(active.shape + (1,) * (a.dim() - active.dim())), a, b)
 
     out = old.clone(recurse=False)
     for key in MORPHOLOGY_LEAVES:

@@ -236,7 +236,12 @@ class StructureStage(_DesignStage):
         return edited
 
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        _set_owned(next_tensordict, self.mask_key, self._mask(next_tensordict))
+        # Only design elements change their morphology: in an all-control step the mask carries over.
+        mask = tensordict.get(self.mask_key, None)
+        stage = tensordict.get(self.stage_key, None)
+        if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
+            mask = self._mask(next_tensordict)
+        _set_owned(next_tensordict, self.mask_key, mask)
         total = tensordict.get(self.invalid_key, None)
         if total is None:
             total = torch.zeros(next_tensordict.batch_size, dtype=torch.int64, device=next_tensordict.device)
