@@ -153,16 +153,19 @@ class AntNavigation(MorphologyTaskEnv):
         root = state.position[:, 0]
         distance = (self._target[:, :2] - root[:, :2]).norm(dim=-1)
         progress = (self._prev_distance - distance) / self.control_dt
-        heading = state.rotation[:, 0, :, 0] * torch.tensor([1.0, 1.0, 0.0])
-        heading = heading / heading.norm(dim=-1, keepdim=True).clamp_min(_HORIZONTAL_EPS)
-        forward = (heading * state.linear_velocity[:, 0]).sum(dim=-1)
+        if w["forward"] != 0.0:
+            heading = state.rotation[:, 0, :2, 0]  # root x axis, horizontal part
+            heading = heading / heading.norm(dim=-1, keepdim=True).clamp_min(_HORIZONTAL_EPS)
+            forward = (heading * state.linear_velocity[:, 0, :2]).sum(dim=-1) * w["forward"]
+        else:
+            forward = torch.zeros_like(distance)
         reached = stepped & (distance < self.goal_radius)
         terms = {
             "success": reached.float() * w["success"],
             "distance": progress * w["distance"],
             "control": -w["control"] * action.square().flatten(1).sum(dim=1),
             "survive": torch.full_like(distance, w["survive"]),
-            "forward": forward * w["forward"],
+            "forward": forward,
         }
         self._prev_distance = torch.where(stepped, distance, self._prev_distance)
         if bool(reached.any()):

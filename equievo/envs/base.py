@@ -286,7 +286,7 @@ class MorphologyTaskEnv(EnvBase):
         self._model_cache[key] = entry
         return entry
 
-    def _start_control(self, ids: list[int]) -> None:
+    def _start_control(self, ids: list[int]) -> BodyState:
         """Draws start states for elements ``ids`` (models already set) and resets their episode."""
         draw = self._sample_start(len(ids))
         xy, yaw = draw["xy"].numpy(), draw["yaw"].numpy()
@@ -305,7 +305,9 @@ class MorphologyTaskEnv(EnvBase):
         self._steps[idx] = 0
         self._goals_reached[idx] = 0
         self._end_reason[idx] = int(EndReason.RUNNING)
-        self._reset_task(idx, self._physics.body_state())
+        state = self._physics.body_state()
+        self._reset_task(idx, state)
+        return state
 
     # ------------------------------------------------------------------ observation
     def _state(self) -> tuple[BodyState, torch.Tensor]:
@@ -398,9 +400,13 @@ class MorphologyTaskEnv(EnvBase):
                 self._goal_mocap[i] = mocap
             self._structure_left[mask] = 0
             self._attribute_left[mask] = 0
-            self._start_control(ids)
+            state = self._start_control(ids)
+            finite = self._physics.finite()
+            if not bool(finite.all()):
+                state = state.where(finite, state.zeros_like())
+        else:
+            state, _ = self._state()
         design = self._stage != int(Stage.CONTROL)
-        state, _ = self._state()
         return self._output(state, design if bool(design.any()) else None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -213,8 +213,8 @@ def graph_observation(
         valid = target_valid.view(-1, 1).float()
         goal = goal * valid
         to_target = to_target * valid.unsqueeze(-1)
-    bone_world = torch.einsum("bnij,bnj->bni", rot, bone)
-    axes_world = torch.einsum("bnij,bnkj->bnik", rot, axis) * hinge_f.unsqueeze(2)  # [B, N, xyz, k]
+    bone_world = torch.matmul(rot, bone.unsqueeze(-1)).squeeze(-1)
+    axes_world = torch.matmul(rot, axis.transpose(-1, -2)) * hinge_f.unsqueeze(2)  # [B, N, xyz, k]
     vectors = torch.cat(
         [
             torch.stack([rel, state.linear_velocity, state.angular_velocity, bone_world, to_target], dim=-1),

@@ -316,3 +316,15 @@ def test_heterogeneous_batch():
     # a torso alone rests below 0.28: its control episode ends at once (SPEC §7)
     assert td["next", keys.END_REASON][1, 0].item() == EndReason.OUT_OF_BOUNDS
     assert isinstance(env.morphology(1), Morphology)
+
+
+def test_benchmark_script_quick():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "env_throughput.py"
+    spec = importlib.util.spec_from_file_location("env_throughput", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.main(["--quick"])
+    assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"])
