@@ -47,8 +47,10 @@ class TaskConfig:
         frame_skip: physics steps per control step.
         structure_steps: structure-transform steps per episode (0: attributes only).
         attribute_steps: attribute-transform steps per episode.
-        max_depth: deepest node allowed by the structure transform (root = 0).
-        max_children: children per node allowed by the structure transform.
+        max_depth: most bodies on a root-to-leaf path, root included (structure
+            transform).
+        max_children: most children of a non-root node (structure transform).
+        root_max_children: most children of the root (structure transform).
         initial_morphology: morphology preset design stages start from.
         fixed_morphology: morphology preset used by methods that do not evolve.
         goal_distance: ``(low, high)`` of the uniform goal distance.
@@ -70,8 +72,9 @@ class TaskConfig:
     frame_skip: int = 5
     structure_steps: int = 5
     attribute_steps: int = 1
-    max_depth: int = 3
+    max_depth: int = 4
     max_children: int = 2
+    root_max_children: int = 4
     initial_morphology: str = "atomic"
     fixed_morphology: str = "ant"
     goal_distance: tuple[float, ...] = (3.0, 4.0)
