@@ -22,10 +22,12 @@ from equievo.envs.physics import BatchedPhysics
 from equievo.envs.presets import PRESETS, preset
 from equievo.envs.render import SceneRenderer
 from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.envs.stages import AttributeStage, StructureStage
 
 __all__ = [
     "AgentIndex",
     "AntNavigation",
+    "AttributeStage",
     "BatchedPhysics",
     "BodyState",
     "EndReason",
@@ -42,6 +44,7 @@ __all__ = [
     "SceneOptions",
     "SceneRenderer",
     "Stage",
+    "StructureStage",
     "VECTOR_LAYOUT",
     "build_scene",
     "compile_scene",
