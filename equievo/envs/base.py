@@ -544,6 +544,42 @@ class MorphologyTaskEnv(EnvBase):
                 goal = self._target[i].tolist()
                 self._physics.datas[i].mocap_pos[mocap] = (goal[0], goal[1], self.scene_options.goal_size)
 
+    @property
+    def generator(self) -> torch.Generator:
+        """The env's own random generator (start states, goals); save ``get_state()`` to resume."""
+        return self._rng
+
+    def render_morphology(
+        self,
+        morphology: Morphology | TensorDictBase,
+        width: int = 320,
+        height: int = 240,
+        camera: int | str | mujoco.MjvCamera | None = None,
+    ) -> np.ndarray:
+        """Renders a morphology standing at rest in the task scene (design stages, pictures).
+
+        Args:
+            morphology: a ``Morphology`` or one row of ``keys.MORPHOLOGY`` (batch ``[]``).
+            width: image width in pixels.
+            height: image height in pixels.
+            camera: camera id, name or ``MjvCamera``; ``None`` for the agent's tracking camera.
+
+        Returns:
+            ``uint8 [height, width, 3]`` RGB image.
+
+        Raises:
+            MorphologyError: if the morphology does not compile.
+        """
+        if isinstance(morphology, TensorDictBase):
+            key, morphology = _content_key(morphology), Morphology.from_tensordict(morphology)
+        else:
+            key = _content_key(morphology.to_tensordict(self.max_nodes))
+        model, index, _ = self._compile_cached(morphology, key)
+        data = mujoco.MjData(model)
+        return self._renderer.render(
+            model, data, width=width, height=height, camera=index.camera_id if camera is None else camera
+        )
+
     def morphology(self, index: int) -> Morphology:
         """The current morphology of element ``index`` (as used by its model)."""
         return Morphology.from_tensordict(self._morph[index])

@@ -77,9 +77,34 @@ class _DesignStage(Transform):
         counter = torch.full(tensordict_reset.batch_size, self.n_steps, dtype=torch.int64, device=tensordict_reset.device)
         other = tensordict_reset.get(self.other_counter_key, None)
         other = torch.zeros_like(counter) if other is None else other
+        stage = self._stage(counter, other)
         _set_owned(tensordict_reset, self.counter_key, counter)
-        _set_owned(tensordict_reset, self.stage_key, self._stage(counter, other))
+        _set_owned(tensordict_reset, self.stage_key, stage)
+        self._observe_rest_pose(tensordict, tensordict_reset, stage)
         return self._reset_extra(tensordict_reset)
+
+    def _observe_rest_pose(
+        self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase, stage: torch.Tensor
+    ) -> None:
+        """Replaces the task env's start observation by the rest pose for elements that design.
+
+        The task env's reset cannot know that design steps come first, so it returns a
+        control start; docs/design.md §2 wants design steps to see the rest pose.
+        """
+        parent = self.parent
+        base = getattr(parent, "base_env", parent)
+        if base is None or not hasattr(base, "observe"):
+            return
+        design = stage != int(Stage.CONTROL)
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        if reset is not None:
+            design = design & reset.reshape(design.shape).to(design.device)
+        if not bool(design.any()):
+            return
+        observation = base.observe(rest_pose=design).exclude(
+            self.counter_key, self.other_counter_key, self.stage_key
+        )
+        tensordict_reset.update(observation.to(tensordict_reset.device))
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         stage = tensordict.get(self.stage_key, None)

@@ -324,3 +324,18 @@ def test_ant_navigation_compile_failure_ends_episode(monkeypatch):
     # the rest of the batch goes on with its control episode
     td = env.rand_step(step_mdp(td))
     assert td["next", keys.CONTROL_STEPS][1:, 0].eq(1).all()
+
+
+@pytest.mark.parametrize("variant", ["both", "attribute"])
+def test_first_design_observation_is_the_rest_pose(variant):
+    from equievo.envs.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
+
+    base, env = _ant_env(variant, batch=3)
+    for td in (env.reset(), env.reset(TensorDict({"_reset": torch.tensor([True, False, True])}, [3]))):
+        rows = td[keys.STAGE] != int(Stage.CONTROL)
+        assert rows.any()
+        scalars, vectors = td[keys.NODE_SCALARS][rows], td[keys.NODE_VECTORS][rows]
+        # the task env's control start draws joint noise and a goal; design steps must not see them
+        assert scalars[..., SCALAR_LAYOUT["joint_velocity"]].eq(0).all()
+        assert vectors[..., VECTOR_LAYOUT["linear_velocity"]].eq(0).all()
+        assert td[keys.GOAL][rows].eq(0).all()
