@@ -1,0 +1,235 @@
+"""Train a co-evolving agent with stage-aware PPO (EquiEvo and its baselines).
+
+Run it as::
+
+    python examples/train.py                                  # Ant Navigation, EquiEvo, "quick" preset
+    python examples/train.py method=plain seed=1              # the "Ant" baseline
+    python examples/train.py preset=paper method=evo method.frame=goal   # Evo+DN, paper budget
+    python examples/train.py resume=outputs/<run>/checkpoints/last.pt    # continue a run
+
+Every ``key=value`` is documented in ``equievo/utils/config.py`` (the one config file):
+``task=``, ``method=`` and ``preset=`` select groups, other keys are dotted field paths.
+The script reads top to bottom: config, env (task + design stages), networks, loss and
+optimisers, collector, then the loop (collect, GAE, PPO epochs, log, checkpoint) and a
+final deterministic evaluation. Outputs go to ``<logging.output_dir>/<run name>/``:
+``scalars/*.csv`` (CSV logger), ``checkpoints/{iter_XXXX,last}.pt`` and ``eval.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import Compose, TransformedEnv
+from tqdm import tqdm
+
+from equievo.envs import AntNavigation, AttributeStage, StructureStage
+from equievo.evaluation import evaluate_policy
+from equievo.modules import make_actor, make_critic
+from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
+from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
+from equievo.utils.config import Config, make_config
+from equievo.utils.overrides import parse_overrides, set_from_text
+from equievo.utils.loggers import log_metrics, make_logger
+from equievo.utils.metrics import EpisodeStatistics, time_metrics
+
+log = logging.getLogger("equievo.train")
+
+#: Task registry name -> environment class. Humanoid Navigation and Ants Sumo join here.
+TASK_ENVS = {"ant_navigation": AntNavigation}
+
+
+def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
+    """The task env, with the design stages in front of it when the method evolves."""
+    t = cfg.task
+    if t.name not in TASK_ENVS:
+        raise ValueError(f"task.name: no environment for {t.name!r}; choose one of {sorted(TASK_ENVS)}.")
+    base = TASK_ENVS[t.name](
+        batch_size=[num_envs],
+        morphology=t.initial_morphology if cfg.method.evolve else t.fixed_morphology,
+        max_nodes=t.max_nodes,
+        timestep=t.timestep,
+        frame_skip=t.frame_skip,
+        max_steps=t.max_control_steps,
+        success_weight=t.success_reward,
+        distance_weight=t.distance_weight,
+        control_weight=t.ctrl_cost_weight,
+        survive_weight=t.survive_reward,
+        forward_weight=t.forward_reward_weight,
+        goal_distance=tuple(t.goal_distance),
+        goal_radius=t.goal_radius,
+        height_bounds=tuple(t.healthy_z),
+        start_noise=t.init_noise,
+        num_threads=cfg.collector.num_threads,
+        seed=seed,
+    )
+    stages = []
+    if cfg.method.evolve and t.structure_steps > 0:
+        stages.append(StructureStage(t.structure_steps, max_depth=t.max_depth, max_children=t.max_children))
+    if cfg.method.evolve and t.attribute_steps > 0:
+        stages.append(AttributeStage(t.attribute_steps))
+    return TransformedEnv(base, Compose(*stages))
+
+
+def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """Actor and critic of the configured method and ablation switches (no weight sharing)."""
+    m, n = cfg.method, cfg.network
+    actor = make_actor(
+        env,
+        method=m.name,
+        frame=m.actor_frame,
+        equi_actor=m.actor_frame != "none",
+        jsmlp=m.jsmlp,
+        structure_hidden=n.structure_hidden,
+        attribute_hidden=n.attribute_hidden,
+        control_hidden=n.control_hidden,
+        init_log_std=n.control_log_std,
+    )
+    critic = make_critic(
+        env,
+        method=m.name,
+        frame=m.critic_frame,
+        equi_critic=m.critic_frame != "none",
+        gnn_hidden=n.value_hidden,
+        mlp_hidden=n.value_mlp,
+    )
+    return actor, critic
+
+
+def main(argv: list[str]) -> dict:
+    # ---- config ------------------------------------------------------------------
+    resume = next((a.split("=", 1)[1] for a in argv if a.startswith("resume=")), None)
+    overrides = [a for a in argv if not a.startswith("resume=")]
+    if checkpoint := (load_checkpoint(resume) if resume else None):
+        # A resumed run keeps its config; overrides may extend it (e.g. collector.iterations=).
+        cfg = Config.from_dict(checkpoint["config"])
+        for key, text in parse_overrides(overrides):
+            set_from_text(cfg, key, text)
+        cfg.validate()
+    else:
+        cfg = make_config(overrides)
+    c, p = cfg.collector, cfg.ppo
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(c.num_threads)
+    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
+    ckpt_dir = run_dir / "checkpoints"
+
+    # ---- env, networks, loss, optimisers --------------------------------------------
+    env = make_env(cfg, c.num_envs, cfg.seed)
+    actor, critic = make_networks(cfg, env)
+    loss_module = CoEvolutionPPOLoss(
+        actor,
+        critic,
+        clip_epsilon=p.clip_epsilon,
+        entropy_coef=p.entropy_coef,
+        critic_coef=p.critic_coef,
+        loss_critic_type=p.loss_critic_type,
+        normalize_advantage=p.normalize_advantage,
+        clip_value=p.clip_value,
+    )
+    advantage = make_advantage_module(critic, gamma=p.gamma, lmbda=p.lmbda)
+    optimizers = make_optimizers(actor, critic, policy_lr=p.lr_policy, value_lr=p.lr_value)
+    stats = EpisodeStatistics(c.num_envs)
+    start_iteration, frames = 0, 0
+    if checkpoint:
+        actor.load_state_dict(checkpoint["actor"])
+        critic.load_state_dict(checkpoint["critic"])
+        for opt, state in zip(optimizers, checkpoint["optimizers"]):
+            opt.load_state_dict(state)
+        start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
+        set_rng_states(checkpoint["rng"])
+        env.base_env.generator.set_state(checkpoint["env_rng"])
+        log.info("resumed %s at iteration %d", resume, start_iteration)
+    iterations = c.iterations - start_iteration
+    if iterations <= 0:
+        raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
+                         f"expected more than that, got {c.iterations}.")
+
+    # ---- collector: one batch of [num_envs, T] per iteration, every env restarted ------
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=c.frames_per_batch,
+        total_frames=c.frames_per_batch * iterations,
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+        device=c.device,
+    )
+    logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
+                         project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
+                         config=cfg.to_dict())
+    bar = tqdm(total=iterations, disable=not cfg.logging.progress_bar, desc=cfg.run_name, unit="it")
+
+    def state(iteration: int) -> dict:
+        return {
+            "actor": actor.state_dict(),
+            "critic": critic.state_dict(),
+            "optimizers": [opt.state_dict() for opt in optimizers],
+            "rng": get_rng_states(),
+            "env_rng": env.base_env.generator.get_state(),
+            "iteration": iteration,
+            "frames": frames,
+            "config": cfg.to_dict(),
+        }
+
+    # ---- the loop --------------------------------------------------------------------
+    metrics: dict[str, float] = {}
+    t_collect = time.perf_counter()
+    for offset, batch in enumerate(collector):
+        iteration = start_iteration + offset + 1
+        collect_s = time.perf_counter() - t_collect
+        t_update = time.perf_counter()
+        frames += batch.numel()
+        with torch.no_grad():
+            advantage(batch)
+        metrics = stats.update(batch)
+        flat = batch.reshape(-1)
+        skipped, loss_sums, n_steps = 0, {}, 0
+        for _ in range(p.epochs):
+            for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
+                loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)
+                skipped += not applied
+                n_steps += 1
+                for k, v in loss_td.items():
+                    loss_sums[k] = loss_sums.get(k, 0.0) + float(v)
+        actor.update_normalizer(flat)
+        critic.update_normalizer(flat)
+        collector.update_policy_weights_()
+        update_s = time.perf_counter() - t_update
+
+        metrics.update({f"loss/{k}": v / n_steps for k, v in loss_sums.items()})
+        metrics["loss/skipped_updates"] = float(skipped)
+        metrics.update(time_metrics(batch.numel(), collect_s, update_s))
+        metrics["time/frames"] = float(frames)
+        log_metrics(logger, metrics, iteration)
+        bar.update(1)
+        bar.set_postfix(frames=frames, ret=f"{metrics.get('train/episode_return', float('nan')):.1f}",
+                        fps=f"{metrics.get('time/fps', 0.0):.0f}")
+        if iteration % cfg.logging.checkpoint_every == 0 or iteration == c.iterations:
+            save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
+            save_checkpoint(ckpt_dir / "last.pt", state(iteration))
+        t_collect = time.perf_counter()
+    bar.close()
+    collector.shutdown()
+
+    # ---- final deterministic evaluation ---------------------------------------------
+    eval_env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)
+    result = evaluate_policy(eval_env, actor)
+    result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
+    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
+    eval_env.close()
+    env.close()
+    log.info("evaluation: %s", result)
+    return {"metrics": metrics, "eval": result, "run_dir": str(run_dir)}
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    out = main(sys.argv[1:])
+    print(json.dumps(out["eval"], indent=2))
