@@ -1,0 +1,124 @@
+"""Forward / backward cost of each method's actor and critic, as ratios to "plain".
+
+Measures (CPU, median over repeats after warm-up):
+* actor and critic forward on a batch of 64 scenes of 32 nodes (no grad);
+* forward + backward on a 2048-sample minibatch (actor ``log_prob_and_entropy`` and
+  critic value, summed and back-propagated), as in one PPO step.
+
+Run ``python benchmarks/policy_throughput.py`` (``--quick`` for a smoke run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import sys
+import time
+
+import torch
+
+from equievo import keys
+from equievo.modules import make_actor, make_critic
+from equievo.testing import random_graph_batch
+
+logger = logging.getLogger("policy_throughput")
+S, C, A = 26, 8, 5  # the AntNavigation layout (equievo.envs.observation)
+CASES = {
+    "plain": dict(method="plain"),
+    "evo+goal": dict(method="evo", frame="goal"),
+    "evo+heading": dict(method="evo", frame="heading", heading_channel=1),
+    "equievo": dict(method="equievo"),
+    "equievo+jsmlp": dict(method="equievo", jsmlp=True),
+}
+
+
+def _median_time(fn, repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def measure(name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, repeats: int, warmup: int) -> dict:
+    """Times one method's networks.
+
+    Args:
+        name: case name. kwargs: factory arguments.
+        scenes: batch of the forward pass. nodes: ``N``.
+        minibatch: batch of the forward + backward pass.
+        repeats: timed repeats. warmup: untimed calls first.
+
+    Returns:
+        Dict of median seconds.
+    """
+    jsmlp = kwargs.pop("jsmlp", False)
+    torch.manual_seed(0)
+    actor = make_actor(num_scalars=S, num_vectors=C, attribute_dim=A, max_nodes=nodes, jsmlp=jsmlp, **kwargs)
+    critic = make_critic(num_scalars=S, num_vectors=C, **kwargs)
+    gen = torch.Generator().manual_seed(0)
+    small = random_graph_batch(scenes, nodes, S, C, A, min_nodes=nodes, generator=gen)
+    big = random_graph_batch(minibatch, nodes, S, C, A, min_nodes=nodes, generator=gen)
+    with torch.no_grad():
+        actor(big)
+
+    def actor_fwd():
+        with torch.no_grad():
+            actor(small.clone(False))
+
+    def critic_fwd():
+        with torch.no_grad():
+            critic(small.clone(False))
+
+    def train_step():
+        lp, ent = actor.log_prob_and_entropy(big)
+        value = critic(big.clone(False)).get(keys.STATE_VALUE)
+        (lp.mean() + ent.mean() + value.mean()).backward()
+
+    return {
+        "actor_fwd": _median_time(actor_fwd, repeats, warmup),
+        "critic_fwd": _median_time(critic_fwd, repeats, warmup),
+        "train_step": _median_time(train_step, max(1, repeats // 4), max(1, warmup // 2)),
+    }
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict]:
+    """Runs the benchmark and logs a table of ratios to "plain".
+
+    Args:
+        argv: command-line arguments (``--quick``, ``--threads``).
+
+    Returns:
+        ``{case: {metric: seconds, metric + "_ratio": ratio}}``.
+    """
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="tiny sizes and few repeats (smoke test)")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.quick:
+        sizes = dict(scenes=4, nodes=8, minibatch=32, repeats=2, warmup=1)
+    else:
+        sizes = dict(scenes=64, nodes=32, minibatch=2048, repeats=30, warmup=5)
+    results = {name: measure(name, dict(kw), **sizes) for name, kw in CASES.items()}
+    base = results["plain"]
+    lines = [f"{'case':<16}{'actor fwd':>18}{'critic fwd':>18}{'fwd+bwd 2048':>18}"]
+    for name, res in results.items():
+        for metric in ("actor_fwd", "critic_fwd", "train_step"):
+            res[metric + "_ratio"] = res[metric] / base[metric]
+        lines.append(
+            f"{name:<16}"
+            + "".join(f"{res[m] * 1e3:9.2f} ms x{res[m + '_ratio']:5.2f}" for m in ("actor_fwd", "critic_fwd", "train_step"))
+        )
+    logger.info("policy throughput (%s, %d threads)\n%s", sizes, torch.get_num_threads(), "\n".join(lines))
+    return results
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+    main()
