@@ -134,7 +134,6 @@ def main(argv: list[str]) -> dict:
     )
     advantage = make_advantage_module(critic, gamma=p.gamma, lmbda=p.lmbda)
     optimizers = make_optimizers(actor, critic, policy_lr=p.lr_policy, value_lr=p.lr_value)
-    stats = EpisodeStatistics(c.num_envs)
     start_iteration, frames = 0, 0
     if checkpoint:
         actor.load_state_dict(checkpoint["actor"])
@@ -142,8 +141,6 @@ def main(argv: list[str]) -> dict:
         for opt, state in zip(optimizers, checkpoint["optimizers"]):
             opt.load_state_dict(state)
         start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
-        set_rng_states(checkpoint["rng"])
-        env.base_env.generator.set_state(checkpoint["env_rng"])
         log.info("resumed %s at iteration %d", resume, start_iteration)
     iterations = c.iterations - start_iteration
     if iterations <= 0:
@@ -160,6 +157,11 @@ def main(argv: list[str]) -> dict:
         auto_register_policy_transforms=False,
         device=c.device,
     )
+    if checkpoint:
+        # After the collector's construction, which resets the env and may call the policy:
+        # the next batch then draws exactly what the uninterrupted run drew.
+        set_rng_states(checkpoint["rng"])
+        env.base_env.generator.set_state(checkpoint["env_rng"])
     logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
                          project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
                          config=cfg.to_dict())
@@ -187,7 +189,7 @@ def main(argv: list[str]) -> dict:
         frames += batch.numel()
         with torch.no_grad():
             advantage(batch)
-        metrics = stats.update(batch)
+        metrics = EpisodeStatistics(c.num_envs).update(batch)  # every batch starts fresh episodes
         flat = batch.reshape(-1)
         skipped, loss_sums, n_steps = 0, {}, 0
         for _ in range(p.epochs):

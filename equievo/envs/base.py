@@ -576,6 +576,7 @@ class MorphologyTaskEnv(EnvBase):
             key = _content_key(morphology.to_tensordict(self.max_nodes))
         model, index, _ = self._compile_cached(morphology, key)
         data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)  # tracking cameras need the subtree centres of mass
         return self._renderer.render(
             model, data, width=width, height=height, camera=index.camera_id if camera is None else camera
         )

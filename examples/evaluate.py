@@ -1,0 +1,100 @@
+"""Evaluate a checkpoint: returns as JSON, a video, pictures and the MJCF of the evolved body.
+
+Run it as::
+
+    python examples/evaluate.py checkpoint=outputs/<run>/checkpoints/last.pt
+    python examples/evaluate.py checkpoint=... episodes=10 video=false
+
+Arguments (``key=value``):
+    checkpoint: the checkpoint written by ``train.py`` (required).
+    episodes: deterministic (mean-action) evaluation episodes. Default 10.
+    seed: seed of the evaluation envs. Default 12345.
+    video: also film one episode (design stages, then control). Default true.
+    out: output directory. Default: ``<run dir>/eval`` next to the checkpoints.
+
+Writes into ``out``: ``eval.json`` (mean and standard deviation of return and goals
+reached, and every episode), ``episode.mp4`` (or ``.gif`` without an MP4 writer),
+``design_step_XX.png`` (the body after each design step), ``morphology.png`` (the body
+that was controlled) and ``morphology.xml`` (its MJCF, loadable in plain MuJoCo).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import imageio.v2 as imageio
+
+from equievo import keys
+from equievo.envs import Morphology
+from equievo.evaluation import evaluate_policy, record_episode, save_video
+from equievo.utils.checkpoint import load_checkpoint
+from equievo.utils.config import Config
+from train import make_env, make_networks
+
+log = logging.getLogger("equievo.evaluate")
+
+DEFAULTS = {"checkpoint": "", "episodes": "10", "seed": "12345", "video": "true", "out": ""}
+
+
+def parse(argv: list[str]) -> dict[str, str]:
+    """``key=value`` arguments over :data:`DEFAULTS`; unknown keys are an error."""
+    args = dict(DEFAULTS)
+    for item in argv:
+        key, sep, value = item.partition("=")
+        if not sep or key not in DEFAULTS:
+            raise SystemExit(f"evaluate.py: unknown argument {item!r}; expected key=value with key in {sorted(DEFAULTS)}")
+        args[key] = value
+    if not args["checkpoint"]:
+        raise SystemExit("evaluate.py: checkpoint=<path> is required")
+    return args
+
+
+def main(argv: list[str]) -> dict:
+    args = parse(argv)
+    ckpt_path = Path(args["checkpoint"])
+    checkpoint = load_checkpoint(ckpt_path)
+    cfg = Config.from_dict(checkpoint["config"])
+    out = Path(args["out"]) if args["out"] else ckpt_path.parent.parent / "eval"
+    out.mkdir(parents=True, exist_ok=True)
+
+    # ---- networks from the checkpoint ---------------------------------------------
+    env = make_env(cfg, int(args["episodes"]), int(args["seed"]))
+    actor, _ = make_networks(cfg, env)
+    actor.load_state_dict(checkpoint["actor"])
+    actor.eval()
+
+    # ---- deterministic returns -------------------------------------------------------
+    result = evaluate_policy(env, actor)
+    result.update(checkpoint=str(ckpt_path), iteration=checkpoint["iteration"], run=cfg.run_name)
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    log.info("return %.1f +- %.1f over %d episodes", result["return_mean"], result["return_std"], result["episodes"])
+    env.close()
+
+    # ---- one filmed episode: design steps grow the body, then control ------------------
+    if args["video"].lower() in ("1", "true", "yes"):
+        film_env = make_env(cfg, 1, int(args["seed"]))
+        base = film_env.base_env
+
+        def picture(td, step):
+            image = base.render_morphology(td[keys.MORPHOLOGY][0], width=480, height=360)
+            imageio.imwrite(out / f"design_step_{step:02d}.png", image)
+
+        frames, last = record_episode(film_env, actor, on_design_step=picture)
+        result["video"] = str(save_video(frames, out / "episode.mp4", fps=30))
+        body = Morphology.from_tensordict(last[keys.MORPHOLOGY][0])
+        imageio.imwrite(out / "morphology.png", base.render_morphology(body, width=480, height=360))
+        (out / "morphology.xml").write_text(base.morphology_to_mjcf(0))
+        result["morphology_nodes"] = body.num_nodes
+        film_env.close()
+    (out / "eval.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    sys.path.insert(0, str(Path(__file__).parent))
+    summary = main(sys.argv[1:])
+    print(json.dumps({k: v for k, v in summary.items() if not isinstance(v, list)}, indent=2))

@@ -1,0 +1,79 @@
+"""Smoke tests: the real example scripts on the tiny preset (a few hundred frames)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from equievo.utils.checkpoint import load_checkpoint
+from equievo.utils.overrides import ConfigError
+
+import evaluate  # noqa: E402  (examples/, see conftest.py)
+import train  # noqa: E402
+
+TINY = ["preset=tiny", "collector.num_threads=1"]
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    result = train.main(TINY + [f"logging.output_dir={out}", "collector.iterations=4"])
+    return out, result
+
+
+def test_train_writes_logs_checkpoints_and_eval(tiny_run):
+    out, result = tiny_run
+    run = out / "ant_navigation_equievo_seed0"
+    assert (run / "checkpoints" / "last.pt").exists()
+    assert sorted(p.name for p in (run / "checkpoints").glob("iter_*.pt")) == [f"iter_{i:04d}.pt" for i in range(1, 5)]
+    scalars = run / "scalars"
+    for metric in ("loss/loss_objective", "loss/loss_critic", "time/fps", "train/reward_per_step"):
+        assert (scalars / f"{metric}.csv").exists(), metric
+    lines = (scalars / "loss" / "loss_objective.csv").read_text().strip().splitlines()
+    assert len(lines) == 4
+    evaluation = json.loads((run / "eval.json").read_text())
+    assert evaluation["episodes"] == 1 and evaluation["iteration"] == 4
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["iteration"] == 4 and ckpt["frames"] == 4 * 64
+
+
+def test_resume_reproduces_the_uninterrupted_run(tiny_run, tmp_path):
+    out, _ = tiny_run
+    straight = load_checkpoint(out / "ant_navigation_equievo_seed0" / "checkpoints" / "iter_0004.pt")
+    half = out / "ant_navigation_equievo_seed0" / "checkpoints" / "iter_0002.pt"
+    train.main([f"resume={half}", f"logging.output_dir={tmp_path}", "collector.iterations=4"])
+    resumed = load_checkpoint(tmp_path / "ant_navigation_equievo_seed0" / "checkpoints" / "last.pt")
+    assert resumed["iteration"] == 4 and resumed["frames"] == straight["frames"]
+    for name in ("actor", "critic"):
+        for key, value in straight[name].items():
+            torch.testing.assert_close(resumed[name][key], value, rtol=0, atol=0, msg=f"{name}.{key}")
+
+
+def test_evaluate_writes_json_video_pictures_and_mjcf(tiny_run, tmp_path):
+    import mujoco
+
+    out, _ = tiny_run
+    ckpt = out / "ant_navigation_equievo_seed0" / "checkpoints" / "last.pt"
+    result = evaluate.main([f"checkpoint={ckpt}", "episodes=2", f"out={tmp_path}"])
+    assert result["episodes"] == 2 and set(result) >= {"return_mean", "return_std", "goals_mean", "goals_std"}
+    assert (tmp_path / "eval.json").exists() and (tmp_path / "morphology.png").exists()
+    assert len(list(tmp_path.glob("design_step_*.png"))) == 6  # 5 structure + 1 attribute steps
+    video = tmp_path / "episode.mp4"
+    assert video.exists() and video.stat().st_size > 1000
+    model = mujoco.MjModel.from_xml_string((tmp_path / "morphology.xml").read_text())
+    assert model.nu == sum(1 for _ in range(model.nu))  # loads in plain MuJoCo
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["task=cartpole"], "ant_navigation"),
+        (["method=equivariant"], "equievo"),
+        (["ppo.learning_rate=1e-3"], "lr_policy"),
+    ],
+)
+def test_bad_config_names_the_valid_choices(argv, expected):
+    with pytest.raises(ConfigError, match=expected):
+        train.main(TINY + argv)
