@@ -77,3 +77,13 @@ def test_evaluate_writes_json_video_pictures_and_mjcf(tiny_run, tmp_path):
 def test_bad_config_names_the_valid_choices(argv, expected):
     with pytest.raises(ConfigError, match=expected):
         train.main(TINY + argv)
+
+
+def test_plot_draws_the_curves(tiny_run, tmp_path):
+    import plot
+
+    out, _ = tiny_run
+    png = plot.main([f"root={out}", "metric=train/reward_per_step", f"out={tmp_path / 'curves.png'}"])
+    assert png.exists() and png.stat().st_size > 5000
+    groups = plot.collect(out, "train/reward_per_step")
+    assert list(groups) == ["ant_navigation/equievo"] and len(groups["ant_navigation/equievo"][0][1]) == 4
