@@ -45,43 +45,57 @@ class SubequivariantMessagePassing(nn.Module):
         self.psi = SubequivariantFunction(2 * m, 2 * d, m, d, hidden, basis_vectors, activation)
 
     def edge_features(
-        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, parent: torch.Tensor
+        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, parent: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Eqs. 41-42 for the down (parent -> i) and up (i -> parent) edge of every row.
+
+        The edge vectors ``[p_j - p_i, z_i, z_j, g]`` enter ``phi_g`` only through its
+        linear mixing ``W`` (see ``SubequivariantFunction``), so the edge basis is
+        assembled from per-node products ``z W_i``, ``z W_j`` (gathered once per
+        edge) instead of concatenating ``2m + 2`` vectors per edge: the same numbers,
+        fewer copies. With ``basis_vectors=None`` the edge vectors are built as is.
 
         Args:
             z: ``[B, N, 3, m]`` node vectors.
             h: ``[B, N, d]`` node scalars.
             p: ``[B, N, 3]`` node positions.
+            g: ``[B, 3]`` gravity.
             parent: ``[B, N]`` parent rows.
 
         Returns:
-            ``(z_ij [2, B, N, 3, 2m + 1], h_ij [2, B, N, 2d + 1])``; index 0 is the down
-            edge (receiver ``i``, sender its parent), 1 the up edge (receiver the parent).
+            ``(basis or z_ij [2, B, N, 3, k], h_ij [2, B, N, 2d + 1])``; index 0 is the
+            down edge (receiver ``i``, sender its parent), 1 the up edge.
         """
-        z_par, h_par, p_par = gather_parent(z, parent), gather_parent(h, parent), gather_parent(p, parent)
+        m = self.vector_channels
+        h_par, p_par = gather_parent(h, parent), gather_parent(p, parent)
         rel = (p_par - p).unsqueeze(-1)  # p_j - p_i for the down edge
         dist = rel.square().sum(dim=-2).clamp_min(1e-12).sqrt()
-        z_down = torch.cat([rel, z, z_par], dim=-1)
-        z_up = torch.cat([-rel, z_par, z], dim=-1)
-        h_down = torch.cat([dist, h, h_par], dim=-1)
-        h_up = torch.cat([dist, h_par, h], dim=-1)
-        return torch.stack([z_down, z_up]), torch.stack([h_down, h_up])
+        h_ij = torch.stack([torch.cat([dist, h, h_par], dim=-1), torch.cat([dist, h_par, h], dim=-1)])
+        mix = self.phi.mix
+        if mix is None:
+            z_par = gather_parent(z, parent)
+            z_ij = torch.stack([torch.cat([rel, z, z_par], dim=-1), torch.cat([-rel, z_par, z], dim=-1)])
+            return self.phi.basis(z_ij, g[None, :, None, :]), h_ij
+        own = z @ torch.cat([mix[1 : m + 1], mix[m + 1 : 2 * m + 1]], dim=-1)  # [B, N, 3, 2k]
+        k = mix.shape[-1]
+        own_par = gather_parent(own, parent)
+        rel_w = rel * mix[0]
+        g_w = (g.unsqueeze(-1) * mix[-1])[:, None]  # [B, 1, 3, k]
+        down = rel_w + own[..., :k] + own_par[..., k:] + g_w
+        up = -rel_w + own_par[..., :k] + own[..., k:] + g_w
+        return torch.stack([down, up]), h_ij
 
-    def messages(
-        self, z_ij: torch.Tensor, h_ij: torch.Tensor, g: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def messages(self, basis: torch.Tensor, h_ij: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. 43: ``(m_ij, m_ij scalar) = phi_g(z_ij, h_ij)``.
 
         Args:
-            z_ij: ``[2, B, N, 3, 2m + 1]`` edge vectors.
+            basis: ``[2, B, N, 3, k]`` edge basis ``[z_ij, g] W``.
             h_ij: ``[2, B, N, 2d + 1]`` edge scalars.
-            g: ``[B, 3]`` gravity.
 
         Returns:
             ``([2, B, N, 3, m], [2, B, N, d])`` messages.
         """
-        return self.phi(z_ij, h_ij, g[None, :, None, :])
+        return self.phi.from_basis(basis, h_ij)
 
     def aggregate(
         self,
@@ -102,10 +116,11 @@ class SubequivariantMessagePassing(nn.Module):
             ``([B, N, 3, m], [B, N, d])`` aggregated messages, zero on padding.
         """
         emask = edge_mask(parent, node_mask)
-        dtype = m_vec.dtype
-        vec = m_vec[0] * emask[..., None, None].to(dtype) + sum_into_parents(m_vec[1], parent, emask)
-        sca = m_sca[0] * emask[..., None].to(dtype) + sum_into_parents(m_sca[1], parent, emask)
-        return vec, sca
+        m = m_vec.shape[-1]
+        flat = torch.cat([m_vec.flatten(-2), m_sca], dim=-1) * emask[..., None].to(m_vec.dtype)
+        total = flat[0] + sum_into_parents(flat[1], parent, emask)
+        vec = total[..., : 3 * m].unflatten(-1, (3, m))
+        return vec, total[..., 3 * m :]
 
     def update(
         self,
@@ -155,8 +170,8 @@ class SubequivariantMessagePassing(nn.Module):
         Returns:
             ``(z [B, N, 3, m], h [B, N, d])`` after the layer.
         """
-        z_ij, h_ij = self.edge_features(z, h, p, parent)
-        m_vec, m_sca = self.messages(z_ij, h_ij, g)
+        basis, h_ij = self.edge_features(z, h, p, g, parent)
+        m_vec, m_sca = self.messages(basis, h_ij)
         m_vec, m_sca = self.aggregate(m_vec, m_sca, parent, node_mask)
         return self.update(z, h, m_vec, m_sca, g, node_mask)
 

@@ -133,7 +133,7 @@ class SubequivariantFunction(nn.Module):
         """
         gram = basis.transpose(-1, -2) @ basis
         gram = gram.flatten(-2)[..., self._triu]
-        gram = torch.sign(gram) * torch.log1p(gram.abs())
+        gram = torch.log1p(gram.abs()).copysign(gram)
         return torch.cat([gram, h], dim=-1)
 
     def forward(
@@ -151,7 +151,18 @@ class SubequivariantFunction(nn.Module):
         """
         if z.shape[-2] != 3 or z.shape[-1] != self.in_vectors:
             raise ValueError(f"z: expected [..., 3, {self.in_vectors}], got {list(z.shape)}")
-        basis = self.basis(z, g)
+        return self.from_basis(self.basis(z, g), h)
+
+    def from_basis(self, basis: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. 2 given the basis ``[Z, g] W`` (lets callers assemble it cheaply).
+
+        Args:
+            basis: ``[..., 3, k]`` output of ``basis`` (or an equal sum of its blocks).
+            h: ``[..., d]`` scalars.
+
+        Returns:
+            ``(vectors [..., 3, out_vectors], scalars [..., out_scalars])``.
+        """
         out = self.mlp(self.invariants(basis, h))
         coeff = out[..., : self.basis_width * self.out_vectors]
         coeff = coeff.reshape(*out.shape[:-1], self.basis_width, self.out_vectors)
