@@ -5,8 +5,8 @@ node ``i``'s parent, ``-1`` for the root and for padding. Every real non-root no
 ``i`` defines one undirected edge ``(i, parent(i))``, used in both directions. All
 helpers here work on the whole grid at once: the "down" edge of row ``i`` carries a
 message from its parent to ``i``, the "up" edge of row ``i`` carries a message from
-``i`` to its parent, and up messages are summed into their receivers with one
-``index_add_`` over the flattened ``B * N`` rows.
+``i`` to its parent, and up messages are summed into their receivers. Both are
+batched products with the one-hot parent matrix (``parent_matrix``).
 """
 
 from __future__ import annotations
@@ -27,6 +27,24 @@ def edge_mask(parent: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
     return node_mask & (parent >= 0)
 
 
+def parent_matrix(parent: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """One-hot parent rows: ``P[b, i, j] = 1`` iff ``j`` is row ``i``'s parent (row 0 if none).
+
+    Gathers and scatters over the tree are batched matrix products with ``P`` and its
+    transpose: on the CPU they are several times faster than ``index_select`` /
+    ``index_add_`` over the flattened rows (above all in the backward pass), and for
+    ``N <= 64`` the ``[B, N, N]`` matrix is small.
+
+    Args:
+        parent: ``[B, N]`` int64 parent rows, ``-1`` where there is none.
+        dtype: floating dtype of the features it will multiply.
+
+    Returns:
+        ``[B, N, N]`` matrix of zeros and ones.
+    """
+    return torch.nn.functional.one_hot(parent.clamp(min=0), parent.shape[-1]).to(dtype)
+
+
 def gather_parent(x: torch.Tensor, parent: torch.Tensor) -> torch.Tensor:
     """Gathers the parent's features for every row (the root and padding get row 0).
 
@@ -38,15 +56,12 @@ def gather_parent(x: torch.Tensor, parent: torch.Tensor) -> torch.Tensor:
         ``[B, N, ...]`` features of each row's parent; rows without a parent hold
         row 0's features and must be masked by the caller.
     """
-    batch, nodes = parent.shape
-    idx = parent.clamp(min=0)
-    flat = x.reshape(batch * nodes, *x.shape[2:])
-    offset = torch.arange(batch, device=parent.device).unsqueeze(-1) * nodes
-    return flat[(idx + offset).reshape(-1)].reshape(x.shape)
+    flat = x.reshape(*x.shape[:2], -1)
+    return torch.bmm(parent_matrix(parent, x.dtype), flat).reshape(x.shape)
 
 
 def sum_into_parents(x: torch.Tensor, parent: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Sums each row's features into its parent's row (scatter over flattened edges).
+    """Sums each row's features into its parent's row (a scatter as a matrix product).
 
     Args:
         x: ``[B, N, ...]`` per-row features (the "up" messages).
@@ -57,14 +72,9 @@ def sum_into_parents(x: torch.Tensor, parent: torch.Tensor, mask: torch.Tensor) 
         ``[B, N, ...]``: row ``j`` holds the sum of ``x[i]`` over the masked children
         ``i`` of ``j``; zero elsewhere.
     """
-    batch, nodes = parent.shape
-    feat_shape = x.shape[2:]
-    offset = torch.arange(batch, device=parent.device).unsqueeze(-1) * nodes
-    target = (parent.clamp(min=0) + offset).reshape(-1)
-    src = x.reshape(batch * nodes, *feat_shape) * _expand(mask.reshape(-1), x.ndim - 2).to(x.dtype)
-    out = torch.zeros_like(src)
-    out.index_add_(0, target, src)
-    return out.reshape(x.shape)
+    children = (parent_matrix(parent, x.dtype) * mask.unsqueeze(-1).to(x.dtype)).transpose(1, 2)
+    flat = x.reshape(*x.shape[:2], -1)
+    return torch.bmm(children, flat).reshape(x.shape)
 
 
 def neighbour_sum(x: torch.Tensor, parent: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:

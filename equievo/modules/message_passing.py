@@ -4,7 +4,7 @@ The graph is the morphology tree with every edge used in both directions. Messag
 are computed for all ``B * N`` rows at once: row ``i``'s "down" edge carries the
 message ``parent(i) -> i`` and its "up" edge the message ``i -> parent(i)``; both go
 through the same subequivariant function ``phi_g`` in one call, and up messages are
-summed into the parents with ``index_add_`` (``equievo.modules.graph``). Padding rows
+summed into the parents with one batched product (``equievo.modules.graph``). Padding rows
 and the root's missing parent edge are masked before aggregation and every output row
 of padding is zeroed, so padding never reaches a real node.
 """
