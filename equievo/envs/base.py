@@ -44,7 +44,14 @@ from equievo.envs.morphology import (
     MorphologyError,
     stack_morphologies,
 )
-from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, BodyState, graph_observation, rest_pose_state
+from equievo.envs.observation import (
+    NUM_SCALARS,
+    NUM_VECTORS,
+    VECTOR_CHANNEL_NAMES,
+    BodyState,
+    graph_observation,
+    rest_pose_state,
+)
 from equievo.envs.physics import BatchedPhysics
 from equievo.envs.presets import preset
 from equievo.envs.render import SceneRenderer
@@ -411,7 +418,7 @@ class MorphologyTaskEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
-        action = tensordict.get(keys.ACTION).cpu()
+        action = tensordict.get(keys.ACTION).detach().cpu()
         stage_in = tensordict.get(keys.STAGE, None)
         stage_in = self._stage if stage_in is None else stage_in.reshape(b).cpu()
         s_left = tensordict.get(keys.STRUCTURE_STEPS_LEFT, None)
@@ -543,6 +550,11 @@ class MorphologyTaskEnv(EnvBase):
             if mocap >= 0:
                 goal = self._target[i].tolist()
                 self._physics.datas[i].mocap_pos[mocap] = (goal[0], goal[1], self.scene_options.goal_size)
+
+    @property
+    def vector_channel_names(self) -> tuple[str, ...]:
+        """Name of each ``keys.NODE_VECTORS`` channel (``observation.VECTOR_LAYOUT``)."""
+        return VECTOR_CHANNEL_NAMES
 
     @property
     def generator(self) -> torch.Generator:

@@ -22,7 +22,7 @@ index  size  content
 25     1     is-root (1.0 for node 0)
 ====== ===== ==================================================================
 
-``NODE_VECTORS`` ``[B, N, 3, C]``, ``C = 8`` world-frame vectors per node, xyz on dim 2,
+``NODE_VECTORS`` ``[B, N, 3, C]``, ``C = 9`` world-frame vectors per node, xyz on dim 2,
 channels on the last dim (``VECTOR_LAYOUT``):
 
 ====== ==================================================================
@@ -34,6 +34,7 @@ index  content
 3      bone vector in world: the body frame times the bone (the limb's current axis)
 4      target (goal) position minus body origin
 5:8    hinge k's axis in world (zero where the hinge is absent)
+8      heading: the body's x axis in world (the root's is the agent's heading)
 ====== ==================================================================
 
 All entries are zero on padding rows. Scalars are invariant and vectors equivariant
@@ -86,9 +87,16 @@ VECTOR_LAYOUT: dict[str, slice] = {
     "bone": slice(3, 4),
     "target": slice(4, 5),
     "hinge_axes": slice(5, 8),
+    "heading": slice(8, 9),
 }
 """Channel slices of ``NODE_VECTORS`` (last dim)."""
-NUM_VECTORS = 8
+NUM_VECTORS = 9
+VECTOR_CHANNEL_NAMES: tuple[str, ...] = tuple(
+    name if s.stop - s.start == 1 else f"{name}{k}"
+    for name, s in VECTOR_LAYOUT.items()
+    for k in range(s.stop - s.start)
+)
+"""One name per ``NODE_VECTORS`` channel (``"hinge_axes0"`` ... for multi-channel slices)."""
 
 
 @dataclass
@@ -194,7 +202,7 @@ def graph_observation(
             zero (design stages). ``None``: all valid.
 
     Returns:
-        A dict with ``"node_scalars"`` ``[B, N, 26]``, ``"node_vectors"`` ``[B, N, 3, 8]``,
+        A dict with ``"node_scalars"`` ``[B, N, 26]``, ``"node_vectors"`` ``[B, N, 3, 9]``,
         ``"node_positions"`` ``[B, N, 3]`` and ``"goal"`` ``[B, 3]`` (target minus root),
         all float32.
     """
@@ -219,6 +227,7 @@ def graph_observation(
         [
             torch.stack([rel, state.linear_velocity, state.angular_velocity, bone_world, to_target], dim=-1),
             axes_world,
+            rot[..., :, 0:1],
         ],
         dim=-1,
     ) * node_f.unsqueeze(-1)
@@ -248,6 +257,7 @@ __all__ = [
     "NUM_SCALARS",
     "NUM_VECTORS",
     "SCALAR_LAYOUT",
+    "VECTOR_CHANNEL_NAMES",
     "VECTOR_LAYOUT",
     "graph_observation",
     "rest_pose_state",

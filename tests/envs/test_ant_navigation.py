@@ -295,7 +295,7 @@ def test_collector_with_random_policy():
     batches = [batch for batch in collector]
     collector.shutdown()
     assert len(batches) == 2
-    assert batches[0][keys.NODE_VECTORS].shape[-2:] == (3, 8)
+    assert batches[0][keys.NODE_VECTORS].shape[-2:] == (3, 9)
     env.close()
 
 
@@ -328,3 +328,22 @@ def test_benchmark_script_quick():
     spec.loader.exec_module(module)
     result = module.main(["--quick"])
     assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"])
+
+
+def test_heading_channel_is_the_root_x_axis_in_world():
+    import mujoco
+
+    from equievo.envs.observation import VECTOR_CHANNEL_NAMES
+
+    env = AntNavigation(batch_size=[2], seed=3, num_threads=1)
+    td = env.reset()
+    channel = VECTOR_CHANNEL_NAMES.index("heading")
+    assert env.vector_channel_names[channel] == "heading"
+    for i in range(2):
+        model, data = env._physics.models[i], env._physics.datas[i]
+        mujoco.mj_kinematics(model, data)
+        body = env._physics.indices[i].root_body_id
+        x_axis = torch.as_tensor(data.xmat[body].reshape(3, 3)[:, 0], dtype=torch.float32)
+        torch.testing.assert_close(td[keys.NODE_VECTORS][i, 0, :, channel], x_axis, atol=1e-5, rtol=0)
+    # the random start yaw differs between the two scenes, so do their headings
+    assert not torch.allclose(td[keys.NODE_VECTORS][0, 0, :, channel], td[keys.NODE_VECTORS][1, 0, :, channel])
