@@ -18,12 +18,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from equievo import keys
-from equievo.envs import AntNavigation
+from torchrl.envs import Compose, TransformedEnv
+
+from equievo.envs import AntNavigation, AttributeStage, StructureStage
 from equievo.envs.physics import BatchedPhysics
 
 
@@ -83,6 +86,35 @@ def measure_raw(env: AntNavigation, steps: int, warmup: int) -> float:
     return rate
 
 
+def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
+    """Co-evolution env (both stages, from the torso) beside the fixed ant, same batch.
+
+    Episodes last ``--episode-steps`` control steps (terminations off) so that design
+    steps and model rebuilds recur during the timed steps; both envs are stepped with
+    random actions through ``step_and_maybe_reset``, interleaved over ``--repeats``.
+    The rate counts control steps only, so design steps and rebuilds are pure cost.
+    """
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from coevo_throughput import measure
+
+    common = dict(batch_size=[args.batch_size], max_steps=args.episode_steps, height_bounds=(-100.0, 100.0),
+                  num_threads=args.num_threads, frame_skip=args.frame_skip, timestep=args.timestep, seed=0)
+    fixed = AntNavigation(morphology="ant", **common)
+    coevo = TransformedEnv(AntNavigation(morphology="atomic", **common),
+                           Compose(StructureStage(5), AttributeStage(1)))
+    rates = {"fixed": [], "coevo": []}
+    state = {"fixed": None, "coevo": None}
+    for _ in range(args.repeats):
+        for name, env in (("fixed", fixed), ("coevo", coevo)):
+            figures, state[name] = measure(env, args.steps, warmup=args.warmup, td=state[name])
+            rates[name].append(figures["control_steps_per_s"])
+    fixed.close()
+    coevo.close()
+    out = {name: float(np.median(r)) for name, r in rates.items()}
+    out["ratio"] = float(np.median([c / f for c, f in zip(rates["coevo"], rates["fixed"])]))
+    return out
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch-size", type=int, default=64)
@@ -93,10 +125,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--frame-skip", type=int, default=5)
     parser.add_argument("--timestep", type=float, default=0.003)
     parser.add_argument("--morphology", default="ant")
+    parser.add_argument("--episode-steps", type=int, default=100, help="control steps per co-evolution episode")
+    parser.add_argument("--no-coevo", action="store_true", help="skip the co-evolution section")
     parser.add_argument("--quick", action="store_true", help="tiny run for smoke tests")
     args = parser.parse_args(argv)
     if args.quick:
-        args.batch_size, args.steps, args.warmup, args.repeats = 4, 5, 2, 1
+        args.batch_size, args.steps, args.warmup, args.repeats, args.episode_steps = 4, 10, 2, 1, 3
     return args
 
 
@@ -118,6 +152,13 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         f"threads={threads}: env {result['env']:.0f} control steps/s, raw MuJoCo {result['raw']:.0f}, "
         f"ratio {result['ratio']:.2f} (runs env {[round(r) for r in env_rates]}, raw {[round(r) for r in raw_rates]})"
     )
+    if not args.no_coevo:
+        coevo = measure_coevo(args)
+        result.update({"coevo": coevo["coevo"], "fixed": coevo["fixed"], "coevo_ratio": coevo["ratio"]})
+        print(
+            f"co-evolution (5 structure + 1 attribute steps, {args.episode_steps}-step episodes, rebuilds included): "
+            f"{coevo['coevo']:.0f} control steps/s vs fixed ant {coevo['fixed']:.0f}, ratio {coevo['ratio']:.2f}"
+        )
     return result
 
 

@@ -115,7 +115,7 @@ def main(argv: list[str]) -> dict:
         cfg = make_config(overrides)
     c, p = cfg.collector, cfg.ppo
     torch.manual_seed(cfg.seed)
-    torch.set_num_threads(c.num_threads)
+    torch.set_num_threads(c.torch_threads)
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     ckpt_dir = run_dir / "checkpoints"
 

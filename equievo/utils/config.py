@@ -190,7 +190,10 @@ class CollectorConfig:
         frames_per_batch: transitions per iteration (a multiple of ``num_envs``).
         iterations: collect-and-update iterations.
         device: torch device of the networks and the collector.
-        num_threads: torch and physics threads.
+        num_threads: physics threads (MuJoCo steps the batch from a thread pool).
+        torch_threads: torch intra-op threads. 1 by default: the networks' tensors are
+            small, and on a 2-core machine with other load, 2 torch threads were
+            measured up to 45x slower per policy step than 1 (thread barriers).
     """
 
     num_envs: int = 50
@@ -198,6 +201,7 @@ class CollectorConfig:
     iterations: int = 500
     device: str = "cpu"
     num_threads: int = 2
+    torch_threads: int = 1
 
     @property
     def frames_per_env(self) -> int:

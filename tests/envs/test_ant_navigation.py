@@ -328,6 +328,7 @@ def test_benchmark_script_quick():
     spec.loader.exec_module(module)
     result = module.main(["--quick"])
     assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"])
+    assert result["coevo"] > 0 and math.isfinite(result["coevo_ratio"])
 
 
 def test_heading_channel_is_the_root_x_axis_in_world():
