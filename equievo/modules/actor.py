@@ -36,7 +36,7 @@ from equievo import keys
 from equievo.envs.stage import Stage
 from equievo.modules import heads
 from equievo.modules.graph_conv import JSMLP, GraphConvNet
-from equievo.modules.inputs import NUM_STAGES, GraphInputs, node_features, read_graph
+from equievo.modules.inputs import NUM_STAGES, GraphInputs, node_features, pad_nodes, read_graph
 from equievo.modules.normalizer import GraphObsNormalizer
 
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
@@ -68,6 +68,9 @@ class CoEvolutionActor(TensorDictModuleBase):
         init_log_std: initial state-independent log standard deviation.
         normalizer: optional ``GraphObsNormalizer`` (``update_normalizer`` feeds it).
         clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
+        trim_padding: run the networks on the node rows up to the batch's last real
+            node only (``equievo.modules.inputs.trim_padding``) and pad back; same
+            outputs, less work when the batch's morphologies are smaller than ``N``.
     """
 
     def __init__(
@@ -85,6 +88,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         init_log_std: float = -1.0,
         normalizer: GraphObsNormalizer | None = None,
         clamp_actions: bool = True,
+        trim_padding: bool = True,
     ) -> None:
         super().__init__()
         self.in_keys = [
@@ -99,6 +103,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         ]  # fmt: skip
         self.attribute_dim = attribute_dim
         self.clamp_actions = clamp_actions
+        self.trim_padding = trim_padding
         self.frame = frame
         self.normalizer = normalizer
         design_in = num_scalars + NUM_STAGES
@@ -121,35 +126,40 @@ class CoEvolutionActor(TensorDictModuleBase):
             td: observation TensorDict (see the module docstring).
 
         Returns:
-            Dict with ``inputs`` (``GraphInputs``), ``frame``, ``loc``, ``scale``,
-            ``logits`` (masked), ``attr_loc``, ``attr_scale``, ``actuator_mask``.
+            Dict with ``inputs`` (``GraphInputs``, node rows trimmed), ``node_mask``
+            (``[B, N]``), ``frame``, ``loc``, ``scale``, ``logits`` (masked),
+            ``attr_loc``, ``attr_scale``, ``actuator_mask``; every ``[B, N, ...]``
+            output is padded back to ``N`` rows.
         """
-        inputs = read_graph(td, self.normalizer)
+        inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
         flat = td.reshape(-1) if td.batch_dims != 1 else td
+        node_mask = flat.get(keys.NODE_MASK)
+        num_nodes = node_mask.shape[-1]
         frame = self.frame(
             inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
             inputs.parent, inputs.node_mask, inputs.goal,
         )  # fmt: skip
         control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
-        loc = self.control_out(control)
+        loc = self.control_out(pad_nodes(control, num_nodes))
         scale = self.control_log_std.exp().expand_as(loc)
         design_in = self._design_input(inputs)
-        logits = self.structure_out(self.structure_gnn(design_in, inputs.parent, inputs.node_mask))
+        structure = self.structure_gnn(design_in, inputs.parent, inputs.node_mask)
+        logits = self.structure_out(pad_nodes(structure, num_nodes))
         valid = flat.get(keys.STRUCTURE_MASK, None)
         if valid is None:
             valid = torch.ones_like(logits, dtype=torch.bool)
-        logits = heads.masked_logits(logits, valid & inputs.node_mask[..., None])
-        b, n = inputs.node_mask.shape
+        logits = heads.masked_logits(logits, valid & node_mask[..., None])
+        b, n = node_mask.shape
         if self.attribute_dim > 0:
             attr = self.attribute_gnn(design_in, inputs.parent, inputs.node_mask)
-            attr_loc = self.attribute_out(attr)
+            attr_loc = self.attribute_out(pad_nodes(attr, num_nodes))
             attr_scale = self.attribute_log_std.exp().expand_as(attr_loc)
         else:
             attr_loc = loc.new_zeros(b, n, 0)
             attr_scale = loc.new_ones(b, n, 0)
-        actuator = flat.get(keys.ACTUATOR_MASK) & inputs.node_mask[..., None]
+        actuator = flat.get(keys.ACTUATOR_MASK) & node_mask[..., None]
         return dict(
-            inputs=inputs, frame=frame, loc=loc, scale=scale, logits=logits,
+            inputs=inputs, node_mask=node_mask, frame=frame, loc=loc, scale=scale, logits=logits,
             attr_loc=attr_loc, attr_scale=attr_scale, actuator_mask=actuator,
         )  # fmt: skip
 
@@ -172,7 +182,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         Returns:
             ``((lp_structure, lp_attribute, lp_control), (ent_structure, ent_attribute, ent_control))``.
         """
-        node_mask = params["inputs"].node_mask
+        node_mask = params["node_mask"]
         attr_mask = node_mask[..., None].expand_as(params["attr_loc"])
         lp = (
             heads.categorical_log_prob(params["logits"], structure, node_mask),
@@ -240,11 +250,10 @@ class CoEvolutionActor(TensorDictModuleBase):
             control = loc + scale * torch.randn_like(loc)
             attribute = attr_loc + attr_scale * torch.randn_like(attr_loc)
             structure = torch.distributions.Categorical(logits=logits).sample()
-        inputs = params["inputs"]
-        stage = inputs.stage
+        stage, node_mask = params["inputs"].stage, params["node_mask"]
         control = control * params["actuator_mask"].to(control.dtype)
-        attribute = attribute * inputs.node_mask[..., None].to(attribute.dtype)
-        structure = structure * inputs.node_mask.long()
+        attribute = attribute * node_mask[..., None].to(attribute.dtype)
+        structure = structure * node_mask.long()
         lp, _ = self.stage_log_probs(params, control, structure, attribute)
         log_prob = self.select_stage(stage, lp)
         is_c = (stage == int(Stage.CONTROL))[:, None, None].to(control.dtype)

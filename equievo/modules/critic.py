@@ -28,6 +28,8 @@ class CoEvolutionCritic(TensorDictModuleBase):
         gnn_hidden: GraphConv widths (Table 2: (64, 64, 64)).
         mlp_hidden: MLP widths (Table 2: (512, 256)).
         normalizer: optional ``GraphObsNormalizer``.
+        trim_padding: run on the node rows up to the batch's last real node only
+            (same value, less work; see ``equievo.modules.inputs.trim_padding``).
     """
 
     def __init__(
@@ -38,6 +40,7 @@ class CoEvolutionCritic(TensorDictModuleBase):
         gnn_hidden: tuple[int, ...] = (64, 64, 64),
         mlp_hidden: tuple[int, ...] = (512, 256),
         normalizer: GraphObsNormalizer | None = None,
+        trim_padding: bool = True,
     ) -> None:
         super().__init__()
         self.in_keys = [
@@ -47,6 +50,7 @@ class CoEvolutionCritic(TensorDictModuleBase):
         self.out_keys = [keys.STATE_VALUE]
         self.frame = frame
         self.normalizer = normalizer
+        self.trim_padding = trim_padding
         self.gnn = GraphConvNet(num_scalars + 3 * num_vectors + NUM_STAGES, gnn_hidden)
         self.mlp = make_mlp(self.gnn.out_features, mlp_hidden, 1, nn.Tanh)
 
@@ -59,7 +63,7 @@ class CoEvolutionCritic(TensorDictModuleBase):
         Returns:
             ``td`` with ``STATE_VALUE`` shaped ``[*batch, 1]``.
         """
-        inputs = read_graph(td, self.normalizer)
+        inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
         frame = self.frame(
             inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
             inputs.parent, inputs.node_mask, inputs.goal,

@@ -1,7 +1,10 @@
 """Reading the graph observation (docs/design.md §2) into tensors for the networks.
 
-``read_graph`` flattens any batch shape to ``[B]`` and returns plain tensors;
-``node_features`` builds the invariant per-node input of the topological GNNs:
+``read_graph`` flattens any batch shape to ``[B]`` and returns plain tensors,
+optionally trimmed to the rows that hold real nodes (``trim_padding``; real nodes come
+first, docs/design.md §1, so every network runs on ``[:, :n]`` and pads its outputs
+back with ``pad_nodes``); ``select_samples`` picks a subset of the batch (the actor
+runs each head on its own stage's samples only); ``node_features`` builds the invariant per-node input of the topological GNNs:
 the node scalars, the node vectors projected into a frame (Eq. 12) and flattened,
 and a one-hot of the stage.
 """
@@ -46,16 +49,20 @@ GRAPH_KEYS: dict[str, NestedKey] = {
 }
 
 
-def read_graph(td: TensorDictBase, normalizer: torch.nn.Module | None = None) -> GraphInputs:
-    """Reads and (optionally) normalises the graph observation.
+def read_graph(
+    td: TensorDictBase, normalizer: torch.nn.Module | None = None, trim: bool = False
+) -> GraphInputs:
+    """Reads, (optionally) trims and (optionally) normalises the graph observation.
 
     Args:
         td: TensorDict with the keys of ``GRAPH_KEYS`` and any batch shape. A missing
             ``keys.STAGE`` means CONTROL.
         normalizer: optional ``GraphObsNormalizer``.
+        trim: drop the node rows past the last real node of the batch
+            (``trim_padding``), before normalising.
 
     Returns:
-        ``GraphInputs`` with the batch flattened.
+        ``GraphInputs`` with the batch flattened (node dim ``n <= N`` when trimmed).
     """
     flat = td.reshape(-1) if td.batch_dims != 1 else td
     values = {}
@@ -72,10 +79,84 @@ def read_graph(td: TensorDictBase, normalizer: torch.nn.Module | None = None) ->
         raise ValueError(
             f"{keys.NODE_VECTORS!r}: expected [B, N, 3, C], got {list(inputs.vectors.shape)}"
         )
+    if trim:
+        inputs = trim_padding(inputs)
     if normalizer is not None:
         s, v, p, g = normalizer(inputs.scalars, inputs.vectors, inputs.positions, inputs.goal)
         inputs = inputs._replace(scalars=s, vectors=v, positions=p, goal=g)
     return inputs
+
+
+def real_rows(node_mask: torch.Tensor) -> int:
+    """``n``: one past the last real node row of the batch (0 for an empty batch).
+
+    With real nodes first (docs/design.md §1) this is the largest real-node count,
+    ``node_mask.sum(-1).max()``; taking the last real row instead keeps every real
+    node (and, parents being real, every edge) even if a row order broke that rule.
+
+    Args:
+        node_mask: ``[B, N]`` bool.
+
+    Returns:
+        ``n`` as a Python int.
+    """
+    if node_mask.numel() == 0:
+        return 0
+    rows = torch.arange(1, node_mask.shape[-1] + 1, device=node_mask.device)
+    return int((node_mask * rows).amax())
+
+
+def trim_padding(inputs: GraphInputs) -> GraphInputs:
+    """Slices every node-indexed input to its first ``real_rows(node_mask)`` rows.
+
+    Rows past the last real node are padding (zero, no edges: ``parent`` of a real
+    node is a real row), so the networks compute the same real-node outputs on the
+    trimmed graph; callers pad outputs back with ``pad_nodes``.
+
+    Args:
+        inputs: the graph observation, ``[B, N, ...]`` node fields.
+
+    Returns:
+        ``GraphInputs`` with ``[B, n, ...]`` node fields (views).
+    """
+    n = real_rows(inputs.node_mask)
+    if n == inputs.node_mask.shape[-1]:
+        return inputs
+    return inputs._replace(
+        scalars=inputs.scalars[:, :n], vectors=inputs.vectors[:, :n], positions=inputs.positions[:, :n],
+        parent=inputs.parent[:, :n], node_mask=inputs.node_mask[:, :n],
+    )  # fmt: skip
+
+
+def pad_nodes(x: torch.Tensor, num_nodes: int) -> torch.Tensor:
+    """Zero-pads the node dim (dim 1) of ``x`` back to ``num_nodes`` rows.
+
+    Args:
+        x: ``[B, n, ...]`` with ``n <= num_nodes``.
+        num_nodes: ``N``.
+
+    Returns:
+        ``[B, N, ...]``, rows ``n:`` zero (``x`` itself when ``n == N``).
+    """
+    missing = num_nodes - x.shape[1]
+    if missing == 0:
+        return x
+    if missing < 0:
+        raise ValueError(f"pad_nodes: expected at most {num_nodes} node rows, got {x.shape[1]}")
+    return torch.cat([x, x.new_zeros(x.shape[0], missing, *x.shape[2:])], dim=1)
+
+
+def select_samples(inputs: GraphInputs, index: torch.Tensor) -> GraphInputs:
+    """The samples ``index`` of the batch (``index_select`` on dim 0 of every field).
+
+    Args:
+        inputs: the graph observation.
+        index: ``[K]`` int64 sample indices (may be empty).
+
+    Returns:
+        ``GraphInputs`` with batch size ``K``.
+    """
+    return GraphInputs(*(field.index_select(0, index) for field in inputs))
 
 
 def stage_one_hot(stage: torch.Tensor, num_nodes: int, dtype: torch.dtype) -> torch.Tensor:

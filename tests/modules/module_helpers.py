@@ -34,3 +34,17 @@ def deterministic_outputs(actor):
         return tuple(out.get(k).to(torch.float64) for k in PARAM_KEYS + ACTION_KEYS)
 
     return fn
+
+
+def padded_graph(batch, real_nodes, num_nodes, seed=0, stage=None, dtype=torch.float64, min_nodes=2):
+    """A random graph batch with at most ``real_nodes`` real nodes, padded to ``num_nodes`` rows."""
+    td = random_graph_batch(batch, real_nodes, S, C, A, min_nodes=min_nodes, stage=stage, dtype=dtype,
+                            generator=torch.Generator().manual_seed(seed))  # fmt: skip
+    out = td.clone()
+    for key in td.keys(True, True):
+        value = td.get(key)
+        if value.ndim >= 2 and value.shape[1] == real_nodes:
+            fill = -1 if key == keys.PARENT else 0
+            pad = torch.full((batch, num_nodes - real_nodes, *value.shape[2:]), fill, dtype=value.dtype)
+            out.set(key, torch.cat([value, pad], dim=1))
+    return out

@@ -1,0 +1,70 @@
+"""Work-saving paths compute what the plain paths compute: padding trimmed."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from equievo import keys
+from equievo.modules.inputs import pad_nodes, real_rows, read_graph
+
+from module_helpers import N, build_actor, build_critic, padded_graph
+
+OUT_KEYS = (
+    keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE, keys.STRUCTURE_ACTION, keys.STRUCTURE_LOGITS,
+    keys.ATTRIBUTE_ACTION, keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE, keys.LOG_PROB, keys.LRF,
+)  # fmt: skip
+
+
+def _run(actor, td, seed=5):
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        return actor(td.clone())
+
+
+def test_real_rows_and_pad_nodes():
+    mask = torch.tensor([[True, True, False, False], [True, False, False, False]])
+    assert real_rows(mask) == 2
+    assert real_rows(torch.tensor([[True, False, True, False]])) == 3  # last real row, not the count
+    x = torch.randn(2, 2, 3)
+    padded = pad_nodes(x, 4)
+    assert padded.shape == (2, 4, 3) and torch.equal(padded[:, :2], x) and (padded[:, 2:] == 0).all()
+    with pytest.raises(ValueError, match="at most 1"):
+        pad_nodes(x, 1)
+    td = padded_graph(3, 5, N)
+    trimmed = read_graph(td, trim=True)
+    assert trimmed.scalars.shape[1] == real_rows(td.get(keys.NODE_MASK)) <= 5
+    assert read_graph(td).scalars.shape[1] == N
+
+
+@pytest.mark.parametrize("method,jsmlp", [("plain", False), ("equievo", False), ("equievo", True), ("evo", None)])
+def test_trimming_keeps_actor_outputs(method, jsmlp):
+    kwargs = dict(frame="goal") if jsmlp is None else dict(jsmlp=jsmlp)
+    full, trim = build_actor(method, trim_padding=False, **kwargs), build_actor(method, **kwargs)
+    td = padded_graph(8, 5, N, seed=1)
+    n = real_rows(td.get(keys.NODE_MASK))
+    assert n < N
+    a, b = _run(full, td), _run(trim, td)
+    for key in OUT_KEYS:
+        torch.testing.assert_close(b.get(key), a.get(key), atol=1e-6, rtol=1e-6, msg=lambda m, k=key: f"{k}: {m}")
+    # Padded rows carry exactly what the untrimmed actor writes there (head biases, masked logits).
+    for key in (keys.LOC, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC):
+        assert a.get(key)[:, n:].abs().sum() > 0 or (jsmlp and key == keys.LOC)  # JSMLP biases start at 0
+        torch.testing.assert_close(b.get(key)[:, n:], a.get(key)[:, n:], atol=1e-6, rtol=1e-6)
+    lp_a, ent_a = full.log_prob_and_entropy(a)
+    lp_b, ent_b = trim.log_prob_and_entropy(a)
+    torch.testing.assert_close(lp_b, lp_a, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(ent_b, ent_a, atol=1e-6, rtol=1e-6)
+    (lp_a.sum() + ent_a.sum()).backward()
+    (lp_b.sum() + ent_b.sum()).backward()
+    for (name, p), q in zip(full.named_parameters(), trim.parameters()):
+        torch.testing.assert_close(q.grad, p.grad, atol=1e-6, rtol=1e-6, msg=lambda m, k=name: f"{k}: {m}")
+
+
+@pytest.mark.parametrize("method", ["plain", "equievo"])
+def test_trimming_keeps_critic_value(method):
+    full, trim = build_critic(method, trim_padding=False), build_critic(method)
+    td = padded_graph(8, 5, N, seed=2)
+    a = full(td.clone()).get(keys.STATE_VALUE)
+    b = trim(td.clone()).get(keys.STATE_VALUE)
+    torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-6)
