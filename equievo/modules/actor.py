@@ -36,7 +36,15 @@ from equievo import keys
 from equievo.envs.stage import Stage
 from equievo.modules import heads
 from equievo.modules.graph_conv import JSMLP, GraphConvNet
-from equievo.modules.inputs import NUM_STAGES, GraphInputs, node_features, pad_nodes, read_graph
+from equievo.modules.inputs import (
+    NUM_STAGES,
+    GraphInputs,
+    node_features,
+    pad_nodes,
+    read_graph,
+    select_samples,
+    trim_padding,
+)
 from equievo.modules.normalizer import GraphObsNormalizer
 
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
@@ -50,8 +58,10 @@ class CoEvolutionActor(TensorDictModuleBase):
     Design heads are topological GNNs on the invariant node scalars and the stage
     (Transform2Act's design policies); the control head is a GraphConv GNN on the
     node scalars and the node vectors projected into ``frame`` (Eq. 12), with a
-    Gaussian per actuated hinge. Every head is computed for every sample; each sample
-    keeps its own stage's.
+    Gaussian per actuated hinge. Each head (and the frame) runs only on the samples
+    of its own stage; the other samples get neutral parameters: ``LOC`` and
+    ``ATTRIBUTE_LOC`` zero, ``STRUCTURE_LOGITS`` uniform over the valid choices,
+    ``LRF`` the identity (scales are state-independent, so always the learned ones).
 
     Args:
         num_scalars: ``S``.
@@ -134,34 +144,68 @@ class CoEvolutionActor(TensorDictModuleBase):
         inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
         flat = td.reshape(-1) if td.batch_dims != 1 else td
         node_mask = flat.get(keys.NODE_MASK)
-        num_nodes = node_mask.shape[-1]
-        frame = self.frame(
-            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
-            inputs.parent, inputs.node_mask, inputs.goal,
-        )  # fmt: skip
-        control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
-        loc = self.control_out(pad_nodes(control, num_nodes))
+        b, num_nodes = node_mask.shape
+        dtype = inputs.scalars.dtype
+        eye = torch.eye(3, dtype=dtype, device=node_mask.device).expand(b, 3, 3)
+        zeros = inputs.scalars.new_zeros(b, num_nodes, HINGES)
+        loc, frame = self._on_stage(inputs, Stage.CONTROL, self._control_head, (zeros, eye), num_nodes)
         scale = self.control_log_std.exp().expand_as(loc)
-        design_in = self._design_input(inputs)
-        structure = self.structure_gnn(design_in, inputs.parent, inputs.node_mask)
-        logits = self.structure_out(pad_nodes(structure, num_nodes))
+        (logits,) = self._on_stage(inputs, Stage.STRUCTURE, self._structure_head, (zeros,), num_nodes)
         valid = flat.get(keys.STRUCTURE_MASK, None)
         if valid is None:
             valid = torch.ones_like(logits, dtype=torch.bool)
         logits = heads.masked_logits(logits, valid & node_mask[..., None])
-        b, n = node_mask.shape
         if self.attribute_dim > 0:
-            attr = self.attribute_gnn(design_in, inputs.parent, inputs.node_mask)
-            attr_loc = self.attribute_out(pad_nodes(attr, num_nodes))
+            neutral = inputs.scalars.new_zeros(b, num_nodes, self.attribute_dim)
+            (attr_loc,) = self._on_stage(inputs, Stage.ATTRIBUTE, self._attribute_head, (neutral,), num_nodes)
             attr_scale = self.attribute_log_std.exp().expand_as(attr_loc)
         else:
-            attr_loc = loc.new_zeros(b, n, 0)
-            attr_scale = loc.new_ones(b, n, 0)
+            attr_loc = loc.new_zeros(b, num_nodes, 0)
+            attr_scale = loc.new_ones(b, num_nodes, 0)
         actuator = flat.get(keys.ACTUATOR_MASK) & node_mask[..., None]
         return dict(
             inputs=inputs, node_mask=node_mask, frame=frame, loc=loc, scale=scale, logits=logits,
             attr_loc=attr_loc, attr_scale=attr_scale, actuator_mask=actuator,
         )  # fmt: skip
+
+    def _on_stage(self, inputs: GraphInputs, stage: Stage, head, neutral: tuple, num_nodes: int) -> tuple:
+        """Runs ``head`` on the samples of ``stage`` only and scatters into ``neutral``.
+
+        Args:
+            inputs: the whole batch (node rows possibly trimmed).
+            stage: the stage whose samples the head serves.
+            head: ``head(sub_inputs, num_nodes) -> tuple`` of ``[K, ...]`` tensors.
+            neutral: ``[B, ...]`` values written for the samples of the other stages.
+            num_nodes: ``N``, node rows of the outputs.
+
+        Returns:
+            Tuple of ``[B, ...]`` tensors (the head's outputs where the stage matches).
+        """
+        is_stage = inputs.stage == int(stage)
+        if bool(is_stage.all()):
+            return head(inputs, num_nodes)
+        index = is_stage.nonzero().squeeze(-1)
+        sub = select_samples(inputs, index)
+        if self.trim_padding:
+            sub = trim_padding(sub)
+        outs = head(sub, num_nodes)
+        return tuple(full.index_copy(0, index, out) for full, out in zip(neutral, outs))
+
+    def _control_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+        frame = self.frame(
+            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
+            inputs.parent, inputs.node_mask, inputs.goal,
+        )  # fmt: skip
+        control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
+        return self.control_out(pad_nodes(control, num_nodes)), frame
+
+    def _structure_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor]:
+        h = self.structure_gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
+        return (self.structure_out(pad_nodes(h, num_nodes)),)
+
+    def _attribute_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor]:
+        h = self.attribute_gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
+        return (self.attribute_out(pad_nodes(h, num_nodes)),)
 
     @staticmethod
     def _design_input(inputs: GraphInputs) -> torch.Tensor:

@@ -11,6 +11,8 @@ batched products with the one-hot parent matrix (``parent_matrix``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 
@@ -56,8 +58,7 @@ def gather_parent(x: torch.Tensor, parent: torch.Tensor) -> torch.Tensor:
         ``[B, N, ...]`` features of each row's parent; rows without a parent hold
         row 0's features and must be masked by the caller.
     """
-    flat = x.reshape(*x.shape[:2], -1)
-    return torch.bmm(parent_matrix(parent, x.dtype), flat).reshape(x.shape)
+    return torch.bmm(parent_matrix(parent, x.dtype), _flat(x)).reshape(x.shape)
 
 
 def sum_into_parents(x: torch.Tensor, parent: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -73,8 +74,7 @@ def sum_into_parents(x: torch.Tensor, parent: torch.Tensor, mask: torch.Tensor) 
         ``i`` of ``j``; zero elsewhere.
     """
     children = (parent_matrix(parent, x.dtype) * mask.unsqueeze(-1).to(x.dtype)).transpose(1, 2)
-    flat = x.reshape(*x.shape[:2], -1)
-    return torch.bmm(children, flat).reshape(x.shape)
+    return torch.bmm(children, _flat(x)).reshape(x.shape)
 
 
 def neighbour_sum(x: torch.Tensor, parent: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
@@ -91,6 +91,11 @@ def neighbour_sum(x: torch.Tensor, parent: torch.Tensor, node_mask: torch.Tensor
     emask = edge_mask(parent, node_mask)
     from_parent = gather_parent(x, parent) * _expand(emask, x.ndim - 2).to(x.dtype)
     return from_parent + sum_into_parents(x, parent, emask)
+
+
+def _flat(x: torch.Tensor) -> torch.Tensor:
+    """``[B, N, ...] -> [B, N, F]`` (explicit sizes: also for an empty batch)."""
+    return x.reshape(x.shape[0], x.shape[1], math.prod(x.shape[2:]))
 
 
 def _expand(mask: torch.Tensor, extra_dims: int) -> torch.Tensor:

@@ -120,7 +120,7 @@ def trim_padding(inputs: GraphInputs) -> GraphInputs:
         ``GraphInputs`` with ``[B, n, ...]`` node fields (views).
     """
     n = real_rows(inputs.node_mask)
-    if n == inputs.node_mask.shape[-1]:
+    if n == inputs.node_mask.shape[-1] or inputs.node_mask.shape[0] == 0:
         return inputs
     return inputs._replace(
         scalars=inputs.scalars[:, :n], vectors=inputs.vectors[:, :n], positions=inputs.positions[:, :n],

@@ -1,4 +1,4 @@
-"""Work-saving paths compute what the plain paths compute: padding trimmed."""
+"""Work-saving paths compute what the plain paths compute: padding trimmed, heads per stage."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import pytest
 import torch
 
 from equievo import keys
+from equievo.envs.stage import Stage
+from equievo.modules import heads
 from equievo.modules.inputs import pad_nodes, real_rows, read_graph
 
 from module_helpers import N, build_actor, build_critic, padded_graph
@@ -68,3 +70,48 @@ def test_trimming_keeps_critic_value(method):
     a = full(td.clone()).get(keys.STATE_VALUE)
     b = trim(td.clone()).get(keys.STATE_VALUE)
     torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-6)
+
+
+OWN_STAGE_KEYS = {
+    int(Stage.CONTROL): (keys.LOC, keys.LRF),
+    int(Stage.STRUCTURE): (keys.STRUCTURE_LOGITS,),
+    int(Stage.ATTRIBUTE): (keys.ATTRIBUTE_LOC,),
+}
+
+
+@pytest.mark.parametrize("method,jsmlp", [("equievo", False), ("equievo", True), ("plain", False)])
+def test_heads_run_per_stage(method, jsmlp):
+    """A mixed batch gives each sample what a batch of its own stage gives it; neutral values elsewhere."""
+    actor = build_actor(method, jsmlp=jsmlp)
+    stage = torch.tensor([0, 1, 2, 2, 0, 1, 2, 0])
+    td = padded_graph(8, 6, N, seed=4, stage=stage)
+    mixed = _run(actor, td)
+    for s, out_keys in OWN_STAGE_KEYS.items():
+        idx = (stage == s).nonzero().squeeze(-1)
+        alone = _run(actor, td[idx])  # one stage: no indexing, its own trimming
+        for key in out_keys:
+            torch.testing.assert_close(mixed.get(key)[idx], alone.get(key), atol=1e-6, rtol=1e-6,
+                                       msg=lambda m, k=key: f"{k}: {m}")  # fmt: skip
+    lp, ent = actor.log_prob_and_entropy(mixed)
+    torch.testing.assert_close(lp, mixed.get(keys.LOG_PROB))
+    assert torch.isfinite(ent).all()
+    is_c, is_s, is_a = stage == 2, stage == 0, stage == 1
+    assert (mixed.get(keys.LOC)[~is_c] == 0).all() and mixed.get(keys.LOC)[is_c].abs().sum() > 0
+    assert (mixed.get(keys.ATTRIBUTE_LOC)[~is_a] == 0).all() and mixed.get(keys.ATTRIBUTE_LOC)[is_a].abs().sum() > 0
+    eye = torch.eye(3, dtype=torch.float64).expand(int((~is_c).sum()), 3, 3)
+    assert torch.equal(mixed.get(keys.LRF)[~is_c], eye)
+    valid = td.get(keys.STRUCTURE_MASK) & td.get(keys.NODE_MASK)[..., None]
+    uniform = heads.masked_logits(torch.zeros(valid.shape, dtype=torch.float64), valid)
+    assert torch.equal(mixed.get(keys.STRUCTURE_LOGITS)[~is_s], uniform[~is_s])
+    assert not torch.equal(mixed.get(keys.STRUCTURE_LOGITS)[is_s], uniform[is_s])
+
+
+def test_stage_heads_get_gradients_without_their_stage():
+    """A minibatch with no sample of a stage still gives every parameter a (zero) gradient."""
+    actor = build_actor("equievo")
+    td = _run(actor, padded_graph(4, 5, N, seed=6, stage=int(Stage.CONTROL)))
+    lp, ent = actor.log_prob_and_entropy(td)
+    (lp.sum() + ent.sum()).backward()
+    grad = actor.structure_gnn.layers[0].self_weight.weight.grad
+    assert grad is not None and (grad == 0).all()
+    assert actor.frame.gnn.embed.mlp[0].weight.grad.abs().sum() > 0
