@@ -44,6 +44,46 @@ def make_mlp(
     return nn.Sequential(*layers)
 
 
+class _SignedLog1p(torch.autograd.Function):
+    """``sign(x) log(1 + |x|)`` with its derivative ``1 / (1 + |x|)`` in one backward op.
+
+    Autograd through ``abs`` / ``log1p`` / ``copysign`` stores and replays several
+    full-size temporaries; this is the same function with a two-op backward (and the
+    true derivative 1 at ``x = 0``, where the ``abs`` chain reported 0).
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        a = x.abs()
+        ctx.save_for_backward(a)
+        return torch.log1p(a).copysign(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (a,) = ctx.saved_tensors
+        return grad / (1.0 + a)
+
+
+def signed_log1p(x: torch.Tensor) -> torch.Tensor:
+    """``sign(x) log(1 + |x|)`` elementwise (for invariants only, never on vectors)."""
+    return _SignedLog1p.apply(x)
+
+
+def _outer_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a^T b`` for ``[..., 3, p]`` and ``[..., 3, q]``: a sum of three outer products.
+
+    Equal to ``a.transpose(-1, -2) @ b``; broadcast products summed over the three
+    spatial rows are several times faster than a batched ``[3 x p]^T [3 x q]`` matmul
+    on the CPU, above all in the backward pass.
+    """
+    return (a.unsqueeze(-1) * b.unsqueeze(-2)).sum(-3)
+
+
+def _combine(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor:
+    """``basis @ coeff`` for ``[..., 3, k]`` and ``[..., k, q]`` as broadcast products summed over ``k``."""
+    return (basis.unsqueeze(-1) * coeff.unsqueeze(-3)).sum(-2)
+
+
 class SubequivariantFunction(nn.Module):
     """Eq. 2: ``f_g(Z, h) = [Z, g] MLP([Z, g]^T [Z, g], h)``.
 
@@ -131,10 +171,21 @@ class SubequivariantFunction(nn.Module):
             coefficients, hence the output vectors, grow at most linearly with the
             input vectors and stacked layers stay bounded.
         """
-        gram = basis.transpose(-1, -2) @ basis
-        gram = gram.flatten(-2)[..., self._triu]
-        gram = torch.log1p(gram.abs()).copysign(gram)
-        return torch.cat([gram, h], dim=-1)
+        return torch.cat([self._gram(basis), h], dim=-1)
+
+    def _gram(self, basis: torch.Tensor) -> torch.Tensor:
+        gram = _outer_sum(basis, basis).flatten(-2).index_select(-1, self._triu)
+        return signed_log1p(gram)
+
+    def _mlp(self, basis: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """``mlp(invariants(basis, h))`` without concatenating: the first layer is
+        split into its Gram and scalar column blocks (same weights, same sums)."""
+        first = self.mlp[0]
+        gram = self._gram(basis)
+        t = gram.shape[-1]
+        x = nn.functional.linear(h, first.weight[:, t:], first.bias)
+        x = x + nn.functional.linear(gram, first.weight[:, :t])
+        return self.mlp[1:](x)
 
     def forward(
         self, z: torch.Tensor, h: torch.Tensor, g: torch.Tensor
@@ -163,7 +214,7 @@ class SubequivariantFunction(nn.Module):
         Returns:
             ``(vectors [..., 3, out_vectors], scalars [..., out_scalars])``.
         """
-        out = self.mlp(self.invariants(basis, h))
-        coeff = out[..., : self.basis_width * self.out_vectors]
+        out = self._mlp(basis, h)
+        coeff, scalars = out.split([self.basis_width * self.out_vectors, self.out_scalars], dim=-1)
         coeff = coeff.reshape(*out.shape[:-1], self.basis_width, self.out_vectors)
-        return basis @ coeff, out[..., self.basis_width * self.out_vectors :]
+        return _combine(basis, coeff), scalars
