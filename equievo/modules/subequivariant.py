@@ -69,21 +69,6 @@ def signed_log1p(x: torch.Tensor) -> torch.Tensor:
     return _SignedLog1p.apply(x)
 
 
-def _outer_sum(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``a^T b`` for ``[..., 3, p]`` and ``[..., 3, q]``: a sum of three outer products.
-
-    Equal to ``a.transpose(-1, -2) @ b``; broadcast products summed over the three
-    spatial rows are several times faster than a batched ``[3 x p]^T [3 x q]`` matmul
-    on the CPU, above all in the backward pass.
-    """
-    return (a.unsqueeze(-1) * b.unsqueeze(-2)).sum(-3)
-
-
-def _combine(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor:
-    """``basis @ coeff`` for ``[..., 3, k]`` and ``[..., k, q]`` as broadcast products summed over ``k``."""
-    return (basis.unsqueeze(-1) * coeff.unsqueeze(-3)).sum(-2)
-
-
 class SubequivariantFunction(nn.Module):
     """Eq. 2: ``f_g(Z, h) = [Z, g] MLP([Z, g]^T [Z, g], h)``.
 
@@ -174,7 +159,7 @@ class SubequivariantFunction(nn.Module):
         return torch.cat([self._gram(basis), h], dim=-1)
 
     def _gram(self, basis: torch.Tensor) -> torch.Tensor:
-        gram = _outer_sum(basis, basis).flatten(-2).index_select(-1, self._triu)
+        gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, self._triu)
         return signed_log1p(gram)
 
     def _mlp(self, basis: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -217,4 +202,4 @@ class SubequivariantFunction(nn.Module):
         out = self._mlp(basis, h)
         coeff, scalars = out.split([self.basis_width * self.out_vectors, self.out_scalars], dim=-1)
         coeff = coeff.reshape(*out.shape[:-1], self.basis_width, self.out_vectors)
-        return _combine(basis, coeff), scalars
+        return basis @ coeff, scalars
