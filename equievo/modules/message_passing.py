@@ -76,14 +76,15 @@ class SubequivariantMessagePassing(nn.Module):
             z_par = gather_parent(z, parent)
             z_ij = torch.stack([torch.cat([rel, z, z_par], dim=-1), torch.cat([-rel, z_par, z], dim=-1)])
             return self.phi.basis(z_ij, g[None, :, None, :]), h_ij
-        own = z @ torch.cat([mix[1 : m + 1], mix[m + 1 : 2 * m + 1]], dim=-1)  # [B, N, 3, 2k]
         k = mix.shape[-1]
-        own_par = gather_parent(own, parent)
-        rel_w = rel * mix[0]
-        g_w = (g.unsqueeze(-1) * mix[-1])[:, None]  # [B, 1, 3, k]
-        down = rel_w + own[..., :k] + own_par[..., k:] + g_w
-        up = -rel_w + own_par[..., :k] + own[..., k:] + g_w
-        return torch.stack([down, up]), h_ij
+        w_rel, w_i, w_j, w_g = mix.split([1, m, m, 1])
+        own = z @ torch.cat([w_i, w_j], dim=-1)  # [B, N, 3, 2k]: z W_i | z W_j
+        as_i, as_j = own.split([k, k], dim=-1)
+        par_i, par_j = gather_parent(own, parent).split([k, k], dim=-1)
+        rel_w = rel * w_rel
+        g_w = (g.unsqueeze(-1) * w_g)[:, None]  # [B, 1, 3, k]
+        shared = as_i + par_j + g_w  # down: receiver i, sender its parent
+        return torch.stack([shared + rel_w, par_i + as_j + g_w - rel_w]), h_ij
 
     def messages(self, basis: torch.Tensor, h_ij: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. 43: ``(m_ij, m_ij scalar) = phi_g(z_ij, h_ij)``.
@@ -119,8 +120,8 @@ class SubequivariantMessagePassing(nn.Module):
         m = m_vec.shape[-1]
         flat = torch.cat([m_vec.flatten(-2), m_sca], dim=-1) * emask[..., None].to(m_vec.dtype)
         total = flat[0] + sum_into_parents(flat[1], parent, emask)
-        vec = total[..., : 3 * m].unflatten(-1, (3, m))
-        return vec, total[..., 3 * m :]
+        vec, sca = total.split([3 * m, m_sca.shape[-1]], dim=-1)
+        return vec.unflatten(-1, (3, m)), sca
 
     def update(
         self,
