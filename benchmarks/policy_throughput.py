@@ -5,6 +5,9 @@ Measures (CPU, median over repeats after warm-up):
 * forward + backward on a 2048-sample minibatch (actor ``log_prob_and_entropy`` and
   critic value, summed and back-propagated), as in one PPO step.
 
+Every scene has ``--real-nodes`` real nodes (default: all ``N``; e.g. 9 for the ant
+padded to 32, where the networks' padding trimming pays off) and random stages.
+
 Run ``python benchmarks/policy_throughput.py`` (``--quick`` for a smoke run).
 """
 
@@ -44,7 +47,10 @@ def _median_time(fn, repeats: int, warmup: int) -> float:
     return statistics.median(times)
 
 
-def measure(name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, repeats: int, warmup: int) -> dict:
+def measure(
+    name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, repeats: int, warmup: int,
+    real_nodes: int | None = None,
+) -> dict:
     """Times one method's networks.
 
     Args:
@@ -52,6 +58,7 @@ def measure(name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, re
         scenes: batch of the forward pass. nodes: ``N``.
         minibatch: batch of the forward + backward pass.
         repeats: timed repeats. warmup: untimed calls first.
+        real_nodes: real nodes per scene (``None``: ``nodes``).
 
     Returns:
         Dict of median seconds.
@@ -61,8 +68,9 @@ def measure(name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, re
     actor = make_actor(num_scalars=S, num_vectors=C, attribute_dim=A, max_nodes=nodes, jsmlp=jsmlp, **kwargs)
     critic = make_critic(num_scalars=S, num_vectors=C, **kwargs)
     gen = torch.Generator().manual_seed(0)
-    small = random_graph_batch(scenes, nodes, S, C, A, min_nodes=nodes, generator=gen)
-    big = random_graph_batch(minibatch, nodes, S, C, A, min_nodes=nodes, generator=gen)
+    real = nodes if real_nodes is None else real_nodes
+    small = pad_graph(random_graph_batch(scenes, real, S, C, A, min_nodes=real, generator=gen), real, nodes)
+    big = pad_graph(random_graph_batch(minibatch, real, S, C, A, min_nodes=real, generator=gen), real, nodes)
     with torch.no_grad():
         actor(big)
 
@@ -86,6 +94,18 @@ def measure(name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, re
     }
 
 
+def pad_graph(td, real: int, nodes: int):
+    """Pads every ``[B, real, ...]`` node entry of a graph batch with padding rows up to ``nodes``."""
+    out = td.clone()
+    for key in td.keys(True, True):
+        value = td.get(key)
+        if value.ndim >= 2 and value.shape[1] == real < nodes and key not in (keys.GRAVITY, keys.GOAL):
+            fill = -1 if key == keys.PARENT else 0
+            pad = torch.full((value.shape[0], nodes - value.shape[1], *value.shape[2:]), fill, dtype=value.dtype)
+            out.set(key, torch.cat([value, pad], dim=1))
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict[str, dict]:
     """Runs the benchmark and logs a table of ratios to "plain".
 
@@ -98,6 +118,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="tiny sizes and few repeats (smoke test)")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
+    parser.add_argument("--real-nodes", type=int, default=None, help="real nodes per scene (default: all)")
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -105,7 +126,7 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
         sizes = dict(scenes=4, nodes=8, minibatch=32, repeats=2, warmup=1)
     else:
         sizes = dict(scenes=64, nodes=32, minibatch=2048, repeats=30, warmup=5)
-    results = {name: measure(name, dict(kw), **sizes) for name, kw in CASES.items()}
+    results = {name: measure(name, dict(kw), real_nodes=args.real_nodes, **sizes) for name, kw in CASES.items()}
     base = results["plain"]
     lines = [f"{'case':<16}{'actor fwd':>18}{'critic fwd':>18}{'fwd+bwd 2048':>18}"]
     for name, res in results.items():
@@ -115,7 +136,10 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
             f"{name:<16}"
             + "".join(f"{res[m] * 1e3:9.2f} ms x{res[m + '_ratio']:5.2f}" for m in ("actor_fwd", "critic_fwd", "train_step"))
         )
-    logger.info("policy throughput (%s, %d threads)\n%s", sizes, torch.get_num_threads(), "\n".join(lines))
+    logger.info(
+        "policy throughput (%s, real nodes %s, %d threads)\n%s",
+        sizes, args.real_nodes or sizes["nodes"], torch.get_num_threads(), "\n".join(lines),
+    )  # fmt: skip
     return results
 
 
