@@ -431,7 +431,7 @@ class MorphologyTaskEnv(EnvBase):
         starting = design & (s_left == 0) & (a_left == 0)
         compile_failed = torch.zeros(b, dtype=torch.bool)
         if any_design:
-            morph_in = tensordict.get(keys.MORPHOLOGY).cpu()
+            morph_in = tensordict.get(keys.MORPHOLOGY).detach().cpu()
             self._morph = self._morph.where(control, morph_in)
             if bool(starting.any()):
                 compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())

@@ -138,7 +138,11 @@ class AttributeBounds:
         bone: bound of every bone component in the parent frame.
         min_bone_length: shortest bone allowed after an edit.
         radius: limb capsule radius.
-        root_radius: torso sphere radius.
+        root_radius: torso sphere radius, or ``None`` (default) to keep the torso as the
+            task made it. SPEC §7: a torso alone rests below Ant Navigation's 0.28 m
+            height bound, so a body must grow legs to survive; an editable torso lets the
+            design policy inflate it instead (a 0.35 m ball that sits still collects the
+            survive reward: measured on the quick preset).
         gear: hinge gear.
         range_centre: centre of a hinge range (radians), used with ``edit_range``.
         range_half_width: half-width of a hinge range (radians), used with ``edit_range``.
@@ -149,7 +153,7 @@ class AttributeBounds:
     bone: tuple[float, float] = (-0.5, 0.5)
     min_bone_length: float = 0.05
     radius: tuple[float, float] = (0.03, 0.10)
-    root_radius: tuple[float, float] = (0.10, 0.35)
+    root_radius: tuple[float, float] | None = None
     gear: tuple[float, float] = (20.0, 400.0)
     range_centre: tuple[float, float] = (-math.pi / 2, math.pi / 2)
     range_half_width: tuple[float, float] = (0.05, math.pi / 2)
@@ -157,11 +161,13 @@ class AttributeBounds:
 
     def __post_init__(self) -> None:
         for name in ("bone", "radius", "root_radius", "gear", "range_centre", "range_half_width"):
+            if getattr(self, name) is None and name == "root_radius":
+                continue
             low, high = getattr(self, name)
             if not low < high:
                 raise ValueError(f"AttributeBounds.{name}: expected low < high, got {(low, high)}")
         for name in ("radius", "root_radius", "gear", "range_half_width"):
-            if not getattr(self, name)[0] > 0:
+            if getattr(self, name) is not None and not getattr(self, name)[0] > 0:
                 raise ValueError(f"AttributeBounds.{name}: expected a positive lower bound, got {getattr(self, name)}")
         if not self.min_bone_length > 0:
             raise ValueError(f"AttributeBounds.min_bone_length: expected > 0, got {self.min_bone_length}")
@@ -448,8 +454,11 @@ def apply_attributes(
 
     old_radius = morphology.get(RADIUS_KEY)
     limb_radius = smooth_squash(old_radius, action[..., 3], *bounds.radius, scale)
-    root_radius = smooth_squash(old_radius, action[..., 3], *bounds.root_radius, scale)
-    radius = torch.where(is_limb, limb_radius, torch.where(is_root, root_radius, old_radius))
+    if bounds.root_radius is None:
+        radius = torch.where(is_limb, limb_radius, old_radius)
+    else:
+        root_radius = smooth_squash(old_radius, action[..., 3], *bounds.root_radius, scale)
+        radius = torch.where(is_limb, limb_radius, torch.where(is_root, root_radius, old_radius))
     out.set(RADIUS_KEY, radius)
 
     old_gear = morphology.get(GEAR_KEY)

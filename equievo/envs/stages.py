@@ -253,7 +253,7 @@ class StructureStage(_DesignStage):
         return tensordict_reset
 
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
+        action = tensordict.get(self.action_key).detach()
         edited, invalid = design_ops.apply_structure(morphology, action, self.limits, self.hip)
         total = tensordict.get(self.invalid_key, None)
         total = torch.zeros_like(invalid) if total is None else total
@@ -359,7 +359,7 @@ class AttributeStage(_DesignStage):
         return stage_from_counters(other, counter)
 
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
+        action = tensordict.get(self.action_key).detach()
         if self.mode == "competevo":
             return design_ops.scale_attributes(morphology, action)
         return design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)

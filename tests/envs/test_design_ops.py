@@ -303,3 +303,12 @@ def test_limits_and_bounds_validate_arguments():
         D.AttributeBounds(gear=(400.0, 20.0))
     with pytest.raises(ValueError, match="HipTemplate.bone_length"):
         D.HipTemplate(bone_length=0.0)
+
+
+def test_torso_radius_is_kept_unless_bounds_are_given():
+    td = stack_morphologies([_tree(), _atomic()], max_nodes=8)
+    action = torch.ones(2, 8, D.attribute_dim())
+    kept = D.apply_attributes(td, action)
+    torch.testing.assert_close(kept[RADIUS_KEY][:, 0], td[RADIUS_KEY][:, 0], rtol=0, atol=0)
+    grown = D.apply_attributes(td, action, D.AttributeBounds(root_radius=(0.10, 0.35)))
+    assert (grown[RADIUS_KEY][:, 0] > td[RADIUS_KEY][:, 0]).all() and (grown[RADIUS_KEY][:, 0] <= 0.35 + 1e-6).all()

@@ -175,9 +175,9 @@ def test_only_elements_in_the_stage_are_edited():
     assert edited[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).tolist() == [2, 1]
     assert edited[keys.STRUCTURE_STEPS_LEFT].tolist() == [4, 5]
     assert edited[keys.ATTRIBUTE_STEPS_LEFT].tolist() == [1, 0]
-    # element 1: attribute action 1 pushes the torso radius to its upper bound
+    # element 1 is a torso alone: the default bounds keep the torso (SPEC §7 design pressure)
     radius = edited[keys.MORPHOLOGY][D.RADIUS_KEY]
-    assert radius[0, 0] == pytest.approx(0.25) and radius[1, 0] == pytest.approx(0.35)
+    assert radius[0, 0] == pytest.approx(0.25) and radius[1, 0] == pytest.approx(0.25)
     assert edited[keys.INVALID_ACTIONS].tolist() == [N - 1, 0]
 
 
@@ -339,3 +339,16 @@ def test_first_design_observation_is_the_rest_pose(variant):
         assert scalars[..., SCALAR_LAYOUT["joint_velocity"]].eq(0).all()
         assert vectors[..., VECTOR_LAYOUT["linear_velocity"]].eq(0).all()
         assert td[keys.GOAL][rows].eq(0).all()
+
+
+def test_actions_that_require_grad_step_through_the_stages():
+    # a policy called outside torch.no_grad hands over actions that carry autograd history
+    base, env = _ant_env("attribute", batch=2)
+    td = env.reset()
+    weight = torch.ones((), requires_grad=True)
+    td = env.rand_action(td)
+    td.set(keys.ATTRIBUTE_ACTION, td[keys.ATTRIBUTE_ACTION] * weight)
+    td.set(keys.ACTION, td[keys.ACTION] * weight)
+    out = env.step(td)["next"]
+    assert out[keys.STAGE].eq(int(Stage.CONTROL)).all()
+    assert not out[keys.MORPHOLOGY][D.BONE_KEY].requires_grad
