@@ -69,3 +69,6 @@ LRF: NestedKey = "lrf"  # [B, 3, 3], columns e1, e2, e3
 # --- raw samples behind clamped actions (equievo.modules.CoEvolutionActor) ---------
 ACTION_SAMPLE: NestedKey = "action_sample"  # [B, N, 3] unclamped Gaussian sample
 ATTRIBUTE_SAMPLE: NestedKey = (DESIGN, "attribute_sample")  # [B, N, A] unclamped sample
+
+# --- TorchRL's own entries that equievo reads -------------------------------------
+RESET: NestedKey = "_reset"  # [B] bool, which elements a partial reset restarts

@@ -396,7 +396,7 @@ class MorphologyTaskEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         b = self.batch_size[0]
-        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
         mask = torch.ones(b, dtype=torch.bool) if reset is None else reset.reshape(b).cpu().bool()
         ids = mask.nonzero().squeeze(-1).tolist()
         if ids:

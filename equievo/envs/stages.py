@@ -96,7 +96,7 @@ class _DesignStage(Transform):
         if base is None or not hasattr(base, "observe"):
             return
         design = stage != int(Stage.CONTROL)
-        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
         if reset is not None:
             design = design & reset.reshape(design.shape).to(design.device)
         if not bool(design.any()):
