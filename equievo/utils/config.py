@@ -366,7 +366,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "collector.num_envs": 16,
         "collector.frames_per_batch": 4096,
-        "collector.iterations": 24,
+        "collector.iterations": 15,
         "ppo.minibatch_size": 512,
         "ppo.epochs": 4,
         "ppo.lr_policy": 1e-4,
