@@ -88,6 +88,7 @@ def main(argv: list[str]) -> dict:
         imageio.imwrite(out / "morphology.png", base.render_morphology(body, width=480, height=360))
         (out / "morphology.xml").write_text(base.morphology_to_mjcf(0))
         result["morphology_nodes"] = body.num_nodes
+        result["morphology_hinges"] = body.num_hinges
         film_env.close()
     (out / "eval.json").write_text(json.dumps(result, indent=2))
     return result

@@ -63,7 +63,7 @@ def test_evaluate_writes_json_video_pictures_and_mjcf(tiny_run, tmp_path):
     video = tmp_path / "episode.mp4"
     assert video.exists() and video.stat().st_size > 1000
     model = mujoco.MjModel.from_xml_string((tmp_path / "morphology.xml").read_text())
-    assert model.nu == sum(1 for _ in range(model.nu))  # loads in plain MuJoCo
+    assert model.nu == result["morphology_hinges"]  # the evolved body, loaded in plain MuJoCo
 
 
 @pytest.mark.parametrize(
