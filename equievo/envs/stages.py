@@ -95,7 +95,9 @@ class _DesignStage(Transform):
         base = getattr(parent, "base_env", parent)
         if base is None or not hasattr(base, "observe"):
             return
-        design = stage != int(Stage.CONTROL)
+        # Only the stage an element starts in observes it, so a Compose of both stages
+        # builds the rest-pose observation once per reset.
+        design = stage == int(self.stage)
         reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
         if reset is not None:
             design = design & reset.reshape(design.shape).to(design.device)
