@@ -127,7 +127,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         }
         pipelines[m].close()
     base = results.get("plain")
-    print(f"B={args.batch}, T={args.steps}, minibatch {args.minibatch}, {args.threads} threads, "
+    print(f"B={args.batch}, T={args.steps}, minibatch {args.minibatch}, {args.threads} physics / "
+          f"{args.torch_threads} torch threads, "
           f"median of {args.rounds} rounds; raw physics {raw_fps:.0f} control steps/s")
     print(f"{'method':10s} {'collect fps':>12s} {'/raw':>6s} {'update sps':>11s} {'iteration s':>12s}"
           f" {'collect/plain':>14s} {'update/plain':>13s} {'iter/plain':>11s}")
