@@ -31,9 +31,12 @@ def _base_env(env: EnvBase) -> EnvBase:
     return getattr(env, "base_env", env)
 
 
-def _design_steps(env: EnvBase) -> int:
-    td = env.reset()
-    return int(td[keys.STRUCTURE_STEPS_LEFT].max() + td[keys.ATTRIBUTE_STEPS_LEFT].max())
+def _step_limit(td: TensorDictBase, env: EnvBase, max_steps: int | None) -> int:
+    """``max_steps``, or the design steps left in the reset ``td`` plus a whole control episode."""
+    if max_steps is not None:
+        return max_steps
+    design = td[keys.STRUCTURE_STEPS_LEFT].max() + td[keys.ATTRIBUTE_STEPS_LEFT].max()
+    return int(design) + _base_env(env).max_steps + 1
 
 
 def _std(values: list[float]) -> float:
@@ -64,7 +67,6 @@ def evaluate_policy(
         (node count of the body that was controlled).
     """
     batch = env.batch_size[0]
-    limit = max_steps if max_steps is not None else _design_steps(env) + _base_env(env).max_steps + 1
     returns = torch.zeros(batch, dtype=torch.float64)
     finished = torch.zeros(batch, dtype=torch.bool)
     goals = torch.zeros(batch, dtype=torch.int64)
@@ -73,6 +75,7 @@ def evaluate_policy(
     nodes = torch.zeros(batch, dtype=torch.int64)
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     td = env.reset()
+    limit = _step_limit(td, env, max_steps)
     with set_exploration_type(mode):
         for _ in range(limit):
             td = env.step(policy(td))
@@ -140,9 +143,9 @@ def record_episode(
         TensorDict of the episode (its morphology is the evolved body).
     """
     base = _base_env(env)
-    limit = max_steps if max_steps is not None else _design_steps(env) + base.max_steps + 1
     frames: list[np.ndarray] = []
     td = env.reset()
+    limit = _step_limit(td, env, max_steps)
     control_steps = 0
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(limit):
