@@ -182,9 +182,13 @@ def apply_og3(
     """Applies ``x -> R x`` to every vector entry (and ``x -> R x + t`` to point keys).
 
     The observation's vectors are all differences (positions minus the root's,
-    goal minus root), so a translation changes none of them; ``point_keys`` names
-    absolute positions, if a TensorDict has any. ``GRAVITY`` is left unchanged
-    (``R g = g`` for ``R`` in ``O_g(3)``).
+    goal minus root), so a translation of the scene changes none of them: on an
+    observation, translation invariance holds by construction and cannot be tested
+    here. Test it on the physical scene instead (translate the MuJoCo state and the
+    goal, observe again; ``tests/modules/test_env_invariance.py`` does). A
+    ``translation`` is therefore refused unless ``point_keys`` names the absolute
+    positions it moves. ``GRAVITY`` is left unchanged (``R g = g`` for ``R`` in
+    ``O_g(3)``).
 
     Args:
         td: TensorDict to transform (cloned).
@@ -195,7 +199,17 @@ def apply_og3(
 
     Returns:
         The transformed clone.
+
+    Raises:
+        ValueError: ``translation`` is given but ``point_keys`` is empty (the
+            translation would silently change nothing).
     """
+    if translation is not None and not point_keys:
+        raise ValueError(
+            "apply_og3: a translation was given but point_keys is empty, so it would move nothing; "
+            "observation vectors are differences (translation-invariant by construction): translate "
+            "the physical scene instead, or name the absolute-position keys in point_keys"
+        )
     out = td.clone()
     vector_keys = VECTOR_KEYS if vector_keys is None else vector_keys
     for key, axis in vector_keys.items():

@@ -1,6 +1,5 @@
 """Batched physics stepping and the state gather (equievo.envs.physics, observation)."""
 
-import math
 
 import mujoco
 import numpy as np
@@ -109,4 +108,3 @@ def test_invalid_arguments():
         BatchedPhysics(2, 32, 0)
     with pytest.raises(ValueError, match="num_threads"):
         BatchedPhysics(2, 32, 1, num_threads=0)
-    assert math.isfinite(1.0)

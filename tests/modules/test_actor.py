@@ -55,12 +55,21 @@ def test_stage_selection_per_sample():
     assert ctrl[~is_c].abs().sum() == 0 and ctrl[is_c].abs().sum() > 0
     assert attr[~is_a].abs().sum() == 0 and attr[is_a].abs().sum() > 0
     assert struct[~is_s].abs().sum() == 0
-    # Each sample's log-prob equals that of its own stage's head only.
+    # Each sample's log-prob is that of its own stage's head: relabel every sample as
+    # stage s and re-evaluate; the samples that were in s keep their stored log-prob,
+    # and under the control head every sample's log-prob is the Gaussian's, by hand.
     for s in range(3):
         other = td.clone()
         other.set(keys.STAGE, torch.full((8,), s))
-        lp, _ = actor.log_prob_and_entropy(td)
-        assert torch.isfinite(lp).all()
+        lp, _ = actor.log_prob_and_entropy(other)
+        torch.testing.assert_close(lp[stage == s], td.get(keys.LOG_PROB)[stage == s])
+        if s == int(Stage.CONTROL):
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                params = actor(other.clone())
+            dist = torch.distributions.Normal(params.get(keys.LOC), params.get(keys.SCALE))
+            by_hand = dist.log_prob(td.get(keys.ACTION_SAMPLE)) * td.get(keys.ACTUATOR_MASK)
+            torch.testing.assert_close(lp, by_hand.sum((-1, -2)))
+            assert not torch.allclose(lp[~is_c], td.get(keys.LOG_PROB)[~is_c])
     design = td.clone()
     design.set(keys.ACTION_SAMPLE, torch.randn_like(td.get(keys.ACTION_SAMPLE)))
     lp_changed, _ = actor.log_prob_and_entropy(design)
@@ -168,4 +177,3 @@ def test_custom_policy_satisfies_contract():
     theirs = make_custom_policy()(td.clone())
     for key in (keys.ACTION, keys.STRUCTURE_ACTION, keys.LOG_PROB):
         assert theirs.get(key).shape == ours.get(key).shape and theirs.get(key).dtype == ours.get(key).dtype
-    assert isinstance(build_actor("plain"), CoEvolutionActor)

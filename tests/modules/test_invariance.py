@@ -23,8 +23,8 @@ def test_actor_invariant(dtype, method, frame):
     actor = build_actor(method, dtype, frame=frame, heading_channel=2)
     td = _graph(dtype)
     for seed in (0, 1):
-        rot, t = random_og3_element(torch.Generator().manual_seed(seed), dtype, reflect=bool(seed))
-        assert_invariant(deterministic_outputs(actor), td, rot, t)
+        rot, _ = random_og3_element(torch.Generator().manual_seed(seed), dtype, reflect=bool(seed))
+        assert_invariant(deterministic_outputs(actor), td, rot)
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
@@ -33,19 +33,19 @@ def test_critic_invariant(dtype, method, frame):
     critic = build_critic(method, dtype, frame=frame, heading_channel=2)
     td = _graph(dtype)
     for seed in (0, 1):
-        rot, t = random_og3_element(torch.Generator().manual_seed(seed), dtype, reflect=bool(seed))
-        assert_invariant(lambda x: critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot, t)
+        rot, _ = random_og3_element(torch.Generator().manual_seed(seed), dtype, reflect=bool(seed))
+        assert_invariant(lambda x: critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot)
 
 
 @pytest.mark.parametrize("method", ["plain", "evo"])
 def test_plain_changes_under_rotation(method):
     actor, critic = build_actor(method), build_critic(method)
     td = _graph(torch.float64)
-    rot, t = random_og3_element(torch.Generator().manual_seed(0), torch.float64)
+    rot, _ = random_og3_element(torch.Generator().manual_seed(0), torch.float64)
     with pytest.raises(AssertionError, match="not invariant"):
-        assert_invariant(deterministic_outputs(actor), td, rot, t)
+        assert_invariant(deterministic_outputs(actor), td, rot)
     with pytest.raises(AssertionError, match="not invariant"):
-        assert_invariant(lambda x: critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot, t)
+        assert_invariant(lambda x: critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot)
 
 
 def test_equivariant_policy_changes_under_tilt():
@@ -63,22 +63,22 @@ def test_equivariant_policy_changes_under_tilt():
 def test_ablation_switches_invariance():
     """EquiCritic: plain actor with equivariant critic; EquiActor: the reverse."""
     td = _graph(torch.float64)
-    rot, t = random_og3_element(torch.Generator().manual_seed(3), torch.float64)
+    rot, _ = random_og3_element(torch.Generator().manual_seed(3), torch.float64)
     plain_actor = build_actor("equievo", equi_actor=False)
     with pytest.raises(AssertionError):
-        assert_invariant(deterministic_outputs(plain_actor), td, rot, t)
+        assert_invariant(deterministic_outputs(plain_actor), td, rot)
     plain_critic = build_critic("equievo", equi_critic=False)
     with pytest.raises(AssertionError):
-        assert_invariant(lambda x: plain_critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot, t)
+        assert_invariant(lambda x: plain_critic(x.clone()).get(keys.STATE_VALUE).detach(), td, rot)
     equi_actor = build_actor("evo", equi_actor=True)
-    assert_invariant(deterministic_outputs(equi_actor), td, rot, t)
+    assert_invariant(deterministic_outputs(equi_actor), td, rot)
 
 
 def test_jsmlp_actor_invariant():
     actor = build_actor("equievo", jsmlp=True)
     td = _graph(torch.float64)
-    rot, t = random_og3_element(torch.Generator().manual_seed(4), torch.float64, reflect=True)
-    assert_invariant(deterministic_outputs(actor), td, rot, t)
+    rot, _ = random_og3_element(torch.Generator().manual_seed(4), torch.float64, reflect=True)
+    assert_invariant(deterministic_outputs(actor), td, rot)
 
 
 def test_normalizer_keeps_invariance():
@@ -86,5 +86,5 @@ def test_normalizer_keeps_invariance():
     td = _graph(torch.float64)
     actor.update_normalizer(_graph(torch.float64, seed=11))
     assert actor.normalizer.count > 0
-    rot, t = random_og3_element(torch.Generator().manual_seed(5), torch.float64, reflect=True)
-    assert_invariant(deterministic_outputs(actor), td, rot, t)
+    rot, _ = random_og3_element(torch.Generator().manual_seed(5), torch.float64, reflect=True)
+    assert_invariant(deterministic_outputs(actor), td, rot)
