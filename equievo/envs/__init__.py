@@ -8,6 +8,7 @@ from equievo.envs import render as _render  # noqa: F401  (first: MUJOCO_GL defa
 from equievo.envs.ant_navigation import AntNavigation
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, build_scene, compile_scene, to_mjcf
+from equievo.envs.humanoid_navigation import HumanoidNavigation
 from equievo.envs.morphology import Hinge, Morphology, MorphologyError, Node, stack_morphologies
 from equievo.envs.observation import (
     NUM_SCALARS,
@@ -32,6 +33,7 @@ __all__ = [
     "BodyState",
     "EndReason",
     "Hinge",
+    "HumanoidNavigation",
     "Morphology",
     "MorphologyError",
     "MorphologyTaskEnv",
