@@ -89,7 +89,9 @@ def test_collector_with_competevo_attribute_stage():
     env = TransformedEnv(base, AttributeStage(1, mode="competevo"))
     check_env_specs(env, seed=0)
     template = base._initial_td.clone()
-    collector = Collector(env, None, frames_per_batch=2 * 25, total_frames=2 * 50, auto_register_policy_transforms=False)
+    collector = Collector(
+        env, None, frames_per_batch=2 * 25, total_frames=2 * 50, auto_register_policy_transforms=False
+    )
     stages, scaled = set(), 0
     for batch in collector:
         assert batch[keys.ATTRIBUTE_ACTION].shape[-1] == 5
@@ -315,3 +317,16 @@ def test_zero_action_stands_for_20_control_steps():
         assert not bool(out["next", keys.DONE].any()), f"fell at control step {t + 1}"
     assert td[keys.CONTROL_STEPS][:, 0].eq(20).all()
     env.close()
+
+
+def test_benchmark_script_quick():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "humanoid_env_throughput.py"
+    spec = importlib.util.spec_from_file_location("humanoid_env_throughput", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.main(["--quick"])[2]
+    assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"])
+    assert 0 < result["contact_share"] < 1
