@@ -40,6 +40,7 @@ ATTRIBUTE_STEPS_LEFT: NestedKey = (DESIGN, "attribute_steps_left")  # [B] int64
 STRUCTURE_ACTION: NestedKey = (DESIGN, "structure_action")  # [B, N] int64 in {0,1,2}
 STRUCTURE_MASK: NestedKey = (DESIGN, "structure_mask")  # [B, N, 3] bool, valid choices
 ATTRIBUTE_ACTION: NestedKey = (DESIGN, "attribute_action")  # [B, N, A] in [-1, 1]
+ATTRIBUTE_MASK: NestedKey = (DESIGN, "attribute_mask")  # [B, N, A] bool, entries that change the body
 INVALID_ACTIONS: NestedKey = (DESIGN, "invalid_actions")  # [B] int64, episode count
 
 # --- control ---------------------------------------------------------------------

@@ -29,6 +29,7 @@ from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
 from equievo.envs import AntNavigation, AttributeStage, StructureStage
+from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
@@ -49,6 +50,7 @@ def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
     t = cfg.task
     if t.name not in TASK_ENVS:
         raise ValueError(f"task.name: no environment for {t.name!r}; choose one of {sorted(TASK_ENVS)}.")
+    start = t.start_state()
     base = TASK_ENVS[t.name](
         batch_size=[num_envs],
         morphology=t.initial_morphology if cfg.method.evolve else t.fixed_morphology,
@@ -64,16 +66,29 @@ def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
         goal_distance=tuple(t.goal_distance),
         goal_radius=t.goal_radius,
         height_bounds=tuple(t.healthy_z),
-        start_noise=t.init_noise,
+        start_height=start["start_height"],
+        start_height_noise=start["start_height_noise"],
+        start_noise=start["init_noise"],
         num_threads=cfg.collector.num_threads,
         seed=seed,
     )
     stages = []
     if cfg.method.evolve and t.structure_steps > 0:
-        stages.append(StructureStage(t.structure_steps, max_depth=t.max_depth, max_children=t.max_children))
+        hip = HipTemplate(hinges=t.hip_hinges)
+        stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
     if cfg.method.evolve and t.attribute_steps > 0:
-        stages.append(AttributeStage(t.attribute_steps))
+        bounds = AttributeBounds(
+            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds)
+        )
+        stages.append(AttributeStage(t.attribute_steps, bounds=bounds))
     return TransformedEnv(base, Compose(*stages))
+
+
+def lrf_options(cfg: Config) -> dict:
+    """The geometric (LRF) network's sizes from ``network.*``: channels per layer, so the
+    layer count is their length."""
+    n = cfg.network
+    return {"vector_channels": tuple(n.vector_channels), "scalar_channels": tuple(n.scalar_channels)}
 
 
 def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
@@ -90,6 +105,10 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
     )
+    if hasattr(actor, "attribute_log_std"):
+        # The attribute head starts with its own, narrower std (both reference codebases: -2.3).
+        with torch.no_grad():
+            actor.attribute_log_std.fill_(n.attribute_log_std)
     critic = make_critic(
         env,
         method=m.name,
@@ -99,6 +118,56 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         mlp_hidden=n.value_mlp,
     )
     return actor, critic
+
+
+def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torch.nn.Module, tuple]:
+    """The PPO loss, the GAE module and the two optimisers from ``ppo.*``."""
+    p = cfg.ppo
+    loss_module = CoEvolutionPPOLoss(
+        actor,
+        critic,
+        clip_epsilon=p.clip_epsilon,
+        entropy_coef=p.entropy_coef,
+        critic_coef=p.critic_coef,
+        loss_critic_type=p.loss_critic_type,
+        normalize_advantage=p.normalize_advantage,
+        clip_value=p.clip_value,
+    )
+    advantage = make_advantage_module(critic, gamma=p.gamma, lmbda=p.lmbda)
+    optimizers = make_optimizers(actor, critic, policy_lr=p.lr_policy, value_lr=p.lr_value)
+    return loss_module, advantage, optimizers
+
+
+def make_collector(cfg: Config, env, actor, iterations: int) -> Collector:
+    """One batch of ``[num_envs, T]`` per iteration, every env restarted at each batch."""
+    c = cfg.collector
+    return Collector(
+        env,
+        actor,
+        frames_per_batch=c.frames_per_batch,
+        total_frames=c.frames_per_batch * iterations,
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+        device=c.device,
+    )
+
+
+def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, float], int, int]:
+    """``ppo.epochs`` passes over the batch in shuffled minibatches of ``ppo.minibatch_size``.
+
+    Returns:
+        The summed loss terms, the number of gradient steps and how many were skipped.
+    """
+    p = cfg.ppo
+    skipped, loss_sums, n_steps = 0, {}, 0
+    for _ in range(p.epochs):
+        for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
+            loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)
+            skipped += not applied
+            n_steps += 1
+            for k, v in loss_td.items():
+                loss_sums[k] = loss_sums.get(k, 0.0) + float(v)
+    return loss_sums, n_steps, skipped
 
 
 def main(argv: list[str]) -> dict:
@@ -113,7 +182,7 @@ def main(argv: list[str]) -> dict:
         cfg.validate()
     else:
         cfg = make_config(overrides)
-    c, p = cfg.collector, cfg.ppo
+    c = cfg.collector
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(c.torch_threads)
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
@@ -122,18 +191,7 @@ def main(argv: list[str]) -> dict:
     # ---- env, networks, loss, optimisers --------------------------------------------
     env = make_env(cfg, c.num_envs, cfg.seed)
     actor, critic = make_networks(cfg, env)
-    loss_module = CoEvolutionPPOLoss(
-        actor,
-        critic,
-        clip_epsilon=p.clip_epsilon,
-        entropy_coef=p.entropy_coef,
-        critic_coef=p.critic_coef,
-        loss_critic_type=p.loss_critic_type,
-        normalize_advantage=p.normalize_advantage,
-        clip_value=p.clip_value,
-    )
-    advantage = make_advantage_module(critic, gamma=p.gamma, lmbda=p.lmbda)
-    optimizers = make_optimizers(actor, critic, policy_lr=p.lr_policy, value_lr=p.lr_value)
+    loss_module, advantage, optimizers = make_objective(cfg, actor, critic)
     start_iteration, frames = 0, 0
     if checkpoint:
         actor.load_state_dict(checkpoint["actor"])
@@ -147,16 +205,8 @@ def main(argv: list[str]) -> dict:
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
                          f"expected more than that, got {c.iterations}.")
 
-    # ---- collector: one batch of [num_envs, T] per iteration, every env restarted ------
-    collector = Collector(
-        env,
-        actor,
-        frames_per_batch=c.frames_per_batch,
-        total_frames=c.frames_per_batch * iterations,
-        reset_at_each_iter=True,
-        auto_register_policy_transforms=False,
-        device=c.device,
-    )
+    # ---- collector ------------------------------------------------------------------
+    collector = make_collector(cfg, env, actor, iterations)
     if checkpoint:
         # After the collector's construction, which resets the env and may call the policy:
         # the next batch then draws exactly what the uninterrupted run drew.
@@ -191,14 +241,7 @@ def main(argv: list[str]) -> dict:
             advantage(batch)
         metrics = EpisodeStatistics(c.num_envs).update(batch)  # every batch starts fresh episodes
         flat = batch.reshape(-1)
-        skipped, loss_sums, n_steps = 0, {}, 0
-        for _ in range(p.epochs):
-            for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
-                loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)
-                skipped += not applied
-                n_steps += 1
-                for k, v in loss_td.items():
-                    loss_sums[k] = loss_sums.get(k, 0.0) + float(v)
+        loss_sums, n_steps, skipped = optimise(cfg, loss_module, optimizers, flat)
         actor.update_normalizer(flat)
         critic.update_normalizer(flat)
         collector.update_policy_weights_()

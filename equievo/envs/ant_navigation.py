@@ -54,12 +54,15 @@ class AntNavigation(MorphologyTaskEnv):
         goal_distance: ``(low, high)`` horizontal distance of a new goal from the root.
         goal_radius: horizontal distance under which a goal counts as reached.
         height_bounds: ``(low, high)`` torso height outside which the episode terminates.
-        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        start_height: root height at the start of control (m; the paper's code: 0.75,
+            with no noise on the joints: the body is not reset after design).
+        start_noise: half-width of the uniform noise on hinge positions and velocities
+            (Transform2Act: 0.1, with ``start_height=0.4, start_height_noise=0.1``).
         num_threads: physics threads (``None``: all cores).
         device: device of the output tensors.
         seed: seed of the env's generator; ``None``: non-deterministic.
         **kwargs: further ``MorphologyTaskEnv`` arguments (``start_xy_range``,
-            ``start_lift``, ``integrator``, ``scene_options``).
+            ``start_height_noise``, ``start_lift``, ``integrator``, ``scene_options``).
 
     Example:
         >>> env = AntNavigation(batch_size=[2], seed=0)
@@ -87,7 +90,8 @@ class AntNavigation(MorphologyTaskEnv):
         goal_distance: tuple[float, float] = (3.0, 4.0),
         goal_radius: float = 0.5,
         height_bounds: tuple[float, float] = (0.28, 0.8),
-        start_noise: float = 0.1,
+        start_height: float = 0.75,
+        start_noise: float = 0.0,
         num_threads: int | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
@@ -122,6 +126,7 @@ class AntNavigation(MorphologyTaskEnv):
             frame_skip=frame_skip,
             max_steps=max_steps,
             height_bounds=height_bounds,
+            start_height=start_height,
             start_noise=start_noise,
             num_threads=num_threads,
             device=device,
@@ -144,6 +149,14 @@ class AntNavigation(MorphologyTaskEnv):
         self._target[ids] = goal
         self._prev_distance[ids] = (goal[:, :2] - root[:, :2]).norm(dim=-1)
         self._on_target_changed(ids.tolist())
+
+    def _on_target_changed(self, ids: Sequence[int]) -> None:
+        # The previous distance must follow the target and the root (env.set_state), or
+        # the next step pays for a jump it did not make.
+        super()._on_target_changed(ids)
+        for i in ids:
+            root = self._physics.datas[i].qpos[self._physics.indices[i].root_qpos_adr :][:2]
+            self._prev_distance[i] = float(torch.linalg.vector_norm(self._target[i, :2] - torch.as_tensor(root)))
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])

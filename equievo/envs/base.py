@@ -13,7 +13,10 @@ A task subclass sets ``reward_terms`` and overrides the hooks:
 * ``_task_scene_options(options)``: task objects in the scene (goal marker, arena).
 * ``_sample_start(ids)``: start root position, yaw and hinge noise (default:
   ``U(-start_xy_range, start_xy_range)`` xy, uniform yaw, ``U(-start_noise, start_noise)``
-  on hinge positions and velocities, root at rest height plus ``start_lift``).
+  on hinge positions and velocities, root height ``start_height`` plus
+  ``U(-start_height_noise, start_height_noise)``). ``_start_control`` then raises the
+  root to at least ``max(rest height, height_bounds[0]) + start_lift``, so no body starts
+  in the floor or below its own lower termination bound.
 * ``_reset_task(ids, state)``: task state at the start of a control episode (goal).
 * ``_task_rewards(state, action, stepped)``: reward terms ``{name: [B]}``.
 * ``_task_termination(state)``: terminated mask and ``EndReason`` (default: torso height
@@ -114,7 +117,12 @@ class MorphologyTaskEnv(EnvBase):
         height_bounds: ``(low, high)`` root height outside which an episode terminates.
         start_noise: half-width of the uniform noise on hinge positions and velocities.
         start_xy_range: half-width of the uniform start position in x and y.
-        start_lift: height added to the rest height at the start.
+        start_height: root height at the start of control (m, absolute; 0.75 is the
+            paper's code's registered start position; Transform2Act uses 0.4).
+        start_height_noise: half-width of the uniform noise on ``start_height``
+            (Transform2Act: 0.1).
+        start_lift: least clearance of the start above both the body's rest height
+            (its lowest point on the floor) and the lower height bound.
         integrator: MuJoCo integrator (``SceneOptions.integrator``).
         scene_options: further scene settings; ``timestep`` and ``integrator`` above win.
         num_threads: physics threads (``None``: all cores).
@@ -137,6 +145,8 @@ class MorphologyTaskEnv(EnvBase):
         height_bounds: tuple[float, float] = (0.28, 0.8),
         start_noise: float = 0.1,
         start_xy_range: float = 1.0,
+        start_height: float = 0.75,
+        start_height_noise: float = 0.0,
         start_lift: float = 0.02,
         integrator: str = "RK4",
         scene_options: SceneOptions | None = None,
@@ -154,7 +164,13 @@ class MorphologyTaskEnv(EnvBase):
         low, high = (float(v) for v in height_bounds)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
-        for name, value in (("start_noise", start_noise), ("start_xy_range", start_xy_range), ("start_lift", start_lift)):
+        for name, value in (
+            ("start_noise", start_noise),
+            ("start_xy_range", start_xy_range),
+            ("start_height", start_height),
+            ("start_height_noise", start_height_noise),
+            ("start_lift", start_lift),
+        ):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
         if num_threads is not None:
@@ -168,6 +184,8 @@ class MorphologyTaskEnv(EnvBase):
         self.height_bounds = (low, high)
         self.start_noise = float(start_noise)
         self.start_xy_range = float(start_xy_range)
+        self.start_height = float(start_height)
+        self.start_height_noise = float(start_height_noise)
         self.start_lift = float(start_lift)
         options = scene_options if scene_options is not None else SceneOptions()
         self.scene_options = self._task_scene_options(
@@ -209,10 +227,13 @@ class MorphologyTaskEnv(EnvBase):
         return options
 
     def _sample_start(self, count: int) -> dict[str, torch.Tensor]:
-        """Draws ``count`` start states: ``xy [k, 2]``, ``yaw [k]``, hinge ``qpos``/``qvel`` noise ``[k, N, 3]``."""
+        """Draws ``count`` start states: ``xy [k, 2]``, root height ``z [k]``, ``yaw [k]``, hinge
+        ``qpos``/``qvel`` noise ``[k, N, 3]`` (``z`` is raised later to the body's floor)."""
         g, n = self._rng, self.max_nodes
         return {
             "xy": (torch.rand(count, 2, generator=g, dtype=torch.float64) * 2 - 1) * self.start_xy_range,
+            "z": self.start_height
+            + (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * self.start_height_noise,
             "yaw": (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * math.pi,
             "qpos": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
             "qvel": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
@@ -294,14 +315,20 @@ class MorphologyTaskEnv(EnvBase):
         return entry
 
     def _start_control(self, ids: list[int]) -> BodyState:
-        """Draws start states for elements ``ids`` (models already set) and resets their episode."""
+        """Draws start states for elements ``ids`` (models already set) and resets their episode.
+
+        The root starts at the drawn height, raised where needed to ``start_lift`` above
+        both the body's rest height and the lower height bound.
+        """
         draw = self._sample_start(len(ids))
-        xy, yaw = draw["xy"].numpy(), draw["yaw"].numpy()
+        xy, z, yaw = draw["xy"].numpy(), draw["z"].numpy(), draw["yaw"].numpy()
         qnoise, vnoise = draw["qpos"].numpy(), draw["qvel"].numpy()
+        floor = self.height_bounds[0]
         for j, i in enumerate(ids):
             data, index = self._physics.datas[i], self._physics.indices[i]
             adr = index.root_qpos_adr
-            data.qpos[adr : adr + 3] = (xy[j, 0], xy[j, 1], index.rest_height + self.start_lift)
+            height = max(float(z[j]), max(index.rest_height, floor) + self.start_lift)
+            data.qpos[adr : adr + 3] = (xy[j, 0], xy[j, 1], height)
             data.qpos[adr + 3 : adr + 7] = (math.cos(yaw[j] / 2), 0.0, 0.0, math.sin(yaw[j] / 2))
             valid = index.qpos_adr >= 0
             data.qpos[index.qpos_adr[valid]] += qnoise[j][valid]
@@ -504,6 +531,10 @@ class MorphologyTaskEnv(EnvBase):
     ) -> TensorDict:
         """Sets element ``index``'s physics state explicitly (tests, demos) and returns the observation.
 
+        The task state that depends on the body and the target (Ant Navigation's
+        previous goal distance) is recomputed, so the next step's reward measures
+        progress from this state.
+
         Args:
             index: batch element.
             root_position: root xyz (world).
@@ -523,8 +554,8 @@ class MorphologyTaskEnv(EnvBase):
         data.qpos[idx.qpos_adr[valid]] = 0.0 if joint_position is None else np.asarray(joint_position)[valid]
         if target is not None:
             self._target[index] = torch.as_tensor(target, dtype=torch.float32)
-            self._on_target_changed([index])
         self._physics.forward([index])
+        self._on_target_changed([index])
         return self.observe()
 
     def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:
@@ -544,7 +575,11 @@ class MorphologyTaskEnv(EnvBase):
         return self._output(self._state()[0], rest_pose if bool(rest_pose.any()) else None)
 
     def _on_target_changed(self, ids: Sequence[int]) -> None:
-        """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""
+        """Called after the targets or root positions of elements ``ids`` changed.
+
+        Moves their goal markers to their targets (rendering only); a task that keeps
+        state derived from the target (a previous distance) extends it.
+        """
         for i in ids:
             mocap = int(self._goal_mocap[i])
             if mocap >= 0:

@@ -12,7 +12,8 @@ Structure edits (the structure stage, one categorical choice per node):
   (``max_depth`` is the most bodies on a root-to-leaf path, root included, so the
   default 4 allows depths 0..3), that has fewer than ``max_children`` children
   (``root_max_children`` for the root) and while the tree has fewer than ``N`` nodes.
-* Remove is valid for a real leaf that is not the root.
+* Remove is valid for a real leaf whose depth is at least ``min_remove_depth`` (1, the
+  default, allows every leaf but the root; 2 keeps the legs of the four-leg start).
 * Padding rows: only no-op is valid. Any other choice is invalid: it is applied as a
   no-op and counted.
 * Applying: removals first (the table is compacted: rows shift up, parents are
@@ -23,14 +24,18 @@ Structure edits (the structure stage, one categorical choice per node):
   (``bone = parent bone``). A child of the root (whose bone is unused) gets the
   ``HipTemplate`` instead: a horizontal bone in the first free of ``root_max_children``
   evenly spaced directions (45 + k 360 / root_max_children degrees with the default
-  template), a yaw hinge (z axis) and a pitch hinge (horizontal, perpendicular to the
-  bone), like an ant hip.
+  template) and, by default, one pitch hinge (horizontal, perpendicular to the bone),
+  like a leg of the four-leg start; ``hinges="yaw_pitch"`` adds a yaw hinge (z axis)
+  first, like a gym ant hip.
 
 Attribute edits (the attribute stage), per node a vector in ``[-1, 1]^A``:
 
 * ``mode="transform2act"`` (``A = 7``, or 13 with ``edit_range``): ``[0:3]`` bone
   components (parent frame), ``[3]`` radius, ``[4:7]`` gear of hinge k, ``[7:13]``
-  (optional) per hinge the centre and half-width of its range. Each value moves through
+  (optional) per hinge the centre and half-width of its range. With
+  ``AttributeBounds.bone_plane="xy"`` (the default, the paper's code's
+  ``offset.type: xy``) only the bone's x and y move and ``[2]`` is ignored;
+  ``"xyz"`` edits all three. Each value moves through
   the smooth squash ``lo + (hi - lo) (1 + sin(clip(arcsin(u) + phase_scale a))) / 2``
   with ``u`` the old value mapped to ``[-1, 1]``: ``a = 0`` keeps a value inside its
   bounds, and no value can leave them. Bounds are absolute (``AttributeBounds``); a bone
@@ -42,6 +47,8 @@ Attribute edits (the attribute stage), per node a vector in ``[-1, 1]^A``:
   has a single step). The bone keeps its direction.
 
 Non-finite attribute actions are read as 0; actions are clamped to ``[-1, 1]``.
+``attribute_mask`` says which action entries change the body (the others are ignored,
+so a policy's log-probability should sum only the masked ones).
 """
 
 from __future__ import annotations
@@ -71,6 +78,8 @@ NOOP, ADD, REMOVE = 0, 1, 2
 NUM_STRUCTURE_CHOICES = 3
 
 AttributeMode = Literal["transform2act", "competevo"]
+HipHinges = Literal["pitch", "yaw_pitch"]
+BonePlane = Literal["xy", "xyz"]
 
 
 @dataclass(frozen=True)
@@ -80,12 +89,16 @@ class StructureLimits:
     Attributes:
         max_depth: most bodies on a root-to-leaf path, root included (SPEC §3: 4).
         max_children: most children of a non-root node (SPEC §3: 2).
-        root_max_children: most children of the root (4, the legs of an ant).
+        root_max_children: most children of the root (4 lets an atomic start grow
+            the legs of an ant; the paper's code's four-leg start uses 0).
+        min_remove_depth: least depth of a removable leaf (1: every leaf but the root;
+            the four-leg start uses 2, so its legs stay).
     """
 
     max_depth: int = 4
     max_children: int = 2
     root_max_children: int = 4
+    min_remove_depth: int = 1
 
     def __post_init__(self) -> None:
         if self.max_depth < 1:
@@ -94,28 +107,33 @@ class StructureLimits:
             raise ValueError(f"StructureLimits.max_children: expected >= 0, got {self.max_children}")
         if self.root_max_children < 0:
             raise ValueError(f"StructureLimits.root_max_children: expected >= 0, got {self.root_max_children}")
+        if self.min_remove_depth < 1:
+            raise ValueError(f"StructureLimits.min_remove_depth: expected >= 1, got {self.min_remove_depth}")
 
 
 @dataclass(frozen=True)
 class HipTemplate:
-    """Attributes of a new child of the root (an ant hip).
+    """Attributes of a new child of the root (a leg of the four-leg start by default).
 
     Attributes:
-        bone_length: length of its horizontal bone (ant: 0.2 sqrt 2).
+        bone_length: length of its horizontal bone (four-leg start: 0.4 sqrt 2).
         first_angle_deg: direction of slot 0 from the x axis; slot k adds
             ``k * 360 / root_max_children`` degrees.
         radius: capsule radius.
-        gear: gear of both hinges.
-        yaw_range: range of the yaw hinge (z axis), radians.
+        gear: gear of every hinge.
+        yaw_range: range of the yaw hinge (z axis), radians (``hinges="yaw_pitch"``).
         pitch_range: range of the pitch hinge (horizontal, perpendicular to the bone).
+        hinges: ``"pitch"`` (one hinge per joint, as both reference codebases) or
+            ``"yaw_pitch"`` (a yaw hinge, then the pitch hinge, like a gym ant hip).
     """
 
-    bone_length: float = 0.2 * math.sqrt(2.0)
+    bone_length: float = 0.4 * math.sqrt(2.0)
     first_angle_deg: float = 45.0
     radius: float = 0.08
     gear: float = 150.0
     yaw_range: tuple[float, float] = (-math.pi / 6, math.pi / 6)
     pitch_range: tuple[float, float] = (-math.pi / 6, math.pi / 6)
+    hinges: HipHinges = "pitch"
 
     def __post_init__(self) -> None:
         if not self.bone_length > 0:
@@ -128,6 +146,8 @@ class HipTemplate:
             low, high = getattr(self, name)
             if not low < high:
                 raise ValueError(f"HipTemplate.{name}: expected low < high, got {(low, high)}")
+        if self.hinges not in ("pitch", "yaw_pitch"):
+            raise ValueError(f"HipTemplate.hinges: expected 'pitch' or 'yaw_pitch', got {self.hinges!r}")
 
 
 @dataclass(frozen=True)
@@ -135,7 +155,11 @@ class AttributeBounds:
     """Bounds of the transform2act attribute edit (SPEC §3 defaults), each ``(lo, hi)``.
 
     Attributes:
-        bone: bound of every bone component in the parent frame.
+        bone: bound of every edited bone component in the parent frame (the paper's
+            code: +-0.4 on x and y; Transform2Act: +-0.5 on all three).
+        bone_plane: ``"xy"`` edits the bone's horizontal components only (the paper's
+            code, ``offset.type: xy``; the vertical one stays as the structure stage
+            made it); ``"xyz"`` edits all three.
         min_bone_length: shortest bone allowed after an edit.
         radius: limb capsule radius.
         root_radius: torso sphere radius, or ``None`` (default) to keep the torso as the
@@ -150,7 +174,8 @@ class AttributeBounds:
             either bound from the middle in one step).
     """
 
-    bone: tuple[float, float] = (-0.5, 0.5)
+    bone: tuple[float, float] = (-0.4, 0.4)
+    bone_plane: BonePlane = "xy"
     min_bone_length: float = 0.05
     radius: tuple[float, float] = (0.03, 0.10)
     root_radius: tuple[float, float] | None = None
@@ -173,6 +198,8 @@ class AttributeBounds:
             raise ValueError(f"AttributeBounds.min_bone_length: expected > 0, got {self.min_bone_length}")
         if not self.phase_scale > 0:
             raise ValueError(f"AttributeBounds.phase_scale: expected > 0, got {self.phase_scale}")
+        if self.bone_plane not in ("xy", "xyz"):
+            raise ValueError(f"AttributeBounds.bone_plane: expected 'xy' or 'xyz', got {self.bone_plane!r}")
 
 
 def attribute_dim(mode: AttributeMode = "transform2act", edit_range: bool = False) -> int:
@@ -222,7 +249,7 @@ def structure_mask(morphology: TensorDictBase, limits: StructureLimits = Structu
     child_limit = torch.where(is_root, limits.root_max_children, limits.max_children)
     room = node_mask.sum(-1, keepdim=True) < n_max
     can_add = node_mask & (depth + 1 < limits.max_depth) & (children < child_limit) & room
-    can_remove = node_mask & ~is_root & (children == 0)
+    can_remove = node_mask & ~is_root & (children == 0) & (depth >= limits.min_remove_depth)
     return torch.stack([torch.ones_like(node_mask), can_add, can_remove], dim=-1)
 
 
@@ -297,11 +324,16 @@ def _hip_fields(slot: torch.Tensor, limits: StructureLimits, hip: HipTemplate, l
     bone = hip.bone_length * torch.stack([cos, sin, zero], dim=-1)
     yaw = torch.stack([zero, zero, torch.ones_like(angle)], dim=-1)
     pitch = torch.stack([-sin, cos, zero], dim=-1)
-    axis = torch.stack([yaw, pitch, torch.zeros_like(yaw)], dim=-2)
     b = slot.shape[0]
-    joint_mask = torch.tensor([True, True] + [False] * (MAX_HINGES - 2), device=like.device).expand(b, MAX_HINGES)
-    ranges = torch.tensor([hip.yaw_range, hip.pitch_range] + [(0.0, 0.0)] * (MAX_HINGES - 2)).to(like)
-    gear = torch.tensor([hip.gear, hip.gear] + [0.0] * (MAX_HINGES - 2)).to(like)
+    if hip.hinges == "yaw_pitch":
+        axes, hinge_ranges = [yaw, pitch], [hip.yaw_range, hip.pitch_range]
+    else:
+        axes, hinge_ranges = [pitch], [hip.pitch_range]
+    k = len(axes)
+    axis = torch.stack(axes + [torch.zeros_like(yaw)] * (MAX_HINGES - k), dim=-2)
+    joint_mask = torch.tensor([True] * k + [False] * (MAX_HINGES - k), device=like.device).expand(b, MAX_HINGES)
+    ranges = torch.tensor(hinge_ranges + [(0.0, 0.0)] * (MAX_HINGES - k)).to(like)
+    gear = torch.tensor([hip.gear] * k + [0.0] * (MAX_HINGES - k)).to(like)
     return bone, joint_mask, axis, ranges.expand(b, MAX_HINGES, 2), gear.expand(b, MAX_HINGES)
 
 
@@ -444,6 +476,8 @@ def apply_attributes(
 
     old_bone = morphology.get(BONE_KEY)
     bone = smooth_squash(old_bone, action[..., 0:3], *bounds.bone, scale)
+    if bounds.bone_plane == "xy":
+        bone = torch.cat([bone[..., :2], old_bone[..., 2:]], dim=-1)
     length = bone.norm(dim=-1, keepdim=True)
     old_length = old_bone.norm(dim=-1, keepdim=True)
     fallback = torch.where(old_length > 1e-6, old_bone / old_length.clamp_min(1e-6), torch.zeros_like(old_bone))
@@ -475,6 +509,49 @@ def apply_attributes(
         new_range = torch.stack([centre - half, centre + half], dim=-1)
         out.set(JOINT_RANGE_KEY, torch.where(joint_mask[..., None], new_range, old_range))
     return out
+
+
+def attribute_mask(
+    morphology: TensorDictBase,
+    mode: AttributeMode = "transform2act",
+    bounds: AttributeBounds = AttributeBounds(),
+    edit_range: bool = False,
+) -> torch.Tensor:
+    """Which attribute action entries change the body (layouts in the module docstring).
+
+    An entry is False when the edit ignores it: padding rows; the root's bone (never
+    edited), the root's radius unless ``bounds.root_radius`` is set, and the root's
+    gears (it has no hinge to its parent) in ``transform2act``; the bone's z entry
+    with ``bounds.bone_plane="xy"``; the gear (and range) entries of absent hinges; in
+    ``competevo`` the length scale of a zero bone. A policy's log-probability of an
+    attribute action should sum only the True entries.
+
+    Args:
+        morphology: ``[B]`` morphology TensorDict (the one the attribute step edits).
+        mode: ``"transform2act"`` or ``"competevo"``.
+        bounds: transform2act bounds (``bone_plane`` and ``root_radius`` matter).
+        edit_range: transform2act: whether the range entries are edited.
+
+    Returns:
+        ``[B, N, A]`` bool with ``A = attribute_dim(mode, edit_range)``.
+    """
+    node_mask = morphology.get(NODE_MASK_KEY)
+    joint_mask = morphology.get(JOINT_MASK_KEY) & node_mask[..., None]
+    if mode == "competevo":
+        has_bone = node_mask & (morphology.get(BONE_KEY).norm(dim=-1) > 0)
+        return torch.cat([has_bone[..., None], node_mask[..., None], joint_mask], dim=-1)
+    if mode != "transform2act":
+        raise ValueError(f"attribute mode: expected 'transform2act' or 'competevo', got {mode!r}")
+    is_limb = node_mask & (morphology.get(PARENT_KEY) >= 0)
+    limb_joints = joint_mask & is_limb[..., None]
+    bone = is_limb[..., None].expand(*is_limb.shape, 3).clone()
+    if bounds.bone_plane == "xy":
+        bone[..., 2] = False
+    radius = is_limb if bounds.root_radius is None else node_mask
+    parts = [bone, radius[..., None], limb_joints]
+    if edit_range:
+        parts.append(limb_joints.repeat_interleave(2, dim=-1))
+    return torch.cat(parts, dim=-1)
 
 
 def scale_attributes(morphology: TensorDictBase, action: torch.Tensor) -> TensorDictBase:

@@ -1,4 +1,13 @@
-"""Preset morphologies: ``atomic`` (torso alone), ``ant`` and ``humanoid``.
+"""Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant`` and ``humanoid``.
+
+``four_leg`` is the initial body of the paper's code for Ant Navigation co-evolution
+(SG-Transform2Act, ``turn-to-goal-evoant-sgt2a``; SPEC §3): a torso sphere of radius
+0.25 and four one-hinge legs with bones (+-0.4, +-0.4, 0), capsule radius 0.08, the
+hinge axis horizontal and perpendicular to the bone (``z x d``, along which a positive
+angle lowers the leg), range +-30 deg, gear 150. It is the default initial body of
+co-evolution; ``atomic`` (the paper's text, "atomic morphology") is the alternative,
+from which the root must grow its legs. ``START_STRUCTURE_RULES`` gives the structure
+rules that go with each start.
 
 ``ant`` follows the gym / Transform2Act ant: a torso sphere of radius 0.25 and four legs
 at 45, 135, 225 and 315 degrees, each a hip node (horizontal bone of length 0.2*sqrt(2),
@@ -24,8 +33,22 @@ import math
 
 from equievo.envs.morphology import Hinge, Morphology, Node
 
-PRESETS = ("atomic", "ant", "humanoid")
+PRESETS = ("four_leg", "atomic", "ant", "humanoid")
 """Names accepted by ``preset``."""
+
+START_STRUCTURE_RULES = {
+    "four_leg": {"root_max_children": 0, "min_remove_depth": 2},
+    "atomic": {"root_max_children": 4, "min_remove_depth": 1},
+}
+"""Structure rules that go with an initial body (``StructureLimits`` fields).
+
+The paper's code: the four-leg start's root adds no children and its depth-1 legs
+cannot be removed. The atomic start's root must grow (up to four legs), and every leaf
+but the root is removable. Any other preset uses the ``StructureLimits`` defaults.
+"""
+
+FOUR_LEG_BONE = 0.4
+"""The x and y size of a four-leg start's leg bone (m)."""
 
 ANT_ANKLE_SLOPE = math.radians(50.0)
 """Downward slope of the ant's ankle bone at rest (radians)."""
@@ -33,6 +56,23 @@ ANT_ANKLE_SLOPE = math.radians(50.0)
 
 def _atomic() -> Morphology:
     return Morphology([Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")])
+
+
+def _four_leg() -> Morphology:
+    nodes = [Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")]
+    half = 1.0 / math.sqrt(2.0)
+    for leg, (sx, sy) in zip(("fl", "bl", "br", "fr"), ((1, 1), (-1, 1), (-1, -1), (1, -1))):
+        c, s = sx * half, sy * half
+        nodes.append(
+            Node(
+                parent=0,
+                bone=(sx * FOUR_LEG_BONE, sy * FOUR_LEG_BONE, 0.0),
+                radius=0.08,
+                hinges=[Hinge(axis=(-s, c, 0.0), range=(-math.radians(30), math.radians(30)), gear=150.0)],
+                name=f"leg_{leg}",
+            )
+        )
+    return Morphology(nodes)
 
 
 def _ant() -> Morphology:
@@ -111,7 +151,7 @@ def _humanoid() -> Morphology:
     return Morphology(nodes)
 
 
-_BUILDERS = {"atomic": _atomic, "ant": _ant, "humanoid": _humanoid}
+_BUILDERS = {"four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid}
 
 
 def preset(name: str) -> Morphology:

@@ -194,7 +194,8 @@ class StructureStage(_DesignStage):
         n_steps: structure steps per episode (SPEC §3: 5).
         max_depth: most bodies on a root-to-leaf path, root included.
         max_children: most children of a non-root node.
-        root_max_children: most children of the root.
+        root_max_children: most children of the root (0 for the four-leg start).
+        min_remove_depth: least depth of a removable leaf (2 for the four-leg start).
         hip: attributes of a new child of the root.
         action_key: the structure action.
         mask_key: the valid-choice mask.
@@ -219,6 +220,7 @@ class StructureStage(_DesignStage):
         max_children: int = 2,
         root_max_children: int = 4,
         hip: HipTemplate | None = None,
+        min_remove_depth: int = 1,
         *,
         action_key: NestedKey = keys.STRUCTURE_ACTION,
         mask_key: NestedKey = keys.STRUCTURE_MASK,
@@ -228,7 +230,7 @@ class StructureStage(_DesignStage):
         stage_key: NestedKey = keys.STAGE,
         morphology_key: NestedKey = keys.MORPHOLOGY,
     ) -> None:
-        self.limits = StructureLimits(max_depth, max_children, root_max_children)
+        self.limits = StructureLimits(max_depth, max_children, root_max_children, min_remove_depth)
         self.hip = hip if hip is not None else HipTemplate()
         self.mask_key = mask_key
         self.invalid_key = invalid_key
@@ -305,10 +307,13 @@ class AttributeStage(_DesignStage):
     morphology at the attribute step (one step only).
 
     Keys read: ``stage_key``, ``counter_key``, ``action_key``, ``morphology_key``.
-    Keys written: on reset ``counter_key`` (= ``n_steps``) and ``stage_key``; in the
-    inverse pass, for attribute elements, the edited morphology and ``counter_key - 1``.
+    Keys written: on reset ``counter_key`` (= ``n_steps``), ``stage_key`` and ``mask_key``;
+    in the inverse pass, for attribute elements, the edited morphology and
+    ``counter_key - 1``; after the step ``mask_key`` from the next morphology.
     Spec changes: action ``action_key`` ``Bounded(-1, 1)`` ``[B, N, A]``; observation
-    ``counter_key`` int64 ``[B]`` in ``[0, n_steps]``.
+    ``counter_key`` int64 ``[B]`` in ``[0, n_steps]``, ``mask_key`` bool ``[B, N, A]``
+    (``design_ops.attribute_mask``: the entries that change the body; a policy's
+    attribute log-probability should sum only those).
 
     Args:
         n_steps: attribute steps per episode (SPEC §3: 1).
@@ -316,6 +321,7 @@ class AttributeStage(_DesignStage):
         bounds: transform2act bounds.
         edit_range: transform2act: also edit hinge ranges.
         action_key: the attribute action.
+        mask_key: the mask of action entries that change the body.
         counter_key: attribute steps left.
         other_counter_key: structure steps left (read to derive the stage on reset).
         stage_key: the stage id.
@@ -332,6 +338,7 @@ class AttributeStage(_DesignStage):
         edit_range: bool = False,
         *,
         action_key: NestedKey = keys.ATTRIBUTE_ACTION,
+        mask_key: NestedKey = keys.ATTRIBUTE_MASK,
         counter_key: NestedKey = keys.ATTRIBUTE_STEPS_LEFT,
         other_counter_key: NestedKey = keys.STRUCTURE_STEPS_LEFT,
         stage_key: NestedKey = keys.STAGE,
@@ -347,6 +354,7 @@ class AttributeStage(_DesignStage):
         self.bounds = bounds if bounds is not None else AttributeBounds()
         self.edit_range = edit_range
         self.action_dim = design_ops.attribute_dim(mode, edit_range)
+        self.mask_key = mask_key
         super().__init__(
             n_steps,
             counter_key,
@@ -354,11 +362,37 @@ class AttributeStage(_DesignStage):
             action_key,
             stage_key,
             morphology_key,
-            out_keys=[counter_key, stage_key],
+            out_keys=[counter_key, stage_key, mask_key],
         )
 
     def _stage(self, counter: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
         return stage_from_counters(other, counter)
+
+    def _mask(self, td: TensorDictBase) -> torch.Tensor:
+        return design_ops.attribute_mask(td.get(self.morphology_key), self.mode, self.bounds, self.edit_range)
+
+    def _reset_extra(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        _set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
+        return tensordict_reset
+
+    def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # As the structure mask: in an all-control step the morphology, hence the mask, carries over.
+        mask = tensordict.get(self.mask_key, None)
+        stage = tensordict.get(self.stage_key, None)
+        if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
+            mask = self._mask(next_tensordict)
+        _set_owned(next_tensordict, self.mask_key, mask)
+        return next_tensordict
+
+    def _observation_spec_extra(self, observation_spec: Composite) -> Composite:
+        node_shape = self._node_shape(observation_spec)
+        observation_spec[self.mask_key] = Binary(
+            n=self.action_dim,
+            shape=(*node_shape, self.action_dim),
+            dtype=torch.bool,
+            device=observation_spec.device,
+        )
+        return observation_spec
 
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
         action = tensordict.get(self.action_key).detach()

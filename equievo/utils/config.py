@@ -33,6 +33,16 @@ from equievo.utils.overrides import (
 
 MethodName = Literal["plain", "equi", "evo", "equievo"]
 FrameKind = Literal["learned", "goal", "heading", "none"]
+StartKind = Literal["paper_code", "transform2act"]
+
+#: Named control starts (SPEC §7): root height, its noise and the joint noise.
+#: ``paper_code``: the paper's code registers the root at z = 0.75 and does not reset the
+#: body after the design steps (no joint noise); ``transform2act``: z = 0.4 +- 0.1 and
+#: +-0.1 uniform noise on joint positions and velocities.
+STARTS: dict[str, dict[str, float]] = {
+    "paper_code": {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0},
+    "transform2act": {"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1},
+}
 
 
 @dataclasses.dataclass
@@ -50,8 +60,21 @@ class TaskConfig:
         max_depth: most bodies on a root-to-leaf path, root included (structure
             transform).
         max_children: most children of a non-root node (structure transform).
-        root_max_children: most children of the root (structure transform).
-        initial_morphology: morphology preset design stages start from.
+        root_max_children: most children of the root (structure transform); ``None``:
+            the rule of ``initial_morphology`` (``presets.START_STRUCTURE_RULES``:
+            0 for ``four_leg``, 4 for ``atomic``).
+        min_remove_depth: least depth of a removable leaf; ``None``: the rule of
+            ``initial_morphology`` (2 for ``four_leg``, so its legs stay; 1 for
+            ``atomic``).
+        hip_hinges: hinges of a new child of the root: ``pitch`` (one hinge per joint,
+            both reference codebases) or ``yaw_pitch`` (two, like a gym ant hip).
+        bone_plane: attribute bone edits in the horizontal plane (``xy``, the paper's
+            code) or in 3D (``xyz``, Transform2Act).
+        bone_bound: ``(low, high)`` of every edited bone component (m).
+        radius_bounds: ``(low, high)`` limb capsule radius (m).
+        gear_bounds: ``(low, high)`` hinge gear.
+        initial_morphology: morphology preset design stages start from: ``four_leg``
+            (the paper's code) or ``atomic`` (the torso alone, the paper's text).
         fixed_morphology: morphology preset used by methods that do not evolve.
         goal_distance: ``(low, high)`` of the uniform goal distance.
         goal_radius: distance at which a goal counts as reached.
@@ -62,6 +85,11 @@ class TaskConfig:
         forward_reward_weight: weight of ``heading . velocity`` (0 disables; the
             paper's forward-reward ablation uses 5).
         healthy_z: ``(low, high)`` torso height bounds; leaving them terminates.
+        start: the named control start (:data:`STARTS`) that fills the three fields
+            below where they are ``None``.
+        start_height: root height at the start of control (m, absolute); a body is
+            always raised to clear both its rest height and ``healthy_z[0]``.
+        start_height_noise: half-width of the uniform noise on ``start_height``.
         init_noise: half-width of the uniform noise on the initial joint state.
     """
 
@@ -74,8 +102,14 @@ class TaskConfig:
     attribute_steps: int = 1
     max_depth: int = 4
     max_children: int = 2
-    root_max_children: int = 4
-    initial_morphology: str = "atomic"
+    root_max_children: int | None = None
+    min_remove_depth: int | None = None
+    hip_hinges: Literal["pitch", "yaw_pitch"] = "pitch"
+    bone_plane: Literal["xy", "xyz"] = "xy"
+    bone_bound: tuple[float, ...] = (-0.4, 0.4)
+    radius_bounds: tuple[float, ...] = (0.03, 0.10)
+    gear_bounds: tuple[float, ...] = (20.0, 400.0)
+    initial_morphology: str = "four_leg"
     fixed_morphology: str = "ant"
     goal_distance: tuple[float, ...] = (3.0, 4.0)
     goal_radius: float = 0.5
@@ -85,7 +119,26 @@ class TaskConfig:
     survive_reward: float = 1.0
     forward_reward_weight: float = 0.0
     healthy_z: tuple[float, ...] = (0.28, 0.8)
-    init_noise: float = 0.1
+    start: StartKind = "paper_code"
+    start_height: float | None = None
+    start_height_noise: float | None = None
+    init_noise: float | None = None
+
+    def structure_rules(self) -> dict[str, int]:
+        """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
+        from equievo.envs.presets import START_STRUCTURE_RULES
+
+        rules = START_STRUCTURE_RULES.get(self.initial_morphology, {"root_max_children": 4, "min_remove_depth": 1})
+        out = {"max_depth": self.max_depth, "max_children": self.max_children}
+        for name in ("root_max_children", "min_remove_depth"):
+            value = getattr(self, name)
+            out[name] = rules[name] if value is None else value
+        return out
+
+    def start_state(self) -> dict[str, float]:
+        """``start_height``, ``start_height_noise`` and ``init_noise``: explicit fields win over ``start``."""
+        named = STARTS[self.start]
+        return {name: named[name] if getattr(self, name) is None else getattr(self, name) for name in named}
 
 
 @dataclasses.dataclass
@@ -134,6 +187,8 @@ class NetworkConfig:
         value_hidden: GNN widths of the critic.
         value_mlp: MLP widths of the critic's head.
         control_log_std: initial log standard deviation of the control Gaussian.
+        attribute_log_std: initial log standard deviation of the attribute Gaussian
+            (both reference codebases: -2.3, sigma 0.1).
     """
 
     structure_hidden: tuple[int, ...] = (64, 64, 64)
@@ -144,6 +199,7 @@ class NetworkConfig:
     value_hidden: tuple[int, ...] = (64, 64, 64)
     value_mlp: tuple[int, ...] = (512, 256)
     control_log_std: float = 0.0
+    attribute_log_std: float = -2.3
 
 
 @dataclasses.dataclass
@@ -325,6 +381,18 @@ class Config:
             (len(t.healthy_z) == 2 and t.healthy_z[0] < t.healthy_z[1],
              f"task.healthy_z: expected (low, high) with low < high, got {t.healthy_z}."),
             (t.max_control_steps >= 1, f"task.max_control_steps: expected >= 1, got {t.max_control_steps}."),
+            (t.root_max_children != 0 or t.initial_morphology != "atomic" or not m.evolve
+             or t.structure_steps == 0,
+             "task.root_max_children: the atomic start (task.initial_morphology='atomic') can only grow "
+             "from its root, expected > 0 or None, got 0."),
+            (t.min_remove_depth is None or t.min_remove_depth >= 1,
+             f"task.min_remove_depth: expected >= 1 or None, got {t.min_remove_depth}."),
+            (t.root_max_children is None or t.root_max_children >= 0,
+             f"task.root_max_children: expected >= 0 or None, got {t.root_max_children}."),
+            (all(len(b) == 2 and b[0] < b[1] for b in (t.bone_bound, t.radius_bounds, t.gear_bounds))
+             and t.radius_bounds[0] > 0 and t.gear_bounds[0] > 0,
+             f"task.bone_bound, task.radius_bounds, task.gear_bounds: expected (low, high) with low < high "
+             f"(positive for radius and gear), got {t.bone_bound}, {t.radius_bounds}, {t.gear_bounds}."),
             (self.logging.checkpoint_every >= 1,
              f"logging.checkpoint_every: expected >= 1, got {self.logging.checkpoint_every}."),
         ]

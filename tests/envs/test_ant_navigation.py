@@ -310,11 +310,17 @@ def test_rollout_50():
 def test_heterogeneous_batch():
     atomic = preset("atomic")
     env = AntNavigation(batch_size=[2], morphology=["ant", atomic], seed=0, num_threads=2)
-    td = env.rollout(3, break_when_any_done=False)
+    td = env.rollout(40, break_when_any_done=False)
     assert td[keys.NODE_MASK][0, 0].sum().item() == 9
     assert td[keys.NODE_MASK][1, 0].sum().item() == 1
-    # a torso alone rests below 0.28: its control episode ends at once (SPEC §7)
-    assert td["next", keys.END_REASON][1, 0].item() == EndReason.OUT_OF_BOUNDS
+    # Both start at the absolute start height and survive their first step; the torso
+    # alone (it rests at 0.25, below 0.28) then falls out of bounds, the ant does not.
+    assert td[keys.NODE_POSITIONS].shape[-1] == 3
+    assert td["next", keys.END_REASON][:, 0, 0].tolist() == [EndReason.RUNNING, EndReason.RUNNING]
+    reasons = td["next", keys.END_REASON][1, :, 0]
+    first_end = int((reasons != EndReason.RUNNING).nonzero()[0])
+    assert first_end > 5 and reasons[first_end].item() == EndReason.OUT_OF_BOUNDS
+    assert not bool((td["next", keys.END_REASON][0, :, 0] == EndReason.OUT_OF_BOUNDS).any())
     assert isinstance(env.morphology(1), Morphology)
 
 
@@ -348,3 +354,36 @@ def test_heading_channel_is_the_root_x_axis_in_world():
         torch.testing.assert_close(td[keys.NODE_VECTORS][i, 0, :, channel], x_axis, atol=1e-5, rtol=0)
     # the random start yaw differs between the two scenes, so do their headings
     assert not torch.allclose(td[keys.NODE_VECTORS][0, 0, :, channel], td[keys.NODE_VECTORS][1, 0, :, channel])
+
+
+def test_set_state_with_a_target_resets_the_previous_distance():
+    env = _env(1, start_noise=0.0)
+    env.reset()
+    env.set_state(0, (0.0, 0.0, 0.75), (1.0, 0.0, 0.0, 0.0), target=(30.0, 40.0, 0.0))
+    out, _ = _step(env, env.observe(), torch.zeros(1, 32, 3))
+    distance = float(out["next", keys.REWARD_TERMS, "distance"][0, 0])
+    # the body drops a few millimetres in one step: progress is ~0, not (d_old - 50) / dt
+    assert abs(distance) < 1.0, distance
+    # moving the root (no new target) also restarts the progress measure
+    env.set_state(0, (20.0, 0.0, 0.75), (1.0, 0.0, 0.0, 0.0))
+    out, _ = _step(env, env.observe(), torch.zeros(1, 32, 3))
+    assert abs(float(out["next", keys.REWARD_TERMS, "distance"][0, 0])) < 1.0
+    env.close()
+
+
+def test_control_starts_at_the_absolute_start_height():
+    env = _env(8, morphology="four_leg")
+    env.reset()
+    z = [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices)]
+    assert z == pytest.approx([0.75] * 8)
+    env.close()
+    # Transform2Act's start: 0.4 +- 0.1 with joint noise, never under the floor or the bound
+    env = _env(64, morphology="four_leg", start_height=0.4, start_height_noise=0.1, start_noise=0.1)
+    env.reset()
+    z = torch.tensor([float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices)])
+    floor = max(env._physics.indices[0].rest_height, env.height_bounds[0]) + env.start_lift
+    assert z.min() >= floor - 1e-9 and z.max() <= 0.5 + 1e-9 and z.std() > 0.01
+    assert bool((z > floor + 1e-6).any())
+    joints = np.concatenate([d.qpos[7:] for d in env._physics.datas])
+    assert np.abs(joints).max() > 0.01
+    env.close()

@@ -12,6 +12,7 @@ from equievo.envs.morphology import (
     BONE_KEY,
     DEPTH_KEY,
     GEAR_KEY,
+    JOINT_AXIS_KEY,
     JOINT_MASK_KEY,
     JOINT_RANGE_KEY,
     NODE_MASK_KEY,
@@ -105,10 +106,14 @@ def test_root_children_spread_into_free_hip_slots():
         assert invalid.tolist() == [0]
         bone = td[BONE_KEY][0, int(td[NODE_MASK_KEY][0].sum()) - 1]
         assert abs(float(bone[2])) < 1e-6
-        assert math.isclose(float(bone.norm()), 0.2 * math.sqrt(2), rel_tol=1e-5)
+        assert math.isclose(float(bone.norm()), 0.4 * math.sqrt(2), rel_tol=1e-5)
         angles.append(round(math.degrees(math.atan2(float(bone[1]), float(bone[0]))) % 360))
     assert angles == [45, 135, 225, 315]
-    assert td[JOINT_MASK_KEY][0, 1:5].sum(-1).tolist() == [2, 2, 2, 2]
+    # one hinge per joint by default: the pitch hinge, horizontal and perpendicular to the bone
+    assert td[JOINT_MASK_KEY][0, 1:5].sum(-1).tolist() == [1, 1, 1, 1]
+    axis, bones = td[JOINT_AXIS_KEY][0, 1:5, 0], td[BONE_KEY][0, 1:5]
+    torch.testing.assert_close(axis[:, 2], torch.zeros(4))
+    torch.testing.assert_close((axis * bones).sum(-1), torch.zeros(4), atol=1e-6, rtol=0)
     # a fifth add exceeds root_max_children=4
     _, invalid = D.apply_structure(td, _one({0: D.ADD}))
     assert invalid.tolist() == [1]
@@ -233,8 +238,10 @@ def test_smooth_squash_stays_in_bounds_and_is_identity_at_zero():
 
 
 @pytest.mark.parametrize("edit_range", [False, True])
-def test_attributes_within_bounds(edit_range):
-    bounds = D.AttributeBounds()
+@pytest.mark.parametrize("bone_plane", ["xy", "xyz"])
+def test_attributes_within_bounds(edit_range, bone_plane):
+    bound = 0.4 if bone_plane == "xy" else 0.5
+    bounds = D.AttributeBounds(bone=(-bound, bound), bone_plane=bone_plane)
     gen = torch.Generator().manual_seed(1)
     td = stack_morphologies([_tree(), _atomic(), _chain(4)] * 4, max_nodes=8)
     width = D.attribute_dim("transform2act", edit_range)
@@ -245,12 +252,20 @@ def test_attributes_within_bounds(edit_range):
         real = new[NODE_MASK_KEY]
         limb = real & (new[PARENT_KEY] >= 0)
         bone = new[BONE_KEY][limb]
-        assert bone.abs().max() <= 0.5 + 1e-6 and (bone.norm(dim=-1) >= bounds.min_bone_length - 1e-6).all()
+        assert (bone.norm(dim=-1) >= bounds.min_bone_length - 1e-6).all()
+        if bone_plane == "xy":
+            # horizontal edits only: x, y inside +-0.4 (or lengthened to the minimum), z as before
+            assert bone[:, :2].abs().max() <= bound + 1e-6
+            torch.testing.assert_close(bone[:, 2], td[BONE_KEY][limb][:, 2], rtol=0, atol=0)
+        else:
+            assert bone.abs().max() <= bound + 1e-6
         assert torch.isfinite(new[BONE_KEY]).all()
         radius = new[RADIUS_KEY]
         assert ((radius[limb] >= 0.03 - 1e-7) & (radius[limb] <= 0.10 + 1e-7)).all()
+        # the torso keeps its radius exactly (the action's radius entry of the root is ignored)
         root = real & ~limb
-        assert ((radius[root] >= 0.10 - 1e-7) & (radius[root] <= 0.35 + 1e-7)).all()
+        torch.testing.assert_close(radius[root], td[RADIUS_KEY][root], rtol=0, atol=0)
+        assert bool((action[..., 3][root].abs() > 1e-3).any())
         gear = new[GEAR_KEY][new[JOINT_MASK_KEY]]
         assert ((gear >= 20 - 1e-4) & (gear <= 400 + 1e-4)).all()
         rng = new[JOINT_RANGE_KEY][new[JOINT_MASK_KEY]]
@@ -312,3 +327,61 @@ def test_torso_radius_is_kept_unless_bounds_are_given():
     torch.testing.assert_close(kept[RADIUS_KEY][:, 0], td[RADIUS_KEY][:, 0], rtol=0, atol=0)
     grown = D.apply_attributes(td, action, D.AttributeBounds(root_radius=(0.10, 0.35)))
     assert (grown[RADIUS_KEY][:, 0] > td[RADIUS_KEY][:, 0]).all() and (grown[RADIUS_KEY][:, 0] <= 0.35 + 1e-6).all()
+
+
+def test_xy_bone_edit_moves_only_the_horizontal_components():
+    td = stack_morphologies([_tree()], max_nodes=8)
+    action = torch.zeros(1, 8, D.attribute_dim())
+    action[0, 3, :3] = torch.tensor([0.5, -0.5, 1.0])
+    flat = D.apply_attributes(td, action)
+    assert flat[BONE_KEY][0, 3, 2] == td[BONE_KEY][0, 3, 2]
+    assert flat[BONE_KEY][0, 3, 0] > td[BONE_KEY][0, 3, 0] and flat[BONE_KEY][0, 3, 1] < td[BONE_KEY][0, 3, 1]
+    spatial = D.apply_attributes(td, action, D.AttributeBounds(bone=(-0.5, 0.5), bone_plane="xyz"))
+    assert spatial[BONE_KEY][0, 3, 2] > td[BONE_KEY][0, 3, 2]
+
+
+@pytest.mark.parametrize("mode", ["transform2act", "competevo"])
+def test_attribute_mask_marks_exactly_the_entries_that_change_the_body(mode):
+    td = stack_morphologies([_tree(), _atomic()], max_nodes=8)
+    width = D.attribute_dim(mode)
+    mask = D.attribute_mask(td, mode)
+    assert mask.shape == (2, 8, width) and mask.dtype == torch.bool
+    apply = D.scale_attributes if mode == "competevo" else D.apply_attributes
+    base = td.clone()
+    base.set(RADIUS_KEY, base[RADIUS_KEY].clamp(max=0.09).where(base[PARENT_KEY] >= 0, base[RADIUS_KEY]))
+    base.set(BONE_KEY, base[BONE_KEY].clamp(-0.35, 0.35))
+    before = apply(base, torch.zeros(2, 8, width))
+    for b in range(2):
+        for n in range(8):
+            for a in range(width):
+                action = torch.zeros(2, 8, width)
+                action[b, n, a] = 0.5
+                after = apply(base, action)
+                changed = any(not torch.equal(after[k], before[k]) for k in (BONE_KEY, RADIUS_KEY, GEAR_KEY))
+                assert changed == bool(mask[b, n, a]), (mode, b, n, a)
+    # the root (node 0) and the atomic body change nothing in transform2act; padding never
+    if mode == "transform2act":
+        assert not mask[:, 0].any() and not mask[1].any()
+        assert mask[0, 3].tolist() == [True, True, False, True, True, True, False]
+    assert not mask[0, 5:].any()
+
+
+def test_structure_min_remove_depth_keeps_the_legs():
+    td = stack_morphologies([_tree()], max_nodes=8)
+    assert D.structure_mask(td)[0, 1:5, 2].tolist() == [False, False, True, True]
+    keep = D.StructureLimits(min_remove_depth=3)
+    assert not D.structure_mask(td, keep)[0, :, 2].any()
+    legs = stack_morphologies([_tree()], max_nodes=8)
+    legs, _ = D.apply_structure(legs, _one({3: D.REMOVE, 4: D.REMOVE}))
+    assert D.structure_mask(legs)[0, 1:3, 2].tolist() == [True, True]
+    assert not D.structure_mask(legs, D.StructureLimits(min_remove_depth=2))[0, :, 2].any()
+    with pytest.raises(ValueError, match="min_remove_depth"):
+        D.StructureLimits(min_remove_depth=0)
+
+
+def test_hip_template_yaw_pitch_option_adds_a_yaw_hinge():
+    td = stack_morphologies([_atomic()], max_nodes=8)
+    out, _ = D.apply_structure(td, _one({0: D.ADD}), hip=D.HipTemplate(hinges="yaw_pitch"))
+    assert out[JOINT_MASK_KEY][0, 1].tolist() == [True, True, False]
+    with pytest.raises(ValueError, match="HipTemplate.hinges"):
+        D.HipTemplate(hinges="three")  # type: ignore[arg-type]

@@ -304,7 +304,7 @@ def test_to_tensordict_validates_against_its_max_nodes():
 
 
 def test_presets_shapes():
-    assert PRESETS == ("atomic", "ant", "humanoid")
+    assert PRESETS == ("four_leg", "atomic", "ant", "humanoid")
     atomic = preset("atomic")
     assert atomic.num_nodes == 1 and atomic.nodes[0].radius == 0.25
     ant = preset("ant")
@@ -322,6 +322,22 @@ def test_presets_shapes():
     counts = [len(n.hinges) for n in humanoid.nodes]
     assert max(counts) == 3 and counts.count(3) == 2  # the two thighs
     assert preset("ant") is not preset("ant")
+
+
+def test_four_leg_preset_is_the_paper_codes_start():
+    body = preset("four_leg")
+    assert body.num_nodes == 5 and body.nodes[0].radius == 0.25 and body.nodes[0].hinges == []
+    bones = sorted(tuple(body.nodes[i].bone) for i in range(1, 5))
+    assert bones == [(-0.4, -0.4, 0.0), (-0.4, 0.4, 0.0), (0.4, -0.4, 0.0), (0.4, 0.4, 0.0)]
+    for node in body.nodes[1:]:
+        assert node.parent == 0 and node.radius == 0.08 and len(node.hinges) == 1
+        hinge = node.hinges[0]
+        assert hinge.gear == 150.0 and hinge.range == pytest.approx((-math.radians(30), math.radians(30)))
+        axis, bone = torch.tensor(hinge.axis), torch.tensor(node.bone)
+        assert abs(float(axis[2])) < 1e-12 and abs(float(axis @ bone)) < 1e-12
+        # a positive angle lowers the leg: d/dt of the bone end under axis x bone points down
+        assert float(torch.linalg.cross(axis, bone)[2]) < 0
+    assert body.rest_height() == pytest.approx(0.25)
 
 
 def test_ant_ankle_axis_lowers_the_leg_and_spans_30_to_70_degrees_down():

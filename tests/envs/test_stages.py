@@ -352,3 +352,40 @@ def test_actions_that_require_grad_step_through_the_stages():
     out = env.step(td)["next"]
     assert out[keys.STAGE].eq(int(Stage.CONTROL)).all()
     assert not out[keys.MORPHOLOGY][D.BONE_KEY].requires_grad
+
+
+def test_attribute_mask_is_published_and_follows_the_morphology():
+    env = TransformedEnv(_ContractEnv(batch_size=2, morphology="four_leg"), Compose(StructureStage(5), AttributeStage(1)))
+    assert env.full_observation_spec[keys.ATTRIBUTE_MASK].shape == (2, N, D.attribute_dim())
+    assert env.full_observation_spec[keys.ATTRIBUTE_MASK].dtype == torch.bool
+    td = env.reset()
+    torch.testing.assert_close(td[keys.ATTRIBUTE_MASK], D.attribute_mask(td[keys.MORPHOLOGY]))
+    # root and padding: nothing; a leg: bone x, y, radius and its one gear
+    assert not td[keys.ATTRIBUTE_MASK][:, 0].any() and not td[keys.ATTRIBUTE_MASK][:, 5:].any()
+    assert td[keys.ATTRIBUTE_MASK][0, 1].tolist() == [True, True, False, True, True, False, False]
+    action = torch.zeros(2, N, dtype=torch.int64)
+    action[:, 1] = D.ADD
+    td.set(keys.STRUCTURE_ACTION, action)
+    td.set(keys.ATTRIBUTE_ACTION, torch.zeros(2, N, D.attribute_dim()))
+    td = step_mdp(env.step(td.set(keys.ACTION, torch.zeros(2, N, 3))))
+    assert td[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).tolist() == [6, 6]
+    torch.testing.assert_close(td[keys.ATTRIBUTE_MASK], D.attribute_mask(td[keys.MORPHOLOGY]))
+    assert td[keys.ATTRIBUTE_MASK][:, 5].any(-1).all()
+    xyz = TransformedEnv(
+        _ContractEnv(batch_size=2, morphology="four_leg"),
+        AttributeStage(1, bounds=D.AttributeBounds(bone=(-0.5, 0.5), bone_plane="xyz")),
+    )
+    assert xyz.reset()[keys.ATTRIBUTE_MASK][0, 1, 2]
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "body"),
+    [("max_depth", 2, "ant"), ("max_children", 0, "ant"), ("root_max_children", 0, "atomic"),
+     ("min_remove_depth", 2, "four_leg")],
+)
+def test_every_structure_rule_changes_the_mask(field, value, body):
+    td = TensorDict({keys.MORPHOLOGY: stack_morphologies([preset(body)], max_nodes=N)}, batch_size=[1])
+    default = StructureStage(5)
+    changed = StructureStage(5, **{field: value})
+    assert getattr(changed.limits, field) == value and getattr(default.limits, field) != value
+    assert not torch.equal(default._mask(td), changed._mask(td))

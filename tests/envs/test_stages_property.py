@@ -6,13 +6,20 @@ and half with choices drawn from the valid-choice mask, from two start bodies (t
 atomic torso and the ant), with ``max_nodes`` small enough that the node limit is hit.
 After every step the tree invariants are checked on the whole batch; at the end every
 morphology is converted back and compiled by the scene builder.
+
+``test_random_designs_start_control_standing_clear`` runs 500 random designs through
+both stages of the real Ant Navigation env (the four-leg start and the atomic start,
+each with its structure rules) and checks the control start of every body that
+reaches control: above its lower height bound, clear of the floor, and alive after its
+first control step with zero action.
 """
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs import Compose
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import step_mdp
 
 from equievo import keys
 from equievo.envs import design_ops as D
@@ -44,7 +51,8 @@ def _check_tree(morphology: TensorDict, limits: D.StructureLimits) -> None:
     assert (children[:, 0] <= limits.root_max_children).all()
     assert (children[:, 1:] <= limits.max_children).all()
     mask = D.structure_mask(morphology, limits)
-    assert torch.equal(mask[..., 2], limb & (children == 0)), "remove only for non-root leaves"
+    removable = limb & (children == 0) & (depth >= limits.min_remove_depth)
+    assert torch.equal(mask[..., 2], removable), "remove only for leaves at min_remove_depth or deeper"
     assert not mask[~node_mask][:, 1:].any(), "padding rows: only no-op"
     for key in (D.BONE_KEY, D.RADIUS_KEY, D.JOINT_AXIS_KEY, D.JOINT_RANGE_KEY, D.GEAR_KEY):
         assert torch.isfinite(morphology[key]).all(), key
@@ -67,8 +75,8 @@ def _sample_structure(gen: torch.Generator, mask: torch.Tensor) -> torch.Tensor:
 def test_random_design_episodes_stay_valid():
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
-    starts = [preset("atomic"), preset("ant")]
-    initial = stack_morphologies([starts[i % 4 == 3] for i in range(EPISODES)], max_nodes=N)
+    starts = [preset("atomic"), preset("ant"), preset("four_leg")]
+    initial = stack_morphologies([starts[(i % 4 == 3) + (i % 4 == 1) * 2] for i in range(EPISODES)], max_nodes=N)
     structure = StructureStage(5, **LIMITS)
     attribute = AttributeStage(1, edit_range=True)
     stages = Compose(structure, attribute)
@@ -133,3 +141,66 @@ def test_random_episodes_through_ant_navigation():
         starts += int((data[keys.STAGE].ne(int(Stage.CONTROL)) & nxt[keys.STAGE].eq(int(Stage.CONTROL))).sum())
     collector.shutdown()
     assert starts >= batch * 3
+
+
+def _design_to_control(start: str, count: int, seed: int, **attribute_options):
+    """Random structure (uniform over valid choices) and attribute (uniform in [-1, 1])
+    actions for ``count`` bodies from ``start``; returns the env after the attribute step
+    and the TensorDict of the first control step's input."""
+    from equievo.envs.ant_navigation import AntNavigation
+    from equievo.envs.presets import START_STRUCTURE_RULES
+
+    gen = torch.Generator().manual_seed(seed)
+    base = AntNavigation(batch_size=[count], morphology=start, max_nodes=N, seed=seed, num_threads=2)
+    rules = dict(max_depth=4, max_children=2, **START_STRUCTURE_RULES[start])
+    attribute = AttributeStage(1, bounds=D.AttributeBounds(**attribute_options))
+    env = TransformedEnv(base, Compose(StructureStage(5, **rules), attribute))
+    td = env.reset()
+    for _ in range(6):
+        mask = td[keys.STRUCTURE_MASK]
+        logits = torch.where(mask, 0.0, float("-inf"))
+        td.set(keys.STRUCTURE_ACTION, torch.distributions.Categorical(logits=logits).sample())
+        td.set(keys.ATTRIBUTE_ACTION, torch.rand(count, N, attribute.action_dim, generator=gen) * 2 - 1)
+        td.set(keys.ACTION, torch.zeros(count, N, 3))
+        td = step_mdp(env.step(td))
+    return env, base, td
+
+
+def _start_heights(base) -> torch.Tensor:
+    return torch.tensor(
+        [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(base._physics.datas, base._physics.indices)],
+        dtype=torch.float64,
+    )
+
+
+def test_random_designs_start_control_standing_clear():
+    reached, margins, nodes = 0, [], []
+    for start, seed in (("four_leg", 0), ("atomic", 1)):
+        env, base, td = _design_to_control(start, 250, seed)
+        control = td[keys.STAGE].eq(int(Stage.CONTROL))
+        assert control.all(), "every design should reach control"
+        reached += int(control.sum())
+        height = _start_heights(base)
+        rest = torch.tensor([i.rest_height for i in base._physics.indices])
+        low = base.height_bounds[0]
+        assert (height > low).all() and (height >= rest + base.start_lift - 1e-9).all()
+        margins.append(float((height - low).min()))
+        nodes.append(td[keys.NODE_MASK].sum(-1).float())
+        if start == "four_leg":
+            assert nodes[-1].min() >= 5, "the four-leg start keeps its legs"
+        out = env.step(td.set(keys.ACTION, torch.zeros(250, N, 3)))
+        assert not out["next", keys.DONE].any(), "a body ended on its first control step with zero action"
+        env.close()
+    assert reached == 500 and min(margins) > 0.4
+    assert nodes[1].mean() > 2, "the atomic start grows"
+
+
+def test_start_is_raised_above_rest_height_and_lower_bound():
+    """3D bone edits (the option) make tall bodies: the start never puts one in the floor."""
+    env, base, td = _design_to_control("atomic", 64, 2, bone=(-0.5, 0.5), bone_plane="xyz")
+    height, low = _start_heights(base), base.height_bounds[0]
+    rest = torch.tensor([i.rest_height for i in base._physics.indices], dtype=torch.float64)
+    assert bool((rest > base.start_height).any()), "some design should be taller than the start height"
+    torch.testing.assert_close(height, torch.clamp(rest + base.start_lift, min=base.start_height))
+    assert (height > low).all()
+    env.close()
