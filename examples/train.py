@@ -120,6 +120,12 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
     return actor, critic
 
 
+def configure_torch(cfg: Config) -> None:
+    """Seeds torch with ``seed`` and sets its intra-op threads to ``collector.torch_threads``."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.collector.torch_threads)
+
+
 def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torch.nn.Module, tuple]:
     """The PPO loss, the GAE module and the two optimisers from ``ppo.*``."""
     p = cfg.ppo
@@ -183,8 +189,7 @@ def main(argv: list[str]) -> dict:
     else:
         cfg = make_config(overrides)
     c = cfg.collector
-    torch.manual_seed(cfg.seed)
-    torch.set_num_threads(c.torch_threads)
+    configure_torch(cfg)
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     ckpt_dir = run_dir / "checkpoints"
 

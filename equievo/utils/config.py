@@ -420,26 +420,56 @@ METHODS: dict[str, dict[str, Any]] = {
 _TINY_WIDTHS = (8, 8)
 
 #: Preset name -> dotted overrides applied on top of the task defaults.
+#: ``paper`` and ``standard`` run the paper's 1000-step episodes; ``quick`` and ``tiny``
+#: shorten them to fit their budgets and do not claim to reproduce the paper.
 PRESETS: dict[str, dict[str, Any]] = {
-    # Paper Table 2 (Ant: 500 iterations of 50,000 steps).
+    # Paper Table 2 (Ant: 500 iterations of 50,000 steps). 40 envs: T = 1250 >= 1000
+    # control + 6 design steps, so every env completes a whole episode in each batch.
     "paper": {
-        "collector.num_envs": 50,
+        "collector.num_envs": 40,
         "collector.frames_per_batch": 50_000,
         "collector.iterations": 500,
         "ppo.minibatch_size": 2048,
         "ppo.epochs": 10,
         "task.max_control_steps": 1000,
     },
-    # Under 10 minutes on 2 CPU cores; tune here.
+    # Between quick and paper: plain in at most 60 minutes on this project's 2-core machine
+    # (shared, so timings vary ~2.5x with the load). Measured with this preset itself
+    # (`method=plain preset=standard collector.iterations=2`): 9.0-12.6 s collect +
+    # 17.6-18.8 s update = 27-31 s per iteration, so 45 iterations = 23 min. The slowest
+    # rate seen (`method=plain preset=quick` under load 6: 1.26 ms per frame collect,
+    # 0.82 ms per sample and epoch update) gives 16,384 x (1.26 + 4 x 0.82) ms = 74 s per
+    # iteration, 45 x 74 s = 56 min: inside 60 either way. 737k frames (3% of the paper's
+    # 25M). T = 16,384 / 16 = 1024 >= 1000 control + 6 design steps: each batch holds one
+    # whole episode per env. EquiEvo's update costs ~5x plain's per sample today (quick:
+    # ~4.6 ms per sample and epoch), so it needs the speed work to fit in 2 hours.
+    "standard": {
+        "collector.num_envs": 16,
+        "collector.frames_per_batch": 16_384,
+        "collector.iterations": 45,
+        "ppo.minibatch_size": 2048,
+        "ppo.epochs": 4,
+        "ppo.lr_policy": 1e-4,
+        "task.max_control_steps": 1000,
+        "logging.checkpoint_every": 5,
+        "logging.eval_episodes": 3,
+    },
+    # `make train` (EquiEvo) under 10 minutes on 2 CPU cores, venv install included.
+    # Measured (`python examples/train.py`, this batch and 2 epochs, 8 iterations): 6-11 s
+    # collect + 35-54 s update per iteration, 7 min 12 s in all with the final evaluation;
+    # 6 iterations are ~5.5 min, leaving ~4 min for a fresh clone's install (the earlier
+    # 10 min 42 s fresh-clone run trained ~8 min of that). Episodes of 200 control steps
+    # (T = 256 >= 200 + 6 design steps). Return rose 16.8 -> 23.9 over iterations 1-7 of
+    # the 8-iteration run (seed 0; noisy): a sign, not a result.
     "quick": {
         "collector.num_envs": 16,
         "collector.frames_per_batch": 4096,
-        "collector.iterations": 15,
+        "collector.iterations": 6,
         "ppo.minibatch_size": 512,
-        "ppo.epochs": 4,
+        "ppo.epochs": 2,
         "ppo.lr_policy": 1e-4,
         "task.max_control_steps": 200,
-        "logging.checkpoint_every": 5,
+        "logging.checkpoint_every": 3,
         "logging.eval_episodes": 3,
     },
     # Smoke tests: a few hundred frames, two iterations, small networks.

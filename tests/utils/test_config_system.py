@@ -16,6 +16,7 @@ def test_defaults_are_quick_equievo_ant():
     assert (cfg.preset, cfg.task.name, cfg.method.name) == ("quick", "ant_navigation", "equievo")
     assert cfg.method.evolve and cfg.method.frame == "learned"
     assert cfg.collector.frames_per_batch == 4096 and cfg.task.max_control_steps == 200
+    assert cfg.collector.frames_per_env >= 200 + 6
 
 
 def test_paper_preset_matches_table_2():
@@ -25,7 +26,7 @@ def test_paper_preset_matches_table_2():
     assert (p.gamma, p.lmbda, p.lr_policy, p.lr_value) == (0.995, 0.95, 5e-5, 3e-4)
     assert (p.clip_epsilon, p.max_grad_norm) == (0.2, 40.0)
     assert cfg.task.max_control_steps == 1000
-    assert cfg.collector.frames_per_env == 1000 and c.total_frames == 25_000_000
+    assert cfg.collector.frames_per_env == 1250 and c.total_frames == 25_000_000
 
 
 def test_tiny_preset_is_small():
@@ -80,7 +81,7 @@ def test_ablation_frames():
     [
         (["task=humanoid_walk"], r"unknown task 'humanoid_walk'; choose one of \['ant_navigation'\]"),
         (["method=equievo2"], r"unknown method.*\['equi', 'equievo', 'evo', 'plain'\]"),
-        (["preset=huge"], r"unknown preset.*'paper', 'quick', 'tiny'"),
+        (["preset=huge"], r"unknown preset.*'paper', 'quick', 'standard', 'tiny'"),
         (["ppo.learning_rate=1"], r"unknown config key 'ppo.learning_rate'.*ppo.lr_policy"),
         (["sed=1"], r"unknown config key 'sed'.*seed"),
         (["ppo.epochs=ten"], r"ppo.epochs: expected int, got 'ten'"),
@@ -121,3 +122,29 @@ def test_run_name_and_registries():
     assert make_config(["logging.exp_name=abc"]).run_name == "abc"
     assert set(METHODS) == {"plain", "equi", "evo", "equievo"}
     assert set(PRESETS) >= {"paper", "quick", "tiny"} and "ant_navigation" in TASKS
+
+
+def test_presets_that_reproduce_the_paper_run_1000_step_episodes():
+    for name in ("paper", "standard"):
+        cfg = make_config([f"preset={name}"])
+        assert cfg.task.max_control_steps == 1000, name
+        # one whole episode (design steps included) fits in every env's share of a batch
+        assert cfg.collector.frames_per_env >= 1000 + cfg.task.structure_steps + cfg.task.attribute_steps, name
+    quick, standard, paper = (make_config([f"preset={n}"]).collector.total_frames for n in ("quick", "standard", "paper"))
+    assert quick < standard < paper
+
+
+def test_new_defaults_follow_the_papers_code():
+    t, n = make_config().task, make_config().network
+    assert t.initial_morphology == "four_leg" and t.structure_rules() == {
+        "max_depth": 4, "max_children": 2, "root_max_children": 0, "min_remove_depth": 2,
+    }
+    assert t.start_state() == {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}
+    assert (t.bone_plane, t.bone_bound, t.radius_bounds, t.gear_bounds) == ("xy", (-0.4, 0.4), (0.03, 0.10), (20.0, 400.0))
+    assert t.hip_hinges == "pitch" and n.attribute_log_std == -2.3
+    atomic = make_config(["task.initial_morphology=atomic"]).task
+    assert atomic.structure_rules()["root_max_children"] == 4 and atomic.structure_rules()["min_remove_depth"] == 1
+    t2a = make_config(["task.start=transform2act", "task.init_noise=0.05"]).task.start_state()
+    assert t2a == {"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.05}
+    with pytest.raises(ConfigError, match="task.root_max_children"):
+        make_config(["task.initial_morphology=atomic", "task.root_max_children=0"])

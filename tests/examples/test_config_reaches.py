@@ -1,0 +1,213 @@
+"""Every task, PPO and collector config field reaches what it configures.
+
+For each field a non-default value is set on the tiny preset and the object that
+``examples/train.py`` builds from the config is read back; the field's own getter must
+see the new value (and, as the negative control, must not see it with the default).
+A field added to the config without an entry here fails ``test_every_field_is_covered``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from equievo.envs import AttributeStage, StructureStage
+from equievo.utils.config import CollectorConfig, PPOConfig, TaskConfig, make_config
+
+import train  # noqa: E402  (examples/, see conftest.py)
+
+BASE = ["preset=tiny", "collector.num_threads=1"]
+
+
+def _stage(env, cls):
+    found = [t for t in env.transform if isinstance(t, cls)]
+    return found[0] if found else None
+
+
+def _env(overrides):
+    cfg = make_config(BASE + overrides)
+    return train.make_env(cfg, cfg.collector.num_envs, 0)
+
+
+def _base(env):
+    return env.base_env
+
+
+# field: (override text, getter of the built env, expected value read back)
+TASK = {
+    "max_nodes": ("12", lambda e: _base(e).max_nodes, 12),
+    "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
+    "timestep": ("0.004", lambda e: _base(e).scene_options.timestep, 0.004),
+    "frame_skip": ("3", lambda e: _base(e).frame_skip, 3),
+    "structure_steps": ("2", lambda e: _stage(e, StructureStage).n_steps, 2),
+    "attribute_steps": ("2", lambda e: _stage(e, AttributeStage).n_steps, 2),
+    "max_depth": ("3", lambda e: _stage(e, StructureStage).limits.max_depth, 3),
+    "max_children": ("1", lambda e: _stage(e, StructureStage).limits.max_children, 1),
+    "root_max_children": ("3", lambda e: _stage(e, StructureStage).limits.root_max_children, 3),
+    "min_remove_depth": ("3", lambda e: _stage(e, StructureStage).limits.min_remove_depth, 3),
+    "hip_hinges": ("yaw_pitch", lambda e: _stage(e, StructureStage).hip.hinges, "yaw_pitch"),
+    "bone_plane": ("xyz", lambda e: _stage(e, AttributeStage).bounds.bone_plane, "xyz"),
+    "bone_bound": ("-0.5,0.5", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
+    "radius_bounds": ("0.02,0.2", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
+    "gear_bounds": ("10,300", lambda e: _stage(e, AttributeStage).bounds.gear, (10.0, 300.0)),
+    "initial_morphology": ("atomic", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 1),
+    "goal_distance": ("1,2", lambda e: _base(e).goal_distance, (1.0, 2.0)),
+    "goal_radius": ("0.3", lambda e: _base(e).goal_radius, 0.3),
+    "success_reward": ("10", lambda e: _base(e).weights["success"], 10.0),
+    "distance_weight": ("2", lambda e: _base(e).weights["distance"], 2.0),
+    "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights["control"], 0.5),
+    "survive_reward": ("3", lambda e: _base(e).weights["survive"], 3.0),
+    "forward_reward_weight": ("5", lambda e: _base(e).weights["forward"], 5.0),
+    "healthy_z": ("0.2,0.9", lambda e: _base(e).height_bounds, (0.2, 0.9)),
+    "start": ("transform2act", lambda e: _base(e).start_height, 0.4),
+    "start_height": ("0.6", lambda e: _base(e).start_height, 0.6),
+    "start_height_noise": ("0.05", lambda e: _base(e).start_height_noise, 0.05),
+    "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
+}
+PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
+UNTESTABLE = {"name"}  # one registered task: the registry test is in tests/utils
+
+
+def test_every_field_is_covered():
+    task = {f.name for f in dataclasses.fields(TaskConfig)}
+    assert task == set(TASK) | set(PLAIN_TASK) | UNTESTABLE
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE)
+    assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
+
+
+@pytest.mark.parametrize("field", sorted(TASK))
+def test_task_field_reaches_the_env(field):
+    text, get, expected = TASK[field]
+    default = get(_env([]))
+    assert default != expected, "pick a non-default value"
+    assert get(_env([f"task.{field}={text}"])) == pytest.approx(expected) if isinstance(expected, float) \
+        else get(_env([f"task.{field}={text}"])) == expected
+
+
+@pytest.mark.parametrize("field", sorted(PLAIN_TASK))
+def test_plain_task_field_reaches_the_env(field):
+    text, get, expected = PLAIN_TASK[field]
+    assert get(_env(["method=plain"])) != expected
+    assert get(_env(["method=plain", f"task.{field}={text}"])) == expected
+
+
+def _objective(overrides):
+    cfg = make_config(BASE + overrides)
+    env = train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, critic = train.make_networks(cfg, env)
+    return train.make_objective(cfg, actor, critic)
+
+
+PPO = {
+    "lr_policy": ("1e-3", lambda o: o[2][0].param_groups[0]["lr"], 1e-3),
+    "lr_value": ("1e-2", lambda o: o[2][1].param_groups[0]["lr"], 1e-2),
+    "clip_epsilon": ("0.3", lambda o: o[0].clip_epsilon, 0.3),
+    "gamma": ("0.9", lambda o: float(o[1].gamma), 0.9),
+    "lmbda": ("0.8", lambda o: float(o[1].lmbda), 0.8),
+    "entropy_coef": ("0.01", lambda o: float(o[0].entropy_coef.max()), 0.01),
+    "critic_coef": ("0.7", lambda o: o[0].critic_coef, 0.7),
+    "loss_critic_type": ("smooth_l1", lambda o: o[0].loss_critic_type, "smooth_l1"),
+    "normalize_advantage": ("false", lambda o: o[0].normalize_advantage, False),
+    "clip_value": ("0.5", lambda o: o[0].clip_value, 0.5),
+}
+
+
+@pytest.mark.parametrize("field", sorted(PPO))
+def test_ppo_field_reaches_the_loss(field):
+    text, get, expected = PPO[field]
+    assert get(_objective([])) != pytest.approx(expected)
+    assert get(_objective([f"ppo.{field}={text}"])) == pytest.approx(expected)
+
+
+# epochs, minibatch_size and max_grad_norm act in the update loop: count its calls
+UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
+
+
+def _update_calls(monkeypatch, overrides):
+    cfg = make_config(BASE + overrides)
+    calls = []
+    monkeypatch.setattr(train, "ppo_update", lambda loss, batch, opts, norm: (calls.append((batch.numel(), norm)) or ({}, True)))
+    flat = torch.zeros(cfg.collector.frames_per_batch)
+    train.optimise(cfg, None, None, flat)
+    return calls
+
+
+@pytest.mark.parametrize("field", sorted(UPDATE))
+def test_update_field_reaches_the_loop(monkeypatch, field):
+    default = _update_calls(monkeypatch, [])
+    changed = _update_calls(monkeypatch, [f"ppo.{field}={UPDATE[field]}"])
+    if field == "epochs":
+        assert len(changed) == 3 * len(default)
+    elif field == "minibatch_size":
+        assert max(n for n, _ in changed) == 16 and max(n for n, _ in default) == 32
+    else:
+        assert {g for _, g in changed} == {7.5} and {g for _, g in default} == {40.0}
+
+
+def _collector_objects(overrides):
+    cfg = make_config(BASE + overrides)
+    env = train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, _ = train.make_networks(cfg, env)
+    collector = train.make_collector(cfg, env, actor, cfg.collector.iterations)
+    return cfg, env, collector
+
+
+COLLECTOR = {
+    "num_envs": ("4", lambda cfg, env, col: env.batch_size[0], 4),
+    "frames_per_batch": ("96", lambda cfg, env, col: col.requested_frames_per_batch, 96),
+    "iterations": ("5", lambda cfg, env, col: col.total_frames, 5 * 64),
+    "device": ("meta", lambda cfg, env, col: cfg.collector.device, "meta"),
+    "num_threads": ("2", lambda cfg, env, col: env.base_env._physics.num_threads, 2),
+    "torch_threads": ("2", None, 2),
+}
+
+
+@pytest.mark.parametrize("field", sorted(COLLECTOR))
+def test_collector_field_reaches_what_it_configures(field):
+    text, get, expected = COLLECTOR[field]
+    if field == "torch_threads":
+        before = torch.get_num_threads()
+        try:
+            train.configure_torch(make_config(BASE + [f"collector.torch_threads={text}"]))
+            assert torch.get_num_threads() == expected
+            train.configure_torch(make_config(BASE))
+            assert torch.get_num_threads() == 1
+        finally:
+            torch.set_num_threads(before)
+        return
+    if field == "device":
+        # CPU-only machines: check the collector is built with the configured device
+        cfg = make_config(BASE)
+        seen = {}
+        original = train.Collector
+
+        def spy(*args, **kwargs):
+            seen.update(kwargs)
+            return None
+
+        train.Collector = spy
+        try:
+            train.make_collector(make_config(BASE + ["collector.device=meta"]), None, None, 1)
+        finally:
+            train.Collector = original
+        assert seen["device"] == "meta" and cfg.collector.device == "cpu"
+        return
+    assert get(*_collector_objects([])) != expected
+    assert get(*_collector_objects([f"collector.{field}={text}"])) == expected
+
+
+def test_attribute_log_std_reaches_the_actor():
+    cfg = make_config(BASE + ["network.attribute_log_std=-1.5", "network.control_log_std=0.3"])
+    env = train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, _ = train.make_networks(cfg, env)
+    torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, -1.5))
+    torch.testing.assert_close(actor.control_log_std.detach(), torch.full_like(actor.control_log_std, 0.3))
+    default, _ = train.make_networks(make_config(BASE), env)
+    torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
+
+
+def test_lrf_options_follow_the_network_fields():
+    cfg = make_config(BASE + ["network.vector_channels=5,6,7", "network.scalar_channels=9,9,9"])
+    assert train.lrf_options(cfg) == {"vector_channels": (5, 6, 7), "scalar_channels": (9, 9, 9)}
