@@ -355,7 +355,8 @@ def test_actions_that_require_grad_step_through_the_stages():
 
 
 def test_attribute_mask_is_published_and_follows_the_morphology():
-    env = TransformedEnv(_ContractEnv(batch_size=2, morphology="four_leg"), Compose(StructureStage(5), AttributeStage(1)))
+    stages = Compose(StructureStage(5), AttributeStage(1))
+    env = TransformedEnv(_ContractEnv(batch_size=2, morphology="four_leg"), stages)
     assert env.full_observation_spec[keys.ATTRIBUTE_MASK].shape == (2, N, D.attribute_dim())
     assert env.full_observation_spec[keys.ATTRIBUTE_MASK].dtype == torch.bool
     td = env.reset()

@@ -82,8 +82,8 @@ def test_task_field_reaches_the_env(field):
     text, get, expected = TASK[field]
     default = get(_env([]))
     assert default != expected, "pick a non-default value"
-    assert get(_env([f"task.{field}={text}"])) == pytest.approx(expected) if isinstance(expected, float) \
-        else get(_env([f"task.{field}={text}"])) == expected
+    changed = get(_env([f"task.{field}={text}"]))
+    assert changed == (pytest.approx(expected) if isinstance(expected, float) else expected)
 
 
 @pytest.mark.parametrize("field", sorted(PLAIN_TASK))
@@ -128,7 +128,11 @@ UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
 def _update_calls(monkeypatch, overrides):
     cfg = make_config(BASE + overrides)
     calls = []
-    monkeypatch.setattr(train, "ppo_update", lambda loss, batch, opts, norm: (calls.append((batch.numel(), norm)) or ({}, True)))
+    def record(loss, batch, optimizers, max_grad_norm):
+        calls.append((batch.numel(), max_grad_norm))
+        return {}, True
+
+    monkeypatch.setattr(train, "ppo_update", record)
     flat = torch.zeros(cfg.collector.frames_per_batch)
     train.optimise(cfg, None, None, flat)
     return calls

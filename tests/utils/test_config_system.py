@@ -130,7 +130,8 @@ def test_presets_that_reproduce_the_paper_run_1000_step_episodes():
         assert cfg.task.max_control_steps == 1000, name
         # one whole episode (design steps included) fits in every env's share of a batch
         assert cfg.collector.frames_per_env >= 1000 + cfg.task.structure_steps + cfg.task.attribute_steps, name
-    quick, standard, paper = (make_config([f"preset={n}"]).collector.total_frames for n in ("quick", "standard", "paper"))
+    frames = [make_config([f"preset={n}"]).collector.total_frames for n in ("quick", "standard", "paper")]
+    quick, standard, paper = frames
     assert quick < standard < paper
 
 
@@ -140,7 +141,8 @@ def test_new_defaults_follow_the_papers_code():
         "max_depth": 4, "max_children": 2, "root_max_children": 0, "min_remove_depth": 2,
     }
     assert t.start_state() == {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}
-    assert (t.bone_plane, t.bone_bound, t.radius_bounds, t.gear_bounds) == ("xy", (-0.4, 0.4), (0.03, 0.10), (20.0, 400.0))
+    bounds = (t.bone_plane, t.bone_bound, t.radius_bounds, t.gear_bounds)
+    assert bounds == ("xy", (-0.4, 0.4), (0.03, 0.10), (20.0, 400.0))
     assert t.hip_hinges == "pitch" and n.attribute_log_std == -2.3
     atomic = make_config(["task.initial_morphology=atomic"]).task
     assert atomic.structure_rules()["root_max_children"] == 4 and atomic.structure_rules()["min_remove_depth"] == 1
