@@ -28,7 +28,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
-from equievo.envs import AntNavigation, AttributeStage, StructureStage
+from equievo.envs import AntNavigation, HumanoidNavigation, AttributeStage, StructureStage
 from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
@@ -42,7 +42,7 @@ from equievo.utils.metrics import EpisodeStatistics, time_metrics
 log = logging.getLogger("equievo.train")
 
 #: Task registry name -> environment class. Humanoid Navigation and Ants Sumo join here.
-TASK_ENVS = {"ant_navigation": AntNavigation}
+TASK_ENVS = {"ant_navigation": AntNavigation, "humanoid_navigation": HumanoidNavigation}
 
 
 def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
@@ -71,6 +71,7 @@ def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
         start_noise=start["init_noise"],
         num_threads=cfg.collector.num_threads,
         seed=seed,
+        **task_env_options(cfg),
     )
     stages = []
     if cfg.method.evolve and t.structure_steps > 0:
@@ -78,10 +79,19 @@ def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
         stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
     if cfg.method.evolve and t.attribute_steps > 0:
         bounds = AttributeBounds(
-            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds)
+            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
+            size_scale=t.size_scale, gear_scale=t.gear_scale,
         )
-        stages.append(AttributeStage(t.attribute_steps, bounds=bounds))
+        stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
     return TransformedEnv(base, Compose(*stages))
+
+
+def task_env_options(cfg: Config) -> dict:
+    """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
+    t = cfg.task
+    if t.name == "humanoid_navigation":
+        return {"contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max}
+    return {}
 
 
 def lrf_options(cfg: Config) -> dict:

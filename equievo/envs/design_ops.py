@@ -172,6 +172,11 @@ class AttributeBounds:
         range_half_width: half-width of a hinge range (radians), used with ``edit_range``.
         phase_scale: how far an action of 1 moves the squash phase (pi / 2 reaches
             either bound from the middle in one step).
+        size_scale: ``mode="competevo"``: an action ``s`` in [-1, 1] scales bone length
+            and radius by ``1 + size_scale * s`` (CompetEvo: 0.5; Humanoid Navigation's
+            task default: 0.3, a per-part scale within +-30% of the template).
+        gear_scale: ``mode="competevo"``: gears scale by ``1 + gear_scale * s``
+            (CompetEvo: 0.4; Humanoid Navigation's task default: 0.3).
     """
 
     bone: tuple[float, float] = (-0.4, 0.4)
@@ -183,8 +188,14 @@ class AttributeBounds:
     range_centre: tuple[float, float] = (-math.pi / 2, math.pi / 2)
     range_half_width: tuple[float, float] = (0.05, math.pi / 2)
     phase_scale: float = math.pi / 2
+    size_scale: float = 0.5
+    gear_scale: float = 0.4
 
     def __post_init__(self) -> None:
+        for name in ("size_scale", "gear_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 <= value < 1):
+                raise ValueError(f"AttributeBounds.{name}: expected a value in [0, 1), got {value!r}")
         for name in ("bone", "radius", "root_radius", "gear", "range_centre", "range_half_width"):
             if getattr(self, name) is None and name == "root_radius":
                 continue
@@ -554,16 +565,20 @@ def attribute_mask(
     return torch.cat(parts, dim=-1)
 
 
-def scale_attributes(morphology: TensorDictBase, action: torch.Tensor) -> TensorDictBase:
+def scale_attributes(
+    morphology: TensorDictBase, action: torch.Tensor, bounds: AttributeBounds | None = None
+) -> TensorDictBase:
     """Applies the CompetEvo scaling (``mode="competevo"``, layout in the module docstring).
 
     Args:
         morphology: ``[B]`` reference morphology TensorDict.
         action: ``[B, N, 5]`` scales ``s`` in ``[-1, 1]``.
+        bounds: the scale amplitudes ``size_scale`` and ``gear_scale``
+            (``AttributeBounds()``: CompetEvo's 0.5 and 0.4).
 
     Returns:
-        The scaled morphology: bone length and radius times ``1 + 0.5 s``, gear times
-        ``1 + 0.4 s``, on real nodes only.
+        The scaled morphology: bone length and radius times ``1 + size_scale * s``,
+        gear times ``1 + gear_scale * s``, on real nodes only.
 
     Raises:
         ValueError: ``action`` has the wrong shape.
@@ -572,9 +587,11 @@ def scale_attributes(morphology: TensorDictBase, action: torch.Tensor) -> Tensor
     node_mask = morphology.get(NODE_MASK_KEY)
     joint_mask = morphology.get(JOINT_MASK_KEY) & node_mask[..., None]
     out = morphology.clone(recurse=False)
-    length_factor = torch.where(node_mask, 1.0 + 0.5 * action[..., 0], 1.0)
-    radius_factor = torch.where(node_mask, 1.0 + 0.5 * action[..., 1], 1.0)
-    gear_factor = torch.where(joint_mask, 1.0 + 0.4 * action[..., 2:], 1.0)
+    bounds = bounds if bounds is not None else AttributeBounds()
+    size, gear = bounds.size_scale, bounds.gear_scale
+    length_factor = torch.where(node_mask, 1.0 + size * action[..., 0], 1.0)
+    radius_factor = torch.where(node_mask, 1.0 + size * action[..., 1], 1.0)
+    gear_factor = torch.where(joint_mask, 1.0 + gear * action[..., 2:], 1.0)
     out.set(BONE_KEY, morphology.get(BONE_KEY) * length_factor[..., None])
     out.set(RADIUS_KEY, morphology.get(RADIUS_KEY) * radius_factor)
     out.set(GEAR_KEY, morphology.get(GEAR_KEY) * gear_factor)

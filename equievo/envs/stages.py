@@ -397,7 +397,7 @@ class AttributeStage(_DesignStage):
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
         action = tensordict.get(self.action_key).detach()
         if self.mode == "competevo":
-            return design_ops.scale_attributes(morphology, action)
+            return design_ops.scale_attributes(morphology, action, self.bounds)
         return design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:

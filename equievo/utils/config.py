@@ -33,7 +33,7 @@ from equievo.utils.overrides import (
 
 MethodName = Literal["plain", "equi", "evo", "equievo"]
 FrameKind = Literal["learned", "goal", "heading", "none"]
-StartKind = Literal["paper_code", "transform2act"]
+StartKind = Literal["paper_code", "transform2act", "rest_pose"]
 
 #: Named control starts (SPEC §7): root height, its noise and the joint noise.
 #: ``paper_code``: the paper's code registers the root at z = 0.75 and does not reset the
@@ -42,6 +42,9 @@ StartKind = Literal["paper_code", "transform2act"]
 STARTS: dict[str, dict[str, float]] = {
     "paper_code": {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0},
     "transform2act": {"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1},
+    # Humanoid Navigation: the body standing on its rest pose (raised by the env's
+    # start_lift clearance), +-0.01 joint noise as gymnasium's humanoid reset.
+    "rest_pose": {"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01},
 }
 
 
@@ -73,6 +76,12 @@ class TaskConfig:
         bone_bound: ``(low, high)`` of every edited bone component (m).
         radius_bounds: ``(low, high)`` limb capsule radius (m).
         gear_bounds: ``(low, high)`` hinge gear.
+        attribute_mode: the attribute transform: ``transform2act`` (bounded edits of
+            bone, radius and gear; Ant Navigation) or ``competevo`` (per-part scales of
+            the template; Humanoid Navigation, as the paper's code).
+        size_scale: ``competevo`` mode: bone length and radius scale by
+            ``1 + size_scale * s``, ``s`` in [-1, 1] (Humanoid Navigation: 0.3).
+        gear_scale: ``competevo`` mode: gears scale by ``1 + gear_scale * s``.
         initial_morphology: morphology preset design stages start from: ``four_leg``
             (the paper's code) or ``atomic`` (the torso alone, the paper's text).
         fixed_morphology: morphology preset used by methods that do not evolve.
@@ -85,6 +94,10 @@ class TaskConfig:
         forward_reward_weight: weight of ``heading . velocity`` (0 disables; the
             paper's forward-reward ablation uses 5).
         healthy_z: ``(low, high)`` torso height bounds; leaving them terminates.
+        contact_cost_weight: weight of the summed squared external contact forces
+            (Humanoid Navigation only: 0.5e-6; other tasks have no contact term and
+            refuse a non-zero value).
+        contact_cost_max: cap of the contact cost (Humanoid Navigation).
         start: the named control start (:data:`STARTS`) that fills the three fields
             below where they are ``None``.
         start_height: root height at the start of control (m, absolute); a body is
@@ -109,6 +122,9 @@ class TaskConfig:
     bone_bound: tuple[float, ...] = (-0.4, 0.4)
     radius_bounds: tuple[float, ...] = (0.03, 0.10)
     gear_bounds: tuple[float, ...] = (20.0, 400.0)
+    attribute_mode: Literal["transform2act", "competevo"] = "transform2act"
+    size_scale: float = 0.5
+    gear_scale: float = 0.4
     initial_morphology: str = "four_leg"
     fixed_morphology: str = "ant"
     goal_distance: tuple[float, ...] = (3.0, 4.0)
@@ -119,6 +135,8 @@ class TaskConfig:
     survive_reward: float = 1.0
     forward_reward_weight: float = 0.0
     healthy_z: tuple[float, ...] = (0.28, 0.8)
+    contact_cost_weight: float = 0.0
+    contact_cost_max: float = 10.0
     start: StartKind = "paper_code"
     start_height: float | None = None
     start_height_noise: float | None = None
@@ -393,6 +411,17 @@ class Config:
              and t.radius_bounds[0] > 0 and t.gear_bounds[0] > 0,
              f"task.bone_bound, task.radius_bounds, task.gear_bounds: expected (low, high) with low < high "
              f"(positive for radius and gear), got {t.bone_bound}, {t.radius_bounds}, {t.gear_bounds}."),
+            (t.contact_cost_weight == 0 or t.name in CONTACT_TASKS,
+             f"task.contact_cost_weight: only {sorted(CONTACT_TASKS)} have a contact term, "
+             f"expected 0 for task {t.name!r}, got {t.contact_cost_weight}."),
+            (t.contact_cost_weight >= 0 and t.contact_cost_max >= 0,
+             f"task.contact_cost_weight, task.contact_cost_max: expected >= 0, "
+             f"got {t.contact_cost_weight}, {t.contact_cost_max}."),
+            (t.structure_steps == 0 or t.name not in ATTRIBUTE_ONLY_TASKS,
+             f"task.structure_steps: task {t.name!r} evolves attributes only, expected 0, "
+             f"got {t.structure_steps}."),
+            (0 <= t.size_scale < 1 and 0 <= t.gear_scale < 1,
+             f"task.size_scale, task.gear_scale: expected in [0, 1), got {t.size_scale}, {t.gear_scale}."),
             (self.logging.checkpoint_every >= 1,
              f"logging.checkpoint_every: expected >= 1, got {self.logging.checkpoint_every}."),
         ]
@@ -405,9 +434,29 @@ def _ant_navigation() -> TaskConfig:
     return TaskConfig(name="ant_navigation")
 
 
-#: Task group: registry name -> task defaults. ``humanoid_navigation`` (attributes only,
-#: ``structure_steps=0``) and ``ants_sumo`` register here when their envs exist.
-TASKS: dict[str, Callable[[], TaskConfig]] = {"ant_navigation": _ant_navigation}
+def _humanoid_navigation() -> TaskConfig:
+    # SPEC §7 and issue #10: attributes only (CompetEvo scaling, +-30% of the template),
+    # rewards success 1000, forward 1.25, distance 1, control 0.1, contact 0.5e-6 (cap 10),
+    # survive 5; root height bounds [1, 2]; the body starts standing on its rest pose.
+    return TaskConfig(
+        name="humanoid_navigation", structure_steps=0, attribute_steps=1,
+        initial_morphology="humanoid", fixed_morphology="humanoid",
+        attribute_mode="competevo", size_scale=0.3, gear_scale=0.3,
+        distance_weight=1.0, ctrl_cost_weight=0.1, survive_reward=5.0, forward_reward_weight=1.25,
+        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="rest_pose",
+    )  # fmt: skip
+
+
+#: Task group: registry name -> task defaults. ``ants_sumo`` registers here when its
+#: training loop exists.
+TASKS: dict[str, Callable[[], TaskConfig]] = {
+    "ant_navigation": _ant_navigation,
+    "humanoid_navigation": _humanoid_navigation,
+}
+#: Tasks whose reward has a contact-force term (``task.contact_cost_weight``).
+CONTACT_TASKS: frozenset[str] = frozenset({"humanoid_navigation"})
+#: Tasks without a structure stage (``task.structure_steps`` must be 0).
+ATTRIBUTE_ONLY_TASKS: frozenset[str] = frozenset({"humanoid_navigation"})
 
 #: Method name -> the method fields it sets (the ablation switches stay user-settable).
 METHODS: dict[str, dict[str, Any]] = {
@@ -480,7 +529,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ppo.minibatch_size": 32,
         "ppo.epochs": 1,
         "task.max_control_steps": 20,
-        "task.max_nodes": 16,
+        "task.max_nodes": 20,  # the humanoid has 18 nodes
         "network.structure_hidden": _TINY_WIDTHS,
         "network.attribute_hidden": _TINY_WIDTHS,
         "network.control_hidden": _TINY_WIDTHS,

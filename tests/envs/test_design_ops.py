@@ -309,6 +309,12 @@ def test_competevo_scaling_factors():
     rows = [0, 1, 2, 4, 5, 6, 7]
     for key in (BONE_KEY, RADIUS_KEY, GEAR_KEY):
         torch.testing.assert_close(new[key][0, rows], td[key][0, rows])
+    narrow = D.scale_attributes(td, action, D.AttributeBounds(size_scale=0.3, gear_scale=0.3))
+    torch.testing.assert_close(narrow[BONE_KEY][0, 3], td[BONE_KEY][0, 3] * 1.3)
+    torch.testing.assert_close(narrow[RADIUS_KEY][0, 3], td[RADIUS_KEY][0, 3] * 0.7)
+    torch.testing.assert_close(narrow[GEAR_KEY][0, 3, :2], td[GEAR_KEY][0, 3, :2] * torch.tensor([1.3, 0.7]))
+    with pytest.raises(ValueError, match="AttributeBounds.size_scale"):
+        D.AttributeBounds(size_scale=1.0)
 
 
 def test_limits_and_bounds_validate_arguments():

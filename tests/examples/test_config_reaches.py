@@ -15,6 +15,7 @@ import torch
 
 from equievo.envs import AttributeStage, StructureStage
 from equievo.utils.config import CollectorConfig, PPOConfig, TaskConfig, make_config
+from equievo.utils.overrides import ConfigError
 
 import train  # noqa: E402  (examples/, see conftest.py)
 
@@ -52,6 +53,9 @@ TASK = {
     "bone_bound": ("-0.5,0.5", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
     "radius_bounds": ("0.02,0.2", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
     "gear_bounds": ("10,300", lambda e: _stage(e, AttributeStage).bounds.gear, (10.0, 300.0)),
+    "attribute_mode": ("competevo", lambda e: _stage(e, AttributeStage).mode, "competevo"),
+    "size_scale": ("0.2", lambda e: _stage(e, AttributeStage).bounds.size_scale, 0.2),
+    "gear_scale": ("0.1", lambda e: _stage(e, AttributeStage).bounds.gear_scale, 0.1),
     "initial_morphology": ("atomic", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 1),
     "goal_distance": ("1,2", lambda e: _base(e).goal_distance, (1.0, 2.0)),
     "goal_radius": ("0.3", lambda e: _base(e).goal_radius, 0.3),
@@ -66,13 +70,18 @@ TASK = {
     "start_height_noise": ("0.05", lambda e: _base(e).start_height_noise, 0.05),
     "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
 }
+# Humanoid Navigation's own fields (the contact term), read from a humanoid env.
+HUMANOID_TASK = {
+    "contact_cost_weight": ("1e-6", lambda e: _base(e).weights["contact"], 1e-6),
+    "contact_cost_max": ("5", lambda e: _base(e).contact_cost_max, 5.0),
+}
 PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
-UNTESTABLE = {"name"}  # one registered task: the registry test is in tests/utils
+UNTESTABLE = {"name"}  # the task registry itself: tested in tests/utils
 
 
 def test_every_field_is_covered():
     task = {f.name for f in dataclasses.fields(TaskConfig)}
-    assert task == set(TASK) | set(PLAIN_TASK) | UNTESTABLE
+    assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | UNTESTABLE
     assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE)
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
@@ -91,6 +100,21 @@ def test_plain_task_field_reaches_the_env(field):
     text, get, expected = PLAIN_TASK[field]
     assert get(_env(["method=plain"])) != expected
     assert get(_env(["method=plain", f"task.{field}={text}"])) == expected
+
+
+@pytest.mark.parametrize("field", sorted(HUMANOID_TASK))
+def test_humanoid_task_field_reaches_the_env(field):
+    text, get, expected = HUMANOID_TASK[field]
+    task = ["task=humanoid_navigation", "task.max_nodes=18"]
+    assert get(_env(task)) != pytest.approx(expected)
+    assert get(_env(task + [f"task.{field}={text}"])) == pytest.approx(expected)
+
+
+def test_contact_term_refused_where_the_task_has_none():
+    with pytest.raises(ConfigError, match="task.contact_cost_weight"):
+        make_config(BASE + ["task.contact_cost_weight=1e-6"])
+    with pytest.raises(ConfigError, match="task.structure_steps"):
+        make_config(BASE + ["task=humanoid_navigation", "task.structure_steps=2"])
 
 
 def _objective(overrides):

@@ -87,3 +87,13 @@ def test_plot_draws_the_curves(tiny_run, tmp_path):
     assert png.exists() and png.stat().st_size > 5000
     groups = plot.collect(out, "train/reward_per_step")
     assert list(groups) == ["ant_navigation/equievo"] and len(groups["ant_navigation/equievo"][0][1]) == 4
+
+
+@pytest.mark.parametrize("method", ["plain", "equievo"])
+def test_train_humanoid_navigation(method, tmp_path):
+    """Humanoid Navigation trains through the same script: attributes only, contact term logged."""
+    result = train.main(TINY + ["task=humanoid_navigation", f"method={method}", f"logging.output_dir={tmp_path}"])
+    run = tmp_path / f"humanoid_navigation_{method}_seed0"
+    assert (run / "checkpoints" / "last.pt").exists() and (run / "eval.json").exists()
+    assert (run / "scalars" / "train" / "reward_contact.csv").exists()
+    assert result["eval"]["episodes"] == 1
