@@ -73,3 +73,32 @@ ATTRIBUTE_SAMPLE: NestedKey = (DESIGN, "attribute_sample")  # [B, N, A] unclampe
 
 # --- TorchRL's own entries that equievo reads -------------------------------------
 RESET: NestedKey = "_reset"  # [B] bool, which elements a partial reset restarts
+
+# --- multi-agent tasks (Ants Sumo, docs/design.md §6) ------------------------------
+# TorchRL's multi-agent layout: every per-agent entry lives under one nested ``AGENTS``
+# group of batch ``[B, M]`` (M agents), holding the single-agent keys above unchanged:
+# ``(AGENTS, *keys.NODE_SCALARS)`` is ``[B, M, N, S]``, ``(AGENTS, *keys.ACTION)`` is
+# ``[B, M, N, 3]`` and so on, so a single-agent actor or critic runs on ``td[AGENTS]``.
+AGENTS: NestedKey = "agents"
+AGENT_MORPHOLOGY: NestedKey = (AGENTS, MORPHOLOGY)  # [B, M] sub-TensorDict
+AGENT_OBSERVATION: NestedKey = (AGENTS, OBSERVATION)  # [B, M] sub-TensorDict
+AGENT_NODE_SCALARS: NestedKey = (AGENTS, *NODE_SCALARS)  # [B, M, N, S]
+AGENT_NODE_VECTORS: NestedKey = (AGENTS, *NODE_VECTORS)  # [B, M, N, 3, C]
+AGENT_NODE_MASK: NestedKey = (AGENTS, *NODE_MASK)  # [B, M, N]
+AGENT_GOAL: NestedKey = (AGENTS, *GOAL)  # [B, M, 3] opponent root minus own root
+OPPONENT_VELOCITY: NestedKey = (AGENTS, OBSERVATION, "opponent_velocity")  # [B, M, 3] world
+AGENT_STAGE: NestedKey = (AGENTS, *STAGE)  # [B, M] int64
+AGENT_STRUCTURE_STEPS_LEFT: NestedKey = (AGENTS, *STRUCTURE_STEPS_LEFT)  # [B, M] int64
+AGENT_ATTRIBUTE_STEPS_LEFT: NestedKey = (AGENTS, *ATTRIBUTE_STEPS_LEFT)  # [B, M] int64
+AGENT_ATTRIBUTE_ACTION: NestedKey = (AGENTS, *ATTRIBUTE_ACTION)  # [B, M, N, A]
+AGENT_ACTION: NestedKey = (AGENTS, ACTION)  # [B, M, N, 3]
+AGENT_REWARD: NestedKey = (AGENTS, REWARD)  # [B, M, 1]
+AGENT_REWARD_TERMS: NestedKey = (AGENTS, REWARD_TERMS)  # one [B, M, 1] entry per term
+AGENT_DONE: NestedKey = (AGENTS, DONE)  # [B, M, 1]
+AGENT_TERMINATED: NestedKey = (AGENTS, TERMINATED)  # [B, M, 1]
+AGENT_TRUNCATED: NestedKey = (AGENTS, TRUNCATED)  # [B, M, 1]
+AGENT_CONTROL_STEPS: NestedKey = (AGENTS, *CONTROL_STEPS)  # [B, M, 1] int64
+AGENT_END_REASON: NestedKey = (AGENTS, *END_REASON)  # [B, M, 1] int64, envs.EndReason
+OUTCOME: NestedKey = (AGENTS, INFO, "outcome")  # [B, M, 1] int64, envs.sumo_outcome.Outcome
+ARENA_RADIUS: NestedKey = (INFO, "arena_radius")  # [B, 1] this episode's ring radius
+AGENT_RESET: NestedKey = (AGENTS, RESET)  # [B, M] bool, TorchRL's per-group partial reset

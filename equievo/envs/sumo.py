@@ -1,0 +1,739 @@
+"""Ants Sumo (3DS-MB, paper §4.1, App. E.2; SPEC §7): two ants in one arena, TorchRL's multi-agent layout.
+
+Each of the ``B`` scenes holds two agents on a cylinder arena centred at the origin
+(top at ``arena_height``, radius ``U(arena_radius)`` drawn at every control start).
+Every per-agent entry lives under ``keys.AGENTS`` with batch ``[B, 2]``, holding the
+single-agent keys of docs/design.md §1-§5 unchanged (``(AGENTS, *keys.NODE_SCALARS)``
+is ``[B, 2, N, S]``, ``keys.AGENT_ACTION`` ``[B, 2, N, 3]``, ``keys.AGENT_REWARD`` and
+``keys.AGENT_DONE`` ``[B, 2, 1]``), so a single-agent actor or critic runs on
+``td[keys.AGENTS]`` (it flattens any batch shape) and TorchRL's multi-agent tools see
+the group ``"agents"``. ``DONE`` / ``TERMINATED`` / ``TRUNCATED`` are also written at the
+root ``[B, 1]`` (an episode always ends for both agents at once).
+
+Observation of each agent (docs/design.md §6): its own body graph as in Ant
+Navigation (``equievo.envs.observation``; 26 scalars, 9 vector channels) with the
+opponent's root as the target (channel ``target`` = opponent root minus node,
+``GOAL`` = opponent root minus own root), plus one scalar, the arena radius, and two
+vector channels: ``arena_centre`` (the arena top's centre minus the node) and
+``opponent_velocity`` (the opponent root's world velocity, also under
+``keys.OPPONENT_VELOCITY``). Every vector is a world-frame difference or velocity and
+the only fixed point, the arena centre, lies on the symmetry axis, so rotating the
+whole scene about that axis rotates every vector and leaves every scalar unchanged.
+
+Arena radius: the cylinder is a world geom, so each scene owns a private copy of its
+compiled model, and a new radius is written into ``geom_size``, ``geom_rbound``,
+``geom_aabb`` and the arena's leaf of the world body's ``bvh_aabb`` (exactly the model
+fields a recompile changes; tested against a compiled model). That costs four numbers
+per episode instead of a compile.
+
+Start (CompetEvo's ``_reset_agents``, rotated): one agent at ``x ~ U(-R + gap,
+-inner)``, the other at ``x ~ U(inner, R - gap)``, each ``y`` inside the ring less
+``gap`` (``gap = inner + arena_radius[0] / 2``), then both rotated by one uniform angle
+about the centre so the start distribution is itself rotation invariant; independent
+uniform yaws; roots at their rest height on the arena top plus ``start_lift``;
+``U(-start_noise, start_noise)`` on hinge positions and velocities.
+
+Outcome and reward terms: ``equievo.envs.sumo_outcome``. Design stages: apply
+``equievo.envs.sumo_stage.SumoAttributeStage`` (per-agent counters); an element whose
+agents are not both in CONTROL runs no physics and observes the rest pose.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import logging
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from equievo import keys
+from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, compile_scene
+from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morphology, MorphologyError, stack_morphologies
+from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, VECTOR_CHANNEL_NAMES, BodyState, graph_observation, rest_pose_state
+from equievo.envs.physics import BatchedPhysics
+from equievo.envs.presets import preset
+from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.envs.sumo_outcome import (
+    REWARD_TERMS,
+    Outcome,
+    SumoRewardWeights,
+    combine_terms,
+    decide,
+    dense_terms,
+    is_out,
+    sparse_terms,
+)
+
+logger = logging.getLogger(__name__)
+
+NUM_AGENTS = 2
+SUMO_NUM_SCALARS = NUM_SCALARS + 1
+"""Per-node scalars: the navigation layout plus the arena radius (last column)."""
+SUMO_VECTOR_CHANNEL_NAMES: tuple[str, ...] = VECTOR_CHANNEL_NAMES + ("arena_centre", "opponent_velocity")
+SUMO_NUM_VECTORS = NUM_VECTORS + 2
+_MODEL_CACHE_SIZE = 64
+
+
+def _leaf(key) -> str:
+    return key[-1] if isinstance(key, tuple) else key
+
+
+def _content_key(pair: TensorDictBase) -> bytes:
+    return b"".join(pair[name].numpy().tobytes() for name in MORPHOLOGY_LEAVES)
+
+
+def _resolve_pairs(morphology, batch: int) -> list[tuple[Morphology, Morphology]]:
+    def one(item, where: str) -> Morphology:
+        if isinstance(item, str):
+            return preset(item)
+        if isinstance(item, Morphology):
+            return item
+        raise ValueError(f"argument 'morphology'{where}: expected a Morphology or preset name, got {type(item)}")
+
+    if isinstance(morphology, (str, Morphology)):
+        pair = (one(morphology, ""), one(morphology, ""))
+        return [pair] * batch
+    items = list(morphology)
+    if len(items) == NUM_AGENTS and all(isinstance(x, (str, Morphology)) for x in items):
+        pair = (one(items[0], "[0]"), one(items[1], "[1]"))
+        return [pair] * batch
+    if len(items) != batch:
+        raise ValueError(f"argument 'morphology': expected one pair or {batch} pairs (batch size), got {len(items)}")
+    out = []
+    for i, pair in enumerate(items):
+        pair = list(pair)
+        if len(pair) != NUM_AGENTS:
+            raise ValueError(f"argument 'morphology'[{i}]: expected a pair of morphologies, got {len(pair)}")
+        out.append((one(pair[0], f"[{i}][0]"), one(pair[1], f"[{i}][1]")))
+    return out
+
+
+def pair_index(scene: SceneIndex) -> AgentIndex:
+    """One ``AgentIndex`` over both agents (nodes of agent 0, then agent 1) for ``BatchedPhysics``.
+
+    Only its actuator, hinge and body tables are meaningful (``BatchedPhysics`` scatters
+    the controls ``[2 * N * 3]`` with it); per-agent roots come from ``scene``.
+    """
+    a, b = scene[0], scene[1]
+    return AgentIndex(
+        name="pair",
+        num_nodes=a.num_nodes + b.num_nodes,
+        body_id=np.concatenate([a.body_id, b.body_id]),
+        qpos_adr=np.concatenate([a.qpos_adr, b.qpos_adr]),
+        dof_adr=np.concatenate([a.dof_adr, b.dof_adr]),
+        actuator_id=np.concatenate([a.actuator_id, b.actuator_id]),
+        root_body_id=a.root_body_id,
+        root_qpos_adr=a.root_qpos_adr,
+        root_dof_adr=a.root_dof_adr,
+        geom_ids=np.concatenate([a.geom_ids, b.geom_ids]),
+        camera_id=a.camera_id,
+        rest_height=a.rest_height,
+    )
+
+
+def set_arena_radius(model: mujoco.MjModel, scene: SceneIndex, radius: float) -> None:
+    """Gives the arena cylinder of ``model`` a new radius, as a recompile would.
+
+    Writes ``geom_size``, ``geom_rbound``, ``geom_aabb`` and the arena's leaf of the
+    world body's ``bvh_aabb``; the other fields of a compiled model do not depend on
+    the radius of a world geom (``tests/envs/test_sumo.py`` compares every array).
+
+    Args:
+        model: the scene's model (owned by one element: it is edited in place).
+        scene: its index (``arena_geom_id``).
+        radius: the new radius (m).
+    """
+    g = scene.arena_geom_id
+    if g < 0:
+        raise ValueError("set_arena_radius: the scene has no arena (SceneOptions.arena_radius is None)")
+    half_height = float(model.geom_size[g, 1])
+    model.geom_size[g, 0] = radius
+    model.geom_rbound[g] = math.hypot(radius, half_height)
+    model.geom_aabb[g, 3:5] = radius
+    start, count = int(model.body_bvhadr[0]), int(model.body_bvhnum[0])
+    for node in range(start, start + count):
+        if int(model.bvh_nodeid[node]) == g:
+            model.bvh_aabb[node, 3:5] = radius
+
+
+class AntsSumo(EnvBase):
+    """Batched Ants Sumo as a TorchRL ``EnvBase`` with ``batch_size=[B]`` and an ``"agents"`` group of 2.
+
+    Args:
+        batch_size: ``[B]``, the number of scenes.
+        morphology: a preset name or ``Morphology`` for both agents, a pair of them, or
+            ``B`` pairs; restored on every reset.
+        max_nodes: padded node count ``N`` per agent.
+        timestep: physics timestep (s; SPEC §7: 0.003).
+        frame_skip: physics substeps per control step (SPEC §7: 5).
+        max_steps: control steps before the episode ends in a draw (SPEC §7: 500).
+        arena_radius: ``(low, high)`` of the uniform ring radius drawn per episode.
+        arena_height: height of the arena top (m).
+        fall_height: an agent is out when its torso is below ``arena_height + fall_height``.
+        weights: reward constants (``SumoRewardWeights``).
+        dense_weight: ``None``: reward is the sum of all terms; a float ``alpha`` in
+            ``[0, 1]``: ``alpha * dense + (1 - alpha) * sparse`` (CompetEvo's annealing;
+            set it during training with ``set_dense_weight``).
+        start_inner: smallest ``|x|`` of a start position before the random rotation.
+        start_gap: margin from the ring edge of the start positions; ``None``:
+            ``start_inner + arena_radius[0] / 2`` (CompetEvo).
+        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        start_lift: height added to the rest height at the start.
+        integrator: MuJoCo integrator.
+        scene_options: further scene settings; the arguments above win.
+        num_threads: physics threads (``None``: all cores).
+        device: device of the output tensors (physics runs on the CPU).
+        seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
+
+    Example:
+        >>> env = AntsSumo(batch_size=[2], seed=0)
+        >>> td = env.rollout(3)
+        >>> td["next", "agents", "reward"].shape
+        torch.Size([2, 3, 2, 1])
+    """
+
+    reward_terms: tuple[str, ...] = REWARD_TERMS
+    _has_frame_skip = True
+
+    def __init__(
+        self,
+        batch_size: Sequence[int] | torch.Size = (1,),
+        morphology: str | Morphology | Sequence = "ant",
+        *,
+        max_nodes: int = 32,
+        timestep: float = 0.003,
+        frame_skip: int = 5,
+        max_steps: int = 500,
+        arena_radius: tuple[float, float] = (2.5, 4.5),
+        arena_height: float = 0.5,
+        fall_height: float = 0.29,
+        weights: SumoRewardWeights | None = None,
+        dense_weight: float | None = None,
+        start_inner: float = 0.3,
+        start_gap: float | None = None,
+        start_noise: float = 0.1,
+        start_lift: float = 0.02,
+        integrator: str = "RK4",
+        scene_options: SceneOptions | None = None,
+        num_threads: int | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ):
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"argument 'batch_size': expected [B] with B >= 1, got {list(batch_size)}")
+        for name, value in (("max_nodes", max_nodes), ("frame_skip", frame_skip), ("max_steps", max_steps)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"argument {name!r}: expected a positive int, got {value!r}")
+        low, high = (float(r) for r in arena_radius)
+        if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
+            raise ValueError(f"argument 'arena_radius': expected finite (low, high) with 0 < low <= high, got {arena_radius}")
+        gap = start_inner + low / 2 if start_gap is None else float(start_gap)
+        if not (0 <= start_inner and start_inner < low - gap):
+            raise ValueError(
+                f"arguments 'start_inner', 'start_gap': expected 0 <= start_inner < arena_radius[0] - start_gap, "
+                f"got {start_inner}, {gap} with arena_radius[0] = {low}"
+            )
+        for name, value in (("start_noise", start_noise), ("start_lift", start_lift), ("fall_height", fall_height)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
+        super().__init__(device=device, batch_size=batch_size)
+        b = batch_size[0]
+        self.max_nodes = max_nodes
+        self.frame_skip = frame_skip
+        self.max_steps = max_steps
+        self.control_dt = timestep * frame_skip
+        self.arena_radius = (low, high)
+        self.arena_height = float(arena_height)
+        self.fall_height = float(fall_height)
+        self.weights = weights if weights is not None else SumoRewardWeights()
+        self.dense_weight: float | None = None
+        self.set_dense_weight(dense_weight)
+        self.start_inner, self.start_gap = float(start_inner), gap
+        self.start_noise, self.start_lift = float(start_noise), float(start_lift)
+        options = scene_options if scene_options is not None else SceneOptions()
+        self.scene_options = dataclasses.replace(
+            options, timestep=float(timestep), integrator=integrator, arena_radius=high,
+            arena_height=self.arena_height, goal_marker=False,
+        )  # fmt: skip
+        self._rng = torch.Generator()
+        if seed is None:
+            self._rng.seed()
+        else:
+            self._rng.manual_seed(int(seed))
+        pairs = _resolve_pairs(morphology, b)
+        self._initial_td = torch.stack([stack_morphologies(list(p), max_nodes) for p in pairs], dim=0)
+        self._initial_keys = [_content_key(self._initial_td[i]) for i in range(b)]
+        self._templates: dict[bytes, tuple[mujoco.MjModel, SceneIndex, AgentIndex]] = {}
+        for i, pair in enumerate(pairs):
+            self._template(self._initial_keys[i], pair)
+        self._physics = BatchedPhysics(b, NUM_AGENTS * max_nodes, frame_skip, num_threads)
+        self._models: list[mujoco.MjModel | None] = [None] * b
+        self._scenes: list[SceneIndex | None] = [None] * b
+        self._model_keys: list[bytes | None] = [None] * b
+        n3 = max_nodes * 3
+        self._body_index = torch.zeros(b, NUM_AGENTS, max_nodes, dtype=torch.int64)
+        self._root_body = torch.zeros(b, NUM_AGENTS, dtype=torch.int64)
+        self._qpos_index = torch.zeros(b, NUM_AGENTS * n3, dtype=torch.int64)
+        self._dof_index = torch.zeros(b, NUM_AGENTS * n3, dtype=torch.int64)
+        self._morph = self._initial_td.clone()
+        self._radius = torch.full((b,), high)
+        zeros = torch.zeros(b, NUM_AGENTS, dtype=torch.int64)
+        self._stage = torch.full((b, NUM_AGENTS), int(Stage.CONTROL), dtype=torch.int64)
+        self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
+        self._steps = torch.zeros(b, dtype=torch.int64)
+        self._end_reason = torch.zeros(b, dtype=torch.int64)
+        self._outcome = zeros.clone()
+        self._gravity = torch.tensor([0.0, 0.0, -1.0]).expand(b, NUM_AGENTS, 3).clone()
+        self._centre = torch.tensor([0.0, 0.0, self.arena_height])
+        for i in range(b):
+            self._adopt(i, self._initial_keys[i])
+        self._make_spec()
+
+    # ------------------------------------------------------------------ options
+    def set_dense_weight(self, alpha: float | None) -> None:
+        """Sets the annealing weight ``alpha`` of the dense terms (``None``: plain sum).
+
+        Args:
+            alpha: ``None`` or a float in ``[0, 1]`` (``sumo_outcome.competevo_dense_weight``).
+        """
+        if alpha is not None and not (math.isfinite(alpha) and 0.0 <= alpha <= 1.0):
+            raise ValueError(f"argument 'dense_weight': expected None or a float in [0, 1], got {alpha!r}")
+        self.dense_weight = None if alpha is None else float(alpha)
+
+    @property
+    def vector_channel_names(self) -> tuple[str, ...]:
+        """Name of each ``NODE_VECTORS`` channel of an agent."""
+        return SUMO_VECTOR_CHANNEL_NAMES
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The env's own random generator (radii, start states)."""
+        return self._rng
+
+    def graph_dims(self) -> dict[str, int]:
+        """``num_scalars``, ``num_vectors``, ``max_nodes`` of one agent (for ``make_actor`` / ``make_critic``)."""
+        return {"num_scalars": SUMO_NUM_SCALARS, "num_vectors": SUMO_NUM_VECTORS, "max_nodes": self.max_nodes}
+
+    # ------------------------------------------------------------------ models
+    def _template(self, key: bytes, pair: Sequence[Morphology]) -> tuple[mujoco.MjModel, SceneIndex, AgentIndex]:
+        hit = self._templates.get(key)
+        if hit is not None:
+            return hit
+        model, scene = compile_scene(list(pair), self.scene_options, max_nodes=self.max_nodes)
+        entry = (model, scene, pair_index(scene))
+        if len(self._templates) >= _MODEL_CACHE_SIZE:
+            stale = next(k for k in self._templates if k not in self._initial_keys)
+            self._templates.pop(stale)
+        self._templates[key] = entry
+        return entry
+
+    def _adopt(self, i: int, key: bytes, pair: Sequence[Morphology] | None = None) -> None:
+        """Gives element ``i`` its own copy of the model of morphology pair ``key``."""
+        if self._model_keys[i] == key:
+            return
+        template, scene, merged = self._template(key, pair if pair is not None else ())
+        model = copy.copy(template)
+        self._models[i], self._scenes[i], self._model_keys[i] = model, scene, key
+        self._physics.set_element(i, model, merged)
+        for a in range(NUM_AGENTS):
+            agent = scene[a]
+            body = torch.from_numpy(agent.body_id.copy()).clamp_min(0)
+            self._body_index[i, a] = body
+            self._root_body[i, a] = agent.root_body_id
+        for table, name in ((self._qpos_index, "qpos_adr"), (self._dof_index, "dof_adr")):
+            flat = np.concatenate([getattr(scene[a], name).reshape(-1) for a in range(NUM_AGENTS)])
+            table[i] = torch.from_numpy(flat.copy()).clamp_min(0)
+
+    def _start_control(self, ids: list[int]) -> None:
+        """Draws a radius and a start state for elements ``ids`` (models adopted) and resets their episode."""
+        k = len(ids)
+        g = self._rng
+        low, high = self.arena_radius
+        radius = low + (high - low) * torch.rand(k, generator=g, dtype=torch.float64)
+        inner, gap = self.start_inner, self.start_gap
+        u = torch.rand(k, NUM_AGENTS, 2, generator=g, dtype=torch.float64)
+        x_abs = inner + (radius[:, None] - gap - inner) * u[..., 0]
+        y_lim = (radius[:, None].square() - x_abs.square()).sqrt() - gap
+        y = (2 * u[..., 1] - 1) * y_lim.clamp_min(0.0)
+        x = torch.stack([-x_abs[:, 0], x_abs[:, 1]], dim=1)
+        phi = 2 * math.pi * torch.rand(k, 1, generator=g, dtype=torch.float64)
+        px, py = x * phi.cos() - y * phi.sin(), x * phi.sin() + y * phi.cos()
+        yaw = 2 * math.pi * torch.rand(k, NUM_AGENTS, generator=g, dtype=torch.float64)
+        n3 = self.max_nodes * 3
+        noise = self.start_noise * (2 * torch.rand(k, 2, NUM_AGENTS, n3, generator=g, dtype=torch.float64) - 1)
+        for j, i in enumerate(ids):
+            model, scene = self._models[i], self._scenes[i]
+            set_arena_radius(model, scene, float(radius[j]))
+            data = self._physics.set_element(i, model, self._physics.indices[i])
+            for a in range(NUM_AGENTS):
+                agent = scene[a]
+                adr = agent.root_qpos_adr
+                z = self.arena_height + agent.rest_height + self.start_lift
+                data.qpos[adr : adr + 3] = (float(px[j, a]), float(py[j, a]), z)
+                half = float(yaw[j, a]) / 2
+                data.qpos[adr + 3 : adr + 7] = (math.cos(half), 0.0, 0.0, math.sin(half))
+                valid = agent.qpos_adr.reshape(-1) >= 0
+                data.qpos[agent.qpos_adr.reshape(-1)[valid]] += noise[j, 0, a].numpy()[valid]
+                data.qvel[agent.dof_adr.reshape(-1)[valid]] += noise[j, 1, a].numpy()[valid]
+        self._physics.forward(ids)
+        idx = torch.as_tensor(ids, dtype=torch.int64)
+        self._radius[idx] = radius.float()
+        self._stage[idx] = int(Stage.CONTROL)
+        self._steps[idx] = 0
+        self._end_reason[idx] = int(EndReason.RUNNING)
+        self._outcome[idx] = int(Outcome.RUNNING)
+
+    # ------------------------------------------------------------------ state
+    def body_state(self) -> tuple[BodyState, torch.Tensor]:
+        """Both agents' per-node world-frame state, flattened to ``[B * 2, N]`` (agent 0, 1 per scene).
+
+        Linear velocities are moved from each agent's subtree centre of mass (where
+        MuJoCo's ``cvel`` is expressed) to the body origins, per agent.
+
+        Returns:
+            The float32 ``BodyState`` (non-finite scenes zeroed) and the ``[B]`` finite mask.
+        """
+        raw = self._physics.raw
+        b, n = self.batch_size[0], self.max_nodes
+        rows = torch.arange(b).unsqueeze(1)
+        body = self._body_index.view(b, NUM_AGENTS * n)
+        position = raw.xpos[rows, body]
+        rotation = raw.xmat[rows, body].view(b, NUM_AGENTS * n, 3, 3)
+        cvel = raw.cvel[rows, body]
+        com = raw.subtree_com[rows, self._root_body].repeat_interleave(n, dim=1)
+        angular = cvel[..., :3]
+        linear = cvel[..., 3:] + torch.cross(angular, position - com, dim=-1)
+        joint_position = raw.qpos.gather(1, self._qpos_index)
+        joint_velocity = raw.qvel.gather(1, self._dof_index)
+        flat = (b * NUM_AGENTS, n)
+        state = BodyState(
+            position.reshape(*flat, 3).float(),
+            rotation.reshape(*flat, 3, 3).float(),
+            linear.reshape(*flat, 3).float(),
+            angular.reshape(*flat, 3).float(),
+            joint_position.reshape(*flat, 3).float(),
+            joint_velocity.reshape(*flat, 3).float(),
+        )
+        finite = self._physics.finite()
+        if not bool(finite.all()):
+            keep = finite.repeat_interleave(NUM_AGENTS)
+            state = state.where(keep, state.zeros_like())
+        return state, finite
+
+    # ------------------------------------------------------------------ observation
+    def _observation(self, state: BodyState, rest: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        """Per-agent graph observation ``[B, 2, ...]`` (rest pose and no task channels where ``rest``)."""
+        b, n = self.batch_size[0], self.max_nodes
+        morph = self._morph.reshape(b * NUM_AGENTS)
+        valid = None
+        if rest is not None:
+            rest_flat = rest.repeat_interleave(NUM_AGENTS)
+            state = state.where(~rest_flat, rest_pose_state(morph))
+            valid = ~rest_flat
+        root = state.position[:, 0]
+        opponent = root.view(b, NUM_AGENTS, 3).flip(1).reshape(-1, 3)
+        graph = graph_observation(state, morph, opponent, valid)
+        node_f = morph[keys.NODE_MASK[-1]].unsqueeze(-1).float()  # [2B, N, 1]
+        live = torch.ones(b * NUM_AGENTS, 1) if valid is None else valid.float().unsqueeze(-1)
+        to_centre = (self._centre - state.position) * node_f * live.unsqueeze(-1)
+        opp_vel = state.linear_velocity[:, 0].view(b, NUM_AGENTS, 3).flip(1).reshape(-1, 3) * live
+        vectors = torch.cat(
+            [graph["node_vectors"], to_centre.unsqueeze(-1), (opp_vel.unsqueeze(1) * node_f).unsqueeze(-1)], dim=-1
+        )
+        radius = self._radius.repeat_interleave(NUM_AGENTS).view(-1, 1, 1) * node_f * live.unsqueeze(-1)
+        scalars = torch.cat([graph["node_scalars"], radius], dim=-1)
+        shape = (b, NUM_AGENTS)
+        return {
+            _leaf(keys.NODE_SCALARS): scalars.view(*shape, n, SUMO_NUM_SCALARS),
+            _leaf(keys.NODE_VECTORS): vectors.view(*shape, n, 3, SUMO_NUM_VECTORS),
+            _leaf(keys.NODE_POSITIONS): graph["node_positions"].view(*shape, n, 3),
+            _leaf(keys.GRAVITY): self._gravity.clone(),
+            _leaf(keys.GOAL): graph["goal"].view(*shape, 3),
+            _leaf(keys.OPPONENT_VELOCITY): opp_vel.view(*shape, 3),
+            _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY].clone(),
+        }
+
+    def _output(
+        self,
+        state: BodyState,
+        rest: torch.Tensor | None,
+        terms: dict[str, torch.Tensor] | None = None,
+        done: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> TensorDict:
+        b = self.batch_size[0]
+        shape = (b, NUM_AGENTS)
+        zeros = torch.zeros(*shape, 1)
+        if terms is None:
+            term_out = {name: zeros for name in self.reward_terms}
+        else:
+            term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
+        reason = self._end_reason.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
+        agents = {
+            _leaf(keys.MORPHOLOGY): self._morph.clone(),
+            _leaf(keys.OBSERVATION): self._observation(state, rest),
+            _leaf(keys.DESIGN): {
+                _leaf(keys.STAGE): self._stage.clone(),
+                _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
+                _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
+            },
+            _leaf(keys.INFO): {
+                _leaf(keys.CONTROL_STEPS): self._steps.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone(),
+                _leaf(keys.END_REASON): reason,
+                _leaf(keys.OUTCOME): self._outcome.unsqueeze(-1).clone(),
+            },
+            _leaf(keys.REWARD_TERMS): term_out,
+        }
+        root: dict = {_leaf(keys.INFO): {_leaf(keys.ARENA_RADIUS): self._radius.unsqueeze(-1).clone()}}
+        if terms is not None:
+            agents[_leaf(keys.REWARD)] = combine_terms(terms, self.dense_weight).unsqueeze(-1)
+        if done is not None:
+            terminated, truncated = done
+            for key, value in ((keys.DONE, terminated | truncated), (keys.TERMINATED, terminated), (keys.TRUNCATED, truncated)):
+                root[key] = value.unsqueeze(-1)
+                agents[key] = value.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
+        root[keys.AGENTS] = TensorDict(agents, batch_size=shape)
+        out = TensorDict(root, batch_size=[b])
+        return out if self.device == torch.device("cpu") else out.to(self.device)
+
+    def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:
+        """The current observation of the whole batch, without stepping.
+
+        Args:
+            rest_pose: ``[B]`` bool, scenes whose agents are observed in their rest pose
+                (design stages); ``None``: scenes not in CONTROL.
+        """
+        if rest_pose is None:
+            rest_pose = (self._stage != int(Stage.CONTROL)).any(-1)
+        rest_pose = rest_pose.reshape(self.batch_size[0]).cpu().bool()
+        return self._output(self.body_state()[0], rest_pose if bool(rest_pose.any()) else None)
+
+    # ------------------------------------------------------------------ specs
+    def _make_spec(self) -> None:
+        b, n = self.batch_size[0], self.max_nodes
+        shape = (b, NUM_AGENTS)
+        f32 = torch.float32
+        morph = Composite(
+            {
+                _leaf(keys.NODE_MASK): Binary(n=n, shape=(*shape, n), dtype=torch.bool),
+                _leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(*shape, n), dtype=torch.int64),
+                _leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(*shape, n), dtype=torch.int64),
+                _leaf(keys.BONE): Unbounded(shape=(*shape, n, 3), dtype=f32),
+                _leaf(keys.RADIUS): Unbounded(shape=(*shape, n), dtype=f32),
+                _leaf(keys.JOINT_MASK): Binary(n=3, shape=(*shape, n, 3), dtype=torch.bool),
+                _leaf(keys.JOINT_AXIS): Unbounded(shape=(*shape, n, 3, 3), dtype=f32),
+                _leaf(keys.JOINT_RANGE): Unbounded(shape=(*shape, n, 3, 2), dtype=f32),
+                _leaf(keys.GEAR): Unbounded(shape=(*shape, n, 3), dtype=f32),
+            },
+            shape=shape,
+        )
+        agents = Composite(shape=shape)
+        agents[keys.MORPHOLOGY] = morph
+        agents[keys.NODE_SCALARS] = Unbounded(shape=(*shape, n, SUMO_NUM_SCALARS), dtype=f32)
+        agents[keys.NODE_VECTORS] = Unbounded(shape=(*shape, n, 3, SUMO_NUM_VECTORS), dtype=f32)
+        agents[keys.NODE_POSITIONS] = Unbounded(shape=(*shape, n, 3), dtype=f32)
+        for key in (keys.GRAVITY, keys.GOAL, keys.OPPONENT_VELOCITY[1:]):
+            agents[key] = Unbounded(shape=(*shape, 3), dtype=f32)
+        agents[keys.ACTUATOR_MASK] = Binary(n=3, shape=(*shape, n, 3), dtype=torch.bool)
+        agents[keys.STAGE] = Categorical(n=len(Stage), shape=shape, dtype=torch.int64)
+        agents[keys.STRUCTURE_STEPS_LEFT] = Unbounded(shape=shape, dtype=torch.int64)
+        agents[keys.ATTRIBUTE_STEPS_LEFT] = Unbounded(shape=shape, dtype=torch.int64)
+        for key in (keys.CONTROL_STEPS, keys.END_REASON, keys.OUTCOME[1:]):
+            agents[key] = Unbounded(shape=(*shape, 1), dtype=torch.int64)
+        for name in self.reward_terms:
+            agents[(keys.REWARD_TERMS, name)] = Unbounded(shape=(*shape, 1), dtype=f32)
+        obs = Composite(shape=(b,))
+        obs[keys.AGENTS] = agents
+        obs[keys.ARENA_RADIUS] = Unbounded(shape=(b, 1), dtype=f32)
+        self.observation_spec = obs
+        action = Composite(
+            {keys.ACTION: Bounded(low=-1.0, high=1.0, shape=(*shape, n, 3), dtype=f32)}, shape=shape
+        )
+        self.full_action_spec = Composite({keys.AGENTS: action}, shape=(b,))
+        reward = Composite({keys.REWARD: Unbounded(shape=(*shape, 1), dtype=f32)}, shape=shape)
+        self.full_reward_spec = Composite({keys.AGENTS: reward}, shape=(b,))
+        flags = (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+        agent_done = Composite(
+            {key: Categorical(n=2, shape=(*shape, 1), dtype=torch.bool) for key in flags}, shape=shape
+        )
+        done = Composite({key: Categorical(n=2, shape=(b, 1), dtype=torch.bool) for key in flags}, shape=(b,))
+        done[keys.AGENTS] = agent_done
+        self.full_done_spec = done
+
+    # ------------------------------------------------------------------ EnvBase hooks
+    def _set_seed(self, seed: int | None) -> None:
+        if seed is None:
+            self._rng.seed()
+        else:
+            self._rng.manual_seed(int(seed))
+
+    def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor:
+        b = self.batch_size[0]
+        if tensordict is None:
+            return torch.ones(b, dtype=torch.bool)
+        mask, found = torch.zeros(b, dtype=torch.bool), False
+        for key in (keys.RESET, keys.AGENT_RESET):
+            value = tensordict.get(key, None)
+            if value is not None:
+                found = True
+                mask |= value.reshape(b, -1).cpu().bool().any(-1)
+        return mask if found else torch.ones(b, dtype=torch.bool)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        ids = mask.nonzero().squeeze(-1).tolist()
+        if ids:
+            self._morph = self._morph.where(~mask.unsqueeze(-1).expand(-1, NUM_AGENTS), self._initial_td)
+            for i in ids:
+                self._adopt(i, self._initial_keys[i])
+            self._structure_left[mask] = 0
+            self._attribute_left[mask] = 0
+            self._start_control(ids)
+        state, _ = self.body_state()
+        design = (self._stage != int(Stage.CONTROL)).any(-1)
+        return self._output(state, design if bool(design.any()) else None)
+
+    def _per_agent(self, tensordict: TensorDictBase, key, fallback: torch.Tensor) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        return fallback if value is None else value.reshape(fallback.shape).cpu()
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        b = self.batch_size[0]
+        action = tensordict.get(keys.AGENT_ACTION).detach().cpu()
+        stage_in = self._per_agent(tensordict, keys.AGENT_STAGE, self._stage)
+        s_left = self._per_agent(tensordict, keys.AGENT_STRUCTURE_STEPS_LEFT, self._structure_left)
+        a_left = self._per_agent(tensordict, keys.AGENT_ATTRIBUTE_STEPS_LEFT, self._attribute_left)
+        control = (stage_in == int(Stage.CONTROL)).all(-1)
+        design = ~control
+        starting = design & (s_left == 0).all(-1) & (a_left == 0).all(-1)
+        compile_failed = torch.zeros(b, dtype=torch.bool)
+        if bool(design.any()):
+            morph_in = tensordict.get(keys.AGENT_MORPHOLOGY).detach().cpu()
+            self._morph = self._morph.where(control.unsqueeze(-1).expand(-1, NUM_AGENTS), morph_in)
+            if bool(starting.any()):
+                compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())
+        self._structure_left, self._attribute_left = s_left.clone(), a_left.clone()
+
+        joint_mask = self._morph[JOINT_MASK_KEY]
+        masked = torch.where(joint_mask, action, 0.0)
+        bad_action = control & ~torch.isfinite(masked).flatten(1).all(dim=1)
+        stepped = control & ~bad_action
+        ctrl = torch.where(torch.isfinite(masked), masked, 0.0).clamp(-1.0, 1.0)
+        if bool(stepped.any()):
+            self._physics.set_control(ctrl.flatten(1).double().numpy())
+            self._physics.step(stepped.numpy())
+        self._steps = self._steps + stepped.long()
+
+        state, finite = self.body_state()
+        valid = stepped & finite
+        n = self.max_nodes
+        root = state.position[:, 0].view(b, NUM_AGENTS, 3)
+        root_velocity = state.linear_velocity[:, 0].view(b, NUM_AGENTS, 3)
+        out = is_out(root, self._radius, self.arena_height, self.fall_height) & valid.unsqueeze(-1)
+        time_up = valid & (self._steps >= self.max_steps)
+        outcome = decide(out, time_up)
+        terms = {**sparse_terms(outcome, self.weights), **dense_terms(root, root_velocity, ctrl.view(b, NUM_AGENTS, n, 3), self.weights)}
+        terms = {name: torch.where(valid.unsqueeze(-1), value, 0.0) for name, value in terms.items()}
+        non_finite = stepped & ~finite
+        task_end = out.any(-1)
+        terminated = task_end | non_finite | bad_action | compile_failed
+        truncated = time_up & ~terminated
+        broken = non_finite | bad_action | compile_failed
+        self._outcome = torch.where(broken.unsqueeze(-1), int(Outcome.DRAW), outcome)
+        reason = torch.zeros_like(self._steps)
+        reason = torch.where(truncated, int(EndReason.TRUNCATED), reason)
+        reason = torch.where(task_end, int(EndReason.OUT_OF_BOUNDS), reason)
+        reason = torch.where(non_finite, int(EndReason.NON_FINITE_STATE), reason)
+        reason = torch.where(bad_action, int(EndReason.NON_FINITE_ACTION), reason)
+        self._end_reason = torch.where(compile_failed, int(EndReason.COMPILE_FAILED), reason)
+        self._stage = stage_from_counters(s_left, a_left)
+        if bool(compile_failed.any()):
+            self._stage = torch.where(compile_failed.unsqueeze(-1), int(Stage.CONTROL), self._stage)
+        rest = design & ~starting
+        return self._output(state, rest if bool(rest.any()) else None, terms, (terminated, truncated))
+
+    def _rebuild(self, ids: list[int]) -> torch.Tensor:
+        """Compiles the current morphology pairs of scenes ``ids`` and starts their control episode.
+
+        Returns:
+            ``[B]`` bool, scenes whose pair failed to compile.
+        """
+        failed = torch.zeros(self.batch_size[0], dtype=torch.bool)
+        started = []
+        for i in ids:
+            row = self._morph[i]
+            try:
+                pair = [Morphology.from_tensordict(row[a]) for a in range(NUM_AGENTS)]
+                self._adopt(i, _content_key(row), pair)
+            except (MorphologyError, ValueError) as error:
+                logger.warning("scene %d: morphology failed to compile, ending its episode: %s", i, error)
+                failed[i] = True
+                continue
+            started.append(i)
+        if started:
+            self._start_control(started)
+        return failed
+
+    # ------------------------------------------------------------------ user helpers
+    def set_state(
+        self,
+        index: int,
+        root_positions: Sequence[Sequence[float]],
+        root_quaternions: Sequence[Sequence[float]],
+        joint_positions: Sequence[np.ndarray | None] | None = None,
+        radius: float | None = None,
+    ) -> TensorDict:
+        """Sets scene ``index``'s physics state explicitly (tests, demos) and returns the observation.
+
+        Args:
+            index: the scene.
+            root_positions: per agent, the root xyz (world).
+            root_quaternions: per agent, the root orientation, wxyz.
+            joint_positions: per agent, ``[N, 3]`` hinge angles (padding ignored); ``None``: zeros.
+            radius: a new arena radius; ``None``: unchanged.
+
+        Returns:
+            The observation TensorDict of the whole batch.
+        """
+        data, scene = self._physics.datas[index], self._scenes[index]
+        if radius is not None:
+            set_arena_radius(self._models[index], scene, float(radius))
+            self._radius[index] = float(radius)
+        data.qvel[:] = 0.0
+        for a in range(NUM_AGENTS):
+            agent = scene[a]
+            adr = agent.root_qpos_adr
+            data.qpos[adr : adr + 3] = np.asarray(root_positions[a], dtype=np.float64)
+            data.qpos[adr + 3 : adr + 7] = np.asarray(root_quaternions[a], dtype=np.float64)
+            joints = None if joint_positions is None else joint_positions[a]
+            valid = agent.qpos_adr >= 0
+            data.qpos[agent.qpos_adr[valid]] = 0.0 if joints is None else np.asarray(joints)[valid]
+        self._physics.forward([index])
+        return self.observe()
+
+    def scene(self, index: int) -> tuple[mujoco.MjModel, mujoco.MjData, SceneIndex]:
+        """Scene ``index``'s model, data and index (read them; edit only through ``set_state``)."""
+        return self._models[index], self._physics.datas[index], self._scenes[index]
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Closes the physics thread pool."""
+        self._physics.close()
+        super().close(raise_if_closed=raise_if_closed)
+
+
+__all__ = [
+    "AntsSumo",
+    "NUM_AGENTS",
+    "SUMO_NUM_SCALARS",
+    "SUMO_NUM_VECTORS",
+    "SUMO_VECTOR_CHANNEL_NAMES",
+    "pair_index",
+    "set_arena_radius",
+]

@@ -1,0 +1,193 @@
+"""``SumoAttributeStage``: the attribute design stage for multi-agent scenes (``keys.AGENTS``).
+
+Why not ``equievo.envs.stages.AttributeStage`` with remapped keys: it shapes its
+counter and stage like the env's batch (``[B]``) and writes them at the keys it is
+given, but in TorchRL's multi-agent layout the per-agent entries live in the
+``"agents"`` group of batch ``[B, M]``, and a single-agent actor run on ``td["agents"]``
+must read its stage there (``[B, M]``). The change ``stages.py`` would need: in
+``_DesignStage._reset`` and ``transform_observation_spec`` take the counter's shape
+from the group that holds ``counter_key`` (``tensordict_reset.get(counter_key[:-2])``'s
+batch size, and the spec's ``[B, M]``) instead of the root batch, and in
+``_observe_rest_pose`` reduce the ``[B, M]`` design mask to ``[B]`` with ``any(-1)``
+before comparing with ``"_reset"``. Everything else (the edit, ``select_elements``,
+the counter decrement) is already elementwise over any batch shape.
+
+Mechanism (docs/design.md §3, per agent): on reset the counter of every agent is set
+to ``n_steps`` and its stage to ATTRIBUTE, and the task env's observation of the reset
+scenes is replaced by their rest pose; in the inverse pass the morphology of every
+agent whose input stage is ATTRIBUTE is edited by its own ``ATTRIBUTE_ACTION`` row and
+its counter decremented; the task env (``AntsSumo``) runs no physics for a scene whose
+agents are not all in CONTROL and, once both agents' counters are 0, compiles the
+edited pair and starts the match in the same step.
+
+Layouts of the action (``A`` per node) are those of ``equievo.envs.design_ops``:
+``mode="competevo"`` (default here, as the paper's code for sumo and humanoid): length
+scale, radius scale and gear scale per hinge, ``1 + 0.5 s`` / ``1 + 0.4 s`` relative to
+the morphology at the attribute step (so within +-50% / +-40% of the template);
+``mode="transform2act"``: bone, radius, gear with the smooth squash into bounds.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Composite
+from torchrl.envs.transforms import Transform
+
+from equievo import keys
+from equievo.envs import design_ops
+from equievo.envs.design_ops import AttributeBounds, AttributeMode
+from equievo.envs.morphology import NODE_MASK_KEY
+from equievo.envs.stage import Stage, stage_from_counters
+
+
+def _set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
+    """Sets ``key`` after replacing every sub-TensorDict on its path by a shallow copy.
+
+    The inverse pass must not write into the caller's sub-TensorDicts (the stored
+    transition keeps the pre-action morphology).
+    """
+    if isinstance(key, tuple) and len(key) > 1:
+        child = td.get(key[0])
+        child = child.clone(recurse=False)
+        _set_owned(child, key[1:] if len(key) > 2 else key[1], value)
+        td.set(key[0], child)
+    else:
+        td.set(key, value)
+
+
+class SumoAttributeStage(Transform):
+    """Per-agent attribute stage over the ``"agents"`` group (see the module docstring).
+
+    Keys read: ``stage_key``, ``counter_key``, ``action_key``, ``morphology_key``,
+    ``other_counter_key`` (all ``[B, M, ...]``, under ``keys.AGENTS``).
+    Keys written: on reset ``counter_key`` (= ``n_steps``) and ``stage_key`` and the rest-
+    pose observation; in the inverse pass the edited morphology and ``counter_key - 1``
+    of the agents in ATTRIBUTE.
+    Spec changes: action ``action_key`` ``Bounded(-1, 1)`` ``[B, M, N, A]``; observation
+    ``counter_key`` ``[B, M]`` in ``[0, n_steps]``.
+
+    Args:
+        n_steps: attribute steps per episode (1).
+        mode: ``"competevo"`` (scaling) or ``"transform2act"`` (smooth squash into bounds).
+        bounds: transform2act bounds.
+        edit_range: transform2act: also edit hinge ranges.
+        action_key: the per-agent attribute action.
+        counter_key: per-agent attribute steps left.
+        other_counter_key: per-agent structure steps left (read to derive the stage).
+        stage_key: per-agent stage.
+        morphology_key: per-agent morphology.
+
+    Examples:
+        >>> from torchrl.envs import TransformedEnv
+        >>> from equievo.envs.sumo import AntsSumo
+        >>> env = TransformedEnv(AntsSumo(batch_size=[2]), SumoAttributeStage())  # doctest: +SKIP
+    """
+
+    stage = Stage.ATTRIBUTE
+
+    def __init__(
+        self,
+        n_steps: int = 1,
+        mode: AttributeMode = "competevo",
+        bounds: AttributeBounds | None = None,
+        edit_range: bool = False,
+        *,
+        action_key: NestedKey = keys.AGENT_ATTRIBUTE_ACTION,
+        counter_key: NestedKey = keys.AGENT_ATTRIBUTE_STEPS_LEFT,
+        other_counter_key: NestedKey = keys.AGENT_STRUCTURE_STEPS_LEFT,
+        stage_key: NestedKey = keys.AGENT_STAGE,
+        morphology_key: NestedKey = keys.AGENT_MORPHOLOGY,
+    ) -> None:
+        if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
+            raise ValueError(f"SumoAttributeStage.n_steps: expected an int >= 1, got {n_steps!r}")
+        if mode not in ("transform2act", "competevo"):
+            raise ValueError(f"SumoAttributeStage.mode: expected 'transform2act' or 'competevo', got {mode!r}")
+        if mode == "competevo" and n_steps != 1:
+            raise ValueError(f"SumoAttributeStage.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
+        if mode == "competevo" and edit_range:
+            raise ValueError("SumoAttributeStage.edit_range: only mode 'transform2act' edits joint ranges")
+        super().__init__(in_keys=[], out_keys=[counter_key, stage_key])
+        self.n_steps = n_steps
+        self.mode = mode
+        self.bounds = bounds if bounds is not None else AttributeBounds()
+        self.edit_range = edit_range
+        self.action_dim = design_ops.attribute_dim(mode, edit_range)
+        self.action_key = action_key
+        self.counter_key = counter_key
+        self.other_counter_key = other_counter_key
+        self.stage_key = stage_key
+        self.morphology_key = morphology_key
+
+    # --- hooks ----------------------------------------------------------------------
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        other = tensordict_reset.get(self.other_counter_key)
+        counter = torch.full_like(other, self.n_steps)
+        stage = stage_from_counters(other, counter)
+        base = getattr(self.parent, "base_env", self.parent)
+        design = (stage == int(self.stage)).any(-1)
+        if tensordict is not None:
+            for key in (keys.RESET, keys.AGENT_RESET):
+                value = tensordict.get(key, None)
+                if value is not None:
+                    design = design & value.reshape(design.shape[0], -1).any(-1).to(design.device)
+                    break
+        if base is not None and hasattr(base, "observe") and bool(design.any()):
+            observation = base.observe(rest_pose=design).exclude(self.counter_key, self.other_counter_key, self.stage_key)
+            tensordict_reset.update(observation.to(tensordict_reset.device))
+        _set_owned(tensordict_reset, self.counter_key, counter)
+        _set_owned(tensordict_reset, self.stage_key, stage)
+        return tensordict_reset
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        stage = tensordict.get(self.stage_key, None)
+        if stage is None:
+            raise KeyError(f"SumoAttributeStage: input key {self.stage_key!r} (STAGE) missing; reset the env first")
+        active = stage == int(self.stage)
+        if bool(active.any()):
+            morphology = tensordict.get(self.morphology_key)
+            action = tensordict.get(self.action_key).detach()
+            if self.mode == "competevo":
+                edited = design_ops.scale_attributes(morphology, action)
+            else:
+                edited = design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
+            counter = tensordict.get(self.counter_key)
+            _set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
+            _set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if next_tensordict.get(self.counter_key, None) is None:
+            _set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
+        return next_tensordict
+
+    # --- specs ----------------------------------------------------------------------
+    def _node_shape(self, spec: Composite) -> torch.Size:
+        key = (*self.morphology_key, NODE_MASK_KEY) if isinstance(self.morphology_key, tuple) else (
+            self.morphology_key, NODE_MASK_KEY
+        )
+        node_spec = spec.get(key, None)
+        if node_spec is None:
+            raise KeyError(f"SumoAttributeStage: the env's observation spec has no {key!r} (NODE_MASK)")
+        return node_spec.shape
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = self._node_shape(observation_spec)[:-1]
+        observation_spec[self.counter_key] = Bounded(
+            low=0, high=self.n_steps, shape=shape, dtype=torch.int64, device=observation_spec.device
+        )
+        return observation_spec
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        parent = self.parent
+        if parent is None:
+            raise RuntimeError("SumoAttributeStage needs a parent env to build its action spec")
+        node_shape = self._node_shape(parent.full_observation_spec)
+        action_spec[self.action_key] = Bounded(
+            low=-1.0, high=1.0, shape=(*node_shape, self.action_dim), dtype=torch.float32, device=action_spec.device
+        )
+        return action_spec
+
+
+__all__ = ["SumoAttributeStage"]
