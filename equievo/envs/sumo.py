@@ -45,6 +45,7 @@ import dataclasses
 import logging
 import math
 from collections.abc import Sequence
+from typing import Literal
 
 import mujoco
 import numpy as np
@@ -79,6 +80,7 @@ SUMO_NUM_SCALARS = NUM_SCALARS + 1
 SUMO_VECTOR_CHANNEL_NAMES: tuple[str, ...] = VECTOR_CHANNEL_NAMES + ("arena_centre", "opponent_velocity")
 SUMO_NUM_VECTORS = NUM_VECTORS + 2
 _MODEL_CACHE_SIZE = 64
+_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 
 
 def _leaf(key) -> str:
@@ -155,12 +157,41 @@ def set_arena_radius(model: mujoco.MjModel, scene: SceneIndex, radius: float) ->
         raise ValueError("set_arena_radius: the scene has no arena (SceneOptions.arena_radius is None)")
     half_height = float(model.geom_size[g, 1])
     model.geom_size[g, 0] = radius
-    model.geom_rbound[g] = math.hypot(radius, half_height)
+    model.geom_rbound[g] = math.sqrt(radius * radius + half_height * half_height)  # as the compiler
     model.geom_aabb[g, 3:5] = radius
     start, count = int(model.body_bvhadr[0]), int(model.body_bvhnum[0])
     for node in range(start, start + count):
         if int(model.bvh_nodeid[node]) == g:
             model.bvh_aabb[node, 3:5] = radius
+
+
+def start_layout(
+    radius: torch.Tensor, inner: float, gap: float, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Start positions of the two agents on opposite sides of the centre (CompetEvo's layout, rotated).
+
+    In a frame rotated by a uniform angle ``phi`` about the centre, agent 0 is at
+    ``x ~ U(-R + gap, -inner)`` and agent 1 at ``x ~ U(inner, R - gap)``, each with
+    ``y ~ U(-(sqrt(R^2 - x^2) - gap), sqrt(R^2 - x^2) - gap)``.
+
+    Args:
+        radius: ``[K]`` float64 ring radii.
+        inner: smallest ``|x|`` in the rotated frame.
+        gap: margin from the ring edge.
+        generator: random generator.
+
+    Returns:
+        ``(xy [K, 2, 2], phi [K])``: world positions per agent and the rotation angles.
+    """
+    k = radius.shape[0]
+    u = torch.rand(k, NUM_AGENTS, 2, generator=generator, dtype=torch.float64)
+    x_abs = inner + (radius[:, None] - gap - inner) * u[..., 0]
+    y_lim = ((radius[:, None].square() - x_abs.square()).sqrt() - gap).clamp_min(0.0)
+    y = (2 * u[..., 1] - 1) * y_lim
+    x = torch.stack([-x_abs[:, 0], x_abs[:, 1]], dim=1)
+    phi = 2 * math.pi * torch.rand(k, generator=generator, dtype=torch.float64)
+    c, s = phi.cos()[:, None], phi.sin()[:, None]
+    return torch.stack([x * c - y * s, x * s + y * c], dim=-1), phi
 
 
 class AntsSumo(EnvBase):
@@ -187,6 +218,12 @@ class AntsSumo(EnvBase):
         start_noise: half-width of the uniform noise on hinge positions and velocities.
         start_lift: height added to the rest height at the start.
         integrator: MuJoCo integrator.
+        friction_cone: MuJoCo's friction cone. ``"pyramidal"`` (MuJoCo's default, the
+            paper's code) approximates the cone with facets fixed in the contact frame,
+            whose tangent axes do not turn with the scene, so a rotated scene evolves
+            slightly differently (visible within one step on sliding contacts);
+            ``"elliptic"`` makes the physics itself invariant under rotations about the
+            arena's axis (tested), at some cost per step.
         scene_options: further scene settings; the arguments above win.
         num_threads: physics threads (``None``: all cores).
         device: device of the output tensors (physics runs on the CPU).
@@ -221,6 +258,7 @@ class AntsSumo(EnvBase):
         start_noise: float = 0.1,
         start_lift: float = 0.02,
         integrator: str = "RK4",
+        friction_cone: Literal["pyramidal", "elliptic"] = "pyramidal",
         scene_options: SceneOptions | None = None,
         num_threads: int | None = None,
         device: str | torch.device = "cpu",
@@ -241,6 +279,8 @@ class AntsSumo(EnvBase):
                 f"arguments 'start_inner', 'start_gap': expected 0 <= start_inner < arena_radius[0] - start_gap, "
                 f"got {start_inner}, {gap} with arena_radius[0] = {low}"
             )
+        if friction_cone not in _CONES:
+            raise ValueError(f"argument 'friction_cone': expected one of {sorted(_CONES)}, got {friction_cone!r}")
         for name, value in (("start_noise", start_noise), ("start_lift", start_lift), ("fall_height", fall_height)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
@@ -258,6 +298,7 @@ class AntsSumo(EnvBase):
         self.set_dense_weight(dense_weight)
         self.start_inner, self.start_gap = float(start_inner), gap
         self.start_noise, self.start_lift = float(start_noise), float(start_lift)
+        self.friction_cone = friction_cone
         options = scene_options if scene_options is not None else SceneOptions()
         self.scene_options = dataclasses.replace(
             options, timestep=float(timestep), integrator=integrator, arena_radius=high,
@@ -328,6 +369,7 @@ class AntsSumo(EnvBase):
         if hit is not None:
             return hit
         model, scene = compile_scene(list(pair), self.scene_options, max_nodes=self.max_nodes)
+        model.opt.cone = _CONES[self.friction_cone]
         entry = (model, scene, pair_index(scene))
         if len(self._templates) >= _MODEL_CACHE_SIZE:
             stale = next(k for k in self._templates if k not in self._initial_keys)
@@ -358,14 +400,8 @@ class AntsSumo(EnvBase):
         g = self._rng
         low, high = self.arena_radius
         radius = low + (high - low) * torch.rand(k, generator=g, dtype=torch.float64)
-        inner, gap = self.start_inner, self.start_gap
-        u = torch.rand(k, NUM_AGENTS, 2, generator=g, dtype=torch.float64)
-        x_abs = inner + (radius[:, None] - gap - inner) * u[..., 0]
-        y_lim = (radius[:, None].square() - x_abs.square()).sqrt() - gap
-        y = (2 * u[..., 1] - 1) * y_lim.clamp_min(0.0)
-        x = torch.stack([-x_abs[:, 0], x_abs[:, 1]], dim=1)
-        phi = 2 * math.pi * torch.rand(k, 1, generator=g, dtype=torch.float64)
-        px, py = x * phi.cos() - y * phi.sin(), x * phi.sin() + y * phi.cos()
+        xy, _ = start_layout(radius, self.start_inner, self.start_gap, g)
+        px, py = xy[..., 0], xy[..., 1]
         yaw = 2 * math.pi * torch.rand(k, NUM_AGENTS, generator=g, dtype=torch.float64)
         n3 = self.max_nodes * 3
         noise = self.start_noise * (2 * torch.rand(k, 2, NUM_AGENTS, n3, generator=g, dtype=torch.float64) - 1)
@@ -736,4 +772,5 @@ __all__ = [
     "SUMO_VECTOR_CHANNEL_NAMES",
     "pair_index",
     "set_arena_radius",
+    "start_layout",
 ]

@@ -1,0 +1,78 @@
+"""play_matches and AgentPolicies: win / lose / draw rates between two policies on AntsSumo."""
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import TransformedEnv
+
+from equievo import keys
+from equievo.envs.sumo import AntsSumo
+from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.matches import AgentPolicies, play_matches
+from equievo.modules import make_actor
+
+N = 16
+
+
+class Still(TensorDictModuleBase):
+    """A trivial policy: zero torque on every hinge."""
+
+    in_keys = [keys.NODE_MASK]
+    out_keys = [keys.ACTION]
+
+    def forward(self, td):
+        td.set(keys.ACTION, torch.zeros(*td.get(keys.NODE_MASK).shape, 3))
+        return td
+
+
+def _env(pair, b=2, **kwargs):
+    return AntsSumo(batch_size=[b], morphology=pair, seed=0, max_nodes=N, num_threads=2, **kwargs)
+
+
+@pytest.mark.parametrize(
+    "pair,expected",
+    [
+        # a torso alone rests at 0.25 m on the arena, below the 0.29 m limit: it is out at once
+        (("ant", "atomic"), "win_rate"),
+        (("atomic", "ant"), "lose_rate"),
+        (("atomic", "atomic"), "draw_rate"),  # both out in the same step: a draw
+    ],
+)
+def test_decided_matches(pair, expected):
+    env = _env(pair)
+    result = play_matches(env, Still(), Still(), episodes=3)
+    assert result["episodes"] == 3 and result[expected] == 1.0
+    assert result["win_rate"] + result["lose_rate"] + result["draw_rate"] == pytest.approx(1.0)
+    assert result["lengths"] == [1, 1, 1]
+    assert all(2.5 <= r <= 4.5 for r in result["radii"])
+    env.close()
+
+
+def test_standing_still_until_the_time_limit_is_a_draw():
+    env = _env("ant", b=3, max_steps=6)
+    result = play_matches(env, Still(), Still(), episodes=5)  # two rounds of 3
+    assert result["episodes"] == 5 and result["draw_rate"] == 1.0 and result["lengths"] == [6] * 5
+    env.close()
+
+
+def test_learned_policies_with_the_design_stage():
+    env = TransformedEnv(_env("ant", max_steps=10), SumoAttributeStage())
+    torch.manual_seed(0)
+    dims = env.base_env.graph_dims()
+    a = make_actor(method="equievo", attribute_dim=5, **dims)
+    b = make_actor(method="plain", attribute_dim=5, **dims)
+    result = play_matches(env, a, b)
+    assert result["episodes"] == 2
+    assert result["win_rate"] + result["lose_rate"] + result["draw_rate"] == pytest.approx(1.0)
+    assert all(1 <= n <= 10 for n in result["lengths"])
+    env.close()
+
+
+def test_agent_policies_checks_the_agent_count():
+    env = _env("ant")
+    td = env.reset()
+    with pytest.raises(ValueError, match="2 agents"):
+        AgentPolicies([Still(), Still(), Still()])(td)
+    out = AgentPolicies([Still(), Still()])(td)
+    assert out[keys.AGENT_ACTION].shape == (2, 2, N, 3)
+    env.close()
