@@ -24,10 +24,14 @@ from equievo.envs.presets import PRESETS, preset
 from equievo.envs.render import SceneRenderer
 from equievo.envs.stage import EndReason, Stage, stage_from_counters
 from equievo.envs.stages import AttributeStage, StructureStage
+from equievo.envs.sumo import AntsSumo
+from equievo.envs.sumo_outcome import Outcome
+from equievo.envs.sumo_stage import SumoAttributeStage
 
 __all__ = [
     "AgentIndex",
     "AntNavigation",
+    "AntsSumo",
     "AttributeStage",
     "BatchedPhysics",
     "BodyState",
@@ -40,6 +44,7 @@ __all__ = [
     "NUM_SCALARS",
     "NUM_VECTORS",
     "Node",
+    "Outcome",
     "PRESETS",
     "SCALAR_LAYOUT",
     "SceneIndex",
@@ -47,6 +52,7 @@ __all__ = [
     "SceneRenderer",
     "Stage",
     "StructureStage",
+    "SumoAttributeStage",
     "VECTOR_LAYOUT",
     "build_scene",
     "compile_scene",

@@ -513,7 +513,7 @@ class AntsSumo(EnvBase):
             term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
         reason = self._end_reason.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
         agents = {
-            _leaf(keys.MORPHOLOGY): self._morph.clone(),
+            _leaf(keys.MORPHOLOGY): self._morph,
             _leaf(keys.OBSERVATION): self._observation(state, rest),
             _leaf(keys.DESIGN): {
                 _leaf(keys.STAGE): self._stage.clone(),
@@ -535,8 +535,11 @@ class AntsSumo(EnvBase):
             for key, value in ((keys.DONE, terminated | truncated), (keys.TERMINATED, terminated), (keys.TRUNCATED, truncated)):
                 root[key] = value.unsqueeze(-1)
                 agents[key] = value.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
-        root[keys.AGENTS] = TensorDict(agents, batch_size=shape)
-        out = TensorDict(root, batch_size=[b])
+        # Every value is a fresh CPU tensor of the right batch shape: skip TensorDict's checks
+        # (the morphology is shared, as in MorphologyTaskEnv: it is replaced, never edited in place).
+        cpu = torch.device("cpu")
+        root[keys.AGENTS] = TensorDict._new_unsafe(agents, batch_size=torch.Size(shape), device=cpu)
+        out = TensorDict._new_unsafe(root, batch_size=torch.Size([b]), device=cpu)
         return out if self.device == torch.device("cpu") else out.to(self.device)
 
     def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:

@@ -94,13 +94,18 @@ def test_defaults_follow_spec():
     assert env.weights == SumoRewardWeights(2000.0, 2000.0, 1000.0, 0.1, 10.0, 10.0, 2.0)
     model, _, scene = env.scene(0)
     assert model.opt.timestep == pytest.approx(0.003)
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and env.friction_cone == "pyramidal"
     g = scene.arena_geom_id
     assert model.geom_pos[g, 2] + model.geom_size[g, 1] == pytest.approx(0.5)  # arena top
     env.close()
 
 
 @pytest.mark.parametrize(
-    "kwargs", [dict(arena_radius=(3.0, 2.0)), dict(max_steps=0), dict(start_inner=2.0), dict(dense_weight=1.5)]
+    "kwargs",
+    [
+        dict(arena_radius=(3.0, 2.0)), dict(max_steps=0), dict(start_inner=2.0), dict(dense_weight=1.5),
+        dict(friction_cone="round"),
+    ],
 )
 def test_invalid_arguments(kwargs):
     with pytest.raises(ValueError):
@@ -428,3 +433,15 @@ def test_collector_and_gae_with_the_agents_group():
     assert batch[(keys.AGENTS, keys.ADVANTAGE)].shape == (2, 10, 2, 1)
     assert bool(torch.isfinite(batch[(keys.AGENTS, keys.ADVANTAGE)]).all())
     env.close()
+
+
+def test_benchmark_script_quick():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "sumo_env_throughput.py"
+    spec = importlib.util.spec_from_file_location("sumo_env_throughput", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    result = module.main(["--quick"])[2]
+    assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"]) and result["cpu_ratio"] > 0
