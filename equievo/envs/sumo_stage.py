@@ -32,7 +32,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Composite
+from torchrl.data import Binary, Bounded, Composite
 from torchrl.envs.transforms import Transform
 
 from equievo import keys
@@ -62,11 +62,13 @@ class SumoAttributeStage(Transform):
 
     Keys read: ``stage_key``, ``counter_key``, ``action_key``, ``morphology_key``,
     ``other_counter_key`` (all ``[B, M, ...]``, under ``keys.AGENTS``).
-    Keys written: on reset ``counter_key`` (= ``n_steps``) and ``stage_key`` and the rest-
-    pose observation; in the inverse pass the edited morphology and ``counter_key - 1``
-    of the agents in ATTRIBUTE.
+    Keys written: on reset ``counter_key`` (= ``n_steps``), ``stage_key``, ``mask_key``
+    and the rest-pose observation; in the inverse pass the edited morphology and
+    ``counter_key - 1`` of the agents in ATTRIBUTE; after the step ``mask_key`` from the
+    next morphology.
     Spec changes: action ``action_key`` ``Bounded(-1, 1)`` ``[B, M, N, A]``; observation
-    ``counter_key`` ``[B, M]`` in ``[0, n_steps]``.
+    ``counter_key`` ``[B, M]`` in ``[0, n_steps]``, ``mask_key`` bool ``[B, M, N, A]``
+    (``design_ops.attribute_mask``: the entries that change the body).
 
     Args:
         n_steps: attribute steps per episode (1).
@@ -74,6 +76,7 @@ class SumoAttributeStage(Transform):
         bounds: transform2act bounds.
         edit_range: transform2act: also edit hinge ranges.
         action_key: the per-agent attribute action.
+        mask_key: the per-agent mask of action entries that change the body.
         counter_key: per-agent attribute steps left.
         other_counter_key: per-agent structure steps left (read to derive the stage).
         stage_key: per-agent stage.
@@ -95,6 +98,7 @@ class SumoAttributeStage(Transform):
         edit_range: bool = False,
         *,
         action_key: NestedKey = keys.AGENT_ATTRIBUTE_ACTION,
+        mask_key: NestedKey = keys.AGENT_ATTRIBUTE_MASK,
         counter_key: NestedKey = keys.AGENT_ATTRIBUTE_STEPS_LEFT,
         other_counter_key: NestedKey = keys.AGENT_STRUCTURE_STEPS_LEFT,
         stage_key: NestedKey = keys.AGENT_STAGE,
@@ -108,13 +112,14 @@ class SumoAttributeStage(Transform):
             raise ValueError(f"SumoAttributeStage.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
         if mode == "competevo" and edit_range:
             raise ValueError("SumoAttributeStage.edit_range: only mode 'transform2act' edits joint ranges")
-        super().__init__(in_keys=[], out_keys=[counter_key, stage_key])
+        super().__init__(in_keys=[], out_keys=[counter_key, stage_key, mask_key])
         self.n_steps = n_steps
         self.mode = mode
         self.bounds = bounds if bounds is not None else AttributeBounds()
         self.edit_range = edit_range
         self.action_dim = design_ops.attribute_dim(mode, edit_range)
         self.action_key = action_key
+        self.mask_key = mask_key
         self.counter_key = counter_key
         self.other_counter_key = other_counter_key
         self.stage_key = stage_key
@@ -138,7 +143,11 @@ class SumoAttributeStage(Transform):
             tensordict_reset.update(observation.to(tensordict_reset.device))
         _set_owned(tensordict_reset, self.counter_key, counter)
         _set_owned(tensordict_reset, self.stage_key, stage)
+        _set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
         return tensordict_reset
+
+    def _mask(self, td: TensorDictBase) -> torch.Tensor:
+        return design_ops.attribute_mask(td.get(self.morphology_key), self.mode, self.bounds, self.edit_range)
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         stage = tensordict.get(self.stage_key, None)
@@ -160,6 +169,7 @@ class SumoAttributeStage(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if next_tensordict.get(self.counter_key, None) is None:
             _set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
+        _set_owned(next_tensordict, self.mask_key, self._mask(next_tensordict))
         return next_tensordict
 
     # --- specs ----------------------------------------------------------------------
@@ -173,9 +183,13 @@ class SumoAttributeStage(Transform):
         return node_spec.shape
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        shape = self._node_shape(observation_spec)[:-1]
+        node_shape = self._node_shape(observation_spec)
+        device = observation_spec.device
         observation_spec[self.counter_key] = Bounded(
-            low=0, high=self.n_steps, shape=shape, dtype=torch.int64, device=observation_spec.device
+            low=0, high=self.n_steps, shape=node_shape[:-1], dtype=torch.int64, device=device
+        )
+        observation_spec[self.mask_key] = Binary(
+            n=self.action_dim, shape=(*node_shape, self.action_dim), dtype=torch.bool, device=device
         )
         return observation_spec
 

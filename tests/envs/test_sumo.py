@@ -380,6 +380,10 @@ def test_attribute_stage_edits_each_agent_and_the_match_uses_it():
     assert float(td[keys.AGENT_GOAL].abs().max()) == 0.0
     assert float(td[keys.OPPONENT_VELOCITY].abs().max()) == 0.0
     assert float(td[keys.AGENT_NODE_SCALARS][..., -1].abs().max()) == 0.0
+    mask = td[keys.AGENT_ATTRIBUTE_MASK]
+    assert mask.shape == (2, 2, N, 5)
+    assert not bool(mask[:, :, 0, 0].any()) and not bool(mask[:, :, 9:].any())  # the root's zero bone, padding
+    assert bool(mask[:, :, 1, :3].all()) and not bool(mask[:, :, 1, 3:].any())  # a hip: length, radius, one gear
     scale = torch.zeros(2, 2, N, 5)
     scale[:, 0] = 0.5  # agent 0: limbs x1.25, gears x1.2
     scale[:, 1] = -0.5  # agent 1: limbs x0.75, gears x0.8
