@@ -10,17 +10,13 @@ is ``[B, 2, N, S]``, ``keys.AGENT_ACTION`` ``[B, 2, N, 3]``, ``keys.AGENT_REWARD
 the group ``"agents"``. ``DONE`` / ``TERMINATED`` / ``TRUNCATED`` are also written at the
 root ``[B, 1]`` (an episode always ends for both agents at once).
 
-Observation of each agent (docs/design.md §6): its own body graph as in Ant
-Navigation (``equievo.envs.observation``; 26 scalars, 9 vector channels) with the
-opponent's root as the target (channel ``target`` = opponent root minus node,
-``GOAL`` = opponent root minus own root), plus one scalar, the arena radius, and two
-vector channels: ``arena_centre`` (the arena top's centre minus the node) and
-``opponent_velocity`` (the opponent root's world velocity, also under
-``keys.OPPONENT_VELOCITY``). Every vector is a world-frame difference or velocity and
-the only fixed point, the arena centre, lies on the symmetry axis, so rotating the
-whole scene about that axis rotates every vector and leaves every scalar unchanged.
+Observation of each agent (``equievo.envs.sumo_observation``, docs/design.md §6): its
+own body graph as in Ant Navigation with the opponent's root as the target, plus the
+arena radius (a scalar) and two vector channels, ``arena_centre`` and
+``opponent_velocity``; every vector is a world-frame difference or velocity about the
+arena's axis, so O_g(3) about that axis is exact.
 
-Arena radius: the cylinder is a world geom, so each scene owns a private copy of its
+Arena radius (``equievo.envs.sumo_scene``): the cylinder is a world geom, so each scene owns a private copy of its
 compiled model, and a new radius is written into ``geom_size``, ``geom_rbound``,
 ``geom_aabb`` and the arena's leaf of the world body's ``bvh_aabb`` (exactly the model
 fields a recompile changes; tested against a compiled model). That costs four numbers
@@ -57,10 +53,15 @@ from torchrl.envs import EnvBase
 from equievo import keys
 from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, compile_scene
 from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morphology, MorphologyError, stack_morphologies
-from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, VECTOR_CHANNEL_NAMES, BodyState, graph_observation, rest_pose_state
+from equievo.envs.observation import BodyState
 from equievo.envs.physics import BatchedPhysics
-from equievo.envs.presets import preset
 from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.envs.sumo_observation import (
+    SUMO_NUM_SCALARS,
+    SUMO_NUM_VECTORS,
+    SUMO_VECTOR_CHANNEL_NAMES,
+    sumo_observation,
+)
 from equievo.envs.sumo_outcome import (
     REWARD_TERMS,
     Outcome,
@@ -71,14 +72,10 @@ from equievo.envs.sumo_outcome import (
     is_out,
     sparse_terms,
 )
+from equievo.envs.sumo_scene import NUM_AGENTS, PairTables, pair_index, resolve_pairs, set_arena_radius, start_layout
 
 logger = logging.getLogger(__name__)
 
-NUM_AGENTS = 2
-SUMO_NUM_SCALARS = NUM_SCALARS + 1
-"""Per-node scalars: the navigation layout plus the arena radius (last column)."""
-SUMO_VECTOR_CHANNEL_NAMES: tuple[str, ...] = VECTOR_CHANNEL_NAMES + ("arena_centre", "opponent_velocity")
-SUMO_NUM_VECTORS = NUM_VECTORS + 2
 _MODEL_CACHE_SIZE = 64
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 
@@ -89,109 +86,6 @@ def _leaf(key) -> str:
 
 def _content_key(pair: TensorDictBase) -> bytes:
     return b"".join(pair[name].numpy().tobytes() for name in MORPHOLOGY_LEAVES)
-
-
-def _resolve_pairs(morphology, batch: int) -> list[tuple[Morphology, Morphology]]:
-    def one(item, where: str) -> Morphology:
-        if isinstance(item, str):
-            return preset(item)
-        if isinstance(item, Morphology):
-            return item
-        raise ValueError(f"argument 'morphology'{where}: expected a Morphology or preset name, got {type(item)}")
-
-    if isinstance(morphology, (str, Morphology)):
-        pair = (one(morphology, ""), one(morphology, ""))
-        return [pair] * batch
-    items = list(morphology)
-    if len(items) == NUM_AGENTS and all(isinstance(x, (str, Morphology)) for x in items):
-        pair = (one(items[0], "[0]"), one(items[1], "[1]"))
-        return [pair] * batch
-    if len(items) != batch:
-        raise ValueError(f"argument 'morphology': expected one pair or {batch} pairs (batch size), got {len(items)}")
-    out = []
-    for i, pair in enumerate(items):
-        pair = list(pair)
-        if len(pair) != NUM_AGENTS:
-            raise ValueError(f"argument 'morphology'[{i}]: expected a pair of morphologies, got {len(pair)}")
-        out.append((one(pair[0], f"[{i}][0]"), one(pair[1], f"[{i}][1]")))
-    return out
-
-
-def pair_index(scene: SceneIndex) -> AgentIndex:
-    """One ``AgentIndex`` over both agents (nodes of agent 0, then agent 1) for ``BatchedPhysics``.
-
-    Only its actuator, hinge and body tables are meaningful (``BatchedPhysics`` scatters
-    the controls ``[2 * N * 3]`` with it); per-agent roots come from ``scene``.
-    """
-    a, b = scene[0], scene[1]
-    return AgentIndex(
-        name="pair",
-        num_nodes=a.num_nodes + b.num_nodes,
-        body_id=np.concatenate([a.body_id, b.body_id]),
-        qpos_adr=np.concatenate([a.qpos_adr, b.qpos_adr]),
-        dof_adr=np.concatenate([a.dof_adr, b.dof_adr]),
-        actuator_id=np.concatenate([a.actuator_id, b.actuator_id]),
-        root_body_id=a.root_body_id,
-        root_qpos_adr=a.root_qpos_adr,
-        root_dof_adr=a.root_dof_adr,
-        geom_ids=np.concatenate([a.geom_ids, b.geom_ids]),
-        camera_id=a.camera_id,
-        rest_height=a.rest_height,
-    )
-
-
-def set_arena_radius(model: mujoco.MjModel, scene: SceneIndex, radius: float) -> None:
-    """Gives the arena cylinder of ``model`` a new radius, as a recompile would.
-
-    Writes ``geom_size``, ``geom_rbound``, ``geom_aabb`` and the arena's leaf of the
-    world body's ``bvh_aabb``; the other fields of a compiled model do not depend on
-    the radius of a world geom (``tests/envs/test_sumo.py`` compares every array).
-
-    Args:
-        model: the scene's model (owned by one element: it is edited in place).
-        scene: its index (``arena_geom_id``).
-        radius: the new radius (m).
-    """
-    g = scene.arena_geom_id
-    if g < 0:
-        raise ValueError("set_arena_radius: the scene has no arena (SceneOptions.arena_radius is None)")
-    half_height = float(model.geom_size[g, 1])
-    model.geom_size[g, 0] = radius
-    model.geom_rbound[g] = math.sqrt(radius * radius + half_height * half_height)  # as the compiler
-    model.geom_aabb[g, 3:5] = radius
-    start, count = int(model.body_bvhadr[0]), int(model.body_bvhnum[0])
-    for node in range(start, start + count):
-        if int(model.bvh_nodeid[node]) == g:
-            model.bvh_aabb[node, 3:5] = radius
-
-
-def start_layout(
-    radius: torch.Tensor, inner: float, gap: float, generator: torch.Generator
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Start positions of the two agents on opposite sides of the centre (CompetEvo's layout, rotated).
-
-    In a frame rotated by a uniform angle ``phi`` about the centre, agent 0 is at
-    ``x ~ U(-R + gap, -inner)`` and agent 1 at ``x ~ U(inner, R - gap)``, each with
-    ``y ~ U(-(sqrt(R^2 - x^2) - gap), sqrt(R^2 - x^2) - gap)``.
-
-    Args:
-        radius: ``[K]`` float64 ring radii.
-        inner: smallest ``|x|`` in the rotated frame.
-        gap: margin from the ring edge.
-        generator: random generator.
-
-    Returns:
-        ``(xy [K, 2, 2], phi [K])``: world positions per agent and the rotation angles.
-    """
-    k = radius.shape[0]
-    u = torch.rand(k, NUM_AGENTS, 2, generator=generator, dtype=torch.float64)
-    x_abs = inner + (radius[:, None] - gap - inner) * u[..., 0]
-    y_lim = ((radius[:, None].square() - x_abs.square()).sqrt() - gap).clamp_min(0.0)
-    y = (2 * u[..., 1] - 1) * y_lim
-    x = torch.stack([-x_abs[:, 0], x_abs[:, 1]], dim=1)
-    phi = 2 * math.pi * torch.rand(k, generator=generator, dtype=torch.float64)
-    c, s = phi.cos()[:, None], phi.sin()[:, None]
-    return torch.stack([x * c - y * s, x * s + y * c], dim=-1), phi
 
 
 class AntsSumo(EnvBase):
@@ -309,7 +203,7 @@ class AntsSumo(EnvBase):
             self._rng.seed()
         else:
             self._rng.manual_seed(int(seed))
-        pairs = _resolve_pairs(morphology, b)
+        pairs = resolve_pairs(morphology, b)
         self._initial_td = torch.stack([stack_morphologies(list(p), max_nodes) for p in pairs], dim=0)
         self._initial_keys = [_content_key(self._initial_td[i]) for i in range(b)]
         self._templates: dict[bytes, tuple[mujoco.MjModel, SceneIndex, AgentIndex]] = {}
@@ -319,11 +213,7 @@ class AntsSumo(EnvBase):
         self._models: list[mujoco.MjModel | None] = [None] * b
         self._scenes: list[SceneIndex | None] = [None] * b
         self._model_keys: list[bytes | None] = [None] * b
-        n3 = max_nodes * 3
-        self._body_index = torch.zeros(b, NUM_AGENTS, max_nodes, dtype=torch.int64)
-        self._root_body = torch.zeros(b, NUM_AGENTS, dtype=torch.int64)
-        self._qpos_index = torch.zeros(b, NUM_AGENTS * n3, dtype=torch.int64)
-        self._dof_index = torch.zeros(b, NUM_AGENTS * n3, dtype=torch.int64)
+        self._tables = PairTables(b, max_nodes)
         self._morph = self._initial_td.clone()
         self._radius = torch.full((b,), high)
         zeros = torch.zeros(b, NUM_AGENTS, dtype=torch.int64)
@@ -332,7 +222,6 @@ class AntsSumo(EnvBase):
         self._steps = torch.zeros(b, dtype=torch.int64)
         self._end_reason = torch.zeros(b, dtype=torch.int64)
         self._outcome = zeros.clone()
-        self._gravity = torch.tensor([0.0, 0.0, -1.0]).expand(b, NUM_AGENTS, 3).clone()
         self._centre = torch.tensor([0.0, 0.0, self.arena_height])
         for i in range(b):
             self._adopt(i, self._initial_keys[i])
@@ -385,14 +274,7 @@ class AntsSumo(EnvBase):
         model = copy.copy(template)
         self._models[i], self._scenes[i], self._model_keys[i] = model, scene, key
         self._physics.set_element(i, model, merged)
-        for a in range(NUM_AGENTS):
-            agent = scene[a]
-            body = torch.from_numpy(agent.body_id.copy()).clamp_min(0)
-            self._body_index[i, a] = body
-            self._root_body[i, a] = agent.root_body_id
-        for table, name in ((self._qpos_index, "qpos_adr"), (self._dof_index, "dof_adr")):
-            flat = np.concatenate([getattr(scene[a], name).reshape(-1) for a in range(NUM_AGENTS)])
-            table[i] = torch.from_numpy(flat.copy()).clamp_min(0)
+        self._tables.set_scene(i, scene)
 
     def _start_control(self, ids: list[int]) -> None:
         """Draws a radius and a start state for elements ``ids`` (models adopted) and resets their episode."""
@@ -437,27 +319,7 @@ class AntsSumo(EnvBase):
         Returns:
             The float32 ``BodyState`` (non-finite scenes zeroed) and the ``[B]`` finite mask.
         """
-        raw = self._physics.raw
-        b, n = self.batch_size[0], self.max_nodes
-        rows = torch.arange(b).unsqueeze(1)
-        body = self._body_index.view(b, NUM_AGENTS * n)
-        position = raw.xpos[rows, body]
-        rotation = raw.xmat[rows, body].view(b, NUM_AGENTS * n, 3, 3)
-        cvel = raw.cvel[rows, body]
-        com = raw.subtree_com[rows, self._root_body].repeat_interleave(n, dim=1)
-        angular = cvel[..., :3]
-        linear = cvel[..., 3:] + torch.cross(angular, position - com, dim=-1)
-        joint_position = raw.qpos.gather(1, self._qpos_index)
-        joint_velocity = raw.qvel.gather(1, self._dof_index)
-        flat = (b * NUM_AGENTS, n)
-        state = BodyState(
-            position.reshape(*flat, 3).float(),
-            rotation.reshape(*flat, 3, 3).float(),
-            linear.reshape(*flat, 3).float(),
-            angular.reshape(*flat, 3).float(),
-            joint_position.reshape(*flat, 3).float(),
-            joint_velocity.reshape(*flat, 3).float(),
-        )
+        state = self._tables.gather(self._physics.raw)
         finite = self._physics.finite()
         if not bool(finite.all()):
             keep = finite.repeat_interleave(NUM_AGENTS)
@@ -465,38 +327,6 @@ class AntsSumo(EnvBase):
         return state, finite
 
     # ------------------------------------------------------------------ observation
-    def _observation(self, state: BodyState, rest: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """Per-agent graph observation ``[B, 2, ...]`` (rest pose and no task channels where ``rest``)."""
-        b, n = self.batch_size[0], self.max_nodes
-        morph = self._morph.reshape(b * NUM_AGENTS)
-        valid = None
-        if rest is not None:
-            rest_flat = rest.repeat_interleave(NUM_AGENTS)
-            state = state.where(~rest_flat, rest_pose_state(morph))
-            valid = ~rest_flat
-        root = state.position[:, 0]
-        opponent = root.view(b, NUM_AGENTS, 3).flip(1).reshape(-1, 3)
-        graph = graph_observation(state, morph, opponent, valid)
-        node_f = morph[keys.NODE_MASK[-1]].unsqueeze(-1).float()  # [2B, N, 1]
-        live = torch.ones(b * NUM_AGENTS, 1) if valid is None else valid.float().unsqueeze(-1)
-        to_centre = (self._centre - state.position) * node_f * live.unsqueeze(-1)
-        opp_vel = state.linear_velocity[:, 0].view(b, NUM_AGENTS, 3).flip(1).reshape(-1, 3) * live
-        vectors = torch.cat(
-            [graph["node_vectors"], to_centre.unsqueeze(-1), (opp_vel.unsqueeze(1) * node_f).unsqueeze(-1)], dim=-1
-        )
-        radius = self._radius.repeat_interleave(NUM_AGENTS).view(-1, 1, 1) * node_f * live.unsqueeze(-1)
-        scalars = torch.cat([graph["node_scalars"], radius], dim=-1)
-        shape = (b, NUM_AGENTS)
-        return {
-            _leaf(keys.NODE_SCALARS): scalars.view(*shape, n, SUMO_NUM_SCALARS),
-            _leaf(keys.NODE_VECTORS): vectors.view(*shape, n, 3, SUMO_NUM_VECTORS),
-            _leaf(keys.NODE_POSITIONS): graph["node_positions"].view(*shape, n, 3),
-            _leaf(keys.GRAVITY): self._gravity.clone(),
-            _leaf(keys.GOAL): graph["goal"].view(*shape, 3),
-            _leaf(keys.OPPONENT_VELOCITY): opp_vel.view(*shape, 3),
-            _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY].clone(),
-        }
-
     def _output(
         self,
         state: BodyState,
@@ -514,7 +344,7 @@ class AntsSumo(EnvBase):
         reason = self._end_reason.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
         agents = {
             _leaf(keys.MORPHOLOGY): self._morph,
-            _leaf(keys.OBSERVATION): self._observation(state, rest),
+            _leaf(keys.OBSERVATION): sumo_observation(state, self._morph, self._radius, self._centre, rest),
             _leaf(keys.DESIGN): {
                 _leaf(keys.STAGE): self._stage.clone(),
                 _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
@@ -776,4 +606,4 @@ __all__ = [
     "pair_index",
     "set_arena_radius",
     "start_layout",
-]
+]  # the helpers are re-exported from sumo_scene / sumo_observation for convenience

@@ -1,0 +1,103 @@
+"""The per-agent graph observation of Ants Sumo (docs/design.md §6), built for a whole batch.
+
+Each agent sees its own body graph as in Ant Navigation (``graph_observation``, 26
+scalars and 9 vector channels) with the opponent's root as the target (channel
+``target`` = opponent root minus node, ``GOAL`` = opponent root minus own root), plus:
+
+* scalar 26: the arena radius;
+* vector channel 9 ``arena_centre``: the arena top's centre minus the node;
+* vector channel 10 ``opponent_velocity``: the opponent root's world velocity (also
+  returned alone as ``OPPONENT_VELOCITY``).
+
+Every vector is a world-frame difference or velocity and the only fixed point used, the
+arena centre, lies on the scene's symmetry axis, so rotating the scene about that axis
+rotates every vector and leaves every scalar unchanged. In design steps (``rest``) the
+agents are observed in their rest pose and every task entry (opponent, centre, radius)
+is zero.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from equievo import keys
+from equievo.envs.morphology import JOINT_MASK_KEY, NODE_MASK_KEY
+from equievo.envs.observation import (
+    NUM_SCALARS,
+    NUM_VECTORS,
+    VECTOR_CHANNEL_NAMES,
+    BodyState,
+    graph_observation,
+    rest_pose_state,
+)
+from equievo.envs.sumo_scene import NUM_AGENTS
+
+SUMO_NUM_SCALARS = NUM_SCALARS + 1
+"""Per-node scalars: the navigation layout plus the arena radius (last column)."""
+SUMO_NUM_VECTORS = NUM_VECTORS + 2
+"""Per-node vector channels: the navigation layout plus ``arena_centre`` and ``opponent_velocity``."""
+SUMO_VECTOR_CHANNEL_NAMES: tuple[str, ...] = VECTOR_CHANNEL_NAMES + ("arena_centre", "opponent_velocity")
+
+
+def _leaf(key) -> str:
+    return key[-1] if isinstance(key, tuple) else key
+
+
+def _opponent(x: torch.Tensor) -> torch.Tensor:
+    """Swaps the two agents of every scene in a ``[B * 2, ...]`` tensor."""
+    return x.view(-1, NUM_AGENTS, *x.shape[1:]).flip(1).reshape(x.shape)
+
+
+def sumo_observation(
+    state: BodyState,
+    morphology: TensorDictBase,
+    radius: torch.Tensor,
+    centre: torch.Tensor,
+    rest: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Builds both agents' observation entries (leaf names of ``keys.OBSERVATION``).
+
+    Args:
+        state: ``[B * 2, N]`` per-node state (agent 0, 1 per scene; finite).
+        morphology: ``[B, 2]`` morphology TensorDict.
+        radius: ``[B]`` arena radius.
+        centre: ``[3]`` world position of the arena top's centre.
+        rest: ``[B]`` bool, scenes observed in their rest pose (design steps); ``None``: none.
+
+    Returns:
+        ``node_scalars`` ``[B, 2, N, 27]``, ``node_vectors`` ``[B, 2, N, 3, 11]``,
+        ``node_positions`` ``[B, 2, N, 3]``, ``gravity``, ``goal``, ``opponent_velocity``
+        ``[B, 2, 3]`` and ``actuator_mask`` ``[B, 2, N, 3]``.
+    """
+    b, agents, n = morphology.batch_size[0], NUM_AGENTS, morphology[NODE_MASK_KEY].shape[-1]
+    flat = morphology.reshape(b * agents)
+    valid = None
+    if rest is not None:
+        rest_flat = rest.repeat_interleave(agents)
+        state = state.where(~rest_flat, rest_pose_state(flat))
+        valid = ~rest_flat
+    graph = graph_observation(state, flat, _opponent(state.position[:, 0]), valid)
+    node = flat[NODE_MASK_KEY].unsqueeze(-1).float()  # [2B, N, 1]
+    if valid is not None:
+        node = node * valid.view(-1, 1, 1).float()  # task entries vanish in design steps
+    to_centre = (centre - state.position) * node
+    opponent_velocity = _opponent(state.linear_velocity[:, 0]) * node[:, 0]
+    vectors = torch.cat(
+        [graph["node_vectors"], to_centre.unsqueeze(-1), (opponent_velocity.unsqueeze(1) * node).unsqueeze(-1)],
+        dim=-1,
+    )
+    scalars = torch.cat([graph["node_scalars"], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1)
+    shape = (b, agents)
+    return {
+        _leaf(keys.NODE_SCALARS): scalars.view(*shape, n, SUMO_NUM_SCALARS),
+        _leaf(keys.NODE_VECTORS): vectors.view(*shape, n, 3, SUMO_NUM_VECTORS),
+        _leaf(keys.NODE_POSITIONS): graph["node_positions"].view(*shape, n, 3),
+        _leaf(keys.GRAVITY): torch.tensor([0.0, 0.0, -1.0]).expand(*shape, 3).clone(),
+        _leaf(keys.GOAL): graph["goal"].view(*shape, 3),
+        _leaf(keys.OPPONENT_VELOCITY): opponent_velocity.view(*shape, 3),
+        _leaf(keys.ACTUATOR_MASK): morphology[JOINT_MASK_KEY].clone(),
+    }
+
+
+__all__ = ["SUMO_NUM_SCALARS", "SUMO_NUM_VECTORS", "SUMO_VECTOR_CHANNEL_NAMES", "sumo_observation"]
