@@ -119,6 +119,8 @@ class AntsSumo(EnvBase):
             ``"elliptic"`` makes the physics itself invariant under rotations about the
             arena's axis (tested), at some cost per step.
         scene_options: further scene settings; the arguments above win.
+        trim_padding: gather the state and build the graph on the node rows up to the
+            largest real node count of the batch only, then pad (same output, less work).
         num_threads: physics threads (``None``: all cores).
         device: device of the output tensors (physics runs on the CPU).
         seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
@@ -154,6 +156,7 @@ class AntsSumo(EnvBase):
         integrator: str = "RK4",
         friction_cone: Literal["pyramidal", "elliptic"] = "pyramidal",
         scene_options: SceneOptions | None = None,
+        trim_padding: bool = True,
         num_threads: int | None = None,
         device: str | torch.device = "cpu",
         seed: int | None = None,
@@ -193,6 +196,7 @@ class AntsSumo(EnvBase):
         self.start_inner, self.start_gap = float(start_inner), gap
         self.start_noise, self.start_lift = float(start_noise), float(start_lift)
         self.friction_cone = friction_cone
+        self.trim_padding = bool(trim_padding)
         options = scene_options if scene_options is not None else SceneOptions()
         self.scene_options = dataclasses.replace(
             options, timestep=float(timestep), integrator=integrator, arena_radius=high,
@@ -311,15 +315,20 @@ class AntsSumo(EnvBase):
 
     # ------------------------------------------------------------------ state
     def body_state(self) -> tuple[BodyState, torch.Tensor]:
-        """Both agents' per-node world-frame state, flattened to ``[B * 2, N]`` (agent 0, 1 per scene).
+        """Both agents' per-node world-frame state, flattened to ``[B * 2, n]`` (agent 0, 1 per scene).
 
-        Linear velocities are moved from each agent's subtree centre of mass (where
-        MuJoCo's ``cvel`` is expressed) to the body origins, per agent.
+        ``n`` is ``N``, or with ``trim_padding`` one past the last real node row of the
+        batch's morphologies. Linear velocities are moved from each agent's subtree
+        centre of mass (where MuJoCo's ``cvel`` is expressed) to the body origins.
 
         Returns:
             The float32 ``BodyState`` (non-finite scenes zeroed) and the ``[B]`` finite mask.
         """
-        state = self._tables.gather(self._physics.raw)
+        rows = None
+        if self.trim_padding:
+            mask = self._morph[keys.NODE_MASK[-1]]
+            rows = max(int((mask * torch.arange(1, self.max_nodes + 1)).amax()), 1)
+        state = self._tables.gather(self._physics.raw, rows)
         finite = self._physics.finite()
         if not bool(finite.all()):
             keep = finite.repeat_interleave(NUM_AGENTS)

@@ -49,6 +49,15 @@ def _opponent(x: torch.Tensor) -> torch.Tensor:
     return x.view(-1, NUM_AGENTS, *x.shape[1:]).flip(1).reshape(x.shape)
 
 
+def _pad(x: torch.Tensor, rows: int) -> torch.Tensor:
+    """Pads dim 1 of ``x`` with zero rows up to ``rows``."""
+    if x.shape[1] == rows:
+        return x
+    out = x.new_zeros(x.shape[0], rows, *x.shape[2:])
+    out[:, : x.shape[1]] = x
+    return out
+
+
 def sumo_observation(
     state: BodyState,
     morphology: TensorDictBase,
@@ -58,9 +67,13 @@ def sumo_observation(
 ) -> dict[str, torch.Tensor]:
     """Builds both agents' observation entries (leaf names of ``keys.OBSERVATION``).
 
+    The graph is computed on the first ``n`` node rows of ``state`` (``n <= N``, at least
+    every real node: rows past them are padding) and padded back to ``N`` with zeros,
+    which is what a full-width computation gives on padding rows (tested exactly).
+
     Args:
-        state: ``[B * 2, N]`` per-node state (agent 0, 1 per scene; finite).
-        morphology: ``[B, 2]`` morphology TensorDict.
+        state: ``[B * 2, n]`` per-node state (agent 0, 1 per scene; finite).
+        morphology: ``[B, 2]`` morphology TensorDict (``N`` node rows).
         radius: ``[B]`` arena radius.
         centre: ``[3]`` world position of the arena top's centre.
         rest: ``[B]`` bool, scenes observed in their rest pose (design steps); ``None``: none.
@@ -70,8 +83,11 @@ def sumo_observation(
         ``node_positions`` ``[B, 2, N, 3]``, ``gravity``, ``goal``, ``opponent_velocity``
         ``[B, 2, 3]`` and ``actuator_mask`` ``[B, 2, N, 3]``.
     """
-    b, agents, n = morphology.batch_size[0], NUM_AGENTS, morphology[NODE_MASK_KEY].shape[-1]
+    b, agents, full = morphology.batch_size[0], NUM_AGENTS, morphology[NODE_MASK_KEY].shape[-1]
+    n = state.position.shape[1]
     flat = morphology.reshape(b * agents)
+    if n != full:
+        flat = flat.apply(lambda x: x[:, :n])
     valid = None
     if rest is not None:
         rest_flat = rest.repeat_interleave(agents)
@@ -90,9 +106,9 @@ def sumo_observation(
     scalars = torch.cat([graph["node_scalars"], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1)
     shape = (b, agents)
     return {
-        _leaf(keys.NODE_SCALARS): scalars.view(*shape, n, SUMO_NUM_SCALARS),
-        _leaf(keys.NODE_VECTORS): vectors.view(*shape, n, 3, SUMO_NUM_VECTORS),
-        _leaf(keys.NODE_POSITIONS): graph["node_positions"].view(*shape, n, 3),
+        _leaf(keys.NODE_SCALARS): _pad(scalars, full).view(*shape, full, SUMO_NUM_SCALARS),
+        _leaf(keys.NODE_VECTORS): _pad(vectors, full).view(*shape, full, 3, SUMO_NUM_VECTORS),
+        _leaf(keys.NODE_POSITIONS): _pad(graph["node_positions"], full).view(*shape, full, 3),
         _leaf(keys.GRAVITY): torch.tensor([0.0, 0.0, -1.0]).expand(*shape, 3).clone(),
         _leaf(keys.GOAL): graph["goal"].view(*shape, 3),
         _leaf(keys.OPPONENT_VELOCITY): opponent_velocity.view(*shape, 3),

@@ -155,25 +155,31 @@ class PairTables:
             flat = np.concatenate([getattr(scene[a], name).reshape(-1) for a in range(NUM_AGENTS)])
             table[i] = torch.from_numpy(flat).clamp_min(0)
 
-    def gather(self, raw: RawState) -> BodyState:
-        """Both agents' per-node world-frame state, flattened to ``[B * 2, N]`` (agent 0, 1 per scene).
+    def gather(self, raw: RawState, rows: int | None = None) -> BodyState:
+        """Both agents' per-node world-frame state, flattened to ``[B * 2, rows]`` (agent 0, 1 per scene).
 
         Linear velocities are moved from each agent's subtree centre of mass (where
         MuJoCo's ``cvel`` is expressed) to the body origins: ``v = v_com + w x (x - com)``.
 
         Args:
             raw: ``BatchedPhysics.raw`` (padded float64 buffers).
+            rows: gather node rows ``[0, rows)`` of every agent only (``None``: all ``N``);
+                real nodes come first, so any ``rows`` >= the largest node count keeps them all.
 
         Returns:
             A float32 ``BodyState``; rows past an agent's nodes are not masked here.
         """
-        b, n = self.body_index.shape[0], self.max_nodes
-        rows = torch.arange(b).unsqueeze(1)
-        body = self.body_index.view(b, NUM_AGENTS * n)
-        position = raw.xpos[rows, body]
-        rotation = raw.xmat[rows, body].view(b, NUM_AGENTS * n, 3, 3)
-        cvel = raw.cvel[rows, body]
-        com = raw.subtree_com[rows, self.root_body].repeat_interleave(n, dim=1)
+        b, n = self.body_index.shape[0], self.max_nodes if rows is None else rows
+        qpos_index, dof_index = self.qpos_index, self.dof_index
+        if n != self.max_nodes:
+            qpos_index = qpos_index.view(b, NUM_AGENTS, self.max_nodes * 3)[..., : n * 3].reshape(b, -1)
+            dof_index = dof_index.view(b, NUM_AGENTS, self.max_nodes * 3)[..., : n * 3].reshape(b, -1)
+        scene = torch.arange(b).unsqueeze(1)
+        body = self.body_index[..., :n].reshape(b, NUM_AGENTS * n)
+        position = raw.xpos[scene, body]
+        rotation = raw.xmat[scene, body].view(b, NUM_AGENTS * n, 3, 3)
+        cvel = raw.cvel[scene, body]
+        com = raw.subtree_com[scene, self.root_body].repeat_interleave(n, dim=1)
         angular = cvel[..., :3]
         linear = cvel[..., 3:] + torch.cross(angular, position - com, dim=-1)
         flat = (b * NUM_AGENTS, n)
@@ -182,8 +188,8 @@ class PairTables:
             rotation.reshape(*flat, 3, 3).float(),
             linear.reshape(*flat, 3).float(),
             angular.reshape(*flat, 3).float(),
-            raw.qpos.gather(1, self.qpos_index).reshape(*flat, 3).float(),
-            raw.qvel.gather(1, self.dof_index).reshape(*flat, 3).float(),
+            raw.qpos.gather(1, qpos_index).reshape(*flat, 3).float(),
+            raw.qvel.gather(1, dof_index).reshape(*flat, 3).float(),
         )
 
 

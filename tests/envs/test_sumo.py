@@ -449,3 +449,22 @@ def test_benchmark_script_quick():
     spec.loader.exec_module(module)
     result = module.main(["--quick"])[2]
     assert result["env"] > 0 and result["raw"] > 0 and math.isfinite(result["ratio"]) and result["cpu_ratio"] > 0
+
+
+def test_trim_padding_gives_the_same_rollout_bit_for_bit():
+    outs = []
+    for trim in (True, False):
+        env = _env(2, seed=3, trim_padding=trim, max_nodes=32)
+        actions = torch.rand(12, 2, 2, 32, 3, generator=torch.Generator().manual_seed(0)) * 2 - 1
+        td = env.reset()
+        steps = []
+        for t in range(12):
+            td.set(keys.AGENT_ACTION, actions[t])
+            out, td = env.step_and_maybe_reset(td)
+            steps.append(out)
+        outs.append(torch.stack(steps))
+        env.close()
+    assert outs[0][keys.AGENT_NODE_SCALARS].shape[-2] == 32
+    for key in (keys.AGENT_NODE_SCALARS, keys.AGENT_NODE_VECTORS, (keys.AGENTS, *keys.NODE_POSITIONS), keys.AGENT_GOAL):
+        torch.testing.assert_close(outs[0]["next", *key], outs[1]["next", *key], rtol=0, atol=0)
+    torch.testing.assert_close(outs[0]["next", keys.AGENT_REWARD], outs[1]["next", keys.AGENT_REWARD], rtol=0, atol=0)
