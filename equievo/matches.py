@@ -8,7 +8,8 @@ on its own slice ``td[keys.AGENTS][:, m]`` and the results are stacked back.
 
 ``play_matches`` plays ``episodes`` sumo episodes between two policies with mean
 actions (agent 0 = ``policy_a``; the env's start layout is rotation invariant and
-random, so neither side is favoured) and returns ``policy_a``'s win / lose / draw rates.
+random, so neither side is favoured) and returns ``policy_a``'s win / lose / draw rates;
+``record_match`` renders one match to frames (``equievo.evaluation.save_video`` writes them).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
+from equievo.envs.stage import Stage
 from equievo.envs.sumo_outcome import Outcome
 
 logger = logging.getLogger(__name__)
@@ -161,4 +163,52 @@ def play_matches(
     }
 
 
-__all__ = ["AgentPolicies", "play_matches"]
+@torch.no_grad()
+def record_match(
+    env: EnvBase,
+    policy_a: nn.Module,
+    policy_b: nn.Module,
+    *,
+    index: int = 0,
+    width: int = 320,
+    height: int = 240,
+    every: int = 2,
+) -> tuple[list, dict]:
+    """Renders scene ``index``'s first match between ``policy_a`` (agent 0) and ``policy_b`` with mean actions.
+
+    Args:
+        env: an ``AntsSumo`` (possibly transformed).
+        policy_a: single-agent module for agent 0.
+        policy_b: single-agent module for agent 1.
+        index: which scene to film.
+        width: frame width in pixels.
+        height: frame height in pixels.
+        every: render every ``every``-th control step.
+
+    Returns:
+        ``(frames, result)``: RGB frames (``uint8 [H, W, 3]``) and ``{"outcome": Outcome of
+        agent 0, "length": control steps}``.
+    """
+    both = AgentPolicies([policy_a, policy_b])
+    base = getattr(env, "base_env", env)
+    frames = []
+    td = env.reset()
+    limit = int(td[keys.AGENT_ATTRIBUTE_STEPS_LEFT].max()) + base.max_steps + 1
+    result = {"outcome": int(Outcome.RUNNING), "length": 0}
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for step in range(limit):
+            control = bool((td[keys.AGENT_STAGE][index] == int(Stage.CONTROL)).all())
+            if control and result["length"] % every == 0:
+                frames.append(base.render(index, width=width, height=height))
+            td = env.step(both(td))
+            result["length"] += int(control)
+            nxt = td["next"]
+            if bool(nxt[keys.DONE][index]):
+                result["outcome"] = int(nxt[keys.OUTCOME][index, 0, 0])
+                frames.append(base.render(index, width=width, height=height))
+                break
+            td = step_mdp(td)
+    return frames, result
+
+
+__all__ = ["AgentPolicies", "play_matches", "record_match"]

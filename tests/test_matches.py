@@ -8,20 +8,23 @@ from torchrl.envs import TransformedEnv
 from equievo import keys
 from equievo.envs.sumo import AntsSumo
 from equievo.envs.sumo_stage import SumoAttributeStage
-from equievo.matches import AgentPolicies, play_matches
+from equievo.envs.sumo_outcome import Outcome
+from equievo.matches import AgentPolicies, play_matches, record_match
 from equievo.modules import make_actor
 
 N = 16
 
 
 class Still(TensorDictModuleBase):
-    """A trivial policy: zero torque on every hinge."""
+    """A trivial policy: zero torque on every hinge, and no design change."""
 
     in_keys = [keys.NODE_MASK]
-    out_keys = [keys.ACTION]
+    out_keys = [keys.ACTION, keys.ATTRIBUTE_ACTION]
 
     def forward(self, td):
-        td.set(keys.ACTION, torch.zeros(*td.get(keys.NODE_MASK).shape, 3))
+        mask = td.get(keys.NODE_MASK)
+        td.set(keys.ACTION, torch.zeros(*mask.shape, 3))
+        td.set(keys.ATTRIBUTE_ACTION, torch.zeros(*mask.shape, 5))
         return td
 
 
@@ -75,4 +78,19 @@ def test_agent_policies_checks_the_agent_count():
         AgentPolicies([Still(), Still(), Still()])(td)
     out = AgentPolicies([Still(), Still()])(td)
     assert out[keys.AGENT_ACTION].shape == (2, 2, N, 3)
+    env.close()
+
+
+def test_record_match_renders_the_arena_until_the_end():
+    env = TransformedEnv(_env(("ant", "atomic")), SumoAttributeStage())
+    frames, result = record_match(env, Still(), Still(), width=96, height=72)
+    assert result == {"outcome": int(Outcome.WIN), "length": 1}
+    assert len(frames) == 2 and frames[0].shape == (72, 96, 3) and frames[0].dtype.name == "uint8"
+    assert frames[0].std() > 1.0  # not a blank image
+    with pytest.raises(ValueError, match="index"):
+        env.base_env.render(5)
+    td = env.reset()
+    td.set(keys.AGENT_ACTION, torch.zeros(2, 2, N, 3))
+    with pytest.raises(KeyError, match="attribute action"):
+        env.step(td)
     env.close()

@@ -55,6 +55,7 @@ from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, compile_s
 from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morphology, MorphologyError, stack_morphologies
 from equievo.envs.observation import BodyState
 from equievo.envs.physics import BatchedPhysics
+from equievo.envs.render import SceneRenderer
 from equievo.envs.stage import EndReason, Stage, stage_from_counters
 from equievo.envs.sumo_observation import (
     SUMO_NUM_SCALARS,
@@ -77,6 +78,7 @@ from equievo.envs.sumo_scene import NUM_AGENTS, PairTables, pair_index, resolve_
 logger = logging.getLogger(__name__)
 
 _MODEL_CACHE_SIZE = 64
+_AGENT1_RGBA = (0.35, 0.55, 0.85, 1.0)
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 
 
@@ -214,6 +216,7 @@ class AntsSumo(EnvBase):
         for i, pair in enumerate(pairs):
             self._template(self._initial_keys[i], pair)
         self._physics = BatchedPhysics(b, NUM_AGENTS * max_nodes, frame_skip, num_threads)
+        self._renderer = SceneRenderer()
         self._models: list[mujoco.MjModel | None] = [None] * b
         self._scenes: list[SceneIndex | None] = [None] * b
         self._model_keys: list[bytes | None] = [None] * b
@@ -263,6 +266,7 @@ class AntsSumo(EnvBase):
             return hit
         model, scene = compile_scene(list(pair), self.scene_options, max_nodes=self.max_nodes)
         model.opt.cone = _CONES[self.friction_cone]
+        model.geom_rgba[scene[1].geom_ids] = _AGENT1_RGBA  # tell the two agents apart in pictures
         entry = (model, scene, pair_index(scene))
         if len(self._templates) >= _MODEL_CACHE_SIZE:
             stale = next(k for k in self._templates if k not in self._initial_keys)
@@ -600,8 +604,39 @@ class AntsSumo(EnvBase):
         """Scene ``index``'s model, data and index (read them; edit only through ``set_state``)."""
         return self._models[index], self._physics.datas[index], self._scenes[index]
 
+    def arena_camera(self, distance: float | None = None, elevation: float = -40.0) -> mujoco.MjvCamera:
+        """A free camera looking at the arena's centre from ``distance`` (default: 2.2 x the largest radius)."""
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.lookat[:] = (0.0, 0.0, self.arena_height)
+        camera.distance = 2.2 * self.arena_radius[1] if distance is None else float(distance)
+        camera.elevation, camera.azimuth = float(elevation), 90.0
+        return camera
+
+    def render(
+        self,
+        index: int = 0,
+        width: int = 320,
+        height: int = 240,
+        camera: int | str | mujoco.MjvCamera | None = None,
+    ) -> np.ndarray:
+        """Renders scene ``index`` offscreen (``MUJOCO_GL=egl``) to ``uint8 [height, width, 3]``.
+
+        Args:
+            index: the scene.
+            width: image width (at most ``scene_options.offscreen_size[0]``).
+            height: image height.
+            camera: camera id or name (``"agent0/track"``...), an ``MjvCamera``, or
+                ``None`` for ``arena_camera()``.
+        """
+        if not 0 <= index < self.batch_size[0]:
+            raise ValueError(f"render argument 'index': expected 0 <= index < {self.batch_size[0]}, got {index}")
+        model, data, _ = self.scene(index)
+        return self._renderer.render(model, data, width, height, self.arena_camera() if camera is None else camera)
+
     def close(self, *, raise_if_closed: bool = True) -> None:
-        """Closes the physics thread pool."""
+        """Closes the renderers and the physics thread pool."""
+        self._renderer.close()
         self._physics.close()
         super().close(raise_if_closed=raise_if_closed)
 

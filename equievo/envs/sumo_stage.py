@@ -156,7 +156,10 @@ class SumoAttributeStage(Transform):
         active = stage == int(self.stage)
         if bool(active.any()):
             morphology = tensordict.get(self.morphology_key)
-            action = tensordict.get(self.action_key).detach()
+            action = tensordict.get(self.action_key, None)
+            if action is None:
+                raise KeyError(f"SumoAttributeStage: input key {self.action_key!r} (the attribute action) missing")
+            action = action.detach()
             if self.mode == "competevo":
                 edited = design_ops.scale_attributes(morphology, action)
             else:
