@@ -22,8 +22,9 @@ edited pair and starts the match in the same step.
 
 Layouts of the action (``A`` per node) are those of ``equievo.envs.design_ops``:
 ``mode="competevo"`` (default here, as the paper's code for sumo and humanoid): length
-scale, radius scale and gear scale per hinge, ``1 + 0.5 s`` / ``1 + 0.4 s`` relative to
-the morphology at the attribute step (so within +-50% / +-40% of the template);
+scale, radius scale and gear scale per hinge, ``1 + size_scale * s`` / ``1 + gear_scale * s`` (defaults
+0.5 / 0.4: within +-50% / +-40% of the template) relative to the morphology at the
+attribute step;
 ``mode="transform2act"``: bone, radius, gear with the smooth squash into bounds.
 """
 
@@ -73,7 +74,8 @@ class SumoAttributeStage(Transform):
     Args:
         n_steps: attribute steps per episode (1).
         mode: ``"competevo"`` (scaling) or ``"transform2act"`` (smooth squash into bounds).
-        bounds: transform2act bounds.
+        bounds: transform2act bounds, and in ``competevo`` mode the scale amplitudes
+            ``size_scale`` / ``gear_scale`` (CompetEvo's 0.5 / 0.4 by default).
         edit_range: transform2act: also edit hinge ranges.
         action_key: the per-agent attribute action.
         mask_key: the per-agent mask of action entries that change the body.
@@ -161,7 +163,7 @@ class SumoAttributeStage(Transform):
                 raise KeyError(f"SumoAttributeStage: input key {self.action_key!r} (the attribute action) missing")
             action = action.detach()
             if self.mode == "competevo":
-                edited = design_ops.scale_attributes(morphology, action)
+                edited = design_ops.scale_attributes(morphology, action, self.bounds)
             else:
                 edited = design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
             counter = tensordict.get(self.counter_key)

@@ -468,3 +468,16 @@ def test_trim_padding_gives_the_same_rollout_bit_for_bit():
     for key in (keys.AGENT_NODE_SCALARS, keys.AGENT_NODE_VECTORS, (keys.AGENTS, *keys.NODE_POSITIONS), keys.AGENT_GOAL):
         torch.testing.assert_close(outs[0]["next", *key], outs[1]["next", *key], rtol=0, atol=0)
     torch.testing.assert_close(outs[0]["next", keys.AGENT_REWARD], outs[1]["next", keys.AGENT_REWARD], rtol=0, atol=0)
+
+
+def test_attribute_stage_scale_amplitudes_come_from_the_bounds():
+    from equievo.envs.design_ops import AttributeBounds
+
+    env = TransformedEnv(_env(1), SumoAttributeStage(bounds=AttributeBounds(size_scale=0.3, gear_scale=0.3)))
+    td = env.reset()
+    td.set(keys.AGENT_ACTION, torch.zeros(1, 2, N, 3))
+    td.set(keys.AGENT_ATTRIBUTE_ACTION, torch.ones(1, 2, N, 5))
+    nxt = env.step(td)["next"]
+    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.RADIUS)][0, :, 1], torch.full((2,), 0.08 * 1.3))
+    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.GEAR)][0, :, 1, 0], torch.full((2,), 150 * 1.3))
+    env.close()
