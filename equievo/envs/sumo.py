@@ -212,6 +212,7 @@ class AntsSumo(EnvBase):
         pairs = resolve_pairs(morphology, b)
         self._initial_td = torch.stack([stack_morphologies(list(p), max_nodes) for p in pairs], dim=0)
         self._initial_keys = [_content_key(self._initial_td[i]) for i in range(b)]
+        self._initial_set = set(self._initial_keys)
         self._templates: dict[bytes, tuple[mujoco.MjModel, SceneIndex, AgentIndex]] = {}
         for i, pair in enumerate(pairs):
             self._template(self._initial_keys[i], pair)
@@ -268,9 +269,10 @@ class AntsSumo(EnvBase):
         model.opt.cone = _CONES[self.friction_cone]
         model.geom_rgba[scene[1].geom_ids] = _AGENT1_RGBA  # tell the two agents apart in pictures
         entry = (model, scene, pair_index(scene))
-        if len(self._templates) >= _MODEL_CACHE_SIZE:
-            stale = next(k for k in self._templates if k not in self._initial_keys)
-            self._templates.pop(stale)
+        if len(self._templates) >= _MODEL_CACHE_SIZE:  # evict the oldest evolved pair; initial pairs stay
+            stale = next((k for k in self._templates if k not in self._initial_set), None)
+            if stale is not None:
+                self._templates.pop(stale)
         self._templates[key] = entry
         return entry
 
