@@ -52,7 +52,9 @@ from equievo.envs.observation import (
     NUM_VECTORS,
     VECTOR_CHANNEL_NAMES,
     BodyState,
-    graph_observation,
+    MorphologyStatics,
+    graph_observation_from_statics,
+    morphology_statics,
     rest_pose_state,
 )
 from equievo.envs.physics import BatchedPhysics
@@ -209,6 +211,7 @@ class MorphologyTaskEnv(EnvBase):
         self._renderer = SceneRenderer()
         self._goal_mocap = np.full(b, -1, dtype=np.int64)
         self._morph = self._initial_td.clone()
+        self._statics: tuple[list, list, MorphologyStatics] | None = None  # (leaves, versions, statics)
         zeros = torch.zeros(b, dtype=torch.int64)
         self._stage = torch.full((b,), int(Stage.CONTROL), dtype=torch.int64)
         self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
@@ -310,7 +313,9 @@ class MorphologyTaskEnv(EnvBase):
         model, scene = compile_scene([morph], self.scene_options, max_nodes=self.max_nodes)
         entry = (model, scene[0], int(scene.goal_mocap_id))
         if len(self._model_cache) >= _MODEL_CACHE_SIZE:
-            self._model_cache.pop(next(iter(self._model_cache)))
+            evicted = self._model_cache.pop(next(iter(self._model_cache)))[0]
+            if hasattr(self, "_physics"):
+                self._physics.forget(evicted)  # its spare MjData can never be taken again
         self._model_cache[key] = entry
         return entry
 
@@ -344,6 +349,20 @@ class MorphologyTaskEnv(EnvBase):
         return state
 
     # ------------------------------------------------------------------ observation
+    def _morphology_statics(self) -> MorphologyStatics:
+        """The observation's morphology-only parts, recomputed only when the morphology changes.
+
+        ``_morph`` is handed out in the observation, so a caller may replace one of its
+        leaves or edit one in place: the cache key is each leaf's identity and its
+        in-place version counter.
+        """
+        leaves = list(self._morph.values())
+        versions = [leaf._version for leaf in leaves]
+        cached = self._statics
+        if cached is None or cached[1] != versions or any(a is not b for a, b in zip(cached[0], leaves)):
+            self._statics = (leaves, versions, morphology_statics(self._morph))
+        return self._statics[2]
+
     def _state(self) -> tuple[BodyState, torch.Tensor]:
         """The gathered physics state (non-finite elements zeroed) and its ``[B]`` finite mask."""
         state = self._physics.body_state()
@@ -373,7 +392,7 @@ class MorphologyTaskEnv(EnvBase):
         if design_rest is not None:
             state = state.where(~design_rest, rest_pose_state(self._morph))
             valid = ~design_rest
-        graph = graph_observation(state, self._morph, self._target_position(), valid)
+        graph = graph_observation_from_statics(state, self._morphology_statics(), self._target_position(), valid)
         b = self.batch_size
         if terms is None:
             zeros = torch.zeros(b[0], 1)

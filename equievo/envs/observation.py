@@ -186,6 +186,136 @@ def rest_pose_state(morphology: TensorDictBase) -> BodyState:
     return BodyState(origin, rotation, zeros3, zeros3.clone(), zeros3.clone(), zeros3.clone())
 
 
+@dataclass
+class MorphologyStatics:
+    """The parts of the graph observation that depend on the morphology only.
+
+    Computed once per morphology (``morphology_statics``) and reused at every step
+    until the morphology changes; ``graph_observation_from_statics`` adds the state.
+
+    Attributes:
+        node: ``[B, N, 1]`` float32, 1.0 on real nodes.
+        hinge_node: ``[B, N, 3]`` float32, 1.0 where hinge k exists on a real node.
+        bone: ``[B, N, 3, 1]`` float32 bone vectors in the parent's frame (a column).
+        axes: ``[B, N, 3, 3]`` float32 hinge axes as columns (``JOINT_AXIS`` transposed).
+        axes_mask: ``[B, N, 1, 3]`` float32, ``hinge_node`` over the axis columns.
+        scalars: ``[B, N, S]`` float32 ``NODE_SCALARS`` with the state channels
+            (hinge angles and velocities, height) zero, padding zero.
+    """
+
+    node: torch.Tensor
+    hinge_node: torch.Tensor
+    bone: torch.Tensor
+    axes: torch.Tensor
+    axes_mask: torch.Tensor
+    scalars: torch.Tensor
+
+    def where(self, keep: torch.Tensor, other: MorphologyStatics) -> MorphologyStatics:
+        """Per element: these statics where ``keep`` ``[B]`` is true, else ``other``'s."""
+        out = {}
+        for f in fields(self):
+            mine = getattr(self, f.name)
+            shape = (-1,) + (1,) * (mine.dim() - 1)
+            out[f.name] = torch.where(keep.view(shape), mine, getattr(other, f.name))
+        return MorphologyStatics(**out)
+
+
+_STATE_SCALARS = ("joint_position", "joint_velocity", "height")
+
+
+def morphology_statics(morphology: TensorDictBase) -> MorphologyStatics:
+    """The morphology-only parts of the observation of a batch (see ``MorphologyStatics``).
+
+    Args:
+        morphology: ``[B]`` TensorDict with the morphology leaves.
+
+    Returns:
+        The statics, all float32.
+    """
+    mask = morphology[NODE_MASK_KEY]
+    node = mask.unsqueeze(-1).float()
+    hinge = morphology[JOINT_MASK_KEY].float()
+    bone = morphology[BONE_KEY].float()
+    b, n = mask.shape
+    is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
+    state_channels = {name: bone.new_zeros(b, n, SCALAR_LAYOUT[name].stop - SCALAR_LAYOUT[name].start)
+                      for name in _STATE_SCALARS}
+    parts = {
+        **state_channels,
+        "hinge_mask": hinge,
+        "bone": bone,
+        "bone_length": bone.norm(dim=-1, keepdim=True),
+        "radius": morphology[RADIUS_KEY].float().unsqueeze(-1),
+        "gear": morphology[GEAR_KEY].float(),
+        "range": morphology[JOINT_RANGE_KEY].float().flatten(-2),
+        "depth": morphology[DEPTH_KEY].float().unsqueeze(-1),
+        "is_root": is_root.float().unsqueeze(-1),
+    }
+    scalars = torch.cat([parts[name] for name in SCALAR_LAYOUT], dim=-1) * node
+    hinge_node = hinge * node
+    return MorphologyStatics(
+        node=node,
+        hinge_node=hinge_node,
+        bone=bone.unsqueeze(-1),
+        axes=morphology[JOINT_AXIS_KEY].float().transpose(-1, -2),
+        axes_mask=hinge_node.unsqueeze(2),
+        scalars=scalars,
+    )
+
+
+def graph_observation_from_statics(
+    state: BodyState,
+    statics: MorphologyStatics,
+    target: torch.Tensor,
+    target_valid: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Builds the graph observation of a batch from its morphology statics.
+
+    Equal to ``graph_observation`` on the morphology the statics were made from (a
+    test checks it bit for bit); per step it only computes the state channels.
+
+    Args:
+        state: per-node world-frame state (finite).
+        statics: ``morphology_statics`` of the batch's morphology.
+        target: ``[B, 3]`` world position of the task target (the goal).
+        target_valid: ``[B]`` bool; where false the target channels and ``goal`` are
+            zero (design stages). ``None``: all valid.
+
+    Returns:
+        As ``graph_observation``.
+    """
+    node = statics.node
+    rot, position = state.rotation, state.position
+    b, n = node.shape[:2]
+    root = position[:, 0]
+    goal = target - root
+    # Every channel is written once into the output (no stack / cat copies), then the
+    # whole tensor is masked by the node mask; multiplying by 0.0 / 1.0 is exact, so
+    # the values equal the masked stack of ``VECTOR_LAYOUT`` bit for bit.
+    vectors = torch.empty(b, n, 3, NUM_VECTORS)
+    torch.sub(position, root.unsqueeze(1), out=vectors[..., VECTOR_LAYOUT["position"].start])
+    vectors[..., VECTOR_LAYOUT["linear_velocity"].start] = state.linear_velocity
+    vectors[..., VECTOR_LAYOUT["angular_velocity"].start] = state.angular_velocity
+    torch.matmul(rot, statics.bone, out=vectors[..., VECTOR_LAYOUT["bone"]])
+    target_channel = vectors[..., VECTOR_LAYOUT["target"].start]
+    torch.sub(target.unsqueeze(1), position, out=target_channel)
+    if target_valid is not None:
+        valid = target_valid.view(-1, 1).float()
+        goal = goal * valid
+        target_channel.mul_(valid.unsqueeze(-1))
+    axes = vectors[..., VECTOR_LAYOUT["hinge_axes"]]  # [B, N, xyz, k]
+    torch.matmul(rot, statics.axes, out=axes)
+    axes.mul_(statics.axes_mask)
+    vectors[..., VECTOR_LAYOUT["heading"].start] = rot[..., :, 0]
+    vectors.mul_(node.unsqueeze(-1))
+    rel = vectors[..., VECTOR_LAYOUT["position"].start].clone()
+    scalars = statics.scalars.clone()
+    torch.mul(state.joint_position, statics.hinge_node, out=scalars[..., SCALAR_LAYOUT["joint_position"]])
+    torch.mul(state.joint_velocity, statics.hinge_node, out=scalars[..., SCALAR_LAYOUT["joint_velocity"]])
+    torch.mul(position[..., 2:3], node, out=scalars[..., SCALAR_LAYOUT["height"]])
+    return {"node_scalars": scalars, "node_vectors": vectors, "node_positions": rel, "goal": goal}
+
+
 def graph_observation(
     state: BodyState,
     morphology: TensorDictBase,
@@ -206,59 +336,19 @@ def graph_observation(
         ``"node_positions"`` ``[B, N, 3]`` and ``"goal"`` ``[B, 3]`` (target minus root),
         all float32.
     """
-    mask = morphology[NODE_MASK_KEY]
-    joint_mask = morphology[JOINT_MASK_KEY]
-    bone = morphology[BONE_KEY].float()
-    axis = morphology[JOINT_AXIS_KEY].float()
-    node_f = mask.unsqueeze(-1).float()
-    hinge_f = joint_mask.float()
-    rot = state.rotation
-    root = state.position[:, 0]
-    rel = (state.position - root.unsqueeze(1)) * node_f
-    goal = target - root
-    to_target = target.unsqueeze(1) - state.position
-    if target_valid is not None:
-        valid = target_valid.view(-1, 1).float()
-        goal = goal * valid
-        to_target = to_target * valid.unsqueeze(-1)
-    bone_world = torch.matmul(rot, bone.unsqueeze(-1)).squeeze(-1)
-    axes_world = torch.matmul(rot, axis.transpose(-1, -2)) * hinge_f.unsqueeze(2)  # [B, N, xyz, k]
-    vectors = torch.cat(
-        [
-            torch.stack([rel, state.linear_velocity, state.angular_velocity, bone_world, to_target], dim=-1),
-            axes_world,
-            rot[..., :, 0:1],
-        ],
-        dim=-1,
-    ) * node_f.unsqueeze(-1)
-    n = mask.shape[1]
-    is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
-    scalars = torch.cat(
-        [
-            state.joint_position * hinge_f,
-            state.joint_velocity * hinge_f,
-            hinge_f,
-            state.position[..., 2:3],
-            bone,
-            bone.norm(dim=-1, keepdim=True),
-            morphology[RADIUS_KEY].float().unsqueeze(-1),
-            morphology[GEAR_KEY].float(),
-            morphology[JOINT_RANGE_KEY].float().flatten(-2),
-            morphology[DEPTH_KEY].float().unsqueeze(-1),
-            is_root.float().unsqueeze(-1),
-        ],
-        dim=-1,
-    ) * node_f
-    return {"node_scalars": scalars, "node_vectors": vectors, "node_positions": rel, "goal": goal}
+    return graph_observation_from_statics(state, morphology_statics(morphology), target, target_valid)
 
 
 __all__ = [
     "BodyState",
+    "MorphologyStatics",
     "NUM_SCALARS",
     "NUM_VECTORS",
     "SCALAR_LAYOUT",
     "VECTOR_CHANNEL_NAMES",
     "VECTOR_LAYOUT",
     "graph_observation",
+    "graph_observation_from_statics",
+    "morphology_statics",
     "rest_pose_state",
 ]
