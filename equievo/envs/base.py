@@ -75,6 +75,21 @@ def _content_key(row: TensorDictBase) -> bytes:
     return b"".join(row[name].numpy().tobytes() for name in MORPHOLOGY_LEAVES)
 
 
+def _select_rows(keep: torch.Tensor, td: TensorDictBase, other: TensorDictBase) -> TensorDict:
+    """``td.where(keep, other)`` for flat TensorDicts of tensors, one ``torch.where`` per leaf.
+
+    Args:
+        keep: ``[B]`` bool, rows taken from ``td`` (the others from ``other``).
+        td: flat ``[B]`` TensorDict.
+        other: flat ``[B]`` TensorDict with (at least) ``td``'s keys.
+    """
+    rows = keep.view(-1)
+    out = {}
+    for name, value in td.items():
+        out[name] = torch.where(rows.view((-1,) + (1,) * (value.dim() - 1)), value, other.get(name))
+    return TensorDict._new_unsafe(out, batch_size=td.batch_size, device=td.device)
+
+
 def _resolve_morphologies(morphology, batch: int) -> list[Morphology]:
     if isinstance(morphology, str):
         base = preset(morphology)
@@ -211,7 +226,8 @@ class MorphologyTaskEnv(EnvBase):
         self._renderer = SceneRenderer()
         self._goal_mocap = np.full(b, -1, dtype=np.int64)
         self._morph = self._initial_td.clone()
-        self._statics: tuple[list, list, MorphologyStatics] | None = None  # (leaves, versions, statics)
+        # (leaves, their versions, a snapshot of their values, statics): _morphology_statics
+        self._statics: tuple[list, list, list, MorphologyStatics] | None = None
         zeros = torch.zeros(b, dtype=torch.int64)
         self._stage = torch.full((b,), int(Stage.CONTROL), dtype=torch.int64)
         self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
@@ -353,15 +369,23 @@ class MorphologyTaskEnv(EnvBase):
         """The observation's morphology-only parts, recomputed only when the morphology changes.
 
         ``_morph`` is handed out in the observation, so a caller may replace one of its
-        leaves or edit one in place: the cache key is each leaf's identity and its
-        in-place version counter.
+        leaves or edit one in place (TorchRL's partial reset writes into it): when a
+        leaf's identity or in-place version differs from the cached one, the values
+        are compared with a snapshot and the statics recomputed only if they differ.
         """
         leaves = list(self._morph.values())
         versions = [leaf._version for leaf in leaves]
         cached = self._statics
-        if cached is None or cached[1] != versions or any(a is not b for a, b in zip(cached[0], leaves)):
-            self._statics = (leaves, versions, morphology_statics(self._morph))
-        return self._statics[2]
+        if cached is not None and cached[1] == versions and all(a is b for a, b in zip(cached[0], leaves)):
+            return cached[3]
+        if cached is not None and len(cached[2]) == len(leaves) and all(
+            a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b) for a, b in zip(cached[2], leaves)
+        ):
+            self._statics = (leaves, versions, cached[2], cached[3])
+            return cached[3]
+        snapshot = [leaf.clone() for leaf in leaves]
+        self._statics = (leaves, versions, snapshot, morphology_statics(self._morph))
+        return self._statics[3]
 
     def _state(self) -> tuple[BodyState, torch.Tensor]:
         """The gathered physics state (non-finite elements zeroed) and its ``[B]`` finite mask."""
@@ -446,7 +470,7 @@ class MorphologyTaskEnv(EnvBase):
         mask = torch.ones(b, dtype=torch.bool) if reset is None else reset.reshape(b).cpu().bool()
         ids = mask.nonzero().squeeze(-1).tolist()
         if ids:
-            self._morph = self._morph.where(~mask, self._initial_td)
+            self._morph = _select_rows(~mask, self._morph, self._initial_td)
             for i in ids:
                 model, index, mocap = self._initial_models[i]
                 self._physics.set_element(i, model, index)
@@ -475,42 +499,50 @@ class MorphologyTaskEnv(EnvBase):
         design = ~control
         any_design = bool(design.any())
         starting = design & (s_left == 0) & (a_left == 0)
-        compile_failed = torch.zeros(b, dtype=torch.bool)
+        compile_failed = None
         if any_design:
             morph_in = tensordict.get(keys.MORPHOLOGY).detach().cpu()
-            self._morph = self._morph.where(control, morph_in)
+            self._morph = _select_rows(control, self._morph, morph_in)
             if bool(starting.any()):
                 compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())
-        self._structure_left, self._attribute_left = s_left.clone(), a_left.clone()
+                if not bool(compile_failed.any()):
+                    compile_failed = None
+        # In place: the env is an nn.Module, whose attribute assignment is slow.
+        self._structure_left.copy_(s_left)
+        self._attribute_left.copy_(a_left)
 
-        joint_mask = self._morph[JOINT_MASK_KEY]
-        masked = torch.where(joint_mask, action, 0.0)
-        bad_action = control & ~torch.isfinite(masked).flatten(1).all(dim=1)
+        masked = torch.where(self._morph[JOINT_MASK_KEY], action, 0.0)
+        finite_action = torch.isfinite(masked)
+        bad_action = control & ~finite_action.flatten(1).all(dim=1)
         stepped = control & ~bad_action
-        ctrl = torch.where(torch.isfinite(masked), masked, 0.0).clamp(-1.0, 1.0)
+        ctrl = torch.where(finite_action, masked, 0.0).clamp_(-1.0, 1.0)
         if bool(stepped.any()):
-            self._physics.set_control(ctrl.flatten(1).double().numpy())
+            self._physics.set_control(ctrl.flatten(1).numpy())  # float32 -> float64 on assignment: exact
             self._physics.step(stepped.numpy())
-        self._steps = self._steps + stepped.long()
+        self._steps.add_(stepped)
 
         state, finite = self._state()
-        terms = self._task_rewards(state, ctrl, stepped & finite)
-        terms = {name: torch.where(stepped & finite, value, 0.0) for name, value in terms.items()}
+        stepped_finite = stepped & finite
+        terms = self._task_rewards(state, ctrl, stepped_finite)
+        terms = {name: torch.where(stepped_finite, value, 0.0) for name, value in terms.items()}
         out_of_task, task_reason = self._task_termination(state)
         non_finite = stepped & ~finite
-        task_end = stepped & finite & out_of_task
-        terminated = non_finite | task_end | bad_action | compile_failed
+        task_end = stepped_finite & out_of_task
+        terminated = non_finite | task_end | bad_action
+        if compile_failed is not None:
+            terminated = terminated | compile_failed
         truncated = stepped & ~terminated & (self._steps >= self.max_steps)
-        reason = torch.zeros_like(self._steps)
-        reason = torch.where(truncated, int(EndReason.TRUNCATED), reason)
+        reason = torch.where(truncated, int(EndReason.TRUNCATED), 0)
         reason = torch.where(task_end, task_reason, reason)
         reason = torch.where(non_finite, int(EndReason.NON_FINITE_STATE), reason)
         reason = torch.where(bad_action, int(EndReason.NON_FINITE_ACTION), reason)
-        reason = torch.where(compile_failed, int(EndReason.COMPILE_FAILED), reason)
-        self._end_reason = reason
-        self._stage = stage_from_counters(s_left, a_left)
-        if bool(compile_failed.any()):
-            self._stage = torch.where(compile_failed, int(Stage.CONTROL), self._stage)
+        if compile_failed is not None:
+            reason = torch.where(compile_failed, int(EndReason.COMPILE_FAILED), reason)
+        self._end_reason.copy_(reason)
+        stage = stage_from_counters(s_left, a_left)
+        if compile_failed is not None:
+            stage = torch.where(compile_failed, int(Stage.CONTROL), stage)
+        self._stage.copy_(stage)
 
         rest = design & ~starting if any_design else None
         return self._output(state, rest, terms, (terminated, truncated))
