@@ -15,7 +15,14 @@ morphologies: the ratio ``coevo / fixed_evolved`` isolates the cost of the stage
 envs are timed in interleaved rounds and the median ratio is reported, which keeps the
 figures meaningful on a loaded machine.
 
+With ``--collector T`` the co-evolution env is instead driven by a TorchRL
+``Collector`` with its random policy (``policy=None``: uniform over the full action
+spec, design actions included), ``T`` steps of the whole batch per collected batch, as
+training collects: the figure is frames (every env step, design steps included) per
+second, the policy's own cost included.
+
 Usage: ``python benchmarks/coevo_throughput.py [--batch 16] [--max-steps 1000] [--steps 500] [--rounds 3]``
+or ``python benchmarks/coevo_throughput.py --batch 64 --max-steps 100 --collector 64 --rounds 3``
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import logging
 import time
 
 import torch
+from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
@@ -74,6 +82,33 @@ def measure(env, steps: int, warmup: int = 20, td=None):
     return figures, td
 
 
+def median_of(values: list[float]) -> float:
+    """The median (upper middle value for an even count)."""
+    return sorted(values)[len(values) // 2]
+
+
+def measure_collector(env, steps_per_batch: int, batches: int) -> list[float]:
+    """Collects ``batches`` batches of ``steps_per_batch`` steps with the random policy.
+
+    Returns:
+        Frames per second of each batch (after one untimed batch).
+    """
+    frames_per_batch = steps_per_batch * env.batch_size[0]
+    collector = Collector(
+        env, None, frames_per_batch=frames_per_batch, total_frames=frames_per_batch * (batches + 1),
+        auto_register_policy_transforms=False,
+    )
+    rates = []
+    start = None
+    for batch in collector:
+        now = time.perf_counter()
+        if start is not None:
+            rates.append(batch.numel() / (now - start))
+        start = time.perf_counter()
+    collector.shutdown()
+    return rates
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=16)
@@ -84,6 +119,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--height-bounds", type=float, nargs=2, default=(-100.0, 100.0))
     parser.add_argument("--start", default="atomic", help="start morphology of the co-evolution env")
+    parser.add_argument("--collector", type=int, default=0, metavar="T",
+                        help="time a Collector with the random policy, T steps per batch, --rounds batches")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.manual_seed(0)
@@ -95,6 +132,12 @@ def main() -> None:
         num_threads=args.threads,
         seed=0,
     )
+    if args.collector:
+        env = TransformedEnv(AntNavigation(morphology=args.start, **common), Compose(StructureStage(5), AttributeStage(1)))
+        rates = measure_collector(env, args.collector, args.rounds)
+        logger.info(json.dumps({"collector_frames_per_s": median_of(rates), "rounds": rates, "config": vars(args)}))
+        env.close()
+        return
     fixed = AntNavigation(morphology="ant", **common)
     base = AntNavigation(morphology=args.start, **common)
     coevo = TransformedEnv(base, Compose(StructureStage(5), AttributeStage(1)))
@@ -108,8 +151,7 @@ def main() -> None:
             figures, state[name] = measure(env, args.steps, td=state[name])
             rounds[name].append(figures)
 
-    def median(values: list[float]) -> float:
-        return sorted(values)[len(values) // 2]
+    median = median_of
 
     def rate(name: str, i: int) -> float:
         return rounds[name][i]["control_steps_per_s"]

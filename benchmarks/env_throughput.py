@@ -7,7 +7,9 @@ Usage::
 
 Each measurement is one function returning control steps per second (batch elements
 times control steps, per wall-clock second), so further sections (e.g. design stages)
-can be added beside them. ``raw`` steps the very models of the env's elements with the
+can be added beside them. Beside the wall-clock rates the script prints the CPU time
+(all threads of this process) per batch step of both loops: on a machine shared with
+other work their ratio moves much less than the wall-clock one. ``raw`` steps the very models of the env's elements with the
 same integrator, timestep, frame_skip, thread count and batching method (thread pool
 over ``mj_step(m, d, nstep=frame_skip)``), setting controls only: no kinematics
 refresh, no gather, no observation, no TensorDict.
@@ -47,23 +49,31 @@ def make_env(args: argparse.Namespace) -> AntNavigation:
     )
 
 
-def measure_env(env: AntNavigation, steps: int, warmup: int) -> float:
-    """Steps the env through ``step_and_maybe_reset`` (the collector path) with random actions."""
+def measure_env(env: AntNavigation, steps: int, warmup: int) -> tuple[float, float]:
+    """Steps the env through ``step_and_maybe_reset`` (the collector path) with random actions.
+
+    Returns:
+        Control steps per second and CPU seconds (all threads) per batch step.
+    """
     b = env.batch_size[0]
     actions = _actions(steps + warmup, b, env.max_nodes)
     td = env.reset()
     for t in range(warmup):
         td.set(keys.ACTION, actions[t])
         _, td = env.step_and_maybe_reset(td)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for t in range(warmup, warmup + steps):
         td.set(keys.ACTION, actions[t])
         _, td = env.step_and_maybe_reset(td)
-    return b * steps / (time.perf_counter() - start)
+    return b * steps / (time.perf_counter() - start), (time.process_time() - cpu) / steps
 
 
-def measure_raw(env: AntNavigation, steps: int, warmup: int) -> float:
-    """Steps copies of the env's models with the same batching method, controls only."""
+def measure_raw(env: AntNavigation, steps: int, warmup: int) -> tuple[float, float]:
+    """Steps copies of the env's models with the same batching method, controls only.
+
+    Returns:
+        Control steps per second and CPU seconds (all threads) per batch step.
+    """
     b = env.batch_size[0]
     physics = BatchedPhysics(b, env.max_nodes, env.frame_skip, env._physics.num_threads)
     for i in range(b):
@@ -77,13 +87,14 @@ def measure_raw(env: AntNavigation, steps: int, warmup: int) -> float:
     for t in range(warmup):
         physics.set_control(actions[t])
         physics.step(active, copy_out=False)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for t in range(warmup, warmup + steps):
         physics.set_control(actions[t])
         physics.step(active, copy_out=False)
     rate = b * steps / (time.perf_counter() - start)
+    cpu = (time.process_time() - cpu) / steps
     physics.close()
-    return rate
+    return rate, cpu
 
 
 def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
@@ -103,15 +114,18 @@ def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
     coevo = TransformedEnv(AntNavigation(morphology="atomic", **common),
                            Compose(StructureStage(5), AttributeStage(1)))
     rates = {"fixed": [], "coevo": []}
+    frames = {"fixed": [], "coevo": []}
     state = {"fixed": None, "coevo": None}
     for _ in range(args.repeats):
         for name, env in (("fixed", fixed), ("coevo", coevo)):
             figures, state[name] = measure(env, args.steps, warmup=args.warmup, td=state[name])
             rates[name].append(figures["control_steps_per_s"])
+            frames[name].append(figures["env_steps_per_s"])
     fixed.close()
     coevo.close()
     out = {name: float(np.median(r)) for name, r in rates.items()}
     out["ratio"] = float(np.median([c / f for c, f in zip(rates["coevo"], rates["fixed"])]))
+    out["coevo_frames"] = float(np.median(frames["coevo"]))
     return out
 
 
@@ -135,29 +149,41 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    """Runs the measurements, prints them and returns ``{"env", "raw", "ratio"}``."""
+    """Runs the measurements, prints them and returns ``{"env", "raw", "ratio", "cpu_ratio", ...}``."""
     args = parse_args(argv)
     torch.set_num_threads(1)
     env = make_env(args)
-    env_rates, raw_rates = [], []
+    env_rates, raw_rates, env_cpu, raw_cpu = [], [], [], []
     for _ in range(args.repeats):
-        env_rates.append(measure_env(env, args.steps, args.warmup))
-        raw_rates.append(measure_raw(env, args.steps, args.warmup))
+        rate, cpu = measure_env(env, args.steps, args.warmup)
+        env_rates.append(rate)
+        env_cpu.append(cpu)
+        rate, cpu = measure_raw(env, args.steps, args.warmup)
+        raw_rates.append(rate)
+        raw_cpu.append(cpu)
     env.close()
     result = {"env": float(np.median(env_rates)), "raw": float(np.median(raw_rates))}
     result["ratio"] = result["env"] / result["raw"]
+    result["env_cpu_ms"], result["raw_cpu_ms"] = float(np.median(env_cpu)) * 1e3, float(np.median(raw_cpu)) * 1e3
+    result["cpu_ratio"] = result["raw_cpu_ms"] / result["env_cpu_ms"]
     threads = env._physics.num_threads
     print(
         f"AntNavigation B={args.batch_size} frame_skip={args.frame_skip} timestep={args.timestep} "
         f"threads={threads}: env {result['env']:.0f} control steps/s, raw MuJoCo {result['raw']:.0f}, "
         f"ratio {result['ratio']:.2f} (runs env {[round(r) for r in env_rates]}, raw {[round(r) for r in raw_rates]})"
     )
+    print(
+        f"CPU time per batch step (all threads): env {result['env_cpu_ms']:.2f} ms, raw {result['raw_cpu_ms']:.2f} ms, "
+        f"raw / env {result['cpu_ratio']:.2f}"
+    )
     if not args.no_coevo:
         coevo = measure_coevo(args)
-        result.update({"coevo": coevo["coevo"], "fixed": coevo["fixed"], "coevo_ratio": coevo["ratio"]})
+        result.update({"coevo": coevo["coevo"], "fixed": coevo["fixed"], "coevo_ratio": coevo["ratio"],
+                       "coevo_frames": coevo["coevo_frames"]})
         print(
             f"co-evolution (5 structure + 1 attribute steps, {args.episode_steps}-step episodes, rebuilds included): "
-            f"{coevo['coevo']:.0f} control steps/s vs fixed ant {coevo['fixed']:.0f}, ratio {coevo['ratio']:.2f}"
+            f"{coevo['coevo']:.0f} control steps/s ({coevo['coevo_frames']:.0f} frames/s with design steps) "
+            f"vs fixed ant {coevo['fixed']:.0f}, ratio {coevo['ratio']:.2f}"
         )
     return result
 
