@@ -196,8 +196,9 @@ class MorphologyStatics:
     Attributes:
         node: ``[B, N, 1]`` float32, 1.0 on real nodes.
         hinge_node: ``[B, N, 3]`` float32, 1.0 where hinge k exists on a real node.
-        bone: ``[B, N, 3, 1]`` float32 bone vectors in the parent's frame (a column).
-        axes: ``[B, N, 3, 3]`` float32 hinge axes as columns (``JOINT_AXIS`` transposed).
+        real_rows: ``[R]`` int64 flat indices (``b * N + node``) of the real nodes.
+        frames: ``[R, 3, 4]`` float32 body-frame columns of the real nodes: the bone
+            (in the parent's frame), then the hinge axes (``JOINT_AXIS`` rows).
         axes_mask: ``[B, N, 1, 3]`` float32, ``hinge_node`` over the axis columns.
         scalars: ``[B, N, S]`` float32 ``NODE_SCALARS`` with the state channels
             (hinge angles and velocities, height) zero, padding zero.
@@ -205,19 +206,10 @@ class MorphologyStatics:
 
     node: torch.Tensor
     hinge_node: torch.Tensor
-    bone: torch.Tensor
-    axes: torch.Tensor
+    real_rows: torch.Tensor
+    frames: torch.Tensor
     axes_mask: torch.Tensor
     scalars: torch.Tensor
-
-    def where(self, keep: torch.Tensor, other: MorphologyStatics) -> MorphologyStatics:
-        """Per element: these statics where ``keep`` ``[B]`` is true, else ``other``'s."""
-        out = {}
-        for f in fields(self):
-            mine = getattr(self, f.name)
-            shape = (-1,) + (1,) * (mine.dim() - 1)
-            out[f.name] = torch.where(keep.view(shape), mine, getattr(other, f.name))
-        return MorphologyStatics(**out)
 
 
 _STATE_SCALARS = ("joint_position", "joint_velocity", "height")
@@ -253,11 +245,13 @@ def morphology_statics(morphology: TensorDictBase) -> MorphologyStatics:
     }
     scalars = torch.cat([parts[name] for name in SCALAR_LAYOUT], dim=-1) * node
     hinge_node = hinge * node
+    real_rows = mask.reshape(-1).nonzero().squeeze(-1)
+    frames = torch.cat([bone.unsqueeze(-1), morphology[JOINT_AXIS_KEY].float().transpose(-1, -2)], dim=-1)
     return MorphologyStatics(
         node=node,
         hinge_node=hinge_node,
-        bone=bone.unsqueeze(-1),
-        axes=morphology[JOINT_AXIS_KEY].float().transpose(-1, -2),
+        real_rows=real_rows,
+        frames=frames.reshape(b * n, 3, 4).index_select(0, real_rows),
         axes_mask=hinge_node.unsqueeze(2),
         scalars=scalars,
     )
@@ -296,16 +290,20 @@ def graph_observation_from_statics(
     torch.sub(position, root.unsqueeze(1), out=vectors[..., VECTOR_LAYOUT["position"].start])
     vectors[..., VECTOR_LAYOUT["linear_velocity"].start] = state.linear_velocity
     vectors[..., VECTOR_LAYOUT["angular_velocity"].start] = state.angular_velocity
-    torch.matmul(rot, statics.bone, out=vectors[..., VECTOR_LAYOUT["bone"]])
+    # Bone and hinge axes in world: one small matmul per real node only (padding rows
+    # are zero, as the node mask makes them anyway).
+    world = torch.zeros(b * n, 3, 4)
+    rows = statics.real_rows
+    world.index_copy_(0, rows, torch.bmm(rot.reshape(b * n, 3, 3).index_select(0, rows), statics.frames))
+    world = world.view(b, n, 3, 4)
+    vectors[..., VECTOR_LAYOUT["bone"].start] = world[..., 0]
     target_channel = vectors[..., VECTOR_LAYOUT["target"].start]
     torch.sub(target.unsqueeze(1), position, out=target_channel)
     if target_valid is not None:
         valid = target_valid.view(-1, 1).float()
         goal = goal * valid
         target_channel.mul_(valid.unsqueeze(-1))
-    axes = vectors[..., VECTOR_LAYOUT["hinge_axes"]]  # [B, N, xyz, k]
-    torch.matmul(rot, statics.axes, out=axes)
-    axes.mul_(statics.axes_mask)
+    torch.mul(world[..., 1:], statics.axes_mask, out=vectors[..., VECTOR_LAYOUT["hinge_axes"]])  # [B, N, xyz, k]
     vectors[..., VECTOR_LAYOUT["heading"].start] = rot[..., :, 0]
     vectors.mul_(node.unsqueeze(-1))
     rel = vectors[..., VECTOR_LAYOUT["position"].start].clone()

@@ -182,16 +182,6 @@ def test_negative_control_stale_statics_differ():
     phys.close()
 
 
-def test_statics_where_equals_statics_of_the_merged_morphology():
-    a = stack_morphologies([preset(name) for name in NAMES], N)
-    b = stack_morphologies([preset(name) for name in ["atomic", "ant", "humanoid", "humanoid"]], N)
-    keep = torch.tensor([True, False, False, True])
-    merged = morphology_statics(a).where(keep, morphology_statics(b))
-    expected = morphology_statics(a.where(keep, b))
-    for name in ("node", "hinge_node", "bone", "axes", "axes_mask", "scalars"):
-        assert torch.equal(getattr(merged, name), getattr(expected, name)), name
-
-
 def _env_observation_is_plain(env: AntNavigation, td) -> None:
     state, _ = env._state()
     plain = _plain_graph_observation(state, env._morph, env._target)
