@@ -20,8 +20,9 @@ gathers by node (body ids, hinge addresses) are one batched tensor op over index
 tables (``qpos_index``, ``dof_index`` and a flat body index) kept per element and
 refreshed when an element adopts a new model.
 
-``MjData`` reuse: making an ``MjData`` costs about 0.6-0.9 ms (the Python wrapper
-and a 14 MB arena), ``mj_resetData`` about 0.005 ms. When an element leaves a model,
+``MjData`` reuse: making an ``MjData`` costs about 0.6-0.9 ms here (measured the same
+with the default 14 MB arena and with 64 KB, so a smaller arena would not help),
+``mj_resetData`` about 0.005 ms. When an element leaves a model,
 its ``MjData`` is kept as a spare of that model (at most ``spare_datas`` spares in
 all, least recently released dropped first); an element that adopts a model with a
 spare takes it and resets it with ``mj_resetData``, which restores everything a new
