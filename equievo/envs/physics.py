@@ -48,8 +48,8 @@ from equievo.envs.observation import BodyState
 logger = logging.getLogger(__name__)
 
 # Column layout of the per-body buffer: position, frame (row-major), com velocity.
-_XPOS, _XMAT, _CVEL = slice(0, 3), slice(3, 12), slice(12, 18)
-_BODY_WIDTH = 18
+_XPOS, _XMAT, _CVEL, _COM = slice(0, 3), slice(3, 12), slice(12, 18), slice(18, 21)
+_BODY_WIDTH = 21
 
 
 @dataclass
@@ -61,7 +61,10 @@ class RawState:
         xmat: ``[B, nbody_max, 9]`` float64 body frames (row-major rotation matrices).
         cvel: ``[B, nbody_max, 6]`` float64 com-based velocities ``[angular, linear]``,
             world orientation, about ``subtree_com`` of each body's tree root.
-        root_com: ``[B, 3]`` float64 subtree centre of mass of the agent's root body.
+        subtree_com: ``[B, nbody_max, 3]`` float64 subtree centre of mass of every body
+            (a scene with several agents reads each agent's root row).
+        root_com: ``[B, 3]`` float64 subtree centre of mass of the element's (first)
+            agent's root body.
         qpos: ``[B, nq_max]`` float64.
         qvel: ``[B, nv_max]`` float64.
     """
@@ -69,6 +72,7 @@ class RawState:
     xpos: torch.Tensor
     xmat: torch.Tensor
     cvel: torch.Tensor
+    subtree_com: torch.Tensor
     root_com: torch.Tensor
     qpos: torch.Tensor
     qvel: torch.Tensor
@@ -163,6 +167,7 @@ class BatchedPhysics:
             xpos=body[..., _XPOS],
             xmat=body[..., _XMAT],
             cvel=body[..., _CVEL],
+            subtree_com=body[..., _COM],
             root_com=torch.from_numpy(self._np["root_com"]),
             qpos=torch.from_numpy(self._np["qpos"]),
             qvel=torch.from_numpy(self._np["qvel"]),
@@ -190,6 +195,7 @@ class BatchedPhysics:
             (d.xpos, body[:, _XPOS]),
             (d.xmat, body[:, _XMAT]),
             (d.cvel, body[:, _CVEL]),
+            (d.subtree_com, body[:, _COM]),
             (d.subtree_com[root], a["root_com"][i]),
             (d.qpos, a["qpos"][i, :nq]),
             (d.qvel, a["qvel"][i, :nv]),
