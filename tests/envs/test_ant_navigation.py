@@ -310,11 +310,15 @@ def test_rollout_50():
 def test_heterogeneous_batch():
     atomic = preset("atomic")
     env = AntNavigation(batch_size=[2], morphology=["ant", atomic], seed=0, num_threads=2)
-    td = env.rollout(40, break_when_any_done=False)
+
+    def zero_torque(td):  # deterministic: a random policy can tip the ant over
+        return td.set(keys.ACTION, torch.zeros(2, env.max_nodes, 3))
+
+    td = env.rollout(40, zero_torque, break_when_any_done=False)
     assert td[keys.NODE_MASK][0, 0].sum().item() == 9
     assert td[keys.NODE_MASK][1, 0].sum().item() == 1
     # Both start at the absolute start height and survive their first step; the torso
-    # alone (it rests at 0.25, below 0.28) then falls out of bounds, the ant does not.
+    # alone (it rests at 0.25, below 0.28) then falls out of bounds, the ant (no torque) does not.
     assert td[keys.NODE_POSITIONS].shape[-1] == 3
     assert td["next", keys.END_REASON][:, 0, 0].tolist() == [EndReason.RUNNING, EndReason.RUNNING]
     reasons = td["next", keys.END_REASON][1, :, 0]
