@@ -1,22 +1,26 @@
-"""Training throughput of each method: collection, PPO update, whole iteration.
+"""Training throughput of each method: collection, GAE, PPO epochs, whole iteration.
 
 Usage::
 
-    python benchmarks/train_throughput.py            # B=64 envs, 64 steps per env, ant navigation
+    python benchmarks/train_throughput.py            # B=64 envs, T=64 steps, minibatch 2048, 10 epochs
     python benchmarks/train_throughput.py --quick    # smoke size
 
-For every method (plain, equi, evo, equievo) it builds the env and networks exactly as
-``examples/train.py`` does, then measures, interleaving the methods over ``--rounds``
-rounds and reporting medians:
+For every method (default: plain and equievo) it builds the env and networks exactly as
+``examples/train.py`` does, then, interleaving the methods over ``--rounds`` rounds
+(medians reported), times one training iteration the way training runs it:
 
-- collection: frames per second of a TorchRL ``Collector`` batch (``B x T`` frames,
-  policy sampling included);
-- update: PPO samples per second (GAE, then one epoch of minibatches through
-  ``ppo_update``: loss, backward, two optimiser steps);
-- iteration: seconds for one collect-and-update iteration with the config's epochs.
+- collect: one TorchRL ``Collector`` batch of ``B x T`` frames (policy sampling
+  included) on ``--collect-threads`` torch threads (the physics keeps its own
+  ``--threads`` threads);
+- GAE: one critic pass over the batch and its ``"next"`` observations (once per
+  iteration, as in training);
+- update: ``--epochs`` epochs of minibatches through ``ppo_update`` (loss, backward,
+  two optimiser steps);
+- iteration: collect + GAE + update.
 
-Ratios are printed against the ``plain`` method and, for collection, against raw MuJoCo
-stepping of the same fixed-ant models (``env_throughput.measure_raw``).
+GAE and the update are timed once per count in ``--update-threads`` (torch intra-op
+threads, set after collection), so the thread split is measured, not assumed; the
+iteration is reported for each. Ratios are against ``plain`` in the same run.
 """
 
 from __future__ import annotations
@@ -44,36 +48,55 @@ METHODS = ("plain", "equi", "evo", "equievo")
 
 
 class Pipeline:
-    """One method's env, networks, loss and collector, as in ``examples/train.py``."""
+    """One method's env, networks, loss, GAE and collector, built as in ``examples/train.py``.
 
-    def __init__(self, method: str, args: argparse.Namespace):
-        overrides = [f"method={method}", f"collector.num_envs={args.batch}",
-                     f"collector.frames_per_batch={args.batch * args.steps}",
-                     f"ppo.minibatch_size={min(args.minibatch, args.batch * args.steps)}",
-                     f"task.max_control_steps={args.max_steps}", f"collector.num_threads={args.threads}"]
+    Args:
+        method: config method name.
+        num_envs: ``B``. steps: ``T`` per env and batch.
+        minibatch: PPO minibatch size. max_steps: control steps per episode.
+        physics_threads: MuJoCo threads of the env. extra: more config overrides.
+    """
+
+    def __init__(self, method: str, num_envs: int, steps: int, minibatch: int, max_steps: int,
+                 physics_threads: int, extra: tuple[str, ...] = ()):
+        frames = num_envs * steps
+        overrides = [f"method={method}", f"collector.num_envs={num_envs}", f"collector.frames_per_batch={frames}",
+                     f"ppo.minibatch_size={min(minibatch, frames)}", f"task.max_control_steps={max_steps}",
+                     f"collector.num_threads={physics_threads}", *extra]
         self.cfg = make_config(overrides)
-        self.env = train.make_env(self.cfg, args.batch, seed=0)
+        self.env = train.make_env(self.cfg, num_envs, seed=0)
         self.actor, self.critic = train.make_networks(self.cfg, self.env)
         self.loss = CoEvolutionPPOLoss(self.actor, self.critic)
         self.gae = make_advantage_module(self.critic)
         self.optimizers = make_optimizers(self.actor, self.critic)
-        self.collector = Collector(self.env, self.actor, frames_per_batch=args.batch * args.steps,
-                                   total_frames=-1, reset_at_each_iter=True, auto_register_policy_transforms=False)
+        self.collector = Collector(self.env, self.actor, frames_per_batch=frames, total_frames=-1,
+                                   reset_at_each_iter=True, auto_register_policy_transforms=False)
         self.iterator = iter(self.collector)
         self.minibatch = self.cfg.ppo.minibatch_size
 
-    def collect(self):
+    def collect(self, torch_threads: int):
+        """One collector batch; returns ``(batch, seconds)``."""
+        torch.set_num_threads(torch_threads)
         start = time.perf_counter()
         batch = next(self.iterator)
         return batch, time.perf_counter() - start
 
-    def update(self, batch) -> float:
+    def advantage(self, batch, torch_threads: int) -> float:
+        """GAE over the batch (writes the advantage); returns seconds."""
+        torch.set_num_threads(torch_threads)
         start = time.perf_counter()
         with torch.no_grad():
             self.gae(batch)
+        return time.perf_counter() - start
+
+    def update(self, batch, epochs: int, torch_threads: int) -> float:
+        """``epochs`` epochs of PPO minibatches on a batch with advantages; returns seconds."""
+        torch.set_num_threads(torch_threads)
+        start = time.perf_counter()
         flat = batch.reshape(-1)
-        for idx in torch.randperm(flat.numel()).split(self.minibatch):
-            ppo_update(self.loss, flat[idx], self.optimizers)
+        for _ in range(epochs):
+            for idx in torch.randperm(flat.numel()).split(self.minibatch):
+                ppo_update(self.loss, flat[idx], self.optimizers)
         return time.perf_counter() - start
 
     def close(self):
@@ -83,61 +106,88 @@ class Pipeline:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--batch", type=int, default=64, help="envs stepped together")
-    parser.add_argument("--steps", type=int, default=64, help="time steps per env and batch")
+    parser.add_argument("--batch", type=int, default=64, help="envs stepped together (B)")
+    parser.add_argument("--steps", type=int, default=64, help="time steps per env and batch (T)")
     parser.add_argument("--max-steps", type=int, default=200, help="control steps per episode")
     parser.add_argument("--minibatch", type=int, default=2048)
-    parser.add_argument("--epochs", type=int, default=10, help="epochs of the 'whole iteration' figure")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--epochs", type=int, default=10, help="PPO epochs per iteration")
+    parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="physics threads")
-    parser.add_argument("--torch-threads", type=int, default=1)
-    parser.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    parser.add_argument("--collect-threads", type=int, default=1, help="torch threads during collection")
+    parser.add_argument("--update-threads", type=int, nargs="+", default=[1, 2],
+                        help="torch thread counts GAE and the update are timed with")
+    parser.add_argument("--methods", nargs="+", default=["plain", "equievo"], choices=METHODS)
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.batch, args.steps, args.max_steps, args.minibatch, args.rounds = 2, 8, 10, 8, 1
+        args.batch, args.steps, args.max_steps, args.minibatch, args.rounds, args.epochs = 2, 8, 10, 8, 1, 2
     return args
 
 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    """Runs the benchmark and prints the table.
+
+    Returns:
+        ``{method: {"collect_s", "collect_fps", "gae_s@t", "update_s@t", "iteration_s@t",
+        "update_sps@t", "iteration_s", ...}}`` (``t`` each update thread count;
+        ``iteration_s`` for the fastest), ``"raw_fps"`` (raw MuJoCo stepping) and
+        ``"threads"`` (the split used).
+    """
     args = parse_args(argv)
-    torch.set_num_threads(args.torch_threads)
-    pipelines = {m: Pipeline(m, args) for m in args.methods}
-    times = {m: {"collect": [], "update": []} for m in args.methods}
-    for m, p in pipelines.items():  # warm-up
-        p.update(p.collect()[0])
+    threads_before = torch.get_num_threads()
+    pipelines = {m: Pipeline(m, args.batch, args.steps, args.minibatch, args.max_steps, args.threads)
+                 for m in args.methods}
+    frames = args.batch * args.steps
+    times = {m: {} for m in args.methods}
+    for p in pipelines.values():  # warm-up
+        batch, _ = p.collect(args.collect_threads)
+        p.advantage(batch, args.update_threads[0])
+        p.update(batch, 1, args.update_threads[0])
     for _ in range(args.rounds):
         for m, p in pipelines.items():
-            batch, collect_s = p.collect()
-            times[m]["collect"].append(collect_s)
-            times[m]["update"].append(p.update(batch))
+            batch, collect_s = p.collect(args.collect_threads)
+            times[m].setdefault("collect_s", []).append(collect_s)
+            for t in args.update_threads:
+                times[m].setdefault(f"gae_s@{t}", []).append(p.advantage(batch, t))
+                times[m].setdefault(f"update_s@{t}", []).append(p.update(batch, args.epochs, t))
+    torch.set_num_threads(threads_before)
+    for p in pipelines.values():
+        p.close()
     raw_env = train.make_env(make_config(["method=plain", f"collector.num_envs={args.batch}"]), args.batch, 0)
     raw_fps = env_throughput.measure_raw(raw_env.base_env, max(args.steps, 20), 5)
     raw_env.close()
 
-    frames = args.batch * args.steps
-    results = {}
+    results: dict[str, dict[str, float]] = {}
     for m in args.methods:
-        collect_s = statistics.median(times[m]["collect"])
-        update_s = statistics.median(times[m]["update"])
-        results[m] = {
-            "collect_fps": frames / collect_s,
-            "update_sps": frames / update_s,
-            "iteration_s": collect_s + args.epochs * update_s,
-        }
-        pipelines[m].close()
+        r = {k: statistics.median(v) for k, v in times[m].items()}
+        r["collect_fps"] = frames / r["collect_s"]
+        r["collect_vs_raw"] = r["collect_fps"] / raw_fps
+        for t in args.update_threads:
+            r[f"iteration_s@{t}"] = r["collect_s"] + r[f"gae_s@{t}"] + r[f"update_s@{t}"]
+            r[f"update_sps@{t}"] = args.epochs * frames / r[f"update_s@{t}"]
+        r["iteration_s"] = min(r[f"iteration_s@{t}"] for t in args.update_threads)
+        results[m] = r
     base = results.get("plain")
-    print(f"B={args.batch}, T={args.steps}, minibatch {args.minibatch}, {args.threads} physics / "
-          f"{args.torch_threads} torch threads, "
-          f"median of {args.rounds} rounds; raw physics {raw_fps:.0f} control steps/s")
-    print(f"{'method':10s} {'collect fps':>12s} {'/raw':>6s} {'update sps':>11s} {'iteration s':>12s}"
-          f" {'collect/plain':>14s} {'update/plain':>13s} {'iter/plain':>11s}")
+    print(f"B={args.batch}, T={args.steps} ({frames} frames), minibatch {min(args.minibatch, frames)}, "
+          f"{args.epochs} epochs, median of {args.rounds} rounds; raw physics {raw_fps:.0f} control steps/s")
+    print(f"thread split: physics {args.threads} threads, collection {args.collect_threads} torch thread(s), "
+          f"GAE + update {' / '.join(map(str, args.update_threads))} torch thread(s) (each timed)")
+    header = (f"{'method':10s} {'upd thr':>7s} {'collect s':>10s} {'fps':>7s} {'GAE s':>7s} {'update s':>9s}"
+              f" {'samples/s':>10s} {'iteration s':>12s} {'iter/plain':>11s}")
+    print(header)
     for m, r in results.items():
-        rel = (base["collect_fps"] / r["collect_fps"], base["update_sps"] / r["update_sps"],
-               r["iteration_s"] / base["iteration_s"]) if base else (float("nan"),) * 3
-        print(f"{m:10s} {r['collect_fps']:12.0f} {r['collect_fps'] / raw_fps:6.2f} {r['update_sps']:11.0f}"
-              f" {r['iteration_s']:12.2f} {rel[0]:13.2f}x {rel[1]:12.2f}x {rel[2]:10.2f}x")
+        for t in args.update_threads:
+            ratio = r[f"iteration_s@{t}"] / base[f"iteration_s@{t}"] if base else float("nan")
+            print(f"{m:10s} {t:7d} {r['collect_s']:10.2f} {r['collect_fps']:7.0f} {r[f'gae_s@{t}']:7.2f}"
+                  f" {r[f'update_s@{t}']:9.2f} {r[f'update_sps@{t}']:10.0f} {r[f'iteration_s@{t}']:12.2f}"
+                  f" {ratio:10.2f}x")
+    if base:
+        for m, r in results.items():
+            if m != "plain":
+                print(f"{m}/plain, best thread count each: {r['iteration_s'] / base['iteration_s']:.2f}x")
     results["raw_fps"] = {"control_steps_per_s": raw_fps}
+    results["threads"] = {"physics": args.threads, "collect": args.collect_threads,
+                          "update": list(args.update_threads)}
     return results
 
 

@@ -40,12 +40,15 @@ from equievo.modules.inputs import (
     NUM_STAGES,
     GraphInputs,
     node_features,
+    packed_design_features,
+    packed_node_features,
     pad_nodes,
     read_graph,
     select_samples,
     trim_padding,
 )
 from equievo.modules.normalizer import GraphObsNormalizer
+from equievo.modules.packed import PackedGraph
 
 _DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
 NUM_STRUCTURE_CHOICES = 3  # no-op, add child, remove
@@ -81,6 +84,10 @@ class CoEvolutionActor(TensorDictModuleBase):
         trim_padding: run the networks on the node rows up to the batch's last real
             node only (``equievo.modules.inputs.trim_padding``) and pad back; same
             outputs, less work when the batch's morphologies are smaller than ``N``.
+        packed: run the frame and the GNNs on the packed real nodes
+            (``equievo.modules.packed``, the fast path); ``False`` runs the padded
+            reference. Both give the same outputs (tested in float64); every head's
+            per-node output is zero on padding rows either way.
     """
 
     def __init__(
@@ -99,6 +106,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         normalizer: GraphObsNormalizer | None = None,
         clamp_actions: bool = True,
         trim_padding: bool = True,
+        packed: bool = True,
     ) -> None:
         super().__init__()
         self.in_keys = [
@@ -114,6 +122,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         self.attribute_dim = attribute_dim
         self.clamp_actions = clamp_actions
         self.trim_padding = trim_padding
+        self.packed = packed
         self.frame = frame
         self.normalizer = normalizer
         design_in = num_scalars + NUM_STAGES
@@ -192,20 +201,39 @@ class CoEvolutionActor(TensorDictModuleBase):
         return tuple(full.index_copy(0, index, out) for full, out in zip(neutral, outs))
 
     def _control_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+        graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask) if self.packed else None
         frame = self.frame(
             inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
-            inputs.parent, inputs.node_mask, inputs.goal,
+            inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
         )  # fmt: skip
-        control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
-        return self.control_out(pad_nodes(control, num_nodes)), frame
+        if graph is None:
+            control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
+            return self._node_output(self.control_out, control, inputs.node_mask, num_nodes), frame
+        plan = graph.plan(len(self.control_gnn.layers), "all")
+        control = self.control_gnn.forward_packed(packed_node_features(inputs, frame, graph), plan)
+        if isinstance(self.control_out, JSMLP):  # slot-indexed weights: needs the padded grid
+            return self._node_output(self.control_out, graph.unpack(control), inputs.node_mask, num_nodes), frame
+        return graph.unpack(self.control_out(control), num_nodes), frame
+
+    def _design_head(self, gnn: GraphConvNet, out: nn.Module, inputs: GraphInputs, num_nodes: int) -> torch.Tensor:
+        if not self.packed:
+            h = gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
+            return self._node_output(out, h, inputs.node_mask, num_nodes)
+        graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask)
+        h = gnn.forward_packed(packed_design_features(inputs, graph), graph.plan(len(gnn.layers), "all"))
+        return graph.unpack(out(h), num_nodes)
 
     def _structure_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor]:
-        h = self.structure_gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
-        return (self.structure_out(pad_nodes(h, num_nodes)),)
+        return (self._design_head(self.structure_gnn, self.structure_out, inputs, num_nodes),)
 
     def _attribute_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor]:
-        h = self.attribute_gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
-        return (self.attribute_out(pad_nodes(h, num_nodes)),)
+        return (self._design_head(self.attribute_gnn, self.attribute_out, inputs, num_nodes),)
+
+    @staticmethod
+    def _node_output(out: nn.Module, h: torch.Tensor, node_mask: torch.Tensor, num_nodes: int) -> torch.Tensor:
+        """``out`` on node features padded to ``num_nodes`` rows, zero on padding rows."""
+        mask = pad_nodes(node_mask[..., None].to(h.dtype), num_nodes)
+        return out(pad_nodes(h, num_nodes)) * mask
 
     @staticmethod
     def _design_input(inputs: GraphInputs) -> torch.Tensor:

@@ -3,6 +3,10 @@
 Reads the same observation keys as ``CoEvolutionActor`` (see its module docstring)
 and writes ``keys.STATE_VALUE`` ``[B, 1]``. Its frame network is separate from the
 actor's (no weight sharing, §4.2); the stage enters as a one-hot node feature.
+
+The networks run on the packed real nodes (``equievo.modules.packed``) and, since the
+value is read at the root only, the GraphConv layers are root-pruned like the LRF's;
+``packed=False`` is the padded reference (same value, tested in float64).
 """
 
 from __future__ import annotations
@@ -13,8 +17,9 @@ from torch import nn
 
 from equievo import keys
 from equievo.modules.graph_conv import GraphConvNet
-from equievo.modules.inputs import NUM_STAGES, node_features, read_graph
+from equievo.modules.inputs import NUM_STAGES, node_features, packed_node_features, read_graph
 from equievo.modules.normalizer import GraphObsNormalizer
+from equievo.modules.packed import PackedGraph
 from equievo.modules.subequivariant import make_mlp
 
 
@@ -30,6 +35,8 @@ class CoEvolutionCritic(TensorDictModuleBase):
         normalizer: optional ``GraphObsNormalizer``.
         trim_padding: run on the node rows up to the batch's last real node only
             (same value, less work; see ``equievo.modules.inputs.trim_padding``).
+        packed: run on the packed real nodes (the fast path) instead of the padded grid.
+        prune: with ``packed``, compute only what reaches the root.
     """
 
     def __init__(
@@ -41,6 +48,8 @@ class CoEvolutionCritic(TensorDictModuleBase):
         mlp_hidden: tuple[int, ...] = (512, 256),
         normalizer: GraphObsNormalizer | None = None,
         trim_padding: bool = True,
+        packed: bool = True,
+        prune: bool = True,
     ) -> None:
         super().__init__()
         self.in_keys = [
@@ -51,6 +60,8 @@ class CoEvolutionCritic(TensorDictModuleBase):
         self.frame = frame
         self.normalizer = normalizer
         self.trim_padding = trim_padding
+        self.packed = packed
+        self.prune = prune
         self.gnn = GraphConvNet(num_scalars + 3 * num_vectors + NUM_STAGES, gnn_hidden)
         self.mlp = make_mlp(self.gnn.out_features, mlp_hidden, 1, nn.Tanh)
 
@@ -64,12 +75,18 @@ class CoEvolutionCritic(TensorDictModuleBase):
             ``td`` with ``STATE_VALUE`` shaped ``[*batch, 1]``.
         """
         inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
+        graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask) if self.packed else None
         frame = self.frame(
             inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
-            inputs.parent, inputs.node_mask, inputs.goal,
+            inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
         )  # fmt: skip
-        h = self.gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
-        value = self.mlp(h[:, 0])
+        if graph is None:
+            root = self.gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)[:, 0]
+        else:
+            plan = graph.plan(len(self.gnn.layers), "root" if self.prune else "all")
+            h = self.gnn.forward_packed(packed_node_features(inputs, frame, graph, plan.input_rows), plan)
+            root = graph.at_roots(h, plan.output_rows)
+        value = self.mlp(root)
         td.set(keys.STATE_VALUE, value.reshape(*td.batch_size, 1))
         return td
 

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from equievo.modules.message_passing import SubequivariantGNN
+from equievo.modules.packed import PackedGraph
 
 
 def canonicalize(frame: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
@@ -130,6 +131,12 @@ class LocalReferenceFrame(nn.Module):
     the module docstring (fallbacks: the root's input vectors, the sum of node
     positions).
 
+    By default the GNN runs on the packed real nodes (``equievo.modules.packed``) and,
+    since only the root's output is read, its layers are root-pruned (layer ``l`` of
+    ``L`` updates only the nodes within ``L - l`` edges of the root). ``packed=False``
+    runs the padded reference layers; ``prune=False`` the unpruned packed layers. All
+    three give the same frame (tested in float64).
+
     Args:
         in_vectors: input vector channels ``C``.
         in_scalars: input scalar width ``S``.
@@ -139,6 +146,8 @@ class LocalReferenceFrame(nn.Module):
         hidden: MLP hidden widths of the subequivariant functions.
         basis_vectors: equivariant mixing width inside them.
         eps: guard blend scale of ``orthonormal_frame``.
+        packed: run on the packed real nodes (the fast path) instead of the padded grid.
+        prune: with ``packed``, compute only what reaches the root.
     """
 
     def __init__(
@@ -151,6 +160,8 @@ class LocalReferenceFrame(nn.Module):
         hidden: tuple[int, ...] = (32,),
         basis_vectors: int | None = 16,
         eps: float = 1e-8,
+        packed: bool = True,
+        prune: bool = True,
     ) -> None:
         super().__init__()
         self.gnn = SubequivariantGNN(
@@ -159,6 +170,8 @@ class LocalReferenceFrame(nn.Module):
         self.w_u = nn.Parameter(torch.randn(vector_channels, 1) / vector_channels**0.5)
         self.w_v = nn.Parameter(torch.randn(vector_channels, 1) / vector_channels**0.5)
         self.eps = eps
+        self.packed = packed
+        self.prune = prune
 
     def predict_candidates(
         self,
@@ -168,19 +181,38 @@ class LocalReferenceFrame(nn.Module):
         gravity: torch.Tensor,
         parent: torch.Tensor,
         node_mask: torch.Tensor,
+        graph: PackedGraph | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Eqs. 5, 7, 8: ``u, v`` from the root node's output vectors.
 
         Args:
             vectors: ``[B, N, 3, C]``. scalars: ``[B, N, S]``. positions: ``[B, N, 3]``.
             gravity: ``[B, 3]``. parent: ``[B, N]``. node_mask: ``[B, N]``.
+            graph: the batch's ``PackedGraph`` if the caller has built it already.
 
         Returns:
             ``(u [B, 3], v [B, 3])``.
         """
-        z, _ = self.gnn(vectors, scalars, positions, gravity, parent, node_mask)
-        root = z[:, 0]
+        root = self.root_vectors(vectors, scalars, positions, gravity, parent, node_mask, graph)
         return (root @ self.w_u).squeeze(-1), (root @ self.w_v).squeeze(-1)
+
+    def root_vectors(self, vectors, scalars, positions, gravity, parent, node_mask, graph=None) -> torch.Tensor:
+        """``z_1^(L)``, the root's output vectors ``[B, 3, m]`` (zero for a sample without root).
+
+        Args: as ``predict_candidates``.
+        """
+        if not self.packed:
+            z, _ = self.gnn(vectors, scalars, positions, gravity, parent, node_mask)
+            return z[:, 0]
+        if graph is None:
+            graph = PackedGraph.from_padded(parent, node_mask)
+        plan = graph.plan(len(self.gnn.layers), "root" if self.prune else "all")
+        rows = plan.input_rows
+        z, _ = self.gnn.forward_packed(
+            graph.pack(vectors, rows), graph.pack(scalars, rows), graph.pack(positions, rows),
+            graph.per_node(gravity, rows), plan,
+        )  # fmt: skip
+        return graph.at_roots(z, plan.output_rows)
 
     def forward(
         self,
@@ -191,6 +223,7 @@ class LocalReferenceFrame(nn.Module):
         parent: torch.Tensor,
         node_mask: torch.Tensor,
         goal: torch.Tensor | None = None,
+        graph: PackedGraph | None = None,
     ) -> torch.Tensor:
         """Predicts the frame ``O`` (Eq. 6).
 
@@ -202,11 +235,12 @@ class LocalReferenceFrame(nn.Module):
             parent: ``[B, N]`` parent rows.
             node_mask: ``[B, N]`` real nodes.
             goal: unused (uniform frame signature).
+            graph: the batch's ``PackedGraph`` if the caller has built it already.
 
         Returns:
             ``[B, 3, 3]`` frame, columns ``e1, e2, e3``.
         """
-        u, v = self.predict_candidates(vectors, scalars, positions, gravity, parent, node_mask)
+        u, v = self.predict_candidates(vectors, scalars, positions, gravity, parent, node_mask, graph)
         fallbacks = fallback_vectors(vectors, positions, node_mask)
         return orthonormal_frame(u, v, gravity, fallbacks, self.eps)
 
@@ -230,13 +264,13 @@ class GoalFrame(nn.Module):
         self.second_channel = second_channel
         self.eps = eps
 
-    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None):
+    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None, graph=None):
         """Builds ``O`` from the goal (same signature as ``LocalReferenceFrame``).
 
         Args:
             vectors: ``[B, N, 3, C]``. scalars: unused. positions: ``[B, N, 3]``.
             gravity: ``[B, 3]``. parent: unused. node_mask: ``[B, N]``.
-            goal: ``[B, 3]`` goal minus root position (required).
+            goal: ``[B, 3]`` goal minus root position (required). graph: unused.
 
         Returns:
             ``[B, 3, 3]`` frame.
@@ -267,12 +301,12 @@ class HeadingFrame(nn.Module):
         self.second_channel = second_channel
         self.eps = eps
 
-    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None):
+    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None, graph=None):
         """Builds ``O`` from the heading (same signature as ``LocalReferenceFrame``).
 
         Args:
             vectors: ``[B, N, 3, C]``. scalars: unused. positions: ``[B, N, 3]``.
-            gravity: ``[B, 3]``. parent: unused. node_mask: ``[B, N]``. goal: unused.
+            gravity: ``[B, 3]``. parent: unused. node_mask: ``[B, N]``. goal: unused. graph: unused.
 
         Returns:
             ``[B, 3, 3]`` frame.
@@ -287,13 +321,13 @@ class HeadingFrame(nn.Module):
 class IdentityFrame(nn.Module):
     """No frame: ``O = I``, world vectors are used as plain scalars (X and EvoX baselines)."""
 
-    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None):
+    def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None, graph=None):
         """Returns the identity frame (same signature as ``LocalReferenceFrame``).
 
         Args:
             vectors: ``[B, N, 3, C]`` (gives batch size, dtype, device); others unused.
             scalars: unused. positions: unused. gravity: unused. parent: unused.
-            node_mask: unused. goal: unused.
+            node_mask: unused. goal: unused. graph: unused.
 
         Returns:
             ``[B, 3, 3]`` identity matrices.

@@ -1,4 +1,9 @@
-"""Invariant topological GNN (GraphConv, Table 2 sizes) and the JSMLP head."""
+"""Invariant topological GNN (GraphConv, Table 2 sizes) and the JSMLP head.
+
+``forward`` runs on the padded grid (the reference); ``forward_packed`` runs the same
+layers on packed real nodes with a ``GraphPlan`` (``equievo.modules.packed``), so a
+network read at the root only (the critic) can be root-pruned.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import torch
 from torch import nn
 
 from equievo.modules.graph import neighbour_sum
+from equievo.modules.packed import GraphLevel, GraphPlan, sum_messages
 
 
 class GraphConvLayer(nn.Module):
@@ -38,6 +44,19 @@ class GraphConvLayer(nn.Module):
         out = self.act(self.self_weight(h) + self.neighbour_weight(neighbour_sum(h, parent, node_mask)))
         return out * node_mask[..., None].to(out.dtype)
 
+    def forward_packed(self, h: torch.Tensor, level: GraphLevel) -> torch.Tensor:
+        """Applies the layer on packed nodes, to the rows ``level`` keeps.
+
+        Args:
+            h: ``[R, F]`` packed node features.
+            level: the layer's plan.
+
+        Returns:
+            ``[R_out, out_features]``.
+        """
+        neighbours = sum_messages(h.index_select(0, level.senders), level)
+        return self.act(self.self_weight(level.kept(h)) + self.neighbour_weight(neighbours))
+
 
 class GraphConvNet(nn.Module):
     """A stack of ``GraphConvLayer`` (Table 2: (64, 64, 64)).
@@ -67,6 +86,22 @@ class GraphConvNet(nn.Module):
         """
         for layer in self.layers:
             h = layer(h, parent, node_mask)
+        return h
+
+    def forward_packed(self, h: torch.Tensor, plan: GraphPlan) -> torch.Tensor:
+        """Runs all layers on packed nodes.
+
+        Args:
+            h: ``[R_0, F]`` features of ``plan.input_rows``.
+            plan: one level per layer (``PackedGraph.plan``).
+
+        Returns:
+            ``[R_L, hidden[-1]]`` for ``plan.output_rows``.
+        """
+        if len(plan.levels) != len(self.layers):
+            raise ValueError(f"GraphConvNet: plan has {len(plan.levels)} levels, expected {len(self.layers)}")
+        for layer, level in zip(self.layers, plan.levels):
+            h = layer.forward_packed(h, level)
         return h
 
 

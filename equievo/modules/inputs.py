@@ -20,6 +20,7 @@ from tensordict.utils import NestedKey
 from equievo import keys
 from equievo.envs.stage import Stage
 from equievo.modules.frames import canonicalize
+from equievo.modules.packed import PackedGraph
 
 NUM_STAGES = len(Stage)
 
@@ -179,3 +180,37 @@ def node_features(inputs: GraphInputs, frame: torch.Tensor) -> torch.Tensor:
     n = inputs.scalars.shape[1]
     feats = torch.cat([inputs.scalars, z, stage_one_hot(inputs.stage, n, z.dtype)], dim=-1)
     return feats * inputs.node_mask[..., None].to(feats.dtype)
+
+
+def packed_node_features(
+    inputs: GraphInputs, frame: torch.Tensor, graph: PackedGraph, rows: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``node_features`` on packed real nodes (the same values, without padding rows).
+
+    Args:
+        inputs: the graph observation.
+        frame: ``[B, 3, 3]`` frame.
+        graph: ``PackedGraph`` of ``inputs``.
+        rows: optional packed rows to compute (default: all real nodes).
+
+    Returns:
+        ``[R, S + 3 C + 3]`` for the packed rows.
+    """
+    vectors = graph.pack(inputs.vectors, rows)
+    z = torch.einsum("rji,rjc->ric", graph.per_node(frame, rows), vectors).flatten(-2)
+    one_hot = torch.nn.functional.one_hot(graph.per_node(inputs.stage, rows).long(), NUM_STAGES).to(z.dtype)
+    return torch.cat([graph.pack(inputs.scalars, rows), z, one_hot], dim=-1)
+
+
+def packed_design_features(inputs: GraphInputs, graph: PackedGraph) -> torch.Tensor:
+    """The design heads' node input ``[h_i, one_hot(stage)]`` on packed real nodes.
+
+    Args:
+        inputs: the graph observation.
+        graph: ``PackedGraph`` of ``inputs``.
+
+    Returns:
+        ``[R, S + 3]``.
+    """
+    one_hot = torch.nn.functional.one_hot(graph.per_node(inputs.stage).long(), NUM_STAGES)
+    return torch.cat([graph.pack(inputs.scalars), one_hot.to(inputs.scalars.dtype)], dim=-1)

@@ -7,6 +7,13 @@ through the same subequivariant function ``phi_g`` in one call, and up messages 
 summed into the parents with one batched product (``equievo.modules.graph``). Padding rows
 and the root's missing parent edge are masked before aggregation and every output row
 of padding is zeroed, so padding never reaches a real node.
+
+That padded ``forward`` is the reference. The fast path, ``forward_packed``, runs the
+same equations on the real nodes only (``equievo.modules.packed``): one message per
+directed edge ``sender -> receiver``, with edge vectors ``[p_s - p_r, z_r, z_s]`` and
+scalars ``[|p_s - p_r|, h_r, h_s]`` (the padded down edge has the parent as sender,
+the up edge the child), summed into the receivers with ``index_add``; a layer's plan
+may update only some of its input nodes (root pruning).
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ import torch
 from torch import nn
 
 from equievo.modules.graph import edge_mask, gather_parent, sum_into_parents
+from equievo.modules.packed import GraphLevel, GraphPlan, sum_messages
 from equievo.modules.subequivariant import SubequivariantFunction
 
 
@@ -176,6 +184,60 @@ class SubequivariantMessagePassing(nn.Module):
         m_vec, m_sca = self.aggregate(m_vec, m_sca, parent, node_mask)
         return self.update(z, h, m_vec, m_sca, g, node_mask)
 
+    def packed_edge_features(
+        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, level: GraphLevel
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eqs. 41-42 on packed nodes, one row per directed edge of ``level``.
+
+        As in ``edge_features``, the basis ``[p_s - p_r, z_r, z_s, g] W`` is assembled
+        from per-node products ``z W_r + g W_g`` and ``z W_s``, gathered per edge.
+
+        Args:
+            z: ``[R, 3, m]`` node vectors. h: ``[R, d]`` node scalars.
+            p: ``[R, 3]`` node positions. g: ``[R, 3]`` each node's gravity.
+            level: the layer's plan (rows index these ``R`` input nodes).
+
+        Returns:
+            ``(basis or z_ij [E, 3, k], h_ij [E, 2d + 1])``.
+        """
+        m = self.vector_channels
+        send, recv = level.senders, level.receiver_inputs
+        rel = (p.index_select(0, send) - p.index_select(0, recv)).unsqueeze(-1)
+        dist = rel.square().sum(dim=-2).clamp_min(1e-12).sqrt()
+        h_ij = torch.cat([dist, h.index_select(0, recv), h.index_select(0, send)], dim=-1)
+        mix = self.phi.mix
+        if mix is None:
+            z_ij = torch.cat([rel, z.index_select(0, recv), z.index_select(0, send)], dim=-1)
+            return self.phi.basis(z_ij, g.index_select(0, recv)), h_ij
+        w_rel, w_r, w_s, w_g = mix.split([1, m, m, 1])
+        as_receiver = z @ w_r + g.unsqueeze(-1) * w_g
+        as_sender = z @ w_s
+        basis = as_receiver.index_select(0, recv) + as_sender.index_select(0, send) + rel * w_rel
+        return basis, h_ij
+
+    def forward_packed(
+        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, level: GraphLevel
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One layer on packed nodes (Eqs. 41-45), updating the rows ``level`` keeps.
+
+        Args:
+            z: ``[R, 3, m]`` node vectors. h: ``[R, d]`` node scalars.
+            p: ``[R, 3]`` positions. g: ``[R, 3]`` each node's gravity.
+            level: the layer's plan.
+
+        Returns:
+            ``(z' [R_out, 3, m], h' [R_out, d], p [R_out, 3], g [R_out, 3])`` for the
+            kept rows (positions and gravity passed through for the next layer).
+        """
+        basis, h_ij = self.packed_edge_features(z, h, p, g, level)
+        m_vec, m_sca = self.messages(basis, h_ij)
+        m = m_vec.shape[-1]
+        total = sum_messages(torch.cat([m_vec.flatten(-2), m_sca], dim=-1), level)
+        m_vec, m_sca = total.split([3 * m, m_sca.shape[-1]], dim=-1)
+        z, h, p, g = level.kept(z), level.kept(h), level.kept(p), level.kept(g)
+        dz, dh = self.psi(torch.cat([m_vec.unflatten(-1, (3, m)), z], dim=-1), torch.cat([m_sca, h], dim=-1), g)
+        return z + dz, h + dh, p, g
+
 
 class SubequivariantGNN(nn.Module):
     """An input embedding (Eq. 2 per node) followed by ``L`` layers of Eqs. 41-45.
@@ -240,4 +302,25 @@ class SubequivariantGNN(nn.Module):
         z, h = z * mask[..., None, None], h * mask[..., None]
         for layer in self.layers:
             z, h = layer(z, h, p, g, parent, node_mask)
+        return z, h
+
+    def forward_packed(
+        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, plan: GraphPlan
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Embeds the plan's input nodes and runs the ``L`` layers on packed nodes.
+
+        Args:
+            z: ``[R_0, 3, C]`` input vectors of ``plan.input_rows``.
+            h: ``[R_0, S]`` their scalars. p: ``[R_0, 3]`` their positions.
+            g: ``[R_0, 3]`` their samples' gravity.
+            plan: ``L`` levels (``PackedGraph.plan``).
+
+        Returns:
+            ``(z^(L) [R_L, 3, m], h^(L) [R_L, d])`` for ``plan.output_rows``.
+        """
+        if len(plan.levels) != len(self.layers):
+            raise ValueError(f"SubequivariantGNN: plan has {len(plan.levels)} levels, expected {len(self.layers)}")
+        z, h = self.embed(z, h, g)
+        for layer, level in zip(self.layers, plan.levels):
+            z, h, p, g = layer.forward_packed(z, h, p, g, level)
         return z, h

@@ -49,9 +49,11 @@ def test_trimming_keeps_actor_outputs(method, jsmlp):
     a, b = _run(full, td), _run(trim, td)
     for key in OUT_KEYS:
         torch.testing.assert_close(b.get(key), a.get(key), atol=1e-6, rtol=1e-6, msg=lambda m, k=key: f"{k}: {m}")
-    # Padded rows carry exactly what the untrimmed actor writes there (head biases, masked logits).
+    # Padded rows carry exactly what the untrimmed actor writes there: zero head outputs
+    # (no head bias on padding), masked logits.
+    for key in (keys.LOC, keys.ATTRIBUTE_LOC):
+        assert (a.get(key)[:, n:] == 0).all()
     for key in (keys.LOC, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC):
-        assert a.get(key)[:, n:].abs().sum() > 0 or (jsmlp and key == keys.LOC)  # JSMLP biases start at 0
         torch.testing.assert_close(b.get(key)[:, n:], a.get(key)[:, n:], atol=1e-6, rtol=1e-6)
     lp_a, ent_a = full.log_prob_and_entropy(a)
     lp_b, ent_b = trim.log_prob_and_entropy(a)
