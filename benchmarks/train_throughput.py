@@ -53,16 +53,19 @@ class Pipeline:
     Args:
         method: config method name.
         num_envs: ``B``. steps: ``T`` per env and batch.
-        minibatch: PPO minibatch size. max_steps: control steps per episode.
-        physics_threads: MuJoCo threads of the env. extra: more config overrides.
+        minibatch: PPO minibatch size. max_steps: control steps per episode (``None``:
+        the config's). physics_threads: MuJoCo threads of the env. extra: config
+        overrides applied first (e.g. a preset).
     """
 
-    def __init__(self, method: str, num_envs: int, steps: int, minibatch: int, max_steps: int,
+    def __init__(self, method: str, num_envs: int, steps: int, minibatch: int, max_steps: int | None,
                  physics_threads: int, extra: tuple[str, ...] = ()):
         frames = num_envs * steps
-        overrides = [f"method={method}", f"collector.num_envs={num_envs}", f"collector.frames_per_batch={frames}",
-                     f"ppo.minibatch_size={min(minibatch, frames)}", f"task.max_control_steps={max_steps}",
-                     f"collector.num_threads={physics_threads}", *extra]
+        overrides = [*extra, f"method={method}", f"collector.num_envs={num_envs}",
+                     f"collector.frames_per_batch={frames}", f"ppo.minibatch_size={min(minibatch, frames)}",
+                     f"collector.num_threads={physics_threads}"]
+        if max_steps is not None:
+            overrides.append(f"task.max_control_steps={max_steps}")
         self.cfg = make_config(overrides)
         self.env = train.make_env(self.cfg, num_envs, seed=0)
         self.actor, self.critic = train.make_networks(self.cfg, self.env)

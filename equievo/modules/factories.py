@@ -112,12 +112,58 @@ def _heading_channel(env, heading_channel: int | None) -> int:
     return VELOCITY_CHANNEL
 
 
+def lrf_options(
+    vector_channels: int | tuple[int, ...] | None = None,
+    scalar_channels: int | tuple[int, ...] | None = None,
+    num_layers: int | None = None,
+) -> dict[str, int]:
+    """``LocalReferenceFrame`` size arguments from config-style values.
+
+    The config gives per-layer widths (``network.vector_channels = (16, 16, 16)``);
+    the LRF's layers are residual, so every layer has the same width and the tuple's
+    length is the layer count. An int is a width; ``None`` keeps the LRF default.
+
+    Args:
+        vector_channels: ``m`` (int) or one width per layer (all equal).
+        scalar_channels: ``d`` (int) or one width per layer (all equal).
+        num_layers: ``L``; must agree with the tuples' lengths when both are given.
+
+    Returns:
+        Keyword arguments ``vector_channels``, ``scalar_channels``, ``num_layers``
+        (only the ones given).
+
+    Raises:
+        ValueError: unequal widths in a tuple, or layer counts that disagree.
+    """
+    options: dict[str, int] = {}
+    layers = {} if num_layers is None else {"lrf_layers": int(num_layers)}
+    for name, value in (("vector_channels", vector_channels), ("scalar_channels", scalar_channels)):
+        if value is None:
+            continue
+        if isinstance(value, int):
+            options[name] = value
+            continue
+        widths = tuple(int(v) for v in value)
+        if not widths or len(set(widths)) != 1:
+            raise ValueError(f"lrf_{name}: expected one width repeated per (residual) layer, got {widths}")
+        options[name] = widths[0]
+        layers[f"lrf_{name}"] = len(widths)
+    if len(set(layers.values())) > 1:
+        raise ValueError(f"LRF layer counts disagree: {layers}")
+    if layers:
+        options["num_layers"] = next(iter(layers.values()))
+    return options
+
+
 def make_frame(
     name: str,
     num_scalars: int,
     num_vectors: int,
     env=None,
     heading_channel: int | None = None,
+    lrf_vector_channels: int | tuple[int, ...] | None = None,
+    lrf_scalar_channels: int | tuple[int, ...] | None = None,
+    lrf_layers: int | None = None,
     **lrf_kwargs,
 ) -> nn.Module:
     """Builds a frame module by name.
@@ -127,14 +173,18 @@ def make_frame(
         num_scalars: ``S``. num_vectors: ``C``.
         env: optional env (channel names for the heading frame).
         heading_channel: root vector channel of the heading (``frame="heading"``).
-        **lrf_kwargs: forwarded to ``LocalReferenceFrame``.
+        lrf_vector_channels: LRF GNN vector channels (``lrf_options``; learned frame only).
+        lrf_scalar_channels: LRF GNN scalar channels.
+        lrf_layers: LRF message-passing layers.
+        **lrf_kwargs: more ``LocalReferenceFrame`` arguments (``hidden``, ``packed``, ...).
 
     Returns:
         The frame module.
     """
     _check_choice("frame", name, FRAMES)
     if name == "learned":
-        return LocalReferenceFrame(num_vectors, num_scalars, **lrf_kwargs)
+        sizes = lrf_options(lrf_vector_channels, lrf_scalar_channels, lrf_layers)
+        return LocalReferenceFrame(num_vectors, num_scalars, **sizes, **lrf_kwargs)
     if name == "goal":
         return GoalFrame(second_channel=VELOCITY_CHANNEL)
     if name == "heading":
@@ -156,6 +206,9 @@ def make_actor(
     num_vectors: int | None = None,
     attribute_dim: int | None = None,
     max_nodes: int | None = None,
+    lrf_vector_channels: int | tuple[int, ...] | None = None,
+    lrf_scalar_channels: int | tuple[int, ...] | None = None,
+    lrf_layers: int | None = None,
     **kwargs,
 ) -> CoEvolutionActor:
     """Builds the actor of a method / ablation.
@@ -176,6 +229,10 @@ def make_actor(
         heading_channel: root vector channel for ``frame="heading"``.
         num_scalars: ``S`` without env. num_vectors: ``C``. attribute_dim: ``A``.
         max_nodes: ``N``.
+        lrf_vector_channels: LRF GNN vector channels (``network.vector_channels``;
+            see ``lrf_options``). Used by ``frame="learned"`` only.
+        lrf_scalar_channels: LRF GNN scalar channels (``network.scalar_channels``).
+        lrf_layers: LRF message-passing layers (default: the tuples' length, else 3).
         **kwargs: forwarded to ``CoEvolutionActor``.
 
     Returns:
@@ -186,7 +243,10 @@ def make_actor(
     """
     name = resolve_frame(method, frame, equi_actor, "actor")
     dims = graph_dims(env, num_scalars, num_vectors, attribute_dim, max_nodes)
-    frame_module = make_frame(name, dims["num_scalars"], dims["num_vectors"], env, heading_channel)
+    frame_module = make_frame(
+        name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
+        lrf_vector_channels, lrf_scalar_channels, lrf_layers,
+    )  # fmt: skip
     normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
     return CoEvolutionActor(
         dims["num_scalars"], dims["num_vectors"], dims["attribute_dim"], dims["max_nodes"],
@@ -204,6 +264,9 @@ def make_critic(
     num_scalars: int | None = None,
     num_vectors: int | None = None,
     max_nodes: int | None = None,
+    lrf_vector_channels: int | tuple[int, ...] | None = None,
+    lrf_scalar_channels: int | tuple[int, ...] | None = None,
+    lrf_layers: int | None = None,
     **kwargs,
 ) -> CoEvolutionCritic:
     """Builds the critic of a method / ablation (same mapping as ``make_actor``).
@@ -216,6 +279,9 @@ def make_critic(
         normalize: attach a ``GraphObsNormalizer``.
         heading_channel: root vector channel for ``frame="heading"``.
         num_scalars: ``S`` without env. num_vectors: ``C``. max_nodes: ``N``.
+        lrf_vector_channels: LRF GNN vector channels (as for ``make_actor``).
+        lrf_scalar_channels: LRF GNN scalar channels.
+        lrf_layers: LRF message-passing layers.
         **kwargs: forwarded to ``CoEvolutionCritic``.
 
     Returns:
@@ -226,6 +292,9 @@ def make_critic(
     """
     name = resolve_frame(method, frame, equi_critic, "critic")
     dims = graph_dims(env, num_scalars, num_vectors, 0, max_nodes if max_nodes is not None else 1)
-    frame_module = make_frame(name, dims["num_scalars"], dims["num_vectors"], env, heading_channel)
+    frame_module = make_frame(
+        name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
+        lrf_vector_channels, lrf_scalar_channels, lrf_layers,
+    )  # fmt: skip
     normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
     return CoEvolutionCritic(dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, **kwargs)

@@ -211,3 +211,44 @@ def test_fast_path_is_the_default():
     actor, critic = build_actor(), build_critic()
     assert actor.packed and critic.packed and critic.prune
     assert actor.frame.packed and actor.frame.prune and critic.frame.packed and critic.frame.prune
+
+
+# --- LRF sizes reach the frame networks (network.vector_channels / scalar_channels) ---------
+
+
+def _lrf_shapes(module):
+    gnn = module.frame.gnn
+    return gnn.layers[0].vector_channels, gnn.layers[0].scalar_channels, len(gnn.layers)
+
+
+@pytest.mark.parametrize("build", [build_actor, build_critic])
+def test_lrf_vector_channels_reach_the_frame(build):
+    assert _lrf_shapes(build()) == (16, 32, 3)
+    assert _lrf_shapes(build(lrf_vector_channels=5)) == (5, 32, 3)
+    assert _lrf_shapes(build(lrf_vector_channels=(6, 6))) == (6, 32, 2)
+
+
+@pytest.mark.parametrize("build", [build_actor, build_critic])
+def test_lrf_scalar_channels_reach_the_frame(build):
+    assert _lrf_shapes(build(lrf_scalar_channels=7)) == (16, 7, 3)
+    assert _lrf_shapes(build(lrf_scalar_channels=(9, 9, 9, 9))) == (16, 9, 4)
+
+
+@pytest.mark.parametrize("build", [build_actor, build_critic])
+def test_lrf_layers_reach_the_frame(build):
+    assert _lrf_shapes(build(lrf_layers=1)) == (16, 32, 1)
+    module = build(lrf_layers=2, lrf_vector_channels=(4, 4), lrf_scalar_channels=(8, 8))
+    assert _lrf_shapes(module) == (4, 8, 2)
+    module(padded_graph(3, 4, N))  # the built network runs
+
+
+def test_lrf_sizes_rejected_when_inconsistent():
+    from equievo.modules.factories import make_frame
+
+    with pytest.raises(ValueError, match="lrf_vector_channels"):
+        build_actor(lrf_vector_channels=(4, 8))
+    with pytest.raises(ValueError, match="disagree"):
+        build_critic(lrf_vector_channels=(4, 4), lrf_layers=3)
+    frame = make_frame("learned", S, C, lrf_vector_channels=3, lrf_layers=2)
+    assert frame.w_u.shape == (3, 1) and len(frame.gnn.layers) == 2
+    assert not hasattr(make_frame("goal", S, C, lrf_vector_channels=3), "gnn")  # ignored by other frames
