@@ -21,15 +21,23 @@ class FlatBatchModule(TensorDictModuleBase):
 
     Graph critics are written for a ``[B]`` batch; GAE calls its value network on
     ``[B, T]`` collector batches. This wrapper reshapes the input to ``[B * T]``, calls
-    the module and reshapes every output entry back to the input batch shape.
+    the module (the critic's packed path) on consecutive chunks of ``chunk_size``
+    samples and reshapes every output entry back to the input batch shape. Chunks keep
+    the working set in cache: on 2 CPU cores the packed critic costs about 1.5x more
+    per sample in one 40k-sample call than in chunks of 1-2k; a row-wise module
+    gives the same outputs either way.
 
     Args:
-        module: a TensorDict module with ``in_keys`` and ``out_keys``.
+        module: a row-wise TensorDict module with ``in_keys`` and ``out_keys``.
+        chunk_size: samples per call (``None``: the whole batch in one call).
     """
 
-    def __init__(self, module: TensorDictModuleBase) -> None:
+    def __init__(self, module: TensorDictModuleBase, chunk_size: int | None = 2048) -> None:
         super().__init__()
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"FlatBatchModule: chunk_size expected >= 1 or None, got {chunk_size}")
         self.module = module
+        self.chunk_size = chunk_size
         self.in_keys = list(module.in_keys)
         self.out_keys = list(module.out_keys)
 
@@ -42,12 +50,16 @@ class FlatBatchModule(TensorDictModuleBase):
         Returns:
             ``tensordict`` with the module's output entries set, shaped like the batch.
         """
-        if tensordict.batch_dims <= 1:
-            return self.module(tensordict)
         batch_size = tensordict.batch_size
-        flat = self.module(tensordict.select(*self.in_keys, strict=False).reshape(-1))
+        if tensordict.batch_dims <= 1 and (self.chunk_size is None or tensordict.numel() <= self.chunk_size):
+            return self.module(tensordict)
+        flat = tensordict.select(*self.in_keys, strict=False).reshape(-1)
+        if self.chunk_size is None or flat.numel() <= self.chunk_size:
+            parts = [self.module(flat)]
+        else:
+            parts = [self.module(part) for part in flat.split(self.chunk_size)]
         for key in self.out_keys:
-            value = flat.get(key)
+            value = torch.cat([part.get(key) for part in parts]) if len(parts) > 1 else parts[0].get(key)
             tensordict.set(key, value.reshape(*batch_size, *value.shape[1:]))
         return tensordict
 
@@ -64,6 +76,7 @@ def make_advantage_module(
     done_key: NestedKey = keys.DONE,
     terminated_key: NestedKey = keys.TERMINATED,
     value_chunk_size: int | None = None,
+    critic_chunk_size: int | None = 2048,
 ) -> GAE:
     """Builds TorchRL's GAE over equievo's keys (paper Table 2 defaults).
 
@@ -87,6 +100,8 @@ def make_advantage_module(
         terminated_key: the terminated key (read under ``"next"``).
         value_chunk_size: if given, the critic is called on chunks of this many
             trajectories, to bound memory on large batches.
+        critic_chunk_size: samples per critic call inside each value pass
+            (:class:`FlatBatchModule`); ``None``: one call.
 
     Returns:
         A configured :class:`torchrl.objectives.value.GAE`. Call it under
@@ -101,7 +116,7 @@ def make_advantage_module(
     gae = GAE(
         gamma=torch.tensor(float(gamma)),
         lmbda=torch.tensor(float(lmbda)),
-        value_network=FlatBatchModule(critic),
+        value_network=FlatBatchModule(critic, critic_chunk_size),
         average_gae=False,
         deactivate_vmap=True,
         value_chunk_size=value_chunk_size,

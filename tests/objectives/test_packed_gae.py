@@ -42,3 +42,26 @@ def test_gae_packed_critic_matches_padded_reference():
     for key in (keys.ADVANTAGE, keys.VALUE_TARGET, keys.STATE_VALUE):
         torch.testing.assert_close(out[0].get(key), out[1].get(key), atol=1e-10, rtol=1e-10)
     assert out[0].get(keys.ADVANTAGE).abs().sum() > 0
+
+
+def test_gae_chunked_critic_calls_match_one_call():
+    torch.manual_seed(0)
+    critic = make_critic(method="equievo", num_scalars=S, num_vectors=C).double()
+    out = []
+    for chunk in (None, 4, 2048):
+        batch = _trajectories()
+        with torch.no_grad():
+            make_advantage_module(critic, critic_chunk_size=chunk)(batch)
+        out.append(batch)
+    for other in out[1:]:
+        for key in (keys.ADVANTAGE, keys.VALUE_TARGET, keys.STATE_VALUE):
+            torch.testing.assert_close(other.get(key), out[0].get(key), atol=1e-10, rtol=1e-10)
+
+
+def test_flat_batch_module_rejects_bad_chunk():
+    import pytest
+
+    from equievo.objectives.advantage import FlatBatchModule
+
+    with pytest.raises(ValueError, match="chunk_size"):
+        FlatBatchModule(make_critic(method="plain", num_scalars=S, num_vectors=C), chunk_size=0)
