@@ -98,7 +98,7 @@ def lrf_options(cfg: Config) -> dict:
     """The geometric (LRF) network's sizes from ``network.*``: channels per layer, so the
     layer count is their length."""
     n = cfg.network
-    return {"vector_channels": tuple(n.vector_channels), "scalar_channels": tuple(n.scalar_channels)}
+    return {"lrf_vector_channels": tuple(n.vector_channels), "lrf_scalar_channels": tuple(n.scalar_channels)}
 
 
 def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
@@ -114,11 +114,9 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         attribute_hidden=n.attribute_hidden,
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
+        attribute_init_log_std=n.attribute_log_std,
+        **lrf_options(cfg),
     )
-    if hasattr(actor, "attribute_log_std"):
-        # The attribute head starts with its own, narrower std (both reference codebases: -2.3).
-        with torch.no_grad():
-            actor.attribute_log_std.fill_(n.attribute_log_std)
     critic = make_critic(
         env,
         method=m.name,
@@ -126,6 +124,7 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         equi_critic=m.critic_frame != "none",
         gnn_hidden=n.value_hidden,
         mlp_hidden=n.value_mlp,
+        **lrf_options(cfg),
     )
     return actor, critic
 

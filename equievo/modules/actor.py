@@ -78,7 +78,10 @@ class CoEvolutionActor(TensorDictModuleBase):
         attribute_hidden: attribute GNN widths (Table 2: (64, 64, 64)).
         jsmlp: use a JSMLP output head for control instead of a shared linear map.
         jsmlp_hidden: hidden widths of the JSMLP.
-        init_log_std: initial state-independent log standard deviation.
+        init_log_std: initial state-independent log standard deviation of the control
+            Gaussian (and of the attribute Gaussian unless ``attribute_init_log_std``).
+        attribute_init_log_std: initial log standard deviation of the attribute
+            Gaussian; ``None`` uses ``init_log_std`` (both reference codebases: -2.3).
         normalizer: optional ``GraphObsNormalizer`` (``update_normalizer`` feeds it).
         clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
         trim_padding: run the networks on the node rows up to the batch's last real
@@ -103,6 +106,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         jsmlp: bool = False,
         jsmlp_hidden: tuple[int, ...] = (64,),
         init_log_std: float = -1.0,
+        attribute_init_log_std: float | None = None,
         normalizer: GraphObsNormalizer | None = None,
         clamp_actions: bool = True,
         trim_padding: bool = True,
@@ -112,6 +116,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         self.in_keys = [
             keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
             keys.NODE_MASK, keys.PARENT, keys.ACTUATOR_MASK, keys.STAGE, keys.STRUCTURE_MASK,
+            keys.ATTRIBUTE_MASK,
         ]  # fmt: skip
         self.out_keys = [
             keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE,
@@ -135,7 +140,8 @@ class CoEvolutionActor(TensorDictModuleBase):
         if attribute_dim > 0:
             self.attribute_gnn = GraphConvNet(design_in, attribute_hidden)
             self.attribute_out = nn.Linear(self.attribute_gnn.out_features, attribute_dim)
-            self.attribute_log_std = nn.Parameter(torch.full((attribute_dim,), float(init_log_std)))
+            attr_std = init_log_std if attribute_init_log_std is None else attribute_init_log_std
+            self.attribute_log_std = nn.Parameter(torch.full((attribute_dim,), float(attr_std)))
 
     # --- parameters -----------------------------------------------------------------
     def distribution_params(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -172,9 +178,17 @@ class CoEvolutionActor(TensorDictModuleBase):
             attr_loc = loc.new_zeros(b, num_nodes, 0)
             attr_scale = loc.new_ones(b, num_nodes, 0)
         actuator = flat.get(keys.ACTUATOR_MASK) & node_mask[..., None]
+        attr_mask = node_mask[..., None].expand_as(attr_loc)
+        changes_body = flat.get(keys.ATTRIBUTE_MASK, None)
+        if changes_body is not None and self.attribute_dim > 0:
+            if changes_body.shape != attr_loc.shape:
+                raise ValueError(
+                    f"{keys.ATTRIBUTE_MASK}: expected shape {list(attr_loc.shape)}, got {list(changes_body.shape)}"
+                )
+            attr_mask = attr_mask & changes_body
         return dict(
             inputs=inputs, node_mask=node_mask, frame=frame, loc=loc, scale=scale, logits=logits,
-            attr_loc=attr_loc, attr_scale=attr_scale, actuator_mask=actuator,
+            attr_loc=attr_loc, attr_scale=attr_scale, attr_mask=attr_mask, actuator_mask=actuator,
         )  # fmt: skip
 
     def _on_stage(self, inputs: GraphInputs, stage: Stage, head, neutral: tuple, num_nodes: int) -> tuple:
@@ -254,8 +268,7 @@ class CoEvolutionActor(TensorDictModuleBase):
         Returns:
             ``((lp_structure, lp_attribute, lp_control), (ent_structure, ent_attribute, ent_control))``.
         """
-        node_mask = params["node_mask"]
-        attr_mask = node_mask[..., None].expand_as(params["attr_loc"])
+        node_mask, attr_mask = params["node_mask"], params["attr_mask"]
         lp = (
             heads.categorical_log_prob(params["logits"], structure, node_mask),
             heads.gaussian_log_prob(attribute, params["attr_loc"], params["attr_scale"], attr_mask),

@@ -236,6 +236,16 @@ def test_attribute_log_std_reaches_the_actor():
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
-def test_lrf_options_follow_the_network_fields():
-    cfg = make_config(BASE + ["network.vector_channels=5,6,7", "network.scalar_channels=9,9,9"])
-    assert train.lrf_options(cfg) == {"vector_channels": (5, 6, 7), "scalar_channels": (9, 9, 9)}
+@pytest.mark.parametrize("role", [0, 1])
+def test_lrf_fields_reach_both_frame_networks(role):
+    """network.vector_channels / scalar_channels (their length: the layer count) build the LRFs."""
+    def lrf(overrides):
+        cfg = make_config(BASE + ["method=equievo"] + overrides)
+        env = train.make_env(cfg, cfg.collector.num_envs, 0)
+        gnn = train.make_networks(cfg, env)[role].frame.gnn
+        return len(gnn.layers), gnn.layers[0].vector_channels, gnn.layers[0].scalar_channels
+
+    assert lrf([]) != (3, 5, 9)
+    assert lrf(["network.vector_channels=5,5,5", "network.scalar_channels=9,9,9"]) == (3, 5, 9)
+    with pytest.raises(ValueError, match="channels"):
+        lrf(["network.vector_channels=5,6,7", "network.scalar_channels=9,9,9"])

@@ -177,3 +177,40 @@ def test_custom_policy_satisfies_contract():
     theirs = make_custom_policy()(td.clone())
     for key in (keys.ACTION, keys.STRUCTURE_ACTION, keys.LOG_PROB):
         assert theirs.get(key).shape == ours.get(key).shape and theirs.get(key).dtype == ours.get(key).dtype
+
+
+def test_attribute_log_prob_sums_only_entries_that_change_the_body():
+    """keys.ATTRIBUTE_MASK (AttributeStage) leaves out the root's fixed attributes, absent gears ..."""
+    actor = build_actor("equievo")
+    td = _graph(stage=int(Stage.ATTRIBUTE))
+    node_mask = td.get(keys.NODE_MASK)
+    mask = node_mask[..., None].expand(*node_mask.shape, A).clone()
+    mask[:, 0] = False  # the root's attributes are fixed
+    mask[:, :, -1] = False  # and, say, the last attribute of every node
+    td.set(keys.ATTRIBUTE_MASK, mask)
+    out = actor(td.clone())
+    lp, _ = actor.log_prob_and_entropy(out)
+    torch.testing.assert_close(lp, out.get(keys.LOG_PROB))
+    ignored = out.clone()
+    sample = ignored.get(keys.ATTRIBUTE_SAMPLE).clone()
+    sample[~mask] += 3.0
+    ignored.set(keys.ATTRIBUTE_SAMPLE, sample)
+    torch.testing.assert_close(actor.log_prob_and_entropy(ignored)[0], lp)
+    counted = out.clone()
+    sample = counted.get(keys.ATTRIBUTE_SAMPLE).clone()
+    sample[mask] += 3.0
+    counted.set(keys.ATTRIBUTE_SAMPLE, sample)
+    assert (actor.log_prob_and_entropy(counted)[0] < lp - 1.0).all()
+    by_hand = torch.distributions.Normal(out.get(keys.ATTRIBUTE_LOC), out.get(keys.ATTRIBUTE_SCALE))
+    expected = (by_hand.log_prob(out.get(keys.ATTRIBUTE_SAMPLE)) * mask).sum((-1, -2))
+    torch.testing.assert_close(lp, expected)
+    td.set(keys.ATTRIBUTE_MASK, mask[..., :-1])
+    with pytest.raises(ValueError, match="attribute_mask"):
+        actor(td)
+
+
+def test_attribute_std_has_its_own_initial_value():
+    actor = make_actor(method="equievo", num_scalars=S, num_vectors=C, attribute_dim=A, max_nodes=N,
+                       init_log_std=0.0, attribute_init_log_std=-2.3)  # fmt: skip
+    assert torch.allclose(actor.attribute_log_std, torch.full((A,), -2.3))
+    assert torch.allclose(actor.control_log_std, torch.zeros(3))
