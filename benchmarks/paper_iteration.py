@@ -6,7 +6,7 @@ Usage::
     python benchmarks/paper_iteration.py --frames 400 --envs 4 --epochs 1   # smoke size
 
 Builds each method as ``examples/train.py`` does with ``preset=paper`` (Ant Navigation,
-50 envs, 1000 control steps per episode, minibatch 2048, 10 epochs), then runs one
+40 envs (T = 1250 >= 1000 control + 6 design steps, as ``preset=paper``), 1000 control steps per episode, minibatch 2048, 10 epochs), then runs one
 iteration: collect ``--frames`` frames with the method's own policy, GAE, ``--epochs``
 epochs of PPO minibatches, and the normaliser updates. Prints the wall time of each
 part, the equievo iteration's ratio to the paper code's iteration on this machine
@@ -54,7 +54,7 @@ def run_iteration(method: str, args: argparse.Namespace) -> dict[str, float]:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=50_000, help="frames collected (a multiple of --envs)")
-    parser.add_argument("--envs", type=int, default=50)
+    parser.add_argument("--envs", type=int, default=40, help="envs (preset=paper: 40, whole episodes per batch)")
     parser.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: paper's)")
     parser.add_argument("--minibatch", type=int, default=2048)
     parser.add_argument("--epochs", type=int, default=10)

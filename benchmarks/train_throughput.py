@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 
 import torch
-from torchrl.collectors import Collector
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
@@ -41,7 +40,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import env_throughput  # noqa: E402
 import train  # noqa: E402
 
-from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update  # noqa: E402
+from equievo.objectives import ppo_update  # noqa: E402
 from equievo.utils.config import make_config  # noqa: E402
 
 METHODS = ("plain", "equi", "evo", "equievo")
@@ -69,11 +68,8 @@ class Pipeline:
         self.cfg = make_config(overrides)
         self.env = train.make_env(self.cfg, num_envs, seed=0)
         self.actor, self.critic = train.make_networks(self.cfg, self.env)
-        self.loss = CoEvolutionPPOLoss(self.actor, self.critic)
-        self.gae = make_advantage_module(self.critic)
-        self.optimizers = make_optimizers(self.actor, self.critic)
-        self.collector = Collector(self.env, self.actor, frames_per_batch=frames, total_frames=-1,
-                                   reset_at_each_iter=True, auto_register_policy_transforms=False)
+        self.loss, self.gae, self.optimizers = train.make_objective(self.cfg, self.actor, self.critic)
+        self.collector = train.make_collector(self.cfg, self.env, self.actor, iterations=1_000_000)
         self.iterator = iter(self.collector)
         self.minibatch = self.cfg.ppo.minibatch_size
 
@@ -99,7 +95,7 @@ class Pipeline:
         flat = batch.reshape(-1)
         for _ in range(epochs):
             for idx in torch.randperm(flat.numel()).split(self.minibatch):
-                ppo_update(self.loss, flat[idx], self.optimizers)
+                ppo_update(self.loss, flat[idx], self.optimizers, self.cfg.ppo.max_grad_norm)
         return time.perf_counter() - start
 
     def close(self):

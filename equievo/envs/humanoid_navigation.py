@@ -27,8 +27,10 @@ of mass. It is one extra RNE pass per element and control step, run serially in 
 
 An episode terminates when the state is non-finite or the root (pelvis) height leaves
 ``height_bounds`` and is truncated after ``max_steps`` control steps. The control start
-is the base env's: the root at its rest height (feet on the floor) plus ``start_lift``,
-with ``U(-start_noise, start_noise)`` on hinge positions and velocities.
+is the base env's rule: the root at ``max(start_height, max(rest height,
+height_bounds[0]) + start_lift)`` (``task=humanoid_navigation`` passes
+``start_height=0``: the body stands on its rest pose, feet on the floor, raised by
+``start_lift``), with ``U(-start_noise, start_noise)`` on hinge positions and velocities.
 """
 
 from __future__ import annotations
@@ -190,7 +192,7 @@ class HumanoidNavigation(MorphologyTaskEnv):
             "forward": w["forward"] * heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0]),
             "distance": w["distance"] * (self._prev_distance - distance) / self.control_dt,
             "control": -w["control"] * action.square().flatten(1).sum(dim=1),
-            "contact": -contact_cost(self.external_forces(stepped), w["contact"], self.contact_cost_max).float(),
+            "contact": self._contact_term(stepped),
             "survive": torch.full_like(distance, w["survive"]),
         }
         self._prev_distance = torch.where(stepped, distance, self._prev_distance)
@@ -219,6 +221,13 @@ class HumanoidNavigation(MorphologyTaskEnv):
         self._target[ids] = self.goals.sample(root, self._rng)
         self._prev_distance[ids] = horizontal_distance(self._target[ids], root)
         super()._on_target_changed(ids.tolist())
+
+    def _contact_term(self, stepped: torch.Tensor) -> torch.Tensor:
+        """``-min(w ||cfrc_ext||^2, cap)`` per element; no RNE pass when the weight is 0."""
+        if self.weights["contact"] == 0.0:
+            return torch.zeros(stepped.shape[0])
+        forces = self.external_forces(stepped)
+        return -contact_cost(forces, self.weights["contact"], self.contact_cost_max).float()
 
     def external_forces(self, active: torch.Tensor | None = None) -> torch.Tensor:
         """``cfrc_ext`` of every node's body after ``mj_rnePostConstraint``.

@@ -216,7 +216,9 @@ class AntsSumo(EnvBase):
         self._templates: dict[bytes, tuple[mujoco.MjModel, SceneIndex, AgentIndex]] = {}
         for i, pair in enumerate(pairs):
             self._template(self._initial_keys[i], pair)
-        self._physics = BatchedPhysics(b, NUM_AGENTS * max_nodes, frame_skip, num_threads)
+        # Each scene steps a private copy of its model (the arena radius is written into it),
+        # so a released MjData could never be taken again: keep no spares.
+        self._physics = BatchedPhysics(b, NUM_AGENTS * max_nodes, frame_skip, num_threads, spare_datas=0)
         self._renderer = SceneRenderer()
         self._models: list[mujoco.MjModel | None] = [None] * b
         self._scenes: list[SceneIndex | None] = [None] * b
@@ -486,11 +488,21 @@ class AntsSumo(EnvBase):
 
     def _per_agent(self, tensordict: TensorDictBase, key, fallback: torch.Tensor) -> torch.Tensor:
         value = tensordict.get(key, None)
-        return fallback if value is None else value.reshape(fallback.shape).cpu()
+        if value is None:
+            return fallback
+        if value.numel() != fallback.numel():
+            raise ValueError(f"{key}: expected shape {list(fallback.shape)}, got {list(value.shape)}")
+        return value.reshape(fallback.shape).cpu()
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
-        action = tensordict.get(keys.AGENT_ACTION).detach().cpu()
+        action = tensordict.get(keys.AGENT_ACTION, None)
+        expected = [b, NUM_AGENTS, self.max_nodes, 3]
+        if action is None:
+            raise KeyError(f"{keys.AGENT_ACTION}: missing from the step input (expected shape {expected})")
+        if list(action.shape) != expected:
+            raise ValueError(f"{keys.AGENT_ACTION}: expected shape {expected}, got {list(action.shape)}")
+        action = action.detach().cpu()
         stage_in = self._per_agent(tensordict, keys.AGENT_STAGE, self._stage)
         s_left = self._per_agent(tensordict, keys.AGENT_STRUCTURE_STEPS_LEFT, self._structure_left)
         a_left = self._per_agent(tensordict, keys.AGENT_ATTRIBUTE_STEPS_LEFT, self._attribute_left)

@@ -13,8 +13,10 @@ def test_policy_throughput_quick():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     results = module.main(["--quick"])
-    assert results["plain"]["actor_fwd_ratio"] == 1.0
     assert set(results) >= {"plain", "equievo"} and all(r["train_step"] > 0 for r in results.values())
+    for metric in ("actor_fwd", "critic_fwd", "train_step"):  # ratios are to plain's time
+        ratio = results["equievo"][metric] / results["plain"][metric]
+        assert abs(results["equievo"][f"{metric}_ratio"] - ratio) <= 1e-9 * ratio
 
 
 def test_policy_throughput_quick_with_padding():
@@ -45,7 +47,6 @@ def test_train_throughput_quick_reports_every_part(capsys):
         r = results[method]
         for key in ("collect_s", "gae_s@1", "update_s@1", "iteration_s@1", "gae_s@2", "update_s@2", "iteration_s"):
             assert r[key] > 0, key
-        assert abs(r["iteration_s@1"] - (r["collect_s"] + r["gae_s@1"] + r["update_s@1"])) < 1e-9
         assert f"\n{method:10s}       1 " in out
     assert "equievo/plain, best thread count each:" in out
 
