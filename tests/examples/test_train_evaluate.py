@@ -89,6 +89,28 @@ def test_plot_draws_the_curves(tiny_run, tmp_path):
     assert list(groups) == ["ant_navigation/equievo"] and len(groups["ant_navigation/equievo"][0][1]) == 4
 
 
+def test_summarize_tables_the_runs(tiny_run):
+    import summarize
+
+    out, result = tiny_run
+    text = summarize.main([f"root={out}", "every=2", "metrics=train/reward_per_step,design/node_count"])
+    lines = text.splitlines()
+    assert lines[0] == "### ant_navigation/equievo (1 seeds)"
+    assert lines[2] == "| iteration | frames | train/reward_per_step | design/node_count |"
+    assert [line.split(" | ")[0] for line in lines[4:7]] == ["| 1", "| 2", "| 4"]
+    logged = plot_series(out, "train/reward_per_step")
+    assert lines[6].startswith(f"| 4 | 256 | {logged[4]:.1f} ± 0.0 |")
+    assert f"return per seed [{round(result['eval']['return_mean'], 1)}]" in text
+    with pytest.raises(SystemExit, match="every"):
+        summarize.main([f"root={out}", "every=0"])
+
+
+def plot_series(out, metric):
+    import plot
+
+    return plot.read_series(out / "ant_navigation_equievo_seed0" / "scalars" / f"{metric}.csv")
+
+
 @pytest.mark.parametrize("method", ["plain", "equievo"])
 def test_train_humanoid_navigation(method, tmp_path):
     """Humanoid Navigation trains through the same script: attributes only, contact term logged."""
