@@ -6,7 +6,8 @@ one before:
 
 1. the dataclass defaults below (paper Table 2 where the paper gives a value);
 2. the task group: ``task=<name>`` picks the task's defaults from :data:`TASKS`;
-3. the preset: ``preset=<name>`` applies :data:`PRESETS` (``quick`` by default);
+3. the preset: ``preset=<name>`` applies :data:`PRESETS` (``quick`` by default), then
+   the task's corrections to it (:data:`TASK_PRESETS`);
 4. the method: ``method=<name>`` applies :data:`METHODS`;
 5. every other ``key=value`` (dotted for sections: ``ppo.epochs=4``), converted to
    the field's type.
@@ -104,6 +105,17 @@ class TaskConfig:
             always raised to clear both its rest height and ``healthy_z[0]``.
         start_height_noise: half-width of the uniform noise on ``start_height``.
         init_noise: half-width of the uniform noise on the initial joint state.
+        arena_radius: Ants Sumo: ``(low, high)`` of the ring radius drawn per episode (m).
+        win_reward: Ants Sumo: paid to the winner (the sumo task reuses
+            ``ctrl_cost_weight`` and ``survive_reward`` for its control and survive terms).
+        lose_penalty: Ants Sumo: subtracted from the loser.
+        draw_penalty: Ants Sumo: subtracted from both agents on a draw or time limit.
+        push_weight: Ants Sumo: weight of ``-exp(-|p_opp|)``.
+        move_weight: Ants Sumo: weight of the velocity towards the opponent.
+        dense_anneal_iterations: Ants Sumo: CompetEvo's dense-to-sparse annealing: the
+            reward of iteration ``i`` (from 1) is ``alpha * dense + (1 - alpha) * sparse``
+            with ``alpha = max(1 - (i - 1) / dense_anneal_iterations, 0)``; 0 disables it
+            (the plain sum of every term).
     """
 
     name: str = "ant_navigation"
@@ -141,6 +153,13 @@ class TaskConfig:
     start_height: float | None = None
     start_height_noise: float | None = None
     init_noise: float | None = None
+    arena_radius: tuple[float, ...] = (2.5, 4.5)
+    win_reward: float = 2000.0
+    lose_penalty: float = 2000.0
+    draw_penalty: float = 1000.0
+    push_weight: float = 10.0
+    move_weight: float = 10.0
+    dense_anneal_iterations: int = 0
 
     def structure_rules(self) -> dict[str, int]:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
@@ -289,6 +308,29 @@ class CollectorConfig:
 
 
 @dataclasses.dataclass
+class SelfPlayConfig:
+    """Two-player training (Ants Sumo, ``examples/train_sumo.py``).
+
+    Attributes:
+        opponent_method: the method of side 1 (``plain``, ``equi``, ``evo`` or
+            ``equievo``; its ablation switches at their defaults); empty: the same
+            method config as side 0 (``method``). ``opponent_method=`` on the command
+            line is short for ``selfplay.opponent_method=``.
+        delta: opponents are drawn uniformly from the newest ``1 - delta`` of the other
+            side's past snapshots (Bansal et al. 2018's delta-uniform; CompetEvo: 0.5).
+    """
+
+    opponent_method: Literal["", "plain", "equi", "evo", "equievo"] = ""
+    delta: float = 0.5
+
+    def side_methods(self, method: MethodConfig) -> tuple[MethodConfig, MethodConfig]:
+        """The method configs of side 0 (``method``) and side 1."""
+        if not self.opponent_method:
+            return method, dataclasses.replace(method)
+        return method, MethodConfig(**METHODS[self.opponent_method])
+
+
+@dataclasses.dataclass
 class LoggingConfig:
     """Where results go and how often.
 
@@ -325,6 +367,7 @@ class Config:
         network: network sizes.
         ppo: PPO hyper-parameters.
         collector: data collection.
+        selfplay: two-player training (Ants Sumo).
         logging: output and logging.
     """
 
@@ -335,12 +378,14 @@ class Config:
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
+    selfplay: SelfPlayConfig = dataclasses.field(default_factory=SelfPlayConfig)
     logging: LoggingConfig = dataclasses.field(default_factory=LoggingConfig)
 
     @property
     def run_name(self) -> str:
-        """``logging.exp_name`` or ``<task>_<method>_seed<seed>``."""
-        return self.logging.exp_name or f"{self.task.name}_{self.method.name}_seed{self.seed}"
+        """``logging.exp_name`` or ``<task>_<method>[_vs_<opponent_method>]_seed<seed>``."""
+        versus = f"_vs_{self.selfplay.opponent_method}" if self.selfplay.opponent_method else ""
+        return self.logging.exp_name or f"{self.task.name}_{self.method.name}{versus}_seed{self.seed}"
 
     def to_dict(self) -> dict[str, Any]:
         """A plain nested dict of primitives (tuples as lists), e.g. for checkpoints."""
@@ -422,6 +467,17 @@ class Config:
              f"got {t.structure_steps}."),
             (0 <= t.size_scale < 1 and 0 <= t.gear_scale < 1,
              f"task.size_scale, task.gear_scale: expected in [0, 1), got {t.size_scale}, {t.gear_scale}."),
+            (len(t.arena_radius) == 2 and 0 < t.arena_radius[0] <= t.arena_radius[1],
+             f"task.arena_radius: expected (low, high) with 0 < low <= high, got {t.arena_radius}."),
+            (min(t.win_reward, t.lose_penalty, t.draw_penalty, t.push_weight, t.move_weight) >= 0,
+             f"task.win_reward, lose_penalty, draw_penalty, push_weight, move_weight: expected >= 0, got "
+             f"{t.win_reward}, {t.lose_penalty}, {t.draw_penalty}, {t.push_weight}, {t.move_weight}."),
+            (t.dense_anneal_iterations >= 0,
+             f"task.dense_anneal_iterations: expected >= 0, got {t.dense_anneal_iterations}."),
+            (t.name not in TWO_PLAYER_TASKS or c.num_envs % 2 == 0,
+             f"collector.num_envs: task {t.name!r} splits the envs into two halves (one per learning side), "
+             f"expected an even number, got {c.num_envs}."),
+            (0 <= self.selfplay.delta < 1, f"selfplay.delta: expected in [0, 1), got {self.selfplay.delta}."),
             (self.logging.checkpoint_every >= 1,
              f"logging.checkpoint_every: expected >= 1, got {self.logging.checkpoint_every}."),
         ]
@@ -447,16 +503,33 @@ def _humanoid_navigation() -> TaskConfig:
     )  # fmt: skip
 
 
-#: Task group: registry name -> task defaults. ``ants_sumo`` registers here when its
-#: training loop exists.
+def _ants_sumo() -> TaskConfig:
+    # SPEC §7 and issue #10: 500 control steps, attributes only in CompetEvo's scaling form
+    # (its sumo amplitudes: limbs within +-50%, gears within +-40% of the template), ring
+    # radius U(2.5, 4.5); rewards win +2000, lose -2000, draw -1000, control 0.1, push 10,
+    # move 10, survive 2; CompetEvo's dense-to-sparse annealing over 1000 iterations (its
+    # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default).
+    return TaskConfig(
+        name="ants_sumo", max_control_steps=500, structure_steps=0, attribute_steps=1,
+        initial_morphology="ant", fixed_morphology="ant", attribute_mode="competevo",
+        size_scale=0.5, gear_scale=0.4, ctrl_cost_weight=0.1, survive_reward=2.0,
+        init_noise=0.1, dense_anneal_iterations=1000,
+    )  # fmt: skip
+
+
+#: Task group: registry name -> task defaults. ``ants_sumo`` trains with
+#: ``examples/train_sumo.py`` (``examples/train.py task=ants_sumo`` hands over to it).
 TASKS: dict[str, Callable[[], TaskConfig]] = {
     "ant_navigation": _ant_navigation,
     "humanoid_navigation": _humanoid_navigation,
+    "ants_sumo": _ants_sumo,
 }
 #: Tasks whose reward has a contact-force term (``task.contact_cost_weight``).
 CONTACT_TASKS: frozenset[str] = frozenset({"humanoid_navigation"})
 #: Tasks without a structure stage (``task.structure_steps`` must be 0).
-ATTRIBUTE_ONLY_TASKS: frozenset[str] = frozenset({"humanoid_navigation"})
+ATTRIBUTE_ONLY_TASKS: frozenset[str] = frozenset({"humanoid_navigation", "ants_sumo"})
+#: Two-player tasks (``selfplay.*``; the env batch splits into one half per learning side).
+TWO_PLAYER_TASKS: frozenset[str] = frozenset({"ants_sumo"})
 
 #: Method name -> the method fields it sets (the ablation switches stay user-settable).
 METHODS: dict[str, dict[str, Any]] = {
@@ -543,7 +616,14 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-_GROUP_ALIASES = {"task.name": "task", "method.name": "method"}
+#: (task, preset) -> overrides applied after the preset: where a preset's episode length is
+#: the navigation tasks' and the task's own differs (Ants Sumo: 500 control steps, SPEC §7).
+TASK_PRESETS: dict[tuple[str, str], dict[str, Any]] = {
+    ("ants_sumo", "paper"): {"task.max_control_steps": 500},
+    ("ants_sumo", "standard"): {"task.max_control_steps": 500},
+}
+
+_GROUP_ALIASES = {"task.name": "task", "method.name": "method", "opponent_method": "selfplay.opponent_method"}
 
 
 def _choose(registry: Mapping[str, Any], kind: str, name: str) -> str:
@@ -587,6 +667,8 @@ def make_config(overrides: Sequence[str] = ()) -> Config:
 
     config = Config(preset=groups["preset"], task=TASKS[groups["task"]]())
     for key, value in PRESETS[groups["preset"]].items():
+        set_value(config, key, value)
+    for key, value in TASK_PRESETS.get((groups["task"], groups["preset"]), {}).items():
         set_value(config, key, value)
     for name, value in METHODS[groups["method"]].items():
         set_value(config, f"method.{name}", value)

@@ -14,10 +14,12 @@ import pytest
 import torch
 
 from equievo.envs import AttributeStage, StructureStage
-from equievo.utils.config import CollectorConfig, PPOConfig, TaskConfig, make_config
+from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.utils.config import CollectorConfig, PPOConfig, SelfPlayConfig, TaskConfig, make_config
 from equievo.utils.overrides import ConfigError
 
 import train  # noqa: E402  (examples/, see conftest.py)
+import train_sumo  # noqa: E402
 
 BASE = ["preset=tiny", "collector.num_threads=1"]
 
@@ -76,12 +78,66 @@ HUMANOID_TASK = {
     "contact_cost_max": ("5", lambda e: _base(e).contact_cost_max, 5.0),
 }
 PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
+# Ants Sumo's own fields, and the shared ones its env reads differently, from examples/train_sumo.py's env.
+SUMO_TASK = {
+    "arena_radius": ("2,3", lambda e: _base(e).arena_radius, (2.0, 3.0)),
+    "win_reward": ("5", lambda e: _base(e).weights.win_reward, 5.0),
+    "lose_penalty": ("6", lambda e: _base(e).weights.lose_penalty, 6.0),
+    "draw_penalty": ("7", lambda e: _base(e).weights.draw_penalty, 7.0),
+    "push_weight": ("8", lambda e: _base(e).weights.push_weight, 8.0),
+    "move_weight": ("9", lambda e: _base(e).weights.move_weight, 9.0),
+    "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights.control_weight, 0.5),
+    "survive_reward": ("3", lambda e: _base(e).weights.survive_weight, 3.0),
+    "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
+    "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
+    "size_scale": ("0.2", lambda e: _stage(e, SumoAttributeStage).bounds.size_scale, 0.2),
+    "gear_scale": ("0.1", lambda e: _stage(e, SumoAttributeStage).bounds.gear_scale, 0.1),
+}
+SUMO_ANNEAL = {"dense_anneal_iterations"}  # acts in the loop: tested below
 UNTESTABLE = {"name"}  # the task registry itself: tested in tests/utils
+
+
+def _sumo_env(overrides):
+    cfg = make_config(BASE + ["task=ants_sumo"] + overrides)
+    return train_sumo.make_env(cfg, cfg.collector.num_envs, 0, evolve=True)
+
+
+@pytest.mark.parametrize("field", sorted(SUMO_TASK))
+def test_sumo_task_field_reaches_the_env(field):
+    text, get, expected = SUMO_TASK[field]
+    default, changed = get(_sumo_env([])), get(_sumo_env([f"task.{field}={text}"]))
+    assert default != pytest.approx(expected)
+    assert changed == pytest.approx(expected)
+
+
+def test_dense_anneal_iterations_reach_the_dense_weight():
+    default = make_config(BASE + ["task=ants_sumo"])
+    changed = make_config(BASE + ["task=ants_sumo", "task.dense_anneal_iterations=100"])
+    off = make_config(BASE + ["task=ants_sumo", "task.dense_anneal_iterations=0"])
+    assert train_sumo.dense_weight(default, 51) == pytest.approx(0.95)
+    assert train_sumo.dense_weight(changed, 51) == pytest.approx(0.5)
+    assert train_sumo.dense_weight(changed, 1) == 1.0 and train_sumo.dense_weight(changed, 500) == 0.0
+    assert train_sumo.dense_weight(off, 51) is None
+
+
+SELFPLAY = {
+    "opponent_method": ("plain", lambda cfg: cfg.selfplay.side_methods(cfg.method)[1].evolve, False),
+    "delta": ("0.75", lambda cfg: train_sumo.make_pool(cfg).delta, 0.75),
+}
+
+
+@pytest.mark.parametrize("field", sorted(SELFPLAY))
+def test_selfplay_field_reaches_what_it_configures(field):
+    text, get, expected = SELFPLAY[field]
+    sumo = BASE + ["task=ants_sumo"]
+    assert get(make_config(sumo)) != expected
+    assert get(make_config(sumo + [f"selfplay.{field}={text}"])) == expected
 
 
 def test_every_field_is_covered():
     task = {f.name for f in dataclasses.fields(TaskConfig)}
-    assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | UNTESTABLE
+    assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
+    assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY)
     assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE)
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 

@@ -79,7 +79,7 @@ def test_ablation_frames():
 @pytest.mark.parametrize(
     "args, pattern",
     [
-        (["task=humanoid_walk"], r"unknown task 'humanoid_walk'; choose one of \['ant_navigation', 'humanoid_navigation'\]"),
+        (["task=humanoid_walk"], r"unknown task 'humanoid_walk'; choose one of \['ant_navigation', 'ants_sumo', 'humanoid_navigation'\]"),
         (["method=equievo2"], r"unknown method.*\['equi', 'equievo', 'evo', 'plain'\]"),
         (["preset=huge"], r"unknown preset.*'paper', 'quick', 'standard', 'tiny'"),
         (["ppo.learning_rate=1"], r"unknown config key 'ppo.learning_rate'.*ppo.lr_policy"),
