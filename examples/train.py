@@ -186,6 +186,9 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
 
 
 def main(argv: list[str]) -> dict:
+    if {"task=ants_sumo", "task.name=ants_sumo"} & set(argv):  # two sides, own loop
+        from train_sumo import main as train_sumo_main
+        return train_sumo_main(argv)
     # ---- config ------------------------------------------------------------------
     resume = next((a.split("=", 1)[1] for a in argv if a.startswith("resume=")), None)
     overrides = [a for a in argv if not a.startswith("resume=")]

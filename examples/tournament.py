@@ -1,0 +1,97 @@
+"""Ants Sumo tournament: every checkpoint (side) against every other, a table, a heat-map, a video.
+
+Run it as::
+
+    python examples/tournament.py checkpoints=a.pt,b.pt,c.pt:1 episodes=20 out=outputs/tournament
+    python examples/tournament.py checkpoints=a.pt,b.pt episodes=10 out=outputs/t video=true
+
+``checkpoints=`` lists ``examples/train_sumo.py`` checkpoints; ``path`` plays that run's
+side 0, ``path:1`` its side 1 (e.g. the ``plain`` side of an ``equievo`` vs ``plain``
+run). Every ordered pair plays ``episodes`` matches with mean actions
+(``equievo.matches.play_matches``; the row player is agent 0), so two checkpoints give
+the win / lose / draw rates of one against the other. Written into ``out``:
+``tournament.json`` (matrices of win, lose, draw rates and mean lengths),
+``tournament.md`` (the table) and ``tournament.png`` (heat-map of win - lose), and with
+``video=true`` ``match.mp4`` (or ``.gif``): the first two players' first match
+(``record_match``; needs a working MuJoCo GL backend, e.g. ``MUJOCO_GL=egl``).
+The arena (task fields, seed ``seed=``, default 12345) is the first checkpoint's config.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+from equievo.evaluation import save_video
+from equievo.matches import record_match
+from equievo.tournament import fixed_design, load_player, run_tournament, write_results
+from equievo.utils.config import Config, METHODS, MethodConfig
+from train_sumo import make_env, make_side_networks
+
+log = logging.getLogger("equievo.tournament")
+
+USAGE = "usage: tournament.py checkpoints=a.pt,b.pt[:1],... [episodes=N] [out=DIR] [video=true] [seed=S] [envs=B]"
+
+
+def build_actor(config: dict, method: str, side: int):
+    """A fresh actor of ``method`` with the checkpoint's network sizes (weights loaded by the caller)."""
+    cfg = Config.from_dict(config)
+    chosen = cfg.method if side == 0 else cfg.selfplay.side_methods(cfg.method)[1]
+    if chosen.name != method:
+        chosen = MethodConfig(**METHODS[method])
+    env = make_env(cfg, 2, 0, evolve=False)
+    actor, _ = make_side_networks(cfg, chosen, env)
+    env.close()
+    return actor, chosen.evolve
+
+
+def parse_args(argv: list[str]) -> dict:
+    """``key=value`` arguments with their defaults."""
+    args = {"checkpoints": "", "episodes": "10", "out": "outputs/tournament", "video": "false", "seed": "12345", "envs": "0"}
+    for item in argv:
+        key, sep, value = item.partition("=")
+        if not sep or key not in args:
+            raise SystemExit(f"unknown argument {item!r}; {USAGE}")
+        args[key] = value
+    if not args["checkpoints"]:
+        raise SystemExit(USAGE)
+    return args
+
+
+def main(argv: list[str]) -> dict:
+    args = parse_args(argv)
+    specs = [s for s in args["checkpoints"].split(",") if s]
+    episodes, seed = int(args["episodes"]), int(args["seed"])
+    players = [load_player(spec, build_actor) for spec in specs]
+    cfg = Config.from_dict(players[0].config)
+    num_envs = int(args["envs"]) or min(episodes, 16)
+
+    def arena(evolve: bool):
+        return make_env(cfg, num_envs, seed, evolve)
+
+    result = run_tournament(players, arena, episodes)
+    paths = {k: str(v) for k, v in write_results(result, args["out"]).items()}
+    if args["video"].lower() in ("1", "true", "yes"):
+        a, b = players[0], players[1 % len(players)]
+        evolve = a.evolves or b.evolves
+        env = make_env(cfg, 1, seed, evolve)
+        try:
+            frames, match = record_match(env, fixed_design(a.actor, a.evolves or not evolve),
+                                         fixed_design(b.actor, b.evolves or not evolve))
+            paths["video"] = str(save_video(frames, Path(args["out"]) / "match.mp4"))
+            paths["video_outcome"] = match
+        except Exception as error:  # rendering needs a GL backend; the tables stand without it
+            log.warning("no video: rendering failed (%s: %s); set MUJOCO_GL=egl or osmesa", type(error).__name__, error)
+        finally:
+            env.close()
+    log.info("tournament written: %s", paths)
+    return {"result": result, "paths": paths}
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    out = main(sys.argv[1:])
+    print(Path(out["paths"]["markdown"]).read_text())
+    print(json.dumps(out["paths"], indent=2))

@@ -1,0 +1,283 @@
+"""Train two sides of Ants Sumo, each with its own actor, critic and PPO, against past opponents.
+
+Run it as::
+
+    python examples/train_sumo.py                                    # EquiEvo vs EquiEvo, "quick" preset
+    python examples/train_sumo.py method=equievo opponent_method=plain   # two methods in one arena (§4.2)
+    python examples/train.py task=ants_sumo ...                      # the same (train.py hands over)
+    python examples/train_sumo.py resume=outputs/<run>/checkpoints/last.pt
+
+Every ``key=value`` is a field of ``equievo/utils/config.py`` (``task=ants_sumo`` is
+implied; ``opponent_method=`` is ``selfplay.opponent_method=``; the sumo reward weights
+and ``task.dense_anneal_iterations`` are task fields, ``selfplay.delta`` the opponent
+window). Side 0 trains ``method``, side 1 ``opponent_method`` (default: the same).
+
+The rule that lets both sides learn from the same rollouts while each plays past
+opponents is in ``equievo/selfplay.py``'s docstring: the first half of the scenes pits
+side 0's learner (agent slot 0) against a past side-1 snapshot, the second half a past
+side-0 snapshot against side 1's learner (slot 1); each side updates on all of, and only,
+its learner's transitions; opponents are redrawn delta-uniformly every iteration.
+
+The loop per iteration: set the dense-to-sparse weight, collect one batch with a
+TorchRL ``Collector`` (the ``SumoAttributeStage`` in front when a side evolves), then
+per side GAE and PPO epochs exactly as ``examples/train.py`` (``make_objective``,
+``optimise``), the side's actor snapshot into the pool, log, checkpoint (atomic), draw
+the next opponents. At the end: a deterministic match series side 0 vs side 1
+(``eval.json``). Outputs go to ``<logging.output_dir>/<run name>/``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torchrl.envs import Compose, TransformedEnv
+from tqdm import tqdm
+
+from equievo.envs import design_ops
+from equievo.envs.design_ops import AttributeBounds
+from equievo.envs.sumo import AntsSumo
+from equievo.envs.sumo_outcome import SumoRewardWeights, competevo_dense_weight
+from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.matches import play_matches
+from equievo.modules import make_actor, make_critic
+from equievo.tournament import fixed_design
+from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
+from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
+from equievo.utils.config import Config, MethodConfig, make_config
+from equievo.utils.loggers import log_metrics, make_logger
+from equievo.utils.metrics import time_metrics
+from equievo.utils.overrides import parse_overrides, set_from_text
+from train import configure_torch, make_collector, make_objective, optimise
+
+log = logging.getLogger("equievo.train_sumo")
+
+TASK = "ants_sumo"
+
+
+def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool) -> TransformedEnv:
+    """``AntsSumo`` from ``task.*``, with ``SumoAttributeStage`` in front when ``evolve``."""
+    t = cfg.task
+    weights = SumoRewardWeights(
+        win_reward=t.win_reward, lose_penalty=t.lose_penalty, draw_penalty=t.draw_penalty,
+        control_weight=t.ctrl_cost_weight, push_weight=t.push_weight, move_weight=t.move_weight,
+        survive_weight=t.survive_reward,
+    )  # fmt: skip
+    base = AntsSumo(
+        batch_size=[num_envs],
+        morphology=t.initial_morphology if evolve else t.fixed_morphology,
+        max_nodes=t.max_nodes,
+        timestep=t.timestep,
+        frame_skip=t.frame_skip,
+        max_steps=t.max_control_steps,
+        arena_radius=tuple(t.arena_radius),
+        weights=weights,
+        start_noise=t.start_state()["init_noise"],
+        num_threads=cfg.collector.num_threads,
+        seed=seed,
+    )
+    stages = []
+    if evolve and t.attribute_steps > 0:
+        bounds = AttributeBounds(
+            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
+            size_scale=t.size_scale, gear_scale=t.gear_scale,
+        )  # fmt: skip
+        stages.append(SumoAttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
+    return TransformedEnv(base, Compose(*stages))
+
+
+def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """One side's actor and critic (single-agent modules; they run on ``td["agents"][:, k]``)."""
+    n = cfg.network
+    dims = env.base_env.graph_dims()
+    actor = make_actor(
+        method=method.name,
+        frame=method.actor_frame,
+        equi_actor=method.actor_frame != "none",
+        jsmlp=method.jsmlp,
+        attribute_dim=design_ops.attribute_dim(cfg.task.attribute_mode),
+        structure_hidden=n.structure_hidden,
+        attribute_hidden=n.attribute_hidden,
+        control_hidden=n.control_hidden,
+        init_log_std=n.control_log_std,
+        **dims,
+    )
+    if hasattr(actor, "attribute_log_std"):
+        with torch.no_grad():
+            actor.attribute_log_std.fill_(n.attribute_log_std)
+    critic = make_critic(
+        method=method.name,
+        frame=method.critic_frame,
+        equi_critic=method.critic_frame != "none",
+        gnn_hidden=n.value_hidden,
+        mlp_hidden=n.value_mlp,
+        num_scalars=dims["num_scalars"],
+        num_vectors=dims["num_vectors"],
+    )
+    return actor, critic
+
+
+def dense_weight(cfg: Config, iteration: int) -> float | None:
+    """The dense-term weight of ``iteration`` (from 1); ``None`` when annealing is off."""
+    horizon = cfg.task.dense_anneal_iterations
+    return competevo_dense_weight(iteration - 1, horizon) if horizon > 0 else None
+
+
+def make_pool(cfg: Config) -> OpponentPool:
+    """The opponent pool: ``selfplay.delta``, its generator seeded with ``seed``."""
+    return OpponentPool(cfg.selfplay.delta, seed=cfg.seed)
+
+
+def read_config(argv: list[str]) -> tuple[Config, dict | None]:
+    """The run's config (``task=ants_sumo`` implied) and the checkpoint to resume, if any."""
+    resume = next((a.split("=", 1)[1] for a in argv if a.startswith("resume=")), None)
+    overrides = [a for a in argv if not a.startswith("resume=")]
+    if checkpoint := (load_checkpoint(resume) if resume else None):
+        cfg = Config.from_dict(checkpoint["config"])
+        for key, text in parse_overrides(overrides):
+            set_from_text(cfg, key, text)
+        cfg.validate()
+    else:
+        cfg = make_config([f"task={TASK}", *overrides])
+    if cfg.task.name != TASK:
+        raise ValueError(f"task.name: train_sumo trains {TASK!r}, got {cfg.task.name!r}")
+    return cfg, checkpoint
+
+
+def main(argv: list[str]) -> dict:
+    # ---- config ------------------------------------------------------------------
+    cfg, checkpoint = read_config(argv)
+    c = cfg.collector
+    configure_torch(cfg)
+    methods = cfg.selfplay.side_methods(cfg.method)
+    evolve = any(m.evolve for m in methods)
+    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
+    ckpt_dir = run_dir / "checkpoints"
+
+    # ---- env, one actor / critic / loss / optimisers per side, opponents ----------
+    env = make_env(cfg, c.num_envs, cfg.seed, evolve)
+    actors, critics, losses, advantages, optimizers = [], [], [], [], []
+    for method in methods:
+        actor, critic = make_side_networks(cfg, method, env)
+        loss_module, advantage, opts = make_objective(cfg, actor, critic)
+        for items, item in zip((actors, critics, losses, advantages, optimizers), (actor, critic, loss_module, advantage, opts)):
+            items.append(item)
+    opponents = [copy.deepcopy(actor) for actor in actors]
+    for opponent in opponents:
+        opponent.requires_grad_(False)
+    pool = make_pool(cfg)
+    start_iteration, frames = 0, 0
+    if checkpoint:
+        for k in range(NUM_SIDES):
+            actors[k].load_state_dict(checkpoint["actors"][k])
+            critics[k].load_state_dict(checkpoint["critics"][k])
+            for opt, state in zip(optimizers[k], checkpoint["optimizers"][k]):
+                opt.load_state_dict(state)
+        pool.load_state_dict(checkpoint["pool"])
+        start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
+        log.info("resumed at iteration %d", start_iteration)
+    else:
+        for k in range(NUM_SIDES):
+            pool.add(k, actors[k].state_dict(), 0)
+    iterations = c.iterations - start_iteration
+    if iterations <= 0:
+        raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
+                         f"expected more than that, got {c.iterations}.")
+    policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods])
+
+    # ---- collector ------------------------------------------------------------------
+    collector = make_collector(cfg, env, policy, iterations)
+    if checkpoint:
+        set_rng_states(checkpoint["rng"])
+        env.base_env.generator.set_state(checkpoint["env_rng"])
+    logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
+                         project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
+                         config=cfg.to_dict())
+    bar = tqdm(total=iterations, disable=not cfg.logging.progress_bar, desc=cfg.run_name, unit="it")
+    drawn = [0, 0]
+
+    def prepare(iteration: int) -> None:
+        # opponents and the dense-to-sparse weight of the coming batch
+        for k in range(NUM_SIDES):
+            drawn[k], state_dict = pool.sample(k)
+            opponents[k].load_state_dict(state_dict)
+        env.base_env.set_dense_weight(dense_weight(cfg, iteration))
+        collector.update_policy_weights_()
+
+    def state(iteration: int) -> dict:
+        return {
+            "actors": [a.state_dict() for a in actors],
+            "critics": [v.state_dict() for v in critics],
+            "optimizers": [[opt.state_dict() for opt in opts] for opts in optimizers],
+            "pool": pool.state_dict(),
+            "methods": [m.name for m in methods],
+            "rng": get_rng_states(),
+            "env_rng": env.base_env.generator.get_state(),
+            "iteration": iteration,
+            "frames": frames,
+            "config": cfg.to_dict(),
+        }
+
+    # ---- the loop --------------------------------------------------------------------
+    metrics: dict[str, float] = {}
+    prepare(start_iteration + 1)
+    t_collect = time.perf_counter()
+    for offset, batch in enumerate(collector):
+        iteration = start_iteration + offset + 1
+        collect_s = time.perf_counter() - t_collect
+        t_update = time.perf_counter()
+        frames += batch.numel()
+        metrics = {"train/dense_weight": float(env.base_env.dense_weight if env.base_env.dense_weight is not None else 1.0)}
+        for k in range(NUM_SIDES):
+            side = side_batch(batch, k)
+            with torch.no_grad():
+                advantages[k](side)
+            metrics.update({f"train/side{k}_{name}": v for name, v in side_metrics(side).items()})
+            metrics[f"train/side{k}_opponent_iteration"] = float(drawn[1 - k])
+            flat = side.reshape(-1)
+            if evolve and not methods[k].evolve:
+                flat = control_only(flat)
+            loss_sums, n_steps, skipped = optimise(cfg, losses[k], optimizers[k], flat)
+            actors[k].update_normalizer(flat)
+            critics[k].update_normalizer(flat)
+            pool.add(k, actors[k].state_dict(), iteration)
+            metrics.update({f"loss/side{k}_{name}": v / n_steps for name, v in loss_sums.items()})
+            metrics[f"loss/side{k}_skipped_updates"] = float(skipped)
+        update_s = time.perf_counter() - t_update
+        metrics.update(time_metrics(batch.numel(), collect_s, update_s))
+        metrics["time/frames"] = float(frames)
+        log_metrics(logger, metrics, iteration)
+        bar.update(1)
+        bar.set_postfix(frames=frames, win0=f"{metrics.get('train/side0_win_rate', float('nan')):.2f}")
+        if iteration % cfg.logging.checkpoint_every == 0 or iteration == c.iterations:
+            save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
+            save_checkpoint(ckpt_dir / "last.pt", state(iteration))
+        if iteration < c.iterations:
+            prepare(iteration + 1)
+        t_collect = time.perf_counter()
+    bar.close()
+    collector.shutdown()
+
+    # ---- final deterministic matches: side 0 (agent 0) against side 1 ----------------
+    eval_env = make_env(cfg, 2 * max(1, (cfg.logging.eval_episodes + 1) // 2), cfg.seed + 10_000, evolve)
+    result = play_matches(eval_env, fixed_design(actors[0], methods[0].evolve or not evolve),
+                          fixed_design(actors[1], methods[1].evolve or not evolve), cfg.logging.eval_episodes)
+    result.update(iteration=c.iterations, frames=frames, run=cfg.run_name, methods=[m.name for m in methods])
+    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    log_metrics(logger, {f"eval/side0_{k}": result[k] for k in ("win_rate", "lose_rate", "draw_rate")}, c.iterations)
+    eval_env.close()
+    env.close()
+    log.info("side 0 (%s) vs side 1 (%s): win %.2f lose %.2f draw %.2f", methods[0].name, methods[1].name,
+             result["win_rate"], result["lose_rate"], result["draw_rate"])
+    return {"metrics": metrics, "eval": result, "run_dir": str(run_dir)}
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    out = main(sys.argv[1:])
+    print(json.dumps({k: v for k, v in out["eval"].items() if not isinstance(v, list)}, indent=2))
