@@ -6,7 +6,9 @@ Run it as::
     python examples/evaluate.py checkpoint=... episodes=10 video=false
 
 Arguments (``key=value``):
-    checkpoint: the checkpoint written by ``train.py`` (required).
+    checkpoint: the checkpoint written by ``train.py`` (required). An Ants Sumo
+        checkpoint (``train_sumo.py``) is handed to ``tournament.py``: its side 0 and
+        side 1 play each other (win / lose / draw table, heat-map, video).
     episodes: deterministic (mean-action) evaluation episodes. Default 10.
     seed: seed of the evaluation envs. Default 12345.
     video: also film one episode (design stages, then control). Default true.
@@ -59,6 +61,11 @@ def main(argv: list[str]) -> dict:
     cfg = Config.from_dict(checkpoint["config"])
     out = Path(args["out"]) if args["out"] else ckpt_path.parent.parent / "eval"
     out.mkdir(parents=True, exist_ok=True)
+    if "actors" in checkpoint:  # a train_sumo.py checkpoint: its two sides play (examples/tournament.py)
+        from tournament import main as tournament
+
+        return tournament([f"checkpoints={ckpt_path},{ckpt_path}:1", f"episodes={args['episodes']}",
+                           f"seed={args['seed']}", f"video={args['video']}", f"out={out}"])
 
     # ---- networks from the checkpoint ---------------------------------------------
     env = make_env(cfg, int(args["episodes"]), int(args["seed"]))

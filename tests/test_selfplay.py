@@ -159,3 +159,24 @@ def test_policy_on_a_real_env_each_side_acts_with_its_own_weights():
         other = learners[1](group[0:2, :, 1].reshape(-1).clone())
         assert not torch.allclose(other[keys.ACTION], group[0:2, :, 1].reshape(-1)[keys.ACTION])
     env.close()
+
+
+def test_a_non_evolving_side_keeps_the_template_body_in_an_evolving_arena():
+    torch.manual_seed(0)
+    base = AntsSumo(batch_size=[4], max_nodes=12, max_steps=4, seed=0, num_threads=1)
+    env = TransformedEnv(base, SumoAttributeStage())
+    dims = base.graph_dims()
+    learners = [make_actor(method="equievo", attribute_dim=5, **dims), make_actor(method="plain", attribute_dim=5, **dims)]
+    with torch.no_grad():  # a wide attribute distribution, so an unzeroed action would visibly edit the body
+        for actor in learners:
+            actor.attribute_log_std.fill_(0.0)
+    opponents = [copy.deepcopy(a) for a in learners]
+    radius_key = (keys.AGENTS, *keys.RADIUS)
+    for evolves, side1_changes in (([True, False], False), ([True, True], True)):  # the second: negative control
+        td = env.reset()
+        template = td[radius_key].clone()
+        out = env.step(SelfPlayPolicy(learners, opponents, evolves)(td))
+        after = out["next", radius_key]
+        assert not torch.allclose(after[:, 0], template[:, 0])  # side 0 evolves in every scene
+        assert torch.allclose(after[:, 1], template[:, 1]) != side1_changes
+    env.close()

@@ -102,3 +102,14 @@ def test_tournament_two_by_two_writes_json_markdown_png_and_video(runs, tmp_path
 def test_train_sumo_refuses_another_task(tmp_path):
     with pytest.raises(ValueError, match="task.name"):
         train_sumo.main(TINY + ["task=ant_navigation", f"logging.output_dir={tmp_path}"])
+
+
+def test_evaluate_plays_a_sumo_checkpoints_two_sides(runs, tmp_path):
+    import evaluate  # noqa: E402
+
+    out, _, _ = runs
+    result = evaluate.main([f"checkpoint={out / MIXED / 'checkpoints' / 'last.pt'}", "episodes=2", "video=false",
+                            f"out={tmp_path}"])
+    names = result["result"]["players"]
+    assert names[0].endswith(":0/equievo") and names[1].endswith(":1/plain")
+    assert (tmp_path / "tournament.json").exists()
