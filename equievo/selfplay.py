@@ -150,7 +150,9 @@ class SelfPlayPolicy(TensorDictModuleBase):
         group = td.get(keys.AGENTS)
         b = group.batch_size[0]
         if b % 2 or group.batch_size[-1] != NUM_SIDES:
-            raise ValueError(f"SelfPlayPolicy: expected {keys.AGENTS!r} of batch [B, 2] with B even, got {list(group.batch_size)}")
+            raise ValueError(
+                f"SelfPlayPolicy: expected {keys.AGENTS!r} of batch [B, 2] with B even, got {list(group.batch_size)}"
+            )
         h = b // 2
         before = set(group.keys(True, True))
         grid = [

@@ -165,8 +165,9 @@ def heatmap(result: Mapping, path: str | Path) -> Path:
 
     names = result["players"]
     score = torch.tensor(result["win_rate"]) - torch.tensor(result["lose_rate"])
-    size = 1.5 + 1.2 * len(names)
-    fig, ax = plt.subplots(figsize=(size + 1.5, size))
+    size = 2.0 + 1.3 * len(names)
+    label = 0.07 * max(len(name) for name in names)  # inches of the longest tick label
+    fig, ax = plt.subplots(figsize=(size + label + 1.5, size + label))
     image = ax.imshow(score.numpy(), cmap="RdBu", vmin=-1, vmax=1)
     ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
     ax.set_yticks(range(len(names)), names, fontsize=7)
@@ -177,7 +178,7 @@ def heatmap(result: Mapping, path: str | Path) -> Path:
             w, l, d = (result[r][i][j] for r in RATES)
             ax.text(j, i, f"{w:.2f}/{l:.2f}/{d:.2f}", ha="center", va="center", fontsize=7)
     fig.colorbar(image, ax=ax, label="win rate - lose rate (row)")
-    ax.set_title(f"Ants Sumo tournament ({result['episodes']} episodes per cell)")
+    ax.set_title(f"Ants Sumo: row's win/lose/draw, {result['episodes']} episodes per cell", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

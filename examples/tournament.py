@@ -24,6 +24,8 @@ import logging
 import sys
 from pathlib import Path
 
+import torch
+
 from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
@@ -66,6 +68,7 @@ def main(argv: list[str]) -> dict:
     episodes, seed = int(args["episodes"]), int(args["seed"])
     players = [load_player(spec, build_actor) for spec in specs]
     cfg = Config.from_dict(players[0].config)
+    torch.set_num_threads(cfg.collector.torch_threads)  # as in training: small tensors, 1 thread is fastest
     num_envs = int(args["envs"]) or min(episodes, 16)
 
     def arena(evolve: bool):

@@ -232,7 +232,9 @@ def main(argv: list[str]) -> dict:
         collect_s = time.perf_counter() - t_collect
         t_update = time.perf_counter()
         frames += batch.numel()
-        metrics = {"train/dense_weight": float(env.base_env.dense_weight if env.base_env.dense_weight is not None else 1.0)}
+        metrics = {}
+        if env.base_env.dense_weight is not None:  # None: annealing off, the plain sum of every term
+            metrics["train/dense_weight"] = env.base_env.dense_weight
         for k in range(NUM_SIDES):
             side = side_batch(batch, k)
             with torch.no_grad():

@@ -154,7 +154,8 @@ def test_policy_on_a_real_env_each_side_acts_with_its_own_weights():
         for rows, slot, module in ((slice(0, 2), 0, learners[0]), (slice(0, 2), 1, opponents[1]),
                                    (slice(2, 4), 0, opponents[0]), (slice(2, 4), 1, learners[1])):
             ref = module(group[rows, :, slot].reshape(-1).clone())
-            torch.testing.assert_close(group[rows, :, slot].reshape(-1)[keys.ACTION], ref[keys.ACTION], rtol=1e-5, atol=1e-5)  # batch-size float32 rounding
+            acted = group[rows, :, slot].reshape(-1)[keys.ACTION]
+            torch.testing.assert_close(acted, ref[keys.ACTION], rtol=1e-5, atol=1e-5)  # float32, other batch size
         # negative control: the perturbed opponent does not act like side 1's learner
         other = learners[1](group[0:2, :, 1].reshape(-1).clone())
         assert not torch.allclose(other[keys.ACTION], group[0:2, :, 1].reshape(-1)[keys.ACTION])

@@ -75,7 +75,8 @@ def test_run_tournament_plays_every_ordered_pair(monkeypatch):
             calls.append("closed")
 
     def fake_play(env, a, b, episodes):
-        calls.append((getattr(a, "module", a).tag, getattr(b, "module", b).tag, isinstance(a, ZeroAttributeAction), isinstance(b, ZeroAttributeAction)))
+        tags = (getattr(a, "module", a).tag, getattr(b, "module", b).tag)
+        calls.append((*tags, isinstance(a, ZeroAttributeAction), isinstance(b, ZeroAttributeAction)))
         return {"win_rate": 1.0, "lose_rate": 0.0, "draw_rate": 0.0, "length_mean": 3.0}
 
     monkeypatch.setattr("equievo.tournament.play_matches", fake_play)
