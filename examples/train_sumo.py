@@ -53,7 +53,7 @@ from equievo.utils.config import Config, MethodConfig, make_config
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.overrides import parse_overrides, set_from_text
-from train import configure_torch, make_collector, make_objective, optimise
+from train import configure_torch, lrf_options, make_collector, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 
@@ -105,11 +105,10 @@ def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn
         attribute_hidden=n.attribute_hidden,
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
+        attribute_init_log_std=n.attribute_log_std,
+        **lrf_options(cfg),
         **dims,
     )
-    if hasattr(actor, "attribute_log_std"):
-        with torch.no_grad():
-            actor.attribute_log_std.fill_(n.attribute_log_std)
     critic = make_critic(
         method=method.name,
         frame=method.critic_frame,
@@ -118,6 +117,7 @@ def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn
         mlp_hidden=n.value_mlp,
         num_scalars=dims["num_scalars"],
         num_vectors=dims["num_vectors"],
+        **lrf_options(cfg),
     )
     return actor, critic
 
