@@ -305,3 +305,34 @@ def test_lrf_fields_reach_both_frame_networks(role):
     assert lrf(["network.vector_channels=5,5,5", "network.scalar_channels=9,9,9"]) == (3, 5, 9)
     with pytest.raises(ValueError, match="channels"):
         lrf(["network.vector_channels=5,6,7", "network.scalar_channels=9,9,9"])
+
+
+# field: (override text, getter of the built (actor, critic), expected value read back)
+NETWORK = {
+    "structure_hidden": ("6,7,8", lambda a, c: len(a.structure_gnn.layers), 3),
+    "attribute_hidden": ("6,7,5,4", lambda a, c: len(a.attribute_gnn.layers), 4),
+    "control_hidden": ("6,7,9", lambda a, c: a.control_gnn.out_features, 9),
+    "value_hidden": ("6,11", lambda a, c: c.gnn.out_features, 11),
+    "value_mlp": ("13", lambda a, c: c.mlp[0].out_features, 13),
+    "control_log_std": ("0.7", lambda a, c: float(a.control_log_std.detach()[0]), 0.7),
+}
+COVERED_ELSEWHERE = {"attribute_log_std", "vector_channels", "scalar_channels"}  # tests above
+
+
+def test_every_network_field_is_covered():
+    from equievo.utils.config import NetworkConfig
+
+    assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(NETWORK) | COVERED_ELSEWHERE
+
+
+@pytest.mark.parametrize("field", sorted(NETWORK))
+def test_network_field_reaches_the_modules(field):
+    text, get, expected = NETWORK[field]
+
+    def built(overrides):
+        cfg = make_config(BASE + overrides)
+        env = train.make_env(cfg, cfg.collector.num_envs, 0)
+        return get(*train.make_networks(cfg, env))
+
+    assert built([]) != pytest.approx(expected)
+    assert built([f"network.{field}={text}"]) == pytest.approx(expected)
