@@ -12,8 +12,11 @@ goal from the current root position. Reward terms, each also written under
 * ``control``: ``-control_weight * sum(a^2)`` over the actuated hinges;
 * ``survive``: ``survive_weight`` per control step;
 * ``forward``: ``forward_weight * heading . velocity`` with ``heading`` the root's x
-  axis projected onto the horizontal plane (unit) and ``velocity`` the root's world
-  velocity (paper Fig. 9 uses weight 5; default 0).
+  axis projected onto the horizontal plane (unit; zero when the x axis is vertical) and
+  ``velocity`` the root's world velocity (paper Fig. 9 uses weight 5; default 0).
+
+Goals, horizontal distances and the heading velocity come from
+``equievo.envs.navigation``, shared with Humanoid Navigation.
 
 An episode terminates when the state is non-finite or the torso height leaves
 ``height_bounds`` and is truncated after ``max_steps`` control steps.
@@ -30,9 +33,8 @@ import torch
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
+from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance
 from equievo.envs.observation import BodyState
-
-_HORIZONTAL_EPS = 1e-6
 
 
 class AntNavigation(MorphologyTaskEnv):
@@ -107,14 +109,8 @@ class AntNavigation(MorphologyTaskEnv):
         for name, value in weights.items():
             if not math.isfinite(value):
                 raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
-        low, high = (float(v) for v in goal_distance)
-        if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
-            raise ValueError(f"argument 'goal_distance': expected finite (low, high) with 0 <= low <= high, got {goal_distance}")
-        if not (math.isfinite(goal_radius) and goal_radius > 0):
-            raise ValueError(f"argument 'goal_radius': expected a finite positive value, got {goal_radius!r}")
         self.weights = {name[: -len("_weight")]: float(v) for name, v in weights.items()}
-        self.goal_distance = (low, high)
-        self.goal_radius = float(goal_radius)
+        self.goals = GoalProcess(goal_distance, goal_radius)
         batch = torch.Size(batch_size)
         b = batch[0] if len(batch) == 1 else 1
         self._prev_distance = torch.zeros(b)
@@ -134,29 +130,38 @@ class AntNavigation(MorphologyTaskEnv):
             **kwargs,
         )
 
+    @property
+    def goal_distance(self) -> tuple[float, float]:
+        """``(low, high)`` horizontal distance of a new goal from the root (``self.goals``)."""
+        return self.goals.goal_distance
+
+    @property
+    def goal_radius(self) -> float:
+        """Horizontal distance under which a goal counts as reached (``self.goals``)."""
+        return self.goals.goal_radius
+
     def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
         return dataclasses.replace(options, goal_marker=True)
 
     def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:
         """Draws new goals for elements ``ids`` around their root positions ``root [k, 3]``."""
-        k = ids.numel()
-        low, high = self.goal_distance
-        radius = low + (high - low) * torch.rand(k, generator=self._rng)
-        angle = (torch.rand(k, generator=self._rng) * 2 - 1) * math.pi
-        goal = torch.zeros(k, 3)
-        goal[:, 0] = root[:, 0] + radius * torch.cos(angle)
-        goal[:, 1] = root[:, 1] + radius * torch.sin(angle)
-        self._target[ids] = goal
-        self._prev_distance[ids] = (goal[:, :2] - root[:, :2]).norm(dim=-1)
+        self._target[ids] = self.goals.sample(root, self._rng)
         self._on_target_changed(ids.tolist())
 
     def _on_target_changed(self, ids: Sequence[int]) -> None:
-        # The previous distance must follow the target and the root (env.set_state), or
-        # the next step pays for a jump it did not make.
+        """Moves the goal markers and restarts the distance measure of elements ``ids``.
+
+        The previous distance must follow the target and the root (``env.set_state``), or
+        the next step pays for a jump it did not make. It is measured from the root in
+        ``qpos`` (float64, exact for the free root), so it holds whether or not
+        kinematics were refreshed after ``set_state`` moved the body.
+        """
         super()._on_target_changed(ids)
         for i in ids:
-            root = self._physics.datas[i].qpos[self._physics.indices[i].root_qpos_adr :][:2]
-            self._prev_distance[i] = float(torch.linalg.vector_norm(self._target[i, :2] - torch.as_tensor(root)))
+            data, index = self._physics.datas[i], self._physics.indices[i]
+            adr = index.root_qpos_adr
+            root = torch.as_tensor(data.qpos[adr : adr + 2])
+            self._prev_distance[i] = float(horizontal_distance(self._target[i], root))
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])
@@ -164,15 +169,13 @@ class AntNavigation(MorphologyTaskEnv):
     def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
         w = self.weights
         root = state.position[:, 0]
-        distance = (self._target[:, :2] - root[:, :2]).norm(dim=-1)
+        distance = horizontal_distance(self._target, root)
         progress = (self._prev_distance - distance) / self.control_dt
         if w["forward"] != 0.0:
-            heading = state.rotation[:, 0, :2, 0]  # root x axis, horizontal part
-            heading = heading / heading.norm(dim=-1, keepdim=True).clamp_min(_HORIZONTAL_EPS)
-            forward = (heading * state.linear_velocity[:, 0, :2]).sum(dim=-1) * w["forward"]
+            forward = heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0]) * w["forward"]
         else:
             forward = torch.zeros_like(distance)
-        reached = stepped & (distance < self.goal_radius)
+        reached = stepped & self.goals.reached(distance)
         terms = {
             "success": reached.float() * w["success"],
             "distance": progress * w["distance"],

@@ -4,13 +4,14 @@ A goal is drawn at a horizontal distance ``U(goal_distance)`` in a uniformly ran
 direction from the agent's root, on the floor (``z = 0``); it counts as reached when the
 root's horizontal distance to it falls below ``goal_radius``, and a new goal is then
 drawn from the current root position. ``GoalProcess.sample`` draws the radius first and
-the angle second, the same order of generator draws as ``AntNavigation._draw_goals``,
-so Ant Navigation can move onto it without changing its seeded rollouts.
+the angle second. Ant and Humanoid Navigation both use it.
 
 ``heading_velocity`` is the forward reward's ``heading . velocity`` (Humanoid
 Navigation; Ant Navigation's forward variant): the root's x axis projected on the
 horizontal plane and normalised, dotted with the root's world velocity. Both factors
 are world-frame vectors, so the product is invariant under rotations about gravity.
+A vertical x axis (horizontal norm at most ``HORIZONTAL_EPS``) has no heading and gives
+0, rather than a division of a near-zero vector by the clamped norm.
 """
 
 from __future__ import annotations

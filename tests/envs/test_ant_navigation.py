@@ -391,3 +391,34 @@ def test_control_starts_at_the_absolute_start_height():
     joints = np.concatenate([d.qpos[7:] for d in env._physics.datas])
     assert np.abs(joints).max() > 0.01
     env.close()
+
+
+def test_forward_term_is_zero_for_a_vertical_heading():
+    """A root x axis with no horizontal part (norm < HORIZONTAL_EPS) pays no forward reward.
+
+    Element 0's x axis leans 5e-7 off vertical: dividing by the clamped norm (the ant's
+    former guard) would give half the horizontal speed, so the case can fail. Element 1
+    is a plain horizontal heading, the normalised dot product.
+    """
+    from equievo.envs.navigation import HORIZONTAL_EPS
+    from equievo.envs.observation import BodyState
+
+    env = _env(2, forward_weight=5.0)
+    env.reset()
+    n = env.max_nodes
+    lean = 0.5 * HORIZONTAL_EPS
+    rotation = torch.eye(3).expand(2, n, 3, 3).clone()
+    rotation[0, 0] = torch.tensor([[lean, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, lean]])
+    rotation[1, 0] = torch.tensor([[0.6, -0.8, 0.0], [0.8, 0.6, 0.0], [0.0, 0.0, 1.0]])
+    velocity = torch.zeros(2, n, 3)
+    velocity[:, 0] = torch.tensor([1.0, 2.0, 0.5])
+    zeros = torch.zeros(2, n, 3)
+    state = BodyState(torch.zeros(2, n, 3), rotation, velocity, zeros, zeros, zeros)
+    terms = env._task_rewards(state, torch.zeros(2, n, 3), torch.zeros(2, dtype=torch.bool))
+    assert terms["forward"][0].item() == 0.0
+    assert terms["forward"][1].item() == pytest.approx(5.0 * (0.6 * 1.0 + 0.8 * 2.0))
+    # negative control: the clamped division does not zero the near-vertical heading
+    heading = rotation[0, 0, :2, 0]
+    clamped = heading / heading.norm().clamp_min(HORIZONTAL_EPS)
+    assert (clamped * velocity[0, 0, :2]).sum().item() == pytest.approx(0.5)
+    env.close()
