@@ -79,7 +79,7 @@ def evaluate_policy(
     with set_exploration_type(mode):
         for _ in range(limit):
             td = env.step(policy(td))
-            nxt = td["next"]
+            nxt = td[keys.NEXT]
             live = ~finished
             returns[live] += nxt[keys.REWARD].squeeze(-1)[live].double()
             done = nxt[keys.DONE].squeeze(-1) & live
@@ -156,10 +156,10 @@ def record_episode(
                 frames.append(base.render(index, width=width, height=height))
             td = env.step(policy(td))
             if stage != int(Stage.CONTROL) and on_design_step is not None:
-                on_design_step(td["next"], step)
+                on_design_step(td[keys.NEXT], step)
             control_steps += stage == int(Stage.CONTROL)
-            if bool(td["next", keys.DONE][index]):
-                td = td["next"]
+            if bool(td[keys.NEXT, keys.DONE][index]):
+                td = td[keys.NEXT]
                 break
             td = step_mdp(td)
     return frames, td

@@ -67,12 +67,23 @@ ADVANTAGE: NestedKey = "advantage"  # [B, 1]
 VALUE_TARGET: NestedKey = "value_target"  # [B, 1]
 LRF: NestedKey = "lrf"  # [B, 3, 3], columns e1, e2, e3
 
+# --- loss outputs (equievo.objectives.CoEvolutionPPOLoss), [] scalars --------------
+LOSS_OBJECTIVE: NestedKey = "loss_objective"  # negated clipped surrogate
+LOSS_CRITIC: NestedKey = "loss_critic"  # critic_coef x value loss
+LOSS_ENTROPY: NestedKey = "loss_entropy"  # minus the weighted entropy bonus
+ENTROPY: NestedKey = "entropy"  # detached diagnostics from here on
+CLIP_FRACTION: NestedKey = "clip_fraction"
+APPROX_KL: NestedKey = "approx_kl"
+VALUE_CLIP_FRACTION: NestedKey = "value_clip_fraction"
+STAGE_STATISTICS: tuple[str, ...] = ("kl", "clip_fraction", "entropy", "count")  # f"{stat}_{stage}"
+
 # --- raw samples behind clamped actions (equievo.modules.CoEvolutionActor) ---------
 ACTION_SAMPLE: NestedKey = "action_sample"  # [B, N, 3] unclamped Gaussian sample
 ATTRIBUTE_SAMPLE: NestedKey = (DESIGN, "attribute_sample")  # [B, N, A] unclamped sample
 
 # --- TorchRL's own entries that equievo reads -------------------------------------
 RESET: NestedKey = "_reset"  # [B] bool, which elements a partial reset restarts
+NEXT: NestedKey = "next"  # sub-TensorDict of a step's outputs (reward, done, next observation)
 
 # --- multi-agent tasks (Ants Sumo, docs/design.md §6) ------------------------------
 # TorchRL's multi-agent layout: every per-agent entry lives under one nested ``AGENTS``
@@ -103,3 +114,15 @@ AGENT_END_REASON: NestedKey = (AGENTS, *END_REASON)  # [B, M, 1] int64, envs.End
 OUTCOME: NestedKey = (AGENTS, INFO, "outcome")  # [B, M, 1] int64, envs.sumo_outcome.Outcome
 ARENA_RADIUS: NestedKey = (INFO, "arena_radius")  # [B, 1] this episode's ring radius
 AGENT_RESET: NestedKey = (AGENTS, RESET)  # [B, M] bool, TorchRL's per-group partial reset
+
+
+def leaf(key: NestedKey) -> str:
+    """The entry name of ``key`` inside its parent sub-TensorDict (its last element).
+
+    Example:
+        >>> leaf(NODE_SCALARS)
+        'node_scalars'
+        >>> leaf(ACTION)
+        'action'
+    """
+    return key[-1] if isinstance(key, tuple) else key

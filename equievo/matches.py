@@ -128,7 +128,7 @@ def play_matches(
             radius = torch.zeros(batch)
             for _ in range(limit):
                 td = env.step(both(td))
-                nxt = td["next"]
+                nxt = td[keys.NEXT]
                 done = nxt[keys.DONE].reshape(batch) & ~finished
                 result[done] = nxt[keys.OUTCOME][:, 0, 0][done]
                 length[done] = nxt[keys.AGENT_CONTROL_STEPS][:, 0, 0][done]
@@ -202,7 +202,7 @@ def record_match(
                 frames.append(base.render(index, width=width, height=height))
             td = env.step(both(td))
             result["length"] += int(control)
-            nxt = td["next"]
+            nxt = td[keys.NEXT]
             if bool(nxt[keys.DONE][index]):
                 result["outcome"] = int(nxt[keys.OUTCOME][index, 0, 0])
                 frames.append(base.render(index, width=width, height=height))

@@ -39,6 +39,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
+from equievo.keys import leaf
 from equievo.envs.builder import AgentIndex, SceneOptions, compile_scene, to_mjcf
 from equievo.envs.morphology import (
     JOINT_MASK_KEY,
@@ -65,10 +66,6 @@ from equievo.envs.stage import EndReason, Stage, stage_from_counters
 logger = logging.getLogger(__name__)
 
 _MODEL_CACHE_SIZE = 256
-
-
-def _leaf(key) -> str:
-    return key[-1] if isinstance(key, tuple) else key
 
 
 def _content_key(row: TensorDictBase) -> bytes:
@@ -281,15 +278,15 @@ class MorphologyTaskEnv(EnvBase):
         f32 = torch.float32
         morph = Composite(
             {
-                _leaf(keys.NODE_MASK): Binary(n=n, shape=(b, n), dtype=torch.bool),
-                _leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(b, n), dtype=torch.int64),
-                _leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(b, n), dtype=torch.int64),
-                _leaf(keys.BONE): Unbounded(shape=(b, n, 3), dtype=f32),
-                _leaf(keys.RADIUS): Unbounded(shape=(b, n), dtype=f32),
-                _leaf(keys.JOINT_MASK): Binary(n=3, shape=(b, n, 3), dtype=torch.bool),
-                _leaf(keys.JOINT_AXIS): Unbounded(shape=(b, n, 3, 3), dtype=f32),
-                _leaf(keys.JOINT_RANGE): Unbounded(shape=(b, n, 3, 2), dtype=f32),
-                _leaf(keys.GEAR): Unbounded(shape=(b, n, 3), dtype=f32),
+                leaf(keys.NODE_MASK): Binary(n=n, shape=(b, n), dtype=torch.bool),
+                leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(b, n), dtype=torch.int64),
+                leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(b, n), dtype=torch.int64),
+                leaf(keys.BONE): Unbounded(shape=(b, n, 3), dtype=f32),
+                leaf(keys.RADIUS): Unbounded(shape=(b, n), dtype=f32),
+                leaf(keys.JOINT_MASK): Binary(n=3, shape=(b, n, 3), dtype=torch.bool),
+                leaf(keys.JOINT_AXIS): Unbounded(shape=(b, n, 3, 3), dtype=f32),
+                leaf(keys.JOINT_RANGE): Unbounded(shape=(b, n, 3, 2), dtype=f32),
+                leaf(keys.GEAR): Unbounded(shape=(b, n, 3), dtype=f32),
             },
             shape=(b,),
         )
@@ -424,26 +421,26 @@ class MorphologyTaskEnv(EnvBase):
         else:
             term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
         source = {
-            _leaf(keys.MORPHOLOGY): self._morph,
-            _leaf(keys.OBSERVATION): {
-                _leaf(keys.NODE_SCALARS): graph["node_scalars"],
-                _leaf(keys.NODE_VECTORS): graph["node_vectors"],
-                _leaf(keys.NODE_POSITIONS): graph["node_positions"],
-                _leaf(keys.GRAVITY): self._gravity,
-                _leaf(keys.GOAL): graph["goal"],
-                _leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
+            leaf(keys.MORPHOLOGY): self._morph,
+            leaf(keys.OBSERVATION): {
+                leaf(keys.NODE_SCALARS): graph[leaf(keys.NODE_SCALARS)],
+                leaf(keys.NODE_VECTORS): graph[leaf(keys.NODE_VECTORS)],
+                leaf(keys.NODE_POSITIONS): graph[leaf(keys.NODE_POSITIONS)],
+                leaf(keys.GRAVITY): self._gravity,
+                leaf(keys.GOAL): graph[leaf(keys.GOAL)],
+                leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
             },
-            _leaf(keys.DESIGN): {
-                _leaf(keys.STAGE): self._stage.clone(),
-                _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
-                _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
+            leaf(keys.DESIGN): {
+                leaf(keys.STAGE): self._stage.clone(),
+                leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
+                leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
             },
-            _leaf(keys.INFO): {
-                _leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
-                _leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
-                _leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
+            leaf(keys.INFO): {
+                leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
+                leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
+                leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
             },
-            _leaf(keys.REWARD_TERMS): term_out,
+            leaf(keys.REWARD_TERMS): term_out,
         }
         if terms is not None:
             total = torch.stack([terms[name] for name in self.reward_terms], dim=-1).sum(-1, keepdim=True)

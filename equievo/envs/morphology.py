@@ -32,24 +32,21 @@ import torch
 from tensordict import TensorDict
 
 from equievo import keys
+from equievo.keys import leaf
 
 MAX_HINGES = 3
 """The most hinges a node can have to its parent (``H`` in docs/design.md)."""
 
 
-def _leaf(key) -> str:
-    return key[-1] if isinstance(key, tuple) else key
-
-
-NODE_MASK_KEY = _leaf(keys.NODE_MASK)
-PARENT_KEY = _leaf(keys.PARENT)
-DEPTH_KEY = _leaf(keys.DEPTH)
-BONE_KEY = _leaf(keys.BONE)
-RADIUS_KEY = _leaf(keys.RADIUS)
-JOINT_MASK_KEY = _leaf(keys.JOINT_MASK)
-JOINT_AXIS_KEY = _leaf(keys.JOINT_AXIS)
-JOINT_RANGE_KEY = _leaf(keys.JOINT_RANGE)
-GEAR_KEY = _leaf(keys.GEAR)
+NODE_MASK_KEY = leaf(keys.NODE_MASK)
+PARENT_KEY = leaf(keys.PARENT)
+DEPTH_KEY = leaf(keys.DEPTH)
+BONE_KEY = leaf(keys.BONE)
+RADIUS_KEY = leaf(keys.RADIUS)
+JOINT_MASK_KEY = leaf(keys.JOINT_MASK)
+JOINT_AXIS_KEY = leaf(keys.JOINT_AXIS)
+JOINT_RANGE_KEY = leaf(keys.JOINT_RANGE)
+GEAR_KEY = leaf(keys.GEAR)
 MORPHOLOGY_LEAVES = (
     NODE_MASK_KEY,
     PARENT_KEY,

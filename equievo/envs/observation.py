@@ -52,6 +52,7 @@ from dataclasses import dataclass, fields
 import torch
 from tensordict import TensorDictBase
 
+from equievo import keys
 from equievo.envs.morphology import (
     BONE_KEY,
     DEPTH_KEY,
@@ -311,7 +312,12 @@ def graph_observation_from_statics(
     torch.mul(state.joint_position, statics.hinge_node, out=scalars[..., SCALAR_LAYOUT["joint_position"]])
     torch.mul(state.joint_velocity, statics.hinge_node, out=scalars[..., SCALAR_LAYOUT["joint_velocity"]])
     torch.mul(position[..., 2:3], node, out=scalars[..., SCALAR_LAYOUT["height"]])
-    return {"node_scalars": scalars, "node_vectors": vectors, "node_positions": rel, "goal": goal}
+    return {
+        keys.leaf(keys.NODE_SCALARS): scalars,
+        keys.leaf(keys.NODE_VECTORS): vectors,
+        keys.leaf(keys.NODE_POSITIONS): rel,
+        keys.leaf(keys.GOAL): goal,
+    }
 
 
 def graph_observation(

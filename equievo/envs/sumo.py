@@ -51,6 +51,7 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
+from equievo.keys import leaf
 from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, compile_scene
 from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morphology, MorphologyError, stack_morphologies
 from equievo.envs.observation import BodyState
@@ -80,10 +81,6 @@ logger = logging.getLogger(__name__)
 _MODEL_CACHE_SIZE = 64
 _AGENT1_RGBA = (0.35, 0.55, 0.85, 1.0)
 _CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
-
-
-def _leaf(key) -> str:
-    return key[-1] if isinstance(key, tuple) else key
 
 
 def _content_key(pair: TensorDictBase) -> bytes:
@@ -360,23 +357,23 @@ class AntsSumo(EnvBase):
             term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
         reason = self._end_reason.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
         agents = {
-            _leaf(keys.MORPHOLOGY): self._morph,
-            _leaf(keys.OBSERVATION): sumo_observation(state, self._morph, self._radius, self._centre, rest),
-            _leaf(keys.DESIGN): {
-                _leaf(keys.STAGE): self._stage.clone(),
-                _leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
-                _leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
+            leaf(keys.MORPHOLOGY): self._morph,
+            leaf(keys.OBSERVATION): sumo_observation(state, self._morph, self._radius, self._centre, rest),
+            leaf(keys.DESIGN): {
+                leaf(keys.STAGE): self._stage.clone(),
+                leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
+                leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
             },
-            _leaf(keys.INFO): {
-                _leaf(keys.CONTROL_STEPS): self._steps.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone(),
-                _leaf(keys.END_REASON): reason,
-                _leaf(keys.OUTCOME): self._outcome.unsqueeze(-1).clone(),
+            leaf(keys.INFO): {
+                leaf(keys.CONTROL_STEPS): self._steps.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone(),
+                leaf(keys.END_REASON): reason,
+                leaf(keys.OUTCOME): self._outcome.unsqueeze(-1).clone(),
             },
-            _leaf(keys.REWARD_TERMS): term_out,
+            leaf(keys.REWARD_TERMS): term_out,
         }
-        root: dict = {_leaf(keys.INFO): {_leaf(keys.ARENA_RADIUS): self._radius.unsqueeze(-1).clone()}}
+        root: dict = {leaf(keys.INFO): {leaf(keys.ARENA_RADIUS): self._radius.unsqueeze(-1).clone()}}
         if terms is not None:
-            agents[_leaf(keys.REWARD)] = combine_terms(terms, self.dense_weight).unsqueeze(-1)
+            agents[leaf(keys.REWARD)] = combine_terms(terms, self.dense_weight).unsqueeze(-1)
         if done is not None:
             terminated, truncated = done
             for key, value in ((keys.DONE, terminated | truncated), (keys.TERMINATED, terminated), (keys.TRUNCATED, truncated)):
@@ -408,15 +405,15 @@ class AntsSumo(EnvBase):
         f32 = torch.float32
         morph = Composite(
             {
-                _leaf(keys.NODE_MASK): Binary(n=n, shape=(*shape, n), dtype=torch.bool),
-                _leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(*shape, n), dtype=torch.int64),
-                _leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(*shape, n), dtype=torch.int64),
-                _leaf(keys.BONE): Unbounded(shape=(*shape, n, 3), dtype=f32),
-                _leaf(keys.RADIUS): Unbounded(shape=(*shape, n), dtype=f32),
-                _leaf(keys.JOINT_MASK): Binary(n=3, shape=(*shape, n, 3), dtype=torch.bool),
-                _leaf(keys.JOINT_AXIS): Unbounded(shape=(*shape, n, 3, 3), dtype=f32),
-                _leaf(keys.JOINT_RANGE): Unbounded(shape=(*shape, n, 3, 2), dtype=f32),
-                _leaf(keys.GEAR): Unbounded(shape=(*shape, n, 3), dtype=f32),
+                leaf(keys.NODE_MASK): Binary(n=n, shape=(*shape, n), dtype=torch.bool),
+                leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(*shape, n), dtype=torch.int64),
+                leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(*shape, n), dtype=torch.int64),
+                leaf(keys.BONE): Unbounded(shape=(*shape, n, 3), dtype=f32),
+                leaf(keys.RADIUS): Unbounded(shape=(*shape, n), dtype=f32),
+                leaf(keys.JOINT_MASK): Binary(n=3, shape=(*shape, n, 3), dtype=torch.bool),
+                leaf(keys.JOINT_AXIS): Unbounded(shape=(*shape, n, 3, 3), dtype=f32),
+                leaf(keys.JOINT_RANGE): Unbounded(shape=(*shape, n, 3, 2), dtype=f32),
+                leaf(keys.GEAR): Unbounded(shape=(*shape, n, 3), dtype=f32),
             },
             shape=shape,
         )

@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDictBase
 
 from equievo import keys
+from equievo.keys import leaf
 from equievo.envs.morphology import JOINT_MASK_KEY, NODE_MASK_KEY
 from equievo.envs.observation import (
     NUM_SCALARS,
@@ -38,10 +39,6 @@ SUMO_NUM_SCALARS = NUM_SCALARS + 1
 SUMO_NUM_VECTORS = NUM_VECTORS + 2
 """Per-node vector channels: the navigation layout plus ``arena_centre`` and ``opponent_velocity``."""
 SUMO_VECTOR_CHANNEL_NAMES: tuple[str, ...] = VECTOR_CHANNEL_NAMES + ("arena_centre", "opponent_velocity")
-
-
-def _leaf(key) -> str:
-    return key[-1] if isinstance(key, tuple) else key
 
 
 def _opponent(x: torch.Tensor) -> torch.Tensor:
@@ -100,19 +97,19 @@ def sumo_observation(
     to_centre = (centre - state.position) * node
     opponent_velocity = _opponent(state.linear_velocity[:, 0]) * node[:, 0]
     vectors = torch.cat(
-        [graph["node_vectors"], to_centre.unsqueeze(-1), (opponent_velocity.unsqueeze(1) * node).unsqueeze(-1)],
+        [graph[leaf(keys.NODE_VECTORS)], to_centre.unsqueeze(-1), (opponent_velocity.unsqueeze(1) * node).unsqueeze(-1)],
         dim=-1,
     )
-    scalars = torch.cat([graph["node_scalars"], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1)
+    scalars = torch.cat([graph[leaf(keys.NODE_SCALARS)], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1)
     shape = (b, agents)
     return {
-        _leaf(keys.NODE_SCALARS): _pad(scalars, full).view(*shape, full, SUMO_NUM_SCALARS),
-        _leaf(keys.NODE_VECTORS): _pad(vectors, full).view(*shape, full, 3, SUMO_NUM_VECTORS),
-        _leaf(keys.NODE_POSITIONS): _pad(graph["node_positions"], full).view(*shape, full, 3),
-        _leaf(keys.GRAVITY): torch.tensor([0.0, 0.0, -1.0]).expand(*shape, 3).clone(),
-        _leaf(keys.GOAL): graph["goal"].view(*shape, 3),
-        _leaf(keys.OPPONENT_VELOCITY): opponent_velocity.view(*shape, 3),
-        _leaf(keys.ACTUATOR_MASK): morphology[JOINT_MASK_KEY].clone(),
+        leaf(keys.NODE_SCALARS): _pad(scalars, full).view(*shape, full, SUMO_NUM_SCALARS),
+        leaf(keys.NODE_VECTORS): _pad(vectors, full).view(*shape, full, 3, SUMO_NUM_VECTORS),
+        leaf(keys.NODE_POSITIONS): _pad(graph[leaf(keys.NODE_POSITIONS)], full).view(*shape, full, 3),
+        leaf(keys.GRAVITY): torch.tensor([0.0, 0.0, -1.0]).expand(*shape, 3).clone(),
+        leaf(keys.GOAL): graph[leaf(keys.GOAL)].view(*shape, 3),
+        leaf(keys.OPPONENT_VELOCITY): opponent_velocity.view(*shape, 3),
+        leaf(keys.ACTUATOR_MASK): morphology[JOINT_MASK_KEY].clone(),
     }
 
 

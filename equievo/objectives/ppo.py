@@ -208,14 +208,14 @@ class CoEvolutionPPOLoss(LossModule):
     @property
     def out_keys(self) -> list[str]:
         """Keys of the output TensorDict, fixed at construction."""
-        out = ["loss_objective", "loss_critic"]
+        out = [keys.LOSS_OBJECTIVE, keys.LOSS_CRITIC]
         if self._has_entropy_bonus:
-            out.append("loss_entropy")
-        out += ["entropy", "clip_fraction", "approx_kl"]
+            out.append(keys.LOSS_ENTROPY)
+        out += [keys.ENTROPY, keys.CLIP_FRACTION, keys.APPROX_KL]
         if self.clip_value is not None:
-            out.append("value_clip_fraction")
+            out.append(keys.VALUE_CLIP_FRACTION)
         for name in STAGE_NAMES:
-            out += [f"kl_{name}", f"clip_fraction_{name}", f"entropy_{name}", f"count_{name}"]
+            out += [f"{stat}_{name}" for stat in keys.STAGE_STATISTICS]
         return out
 
     @out_keys.setter
@@ -346,34 +346,34 @@ class CoEvolutionPPOLoss(LossModule):
         surrogate = torch.minimum(ratio * advantage, clipped_ratio * advantage)
 
         out = TensorDict(
-            {"loss_objective": -surrogate.mean()}, batch_size=[], device=surrogate.device
+            {keys.LOSS_OBJECTIVE: -surrogate.mean()}, batch_size=[], device=surrogate.device
         )
         loss_critic, value_clip_fraction = self._critic_loss(tensordict)
-        out.set("loss_critic", loss_critic)
+        out.set(keys.LOSS_CRITIC, loss_critic)
         coef = self.entropy_coef.to(entropy.device)[stage]
         if self._has_entropy_bonus:
-            out.set("loss_entropy", -(coef * entropy).mean())
+            out.set(keys.LOSS_ENTROPY, -(coef * entropy).mean())
 
         with torch.no_grad():
             log_ratio_d = log_ratio.detach()
             kl = (log_ratio_d.exp() - 1.0) - log_ratio_d
             clipped = ((ratio.detach() - 1.0).abs() > self.clip_epsilon).float()
             entropy_d = entropy.detach()
-            out.set("entropy", entropy_d.mean())
-            out.set("clip_fraction", clipped.mean())
-            out.set("approx_kl", kl.mean())
+            out.set(keys.ENTROPY, entropy_d.mean())
+            out.set(keys.CLIP_FRACTION, clipped.mean())
+            out.set(keys.APPROX_KL, kl.mean())
             if value_clip_fraction is not None:
-                out.set("value_clip_fraction", value_clip_fraction)
+                out.set(keys.VALUE_CLIP_FRACTION, value_clip_fraction)
             one_hot = torch.nn.functional.one_hot(stage, len(STAGE_NAMES)).to(kl.dtype)
             counts = one_hot.sum(0)
             denom = counts.clamp_min(1.0)
-            per_stage = {
-                "kl": (one_hot * kl[:, None]).sum(0) / denom,
-                "clip_fraction": (one_hot * clipped[:, None]).sum(0) / denom,
-                "entropy": (one_hot * entropy_d[:, None]).sum(0) / denom,
-                "count": counts,
-            }
+            per_stage = (  # in the order of keys.STAGE_STATISTICS
+                (one_hot * kl[:, None]).sum(0) / denom,
+                (one_hot * clipped[:, None]).sum(0) / denom,
+                (one_hot * entropy_d[:, None]).sum(0) / denom,
+                counts,
+            )
             for i, name in enumerate(STAGE_NAMES):
-                for stat, values in per_stage.items():
+                for stat, values in zip(keys.STAGE_STATISTICS, per_stage, strict=True):
                     out.set(f"{stat}_{name}", values[i])
         return out

@@ -104,7 +104,7 @@ class EpisodeStatistics:
 
     def _next(self, batch: TensorDictBase, key: NestedKey) -> torch.Tensor:
         """Reads ``("next", key)`` as a ``[B, T]`` tensor."""
-        key = ("next", *_as_tuple(key))
+        key = (keys.NEXT, *_as_tuple(key))
         value = batch.get(key)
         if value.shape[:2] != batch.shape or value[0, 0].numel() != 1:
             raise ValueError(
@@ -145,7 +145,7 @@ class EpisodeStatistics:
         returns = self._sum("return", reward, done)
         lengths = self._sum("length", in_control.float(), done)
         metrics["train/episodes"] = float(returns.numel())
-        terms_key = ("next", *_as_tuple(self.reward_terms_key))
+        terms_key = (keys.NEXT, *_as_tuple(self.reward_terms_key))
         term_names = list(batch.get(terms_key).keys()) if terms_key in batch.keys(True) else []
         term_sums = {
             name: self._sum(
@@ -156,7 +156,7 @@ class EpisodeStatistics:
             for name in term_names
         }
         goals = None
-        if ("next", *_as_tuple(self.goals_key)) in batch.keys(True):
+        if (keys.NEXT, *_as_tuple(self.goals_key)) in batch.keys(True):
             goals_at_end = self._next(batch, self.goals_key).float() * done
             goals, _ = _segment_sums(goals_at_end, done, torch.zeros(self.num_envs))
         if returns.numel():
