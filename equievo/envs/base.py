@@ -39,7 +39,6 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
-from equievo.keys import leaf
 from equievo.envs.builder import AgentIndex, SceneOptions, compile_scene, to_mjcf
 from equievo.envs.morphology import (
     JOINT_MASK_KEY,
@@ -62,6 +61,7 @@ from equievo.envs.physics import BatchedPhysics
 from equievo.envs.presets import preset
 from equievo.envs.render import SceneRenderer
 from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.keys import leaf
 
 logger = logging.getLogger(__name__)
 

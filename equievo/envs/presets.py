@@ -30,17 +30,19 @@ use it with ``SceneOptions(density=1000.0)`` (about 70 kg).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from types import MappingProxyType
 
 from equievo.envs.morphology import Hinge, Morphology, Node
 
 PRESETS = ("four_leg", "atomic", "ant", "humanoid")
 """Names accepted by ``preset``."""
 
-START_STRUCTURE_RULES = {
-    "four_leg": {"root_max_children": 0, "min_remove_depth": 2},
-    "atomic": {"root_max_children": 4, "min_remove_depth": 1},
-}
-"""Structure rules that go with an initial body (``StructureLimits`` fields).
+START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
+    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2}),
+    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1}),
+})
+"""Structure rules that go with an initial body (``StructureLimits`` fields); read-only.
 
 The paper's code: the four-leg start's root adds no children and its depth-1 legs
 cannot be removed. The atomic start's root must grow (up to four legs), and every leaf

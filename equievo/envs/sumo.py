@@ -40,7 +40,8 @@ import copy
 import dataclasses
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Literal
 
 import mujoco
@@ -51,7 +52,6 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
-from equievo.keys import leaf
 from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, compile_scene
 from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morphology, MorphologyError, stack_morphologies
 from equievo.envs.observation import BodyState
@@ -75,12 +75,15 @@ from equievo.envs.sumo_outcome import (
     sparse_terms,
 )
 from equievo.envs.sumo_scene import NUM_AGENTS, PairTables, pair_index, resolve_pairs, set_arena_radius, start_layout
+from equievo.keys import leaf
 
 logger = logging.getLogger(__name__)
 
 _MODEL_CACHE_SIZE = 64
 _AGENT1_RGBA = (0.35, 0.55, 0.85, 1.0)
-_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+_CONES: Mapping[str, mujoco.mjtCone] = MappingProxyType(
+    {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+)
 
 
 def _content_key(pair: TensorDictBase) -> bytes:

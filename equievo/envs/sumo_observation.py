@@ -22,7 +22,6 @@ import torch
 from tensordict import TensorDictBase
 
 from equievo import keys
-from equievo.keys import leaf
 from equievo.envs.morphology import JOINT_MASK_KEY, NODE_MASK_KEY
 from equievo.envs.observation import (
     NUM_SCALARS,
@@ -33,6 +32,7 @@ from equievo.envs.observation import (
     rest_pose_state,
 )
 from equievo.envs.sumo_scene import NUM_AGENTS
+from equievo.keys import leaf
 
 SUMO_NUM_SCALARS = NUM_SCALARS + 1
 """Per-node scalars: the navigation layout plus the arena radius (last column)."""

@@ -357,3 +357,19 @@ def test_ant_ankle_axis_lowers_the_leg_and_spans_30_to_70_degrees_down():
 def test_unknown_preset_lists_valid_names():
     with pytest.raises(ValueError, match="'atomic', 'ant', 'humanoid'"):
         preset("spider")
+
+
+def test_module_level_tables_are_read_only():
+    from equievo.envs import sumo
+    from equievo.envs.presets import START_STRUCTURE_RULES
+
+    tables = [START_STRUCTURE_RULES, *START_STRUCTURE_RULES.values(), sumo._CONES]
+    for table in tables:
+        with pytest.raises(TypeError):
+            table["new"] = 0
+    with pytest.raises(TypeError):
+        START_STRUCTURE_RULES["atomic"]["root_max_children"] = 1
+    assert dict(START_STRUCTURE_RULES["four_leg"]) == {"root_max_children": 0, "min_remove_depth": 2}
+    # negative control: the plain dict these replace accepts the write
+    plain = dict(START_STRUCTURE_RULES)
+    plain["new"] = 0
