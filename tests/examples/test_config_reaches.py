@@ -67,10 +67,15 @@ TASK = {
     "survive_reward": ("3", lambda e: _base(e).weights["survive"], 3.0),
     "forward_reward_weight": ("5", lambda e: _base(e).weights["forward"], 5.0),
     "healthy_z": ("0.2,0.9", lambda e: _base(e).height_bounds, (0.2, 0.9)),
-    "start": ("transform2act", lambda e: _base(e).start_height, 0.4),
-    "start_height": ("0.6", lambda e: _base(e).start_height, 0.6),
-    "start_height_noise": ("0.05", lambda e: _base(e).start_height_noise, 0.05),
-    "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
+    # the start fields: read from 4096 start states the built env draws (mean root height,
+    # half the height range, largest hinge noise); tests/envs/test_control_start.py checks
+    # that a reset puts such draws into MjData
+    "start": ("transform2act", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.4),
+    "start_height": ("0.6", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.6),
+    "start_height_noise": (
+        "0.05", lambda e: (lambda z: round(float(z.max() - z.min()) / 2, 2))(_base(e)._sample_start(4096)["z"]), 0.05
+    ),
+    "init_noise": ("0.2", lambda e: round(float(_base(e)._sample_start(4096)["qpos"].abs().max()), 2), 0.2),
 }
 # Humanoid Navigation's own fields (the contact term), read from a humanoid env.
 HUMANOID_TASK = {
