@@ -78,6 +78,21 @@ class AgentPolicies(TensorDictModuleBase):
         return td
 
 
+def match_step_limit(td: TensorDictBase, max_steps: int) -> int:
+    """Env steps that a match started by ``td`` (a reset's output) can take at most.
+
+    The design steps left (structure plus attribute, the largest over the batch and the
+    agents), ``max_steps`` control steps, and one step to spare.
+
+    Args:
+        td: the reset output, with ``keys.AGENT_STRUCTURE_STEPS_LEFT`` and
+            ``keys.AGENT_ATTRIBUTE_STEPS_LEFT`` ``[B, M]``.
+        max_steps: the env's control steps before truncation.
+    """
+    design = td[keys.AGENT_STRUCTURE_STEPS_LEFT].max() + td[keys.AGENT_ATTRIBUTE_STEPS_LEFT].max()
+    return int(design) + int(max_steps) + 1
+
+
 @torch.no_grad()
 def play_matches(
     env: EnvBase,
@@ -120,8 +135,7 @@ def play_matches(
     with set_exploration_type(mode):
         while len(outcomes) < episodes:
             td = env.reset()
-            design = td[keys.AGENT_STRUCTURE_STEPS_LEFT].max() + td[keys.AGENT_ATTRIBUTE_STEPS_LEFT].max()
-            limit = max_steps if max_steps is not None else int(design) + base.max_steps + 1
+            limit = max_steps if max_steps is not None else match_step_limit(td, base.max_steps)
             finished = torch.zeros(batch, dtype=torch.bool)
             result = torch.zeros(batch, dtype=torch.int64)
             length = torch.zeros(batch, dtype=torch.int64)
@@ -176,6 +190,8 @@ def record_match(
 ) -> tuple[list, dict]:
     """Renders scene ``index``'s first match between ``policy_a`` (agent 0) and ``policy_b`` with mean actions.
 
+    Steps at most ``match_step_limit`` of the reset, the limit ``play_matches`` uses.
+
     Args:
         env: an ``AntsSumo`` (possibly transformed).
         policy_a: single-agent module for agent 0.
@@ -193,7 +209,7 @@ def record_match(
     base = getattr(env, "base_env", env)
     frames = []
     td = env.reset()
-    limit = int(td[keys.AGENT_ATTRIBUTE_STEPS_LEFT].max()) + base.max_steps + 1
+    limit = match_step_limit(td, base.max_steps)
     result = {"outcome": int(Outcome.RUNNING), "length": 0}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(limit):
@@ -211,4 +227,4 @@ def record_match(
     return frames, result
 
 
-__all__ = ["AgentPolicies", "play_matches", "record_match"]
+__all__ = ["AgentPolicies", "match_step_limit", "play_matches", "record_match"]

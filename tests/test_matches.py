@@ -2,14 +2,16 @@
 
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, Transform, TransformedEnv
 
 from equievo import keys
+from equievo.envs.stage import Stage
 from equievo.envs.sumo import AntsSumo
 from equievo.envs.sumo_stage import SumoAttributeStage
 from equievo.envs.sumo_outcome import Outcome
-from equievo.matches import AgentPolicies, play_matches, record_match
+from equievo.matches import AgentPolicies, match_step_limit, play_matches, record_match
 from equievo.modules import make_actor
 
 N = 16
@@ -93,4 +95,45 @@ def test_record_match_renders_the_arena_until_the_end():
     td.set(keys.AGENT_ACTION, torch.zeros(2, 2, N, 3))
     with pytest.raises(KeyError, match="attribute action"):
         env.step(td)
+    env.close()
+
+
+class StructureCountdown(Transform):
+    """A stand-in structure stage: ``n`` per-agent structure steps that leave the body unchanged."""
+
+    def __init__(self, n):
+        super().__init__(in_keys=[], out_keys=[])
+        self.n = n
+
+    def _reset(self, tensordict, tensordict_reset):
+        left = torch.full_like(tensordict_reset.get(keys.AGENT_STRUCTURE_STEPS_LEFT), self.n)
+        tensordict_reset.set(keys.AGENT_STRUCTURE_STEPS_LEFT, left)
+        return tensordict_reset
+
+    def _inv_call(self, tensordict):
+        left = tensordict.get(keys.AGENT_STRUCTURE_STEPS_LEFT)
+        tensordict.set(keys.AGENT_STRUCTURE_STEPS_LEFT, (left - 1).clamp_min(0))
+        return tensordict
+
+
+def test_match_step_limit_counts_both_design_counters():
+    td = TensorDict(
+        {keys.AGENT_STRUCTURE_STEPS_LEFT: torch.tensor([[3, 1], [0, 0]]),
+         keys.AGENT_ATTRIBUTE_STEPS_LEFT: torch.tensor([[1, 1], [2, 0]])},
+        batch_size=[2, 2],
+    )
+    assert match_step_limit(td, 10) == 3 + 2 + 10 + 1
+
+
+def test_record_match_and_play_matches_wait_out_the_structure_steps():
+    # 3 structure + 1 attribute design steps, then 4 control steps standing still: a draw
+    env = TransformedEnv(_env("ant", max_steps=4), Compose(StructureCountdown(3), SumoAttributeStage()))
+    td = env.reset()
+    assert td[keys.AGENT_STAGE].eq(int(Stage.STRUCTURE)).all()
+    assert match_step_limit(td, 4) == 3 + 1 + 4 + 1
+    frames, result = record_match(env, Still(), Still(), width=32, height=24, every=1)
+    assert result == {"outcome": int(Outcome.DRAW), "length": 4}  # the old limit (6) stopped at 2, RUNNING
+    assert len(frames) == 5
+    played = play_matches(env, Still(), Still(), episodes=2)
+    assert played["draw_rate"] == 1.0 and played["lengths"] == [4, 4]
     env.close()
