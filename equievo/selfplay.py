@@ -184,7 +184,7 @@ def side_batch(batch: TensorDictBase, side: int) -> TensorDictBase:
     """
     rows = learner_rows(batch.batch_size[0], side)
     out = batch.get(keys.AGENTS)[rows, :, side]
-    out.set("next", batch.get("next").get(keys.AGENTS)[rows, :, side])
+    out.set(keys.NEXT, batch.get(keys.NEXT).get(keys.AGENTS)[rows, :, side])
     return out
 
 
@@ -199,7 +199,7 @@ def side_metrics(side_td: TensorDictBase) -> dict[str, float]:
     Args:
         side_td: :func:`side_batch`'s output (``[B/2, T]``; every batch starts fresh episodes).
     """
-    nxt = side_td.get("next")
+    nxt = side_td.get(keys.NEXT)
     done = nxt.get(keys.DONE).squeeze(-1)
     outcome = nxt.get(keys.OUTCOME[1:]).squeeze(-1)[done]
     episodes = int(done.sum())

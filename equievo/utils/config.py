@@ -21,6 +21,7 @@ Unknown tasks, methods, presets or keys, and values of the wrong type, raise
 from __future__ import annotations
 
 import dataclasses
+from types import MappingProxyType
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
@@ -40,13 +41,13 @@ StartKind = Literal["paper_code", "transform2act", "rest_pose"]
 #: ``paper_code``: the paper's code registers the root at z = 0.75 and does not reset the
 #: body after the design steps (no joint noise); ``transform2act``: z = 0.4 +- 0.1 and
 #: +-0.1 uniform noise on joint positions and velocities.
-STARTS: dict[str, dict[str, float]] = {
-    "paper_code": {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0},
-    "transform2act": {"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1},
+STARTS: Mapping[str, Mapping[str, float]] = MappingProxyType({
+    "paper_code": MappingProxyType({"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}),
+    "transform2act": MappingProxyType({"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1}),
     # Humanoid Navigation: the body standing on its rest pose (raised by the env's
     # start_lift clearance), +-0.01 joint noise as gymnasium's humanoid reset.
-    "rest_pose": {"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01},
-}
+    "rest_pose": MappingProxyType({"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01}),
+})
 
 
 @dataclasses.dataclass
