@@ -34,7 +34,7 @@ from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
 from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
-from equievo.utils.config import Config, make_config
+from equievo.utils.config import Config, MethodConfig, make_config
 from equievo.utils.overrides import parse_overrides, set_from_text
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
@@ -101,9 +101,20 @@ def lrf_options(cfg: Config) -> dict:
     return {"lrf_vector_channels": tuple(n.vector_channels), "lrf_scalar_channels": tuple(n.scalar_channels)}
 
 
-def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
-    """Actor and critic of the configured method and ablation switches (no weight sharing)."""
-    m, n = cfg.method, cfg.network
+def make_networks(
+    cfg: Config, env=None, method: MethodConfig | None = None, dims: dict | None = None
+) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """Actor and critic of the configured method and ablation switches (no weight sharing).
+
+    Args:
+        cfg: the run's config (``network.*`` sizes, ``method.*`` switches).
+        env: env whose specs give the graph sizes (a single-agent task env).
+        method: the method to build (default ``cfg.method``; Ants Sumo passes each side's).
+        dims: explicit graph sizes ``num_scalars``, ``num_vectors``, ``attribute_dim``,
+            ``max_nodes`` instead of ``env``'s (Ants Sumo: one agent's graph).
+    """
+    m, n = (method if method is not None else cfg.method), cfg.network
+    dims = dict(dims or {})
     actor = make_actor(
         env,
         method=m.name,
@@ -116,6 +127,7 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         init_log_std=n.control_log_std,
         attribute_init_log_std=n.attribute_log_std,
         **lrf_options(cfg),
+        **dims,
     )
     critic = make_critic(
         env,
@@ -125,6 +137,7 @@ def make_networks(cfg: Config, env) -> tuple[torch.nn.Module, torch.nn.Module]:
         gnn_hidden=n.value_hidden,
         mlp_hidden=n.value_mlp,
         **lrf_options(cfg),
+        **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
     )
     return actor, critic
 

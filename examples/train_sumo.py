@@ -45,7 +45,6 @@ from equievo.envs.sumo import AntsSumo
 from equievo.envs.sumo_outcome import SumoRewardWeights, competevo_dense_weight
 from equievo.envs.sumo_stage import SumoAttributeStage
 from equievo.matches import play_matches
-from equievo.modules import make_actor, make_critic
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
 from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
@@ -53,7 +52,7 @@ from equievo.utils.config import Config, MethodConfig, make_config
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.overrides import parse_overrides, set_from_text
-from train import configure_torch, lrf_options, make_collector, make_objective, optimise
+from train import configure_torch, make_collector, make_networks, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 
@@ -93,33 +92,8 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool) -> Transformed
 
 def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn.Module, torch.nn.Module]:
     """One side's actor and critic (single-agent modules; they run on ``td["agents"][:, k]``)."""
-    n = cfg.network
-    dims = env.base_env.graph_dims()
-    actor = make_actor(
-        method=method.name,
-        frame=method.actor_frame,
-        equi_actor=method.actor_frame != "none",
-        jsmlp=method.jsmlp,
-        attribute_dim=design_ops.attribute_dim(cfg.task.attribute_mode),
-        structure_hidden=n.structure_hidden,
-        attribute_hidden=n.attribute_hidden,
-        control_hidden=n.control_hidden,
-        init_log_std=n.control_log_std,
-        attribute_init_log_std=n.attribute_log_std,
-        **lrf_options(cfg),
-        **dims,
-    )
-    critic = make_critic(
-        method=method.name,
-        frame=method.critic_frame,
-        equi_critic=method.critic_frame != "none",
-        gnn_hidden=n.value_hidden,
-        mlp_hidden=n.value_mlp,
-        num_scalars=dims["num_scalars"],
-        num_vectors=dims["num_vectors"],
-        **lrf_options(cfg),
-    )
-    return actor, critic
+    dims = dict(env.base_env.graph_dims(), attribute_dim=design_ops.attribute_dim(cfg.task.attribute_mode))
+    return make_networks(cfg, method=method, dims=dims)
 
 
 def dense_weight(cfg: Config, iteration: int) -> float | None:
