@@ -578,21 +578,20 @@ PRESETS: dict[str, dict[str, Any]] = {
         "logging.eval_episodes": 3,
     },
     # `make train` (EquiEvo) under 10 minutes on 2 CPU cores, venv install included.
-    # Measured (`python examples/train.py`, this batch and 2 epochs, 8 iterations): 6-11 s
-    # collect + 35-54 s update per iteration, 7 min 12 s in all with the final evaluation;
-    # 6 iterations are ~5.5 min, leaving ~4 min for a fresh clone's install (the earlier
-    # 10 min 42 s fresh-clone run trained ~8 min of that). Episodes of 200 control steps
-    # (T = 256 >= 200 + 6 design steps). Return rose 16.8 -> 23.9 over iterations 1-7 of
-    # the 8-iteration run (seed 0; noisy): a sign, not a result.
+    # Measured on a fresh clone (2026-12-16, after the packed networks): 6
+    # iterations of this batch with 2 epochs took 96 s with the final evaluation, so the
+    # preset now runs 15 iterations of 4 epochs (61,440 frames; see docs/results.md for
+    # its measured wall time). Episodes of 200 control steps (T = 256 >= 200 + 6 design
+    # steps): a smoke-sized run, not a reproduction.
     "quick": {
         "collector.num_envs": 16,
         "collector.frames_per_batch": 4096,
-        "collector.iterations": 6,
+        "collector.iterations": 15,
         "ppo.minibatch_size": 512,
-        "ppo.epochs": 2,
+        "ppo.epochs": 4,
         "ppo.lr_policy": 1e-4,
         "task.max_control_steps": 200,
-        "logging.checkpoint_every": 3,
+        "logging.checkpoint_every": 5,
         "logging.eval_episodes": 3,
     },
     # Smoke tests: a few hundred frames, two iterations, small networks.
