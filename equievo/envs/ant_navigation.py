@@ -25,7 +25,6 @@ An episode terminates when the state is non-finite or the torso height leaves
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 
 import torch
@@ -33,7 +32,7 @@ import torch
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
-from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance
+from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
 from equievo.envs.observation import BodyState
 
 
@@ -99,17 +98,10 @@ class AntNavigation(MorphologyTaskEnv):
         seed: int | None = None,
         **kwargs,
     ):
-        weights = {
-            "success_weight": success_weight,
-            "distance_weight": distance_weight,
-            "control_weight": control_weight,
-            "survive_weight": survive_weight,
-            "forward_weight": forward_weight,
-        }
-        for name, value in weights.items():
-            if not math.isfinite(value):
-                raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
-        self.weights = {name[: -len("_weight")]: float(v) for name, v in weights.items()}
+        self.weights = reward_weights(
+            success_weight=success_weight, distance_weight=distance_weight, control_weight=control_weight,
+            survive_weight=survive_weight, forward_weight=forward_weight,
+        )  # fmt: skip
         self.goals = GoalProcess(goal_distance, goal_radius)
         batch = torch.Size(batch_size)
         b = batch[0] if len(batch) == 1 else 1

@@ -46,7 +46,7 @@ import torch
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
-from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance
+from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
 from equievo.envs.observation import BodyState
 
 HUMANOID_DENSITY = 1000.0
@@ -138,20 +138,12 @@ class HumanoidNavigation(MorphologyTaskEnv):
         seed: int | None = None,
         **kwargs,
     ):
-        weights = {
-            "success_weight": success_weight,
-            "forward_weight": forward_weight,
-            "distance_weight": distance_weight,
-            "control_weight": control_weight,
-            "contact_weight": contact_weight,
-            "survive_weight": survive_weight,
-        }
-        for name, value in weights.items():
-            if not math.isfinite(value):
-                raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
+        self.weights = reward_weights(
+            success_weight=success_weight, forward_weight=forward_weight, distance_weight=distance_weight,
+            control_weight=control_weight, contact_weight=contact_weight, survive_weight=survive_weight,
+        )  # fmt: skip
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
-        self.weights = {name[: -len("_weight")]: float(v) for name, v in weights.items()}
         self.contact_cost_max = float(contact_cost_max)
         self.goals = GoalProcess(goal_distance, goal_radius)
         options = scene_options if scene_options is not None else SceneOptions()

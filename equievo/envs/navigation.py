@@ -93,4 +93,22 @@ def heading_velocity(rotation: torch.Tensor, velocity: torch.Tensor) -> torch.Te
     return (heading * velocity[..., :2]).sum(dim=-1)
 
 
-__all__ = ["GoalProcess", "HORIZONTAL_EPS", "heading_velocity", "horizontal_distance"]
+def reward_weights(**weights: float) -> dict[str, float]:
+    """Checks reward weights given as ``<term>_weight=value`` and keys them by term.
+
+    Args:
+        **weights: one finite float per reward term, named ``<term>_weight``.
+
+    Returns:
+        ``{term: weight}`` (the ``_weight`` suffix dropped).
+
+    Raises:
+        ValueError: a weight is not finite (names the argument).
+    """
+    for name, value in weights.items():
+        if not math.isfinite(value):
+            raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
+    return {name.removesuffix("_weight"): float(value) for name, value in weights.items()}
+
+
+__all__ = ["GoalProcess", "HORIZONTAL_EPS", "heading_velocity", "horizontal_distance", "reward_weights"]
