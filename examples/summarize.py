@@ -44,7 +44,7 @@ def iteration_table(root: Path, metrics: list[str], every: int) -> dict[str, lis
         length = min(len(v) for m in present for _, v in series[m])
         frames = series[present[0]][0][0][:length]
         seeds = len(series[present[0]])
-        lines = [f"| iteration | frames | " + " | ".join(present) + " |", "|---" * (len(present) + 2) + "|"]
+        lines = ["| iteration | frames | " + " | ".join(present) + " |", "|---" * (len(present) + 2) + "|"]
         rows = sorted({0, length - 1, *range(every - 1, length, every)})
         for i in rows:
             cells = []

@@ -6,7 +6,6 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 

@@ -10,7 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
 from equievo.envs.stage import Stage
-from equievo.modules import CoEvolutionActor, make_actor, make_critic
+from equievo.modules import make_actor, make_critic
 from equievo.testing import random_graph_batch
 
 from module_helpers import A, C, N, S, build_actor, build_critic
