@@ -32,7 +32,7 @@ from equievo.envs.stage import Stage, stage_from_counters
 logger = logging.getLogger(__name__)
 
 
-def _set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
+def set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
     """Sets ``key`` after replacing every sub-TensorDict on its path by a shallow copy.
 
     ``Transform.inv`` only shallow-copies the root, so setting a nested key in place
@@ -41,7 +41,7 @@ def _set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
     if isinstance(key, tuple) and len(key) > 1:
         child = td.get(key[0], None)
         child = td.empty() if child is None else child.clone(recurse=False)
-        _set_owned(child, key[1:] if len(key) > 2 else key[1], value)
+        set_owned(child, key[1:] if len(key) > 2 else key[1], value)
         td.set(key[0], child)
     else:
         td.set(key, value)
@@ -78,8 +78,8 @@ class _DesignStage(Transform):
         other = tensordict_reset.get(self.other_counter_key, None)
         other = torch.zeros_like(counter) if other is None else other
         stage = self._stage(counter, other)
-        _set_owned(tensordict_reset, self.counter_key, counter)
-        _set_owned(tensordict_reset, self.stage_key, stage)
+        set_owned(tensordict_reset, self.counter_key, counter)
+        set_owned(tensordict_reset, self.stage_key, stage)
         self._observe_rest_pose(tensordict, tensordict_reset, stage)
         return self._reset_extra(tensordict_reset)
 
@@ -117,14 +117,14 @@ class _DesignStage(Transform):
         if bool(active.any()):
             morphology = tensordict.get(self.morphology_key)
             edited = self._edit(tensordict, morphology, active)
-            _set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
-            _set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
+            set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
+            set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         # docs/design.md §3: the task env carries the counters; fill them in if it did not.
         if next_tensordict.get(self.counter_key, None) is None:
-            _set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
+            set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
         return self._step_extra(tensordict, next_tensordict)
 
     # --- specs ----------------------------------------------------------------------
@@ -251,9 +251,9 @@ class StructureStage(_DesignStage):
         return design_ops.structure_mask(td.get(self.morphology_key), self.limits)
 
     def _reset_extra(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        _set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
+        set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
         zeros = torch.zeros(tensordict_reset.batch_size, dtype=torch.int64, device=tensordict_reset.device)
-        _set_owned(tensordict_reset, self.invalid_key, zeros)
+        set_owned(tensordict_reset, self.invalid_key, zeros)
         return tensordict_reset
 
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
@@ -261,7 +261,7 @@ class StructureStage(_DesignStage):
         edited, invalid = design_ops.apply_structure(morphology, action, self.limits, self.hip)
         total = tensordict.get(self.invalid_key, None)
         total = torch.zeros_like(invalid) if total is None else total
-        _set_owned(tensordict, self.invalid_key, total + torch.where(active, invalid, 0))
+        set_owned(tensordict, self.invalid_key, total + torch.where(active, invalid, 0))
         return edited
 
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -270,11 +270,11 @@ class StructureStage(_DesignStage):
         stage = tensordict.get(self.stage_key, None)
         if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
             mask = self._mask(next_tensordict)
-        _set_owned(next_tensordict, self.mask_key, mask)
+        set_owned(next_tensordict, self.mask_key, mask)
         total = tensordict.get(self.invalid_key, None)
         if total is None:
             total = torch.zeros(next_tensordict.batch_size, dtype=torch.int64, device=next_tensordict.device)
-        _set_owned(next_tensordict, self.invalid_key, total)
+        set_owned(next_tensordict, self.invalid_key, total)
         return next_tensordict
 
     def _observation_spec_extra(self, observation_spec: Composite) -> Composite:
@@ -372,7 +372,7 @@ class AttributeStage(_DesignStage):
         return design_ops.attribute_mask(td.get(self.morphology_key), self.mode, self.bounds, self.edit_range)
 
     def _reset_extra(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        _set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
+        set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
         return tensordict_reset
 
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -381,7 +381,7 @@ class AttributeStage(_DesignStage):
         stage = tensordict.get(self.stage_key, None)
         if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
             mask = self._mask(next_tensordict)
-        _set_owned(next_tensordict, self.mask_key, mask)
+        set_owned(next_tensordict, self.mask_key, mask)
         return next_tensordict
 
     def _observation_spec_extra(self, observation_spec: Composite) -> Composite:
@@ -408,4 +408,4 @@ class AttributeStage(_DesignStage):
         return action_spec
 
 
-__all__ = ["AttributeStage", "StructureStage"]
+__all__ = ["AttributeStage", "StructureStage", "set_owned"]

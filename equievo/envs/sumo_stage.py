@@ -41,21 +41,7 @@ from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds, AttributeMode
 from equievo.envs.morphology import NODE_MASK_KEY
 from equievo.envs.stage import Stage, stage_from_counters
-
-
-def _set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
-    """Sets ``key`` after replacing every sub-TensorDict on its path by a shallow copy.
-
-    The inverse pass must not write into the caller's sub-TensorDicts (the stored
-    transition keeps the pre-action morphology).
-    """
-    if isinstance(key, tuple) and len(key) > 1:
-        child = td.get(key[0])
-        child = child.clone(recurse=False)
-        _set_owned(child, key[1:] if len(key) > 2 else key[1], value)
-        td.set(key[0], child)
-    else:
-        td.set(key, value)
+from equievo.envs.stages import set_owned
 
 
 class SumoAttributeStage(Transform):
@@ -143,9 +129,9 @@ class SumoAttributeStage(Transform):
         if base is not None and hasattr(base, "observe") and bool(design.any()):
             observation = base.observe(rest_pose=design).exclude(self.counter_key, self.other_counter_key, self.stage_key)
             tensordict_reset.update(observation.to(tensordict_reset.device))
-        _set_owned(tensordict_reset, self.counter_key, counter)
-        _set_owned(tensordict_reset, self.stage_key, stage)
-        _set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
+        set_owned(tensordict_reset, self.counter_key, counter)
+        set_owned(tensordict_reset, self.stage_key, stage)
+        set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
         return tensordict_reset
 
     def _mask(self, td: TensorDictBase) -> torch.Tensor:
@@ -167,14 +153,14 @@ class SumoAttributeStage(Transform):
             else:
                 edited = design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
             counter = tensordict.get(self.counter_key)
-            _set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
-            _set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
+            set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
+            set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         if next_tensordict.get(self.counter_key, None) is None:
-            _set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
-        _set_owned(next_tensordict, self.mask_key, self._mask(next_tensordict))
+            set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
+        set_owned(next_tensordict, self.mask_key, self._mask(next_tensordict))
         return next_tensordict
 
     # --- specs ----------------------------------------------------------------------
