@@ -91,13 +91,19 @@ def plot(groups: dict, metric: str, out: Path) -> Path:
     return out
 
 
-def main(argv: list[str]) -> Path:
-    args = dict(DEFAULTS)
+def parse_key_values(argv: list[str], defaults: dict[str, str], script: str) -> dict[str, str]:
+    """``key=value`` arguments over ``defaults``; an unknown key or a bare word exits naming it."""
+    args = dict(defaults)
     for item in argv:
         key, sep, value = item.partition("=")
-        if not sep or key not in DEFAULTS:
-            raise SystemExit(f"plot.py: unknown argument {item!r}; expected key=value with key in {sorted(DEFAULTS)}")
+        if not sep or key not in defaults:
+            raise SystemExit(f"{script}: unknown argument {item!r}; expected key=value with key in {sorted(defaults)}")
         args[key] = value
+    return args
+
+
+def main(argv: list[str]) -> Path:
+    args = parse_key_values(argv, DEFAULTS, "plot.py")
     root = Path(args["root"])
     groups = collect(root, args["metric"])
     if not groups:

@@ -79,12 +79,7 @@ def evaluation_lines(root: Path) -> dict[str, str]:
 
 
 def main(argv: list[str]) -> str:
-    args = dict(DEFAULTS)
-    for item in argv:
-        key, sep, value = item.partition("=")
-        if not sep or key not in DEFAULTS:
-            raise SystemExit(f"summarize.py: unknown argument {item!r}; expected key=value with key in {sorted(DEFAULTS)}")
-        args[key] = value
+    args = plot.parse_key_values(argv, DEFAULTS, "summarize.py")
     root, every = Path(args["root"]), int(args["every"])
     if every < 1:
         raise SystemExit(f"summarize.py: every: expected >= 1, got {every}")
