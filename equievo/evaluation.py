@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 
 logger = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ ACTUATOR_MASK: NestedKey = (OBSERVATION, "actuator_mask")  # [B, N, 3] bool
 
 # --- design stages (docs/design.md §3) ------------------------------------------
 DESIGN: NestedKey = "design"
-STAGE: NestedKey = (DESIGN, "stage")  # [B] int64, see equievo.envs.stage.Stage
+STAGE: NestedKey = (DESIGN, "stage")  # [B] int64, see equievo.episode.Stage
 STRUCTURE_STEPS_LEFT: NestedKey = (DESIGN, "structure_steps_left")  # [B] int64
 ATTRIBUTE_STEPS_LEFT: NestedKey = (DESIGN, "attribute_steps_left")  # [B] int64
 STRUCTURE_ACTION: NestedKey = (DESIGN, "structure_action")  # [B, N] int64 in {0,1,2}

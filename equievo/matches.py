@@ -26,7 +26,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.envs.sumo_outcome import Outcome
 
 logger = logging.getLogger(__name__)

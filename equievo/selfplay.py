@@ -40,7 +40,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.envs.sumo_outcome import Outcome
 
 NUM_SIDES = 2

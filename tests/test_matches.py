@@ -7,7 +7,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.envs.sumo import AntsSumo
 from equievo.envs.sumo_stage import SumoAttributeStage
 from equievo.envs.sumo_outcome import Outcome

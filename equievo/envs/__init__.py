@@ -1,65 +1,62 @@
 """Morphology model, MuJoCo scenes and the batched 3DS-MB task environments.
 
-``render`` is imported first: it sets the default ``MUJOCO_GL=egl`` before anything
-imports ``mujoco`` (MuJoCo reads the variable at import).
+Importing this package is cheap: each public name's module loads on first access, so
+``from equievo.envs import Morphology`` does not build the whole task stack (the
+``MUJOCO_GL`` default is set by ``equievo`` itself, see its docstring).
 """
 
-from equievo.envs import render as _render  # noqa: F401  (first: MUJOCO_GL default)
-from equievo.envs.ant_navigation import AntNavigation
-from equievo.envs.base import MorphologyTaskEnv
-from equievo.envs.builder import AgentIndex, SceneIndex, SceneOptions, build_scene, compile_scene, to_mjcf
-from equievo.envs.humanoid_navigation import HumanoidNavigation
-from equievo.envs.morphology import Hinge, Morphology, MorphologyError, Node, stack_morphologies
-from equievo.envs.observation import (
-    NUM_SCALARS,
-    NUM_VECTORS,
-    SCALAR_LAYOUT,
-    VECTOR_LAYOUT,
-    BodyState,
-    graph_observation,
-    rest_pose_state,
-)
-from equievo.envs.physics import BatchedPhysics
-from equievo.envs.presets import PRESETS, preset
-from equievo.envs.render import SceneRenderer
-from equievo.envs.stage import EndReason, Stage, stage_from_counters
-from equievo.envs.stages import AttributeStage, StructureStage
-from equievo.envs.sumo import AntsSumo
-from equievo.envs.sumo_outcome import Outcome
-from equievo.envs.sumo_stage import SumoAttributeStage
+from __future__ import annotations
 
-__all__ = [
-    "AgentIndex",
-    "AntNavigation",
-    "AntsSumo",
-    "AttributeStage",
-    "BatchedPhysics",
-    "BodyState",
-    "EndReason",
-    "Hinge",
-    "HumanoidNavigation",
-    "Morphology",
-    "MorphologyError",
-    "MorphologyTaskEnv",
-    "NUM_SCALARS",
-    "NUM_VECTORS",
-    "Node",
-    "Outcome",
-    "PRESETS",
-    "SCALAR_LAYOUT",
-    "SceneIndex",
-    "SceneOptions",
-    "SceneRenderer",
-    "Stage",
-    "StructureStage",
-    "SumoAttributeStage",
-    "VECTOR_LAYOUT",
-    "build_scene",
-    "compile_scene",
-    "graph_observation",
-    "preset",
-    "rest_pose_state",
-    "stack_morphologies",
-    "stage_from_counters",
-    "to_mjcf",
-]
+import importlib
+from types import MappingProxyType
+
+# public name -> module (under equievo.envs) that defines it
+_EXPORTS = MappingProxyType(
+    {
+        "AgentIndex": "builder",
+        "AntNavigation": "ant_navigation",
+        "AntsSumo": "sumo",
+        "AttributeStage": "design_stages",
+        "BatchedPhysics": "physics",
+        "BodyState": "observation",
+        "Hinge": "morphology",
+        "HumanoidNavigation": "humanoid_navigation",
+        "Morphology": "morphology",
+        "MorphologyError": "morphology",
+        "MorphologyTaskEnv": "base",
+        "NUM_SCALARS": "observation",
+        "NUM_VECTORS": "observation",
+        "Node": "morphology",
+        "Outcome": "sumo_outcome",
+        "PRESETS": "presets",
+        "SCALAR_LAYOUT": "observation",
+        "SceneIndex": "builder",
+        "SceneOptions": "builder",
+        "SceneRenderer": "render",
+        "StructureStage": "design_stages",
+        "SumoAttributeStage": "sumo_stage",
+        "VECTOR_LAYOUT": "observation",
+        "build_scene": "builder",
+        "compile_scene": "builder",
+        "graph_observation": "observation",
+        "preset": "presets",
+        "rest_pose_state": "observation",
+        "stack_morphologies": "morphology",
+        "to_mjcf": "builder",
+    }
+)
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'equievo.envs' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"equievo.envs.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

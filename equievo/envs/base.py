@@ -60,7 +60,7 @@ from equievo.envs.observation import (
 from equievo.envs.physics import BatchedPhysics
 from equievo.envs.presets import preset
 from equievo.envs.render import SceneRenderer
-from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
 logger = logging.getLogger(__name__)

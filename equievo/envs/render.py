@@ -1,20 +1,14 @@
 """Offscreen rendering of batch elements with ``mujoco.Renderer``.
 
-MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when ``mujoco`` is first imported.
-This module sets the default ``MUJOCO_GL=egl`` (headless, SPEC §1) only when the
-variable is unset, and ``equievo.envs`` imports it before anything imports ``mujoco``;
-if ``mujoco`` was imported earlier with ``MUJOCO_GL`` unset, set it yourself before
-that import. Renderers are cached per (model, width, height) and closed by ``close``.
+Headless rendering needs ``MUJOCO_GL=egl`` (or ``osmesa``) set before ``mujoco`` is first
+imported; ``import equievo`` sets that default (see its docstring). Renderers are
+cached per (model, width, height) and closed by ``close``.
 """
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import mujoco  # noqa: E402  (must follow the MUJOCO_GL default)
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
 _CACHE_SIZE = 8
 

@@ -57,7 +57,7 @@ from equievo.envs.morphology import JOINT_MASK_KEY, MORPHOLOGY_LEAVES, Morpholog
 from equievo.envs.observation import BodyState
 from equievo.envs.physics import BatchedPhysics
 from equievo.envs.render import SceneRenderer
-from equievo.envs.stage import EndReason, Stage, stage_from_counters
+from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.envs.sumo_observation import (
     SUMO_NUM_SCALARS,
     SUMO_NUM_VECTORS,

@@ -1,6 +1,6 @@
 """``SumoAttributeStage``: the attribute design stage for multi-agent scenes (``keys.AGENTS``).
 
-Why not ``equievo.envs.stages.AttributeStage`` with remapped keys: it shapes its
+Why not ``equievo.envs.design_stages.AttributeStage`` with remapped keys: it shapes its
 counter and stage like the env's batch (``[B]``) and writes them at the keys it is
 given, but in TorchRL's multi-agent layout the per-agent entries live in the
 ``"agents"`` group of batch ``[B, M]``, and a single-agent actor run on ``td["agents"]``
@@ -40,8 +40,8 @@ from equievo import keys
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds, AttributeMode
 from equievo.envs.morphology import NODE_MASK_KEY
-from equievo.envs.stage import Stage, stage_from_counters
-from equievo.envs.stages import set_owned
+from equievo.episode import Stage, stage_from_counters
+from equievo.envs.design_stages import set_owned
 
 
 class SumoAttributeStage(Transform):

@@ -33,7 +33,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.modules import heads
 from equievo.modules.graph_conv import JSMLP, GraphConvNet
 from equievo.modules.inputs import (

@@ -18,7 +18,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.modules.frames import canonicalize
 from equievo.modules.packed import PackedGraph
 

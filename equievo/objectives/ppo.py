@@ -21,7 +21,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.objectives.advantage import make_advantage_module
 
 #: Stage names in stage-id order; per-stage diagnostics are suffixed with them.

@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 
 
 def _segment_sums(

@@ -10,7 +10,8 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
-from equievo.envs import AntNavigation, EndReason, Morphology, MorphologyError, Stage, preset
+from equievo.envs import AntNavigation, Morphology, MorphologyError, preset
+from equievo.episode import EndReason, Stage
 from equievo.envs.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
 
 

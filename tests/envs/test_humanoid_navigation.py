@@ -12,7 +12,8 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
-from equievo.envs import AttributeStage, EndReason, HumanoidNavigation, Stage, preset
+from equievo.envs import AttributeStage, HumanoidNavigation, preset
+from equievo.episode import EndReason, Stage
 from equievo.envs.builder import kinematic_rest_height
 from equievo.envs.humanoid_navigation import contact_cost
 from equievo.envs.navigation import GoalProcess

@@ -12,7 +12,8 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
-from equievo.envs import EndReason, SceneOptions, Stage, compile_scene, preset
+from equievo.envs import SceneOptions, compile_scene, preset
+from equievo.episode import EndReason, Stage
 from equievo.envs.sumo import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS, AntsSumo, set_arena_radius, start_layout
 from equievo.envs.sumo_outcome import Outcome, SumoRewardWeights
 from equievo.envs.sumo_stage import SumoAttributeStage

@@ -9,7 +9,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.modules import make_actor, make_critic
 from equievo.testing import random_graph_batch
 

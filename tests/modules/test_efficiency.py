@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.modules import heads
 from equievo.modules.inputs import pad_nodes, real_rows, read_graph
 

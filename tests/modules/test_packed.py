@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from equievo import keys
-from equievo.envs.stage import Stage
+from equievo.episode import Stage
 from equievo.modules import GraphConvNet, LocalReferenceFrame, SubequivariantGNN, SubequivariantMessagePassing
 from equievo.modules.inputs import read_graph
 from equievo.modules.packed import PackedGraph

@@ -1,4 +1,8 @@
-"""Stage ids and episode end reasons, shared by environments, transforms and policies."""
+"""Stage ids and episode end reasons, shared by environments, transforms, policies and losses.
+
+This module sits on the ground floor beside ``keys``: it imports only torch, so
+``equievo.modules`` and ``equievo.objectives`` can use it without loading MuJoCo.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of StructureStage and AttributeStage (equievo.envs.stages).
+"""Tests of StructureStage and AttributeStage (equievo.envs.design_stages).
 
 ``_ContractEnv`` is a physics-free task env that follows docs/design.md §3 to the
 letter (no physics for design elements, model compiled at the step into control, next
@@ -22,8 +22,8 @@ from equievo.envs import design_ops as D
 from equievo.envs.builder import compile_scene, to_mjcf
 from equievo.envs.morphology import Morphology, stack_morphologies
 from equievo.envs.presets import preset
-from equievo.envs.stage import Stage, stage_from_counters
-from equievo.envs.stages import AttributeStage, StructureStage
+from equievo.episode import Stage, stage_from_counters
+from equievo.envs.design_stages import AttributeStage, StructureStage
 
 N = 12
 

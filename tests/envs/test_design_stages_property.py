@@ -26,8 +26,8 @@ from equievo.envs import design_ops as D
 from equievo.envs.builder import compile_scene
 from equievo.envs.morphology import Morphology, depth_from_parent, stack_morphologies
 from equievo.envs.presets import preset
-from equievo.envs.stage import Stage, stage_from_counters
-from equievo.envs.stages import AttributeStage, StructureStage
+from equievo.episode import Stage, stage_from_counters
+from equievo.envs.design_stages import AttributeStage, StructureStage
 
 EPISODES = 2000
 N = 12

@@ -27,7 +27,7 @@ from equievo import keys
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds, AttributeMode, HipTemplate, StructureLimits
 from equievo.envs.morphology import NODE_MASK_KEY
-from equievo.envs.stage import Stage, stage_from_counters
+from equievo.episode import Stage, stage_from_counters
 
 logger = logging.getLogger(__name__)
 
