@@ -6,6 +6,14 @@ A checkpoint is a plain nested dict of tensors and primitives (model and optimis
 executes no code from the file. Writing goes to a temporary file in the same
 directory, is flushed to disk and then renamed over the target, so an interrupted
 write leaves the previous checkpoint intact.
+
+Loading verifies the file before it unpickles anything: an empty file, a truncated
+file (no zip central directory), a damaged record (``torch.save`` writes an
+uncompressed zip whose records carry CRC-32 checksums, which ``torch.load`` itself
+does not check) and a state lacking keys the caller requires each raise a
+:class:`CheckpointError` that says which of these it is. A file refused as unsafe
+by the weights_only unpickler is reported with the unsupported global it named,
+never with the advice to retry with ``weights_only=False``.
 """
 
 from __future__ import annotations
@@ -15,7 +23,8 @@ import os
 import pickle
 import random
 import tempfile
-from collections.abc import Mapping
+import zipfile
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +32,10 @@ import numpy as np
 import torch
 
 logger = logging.getLogger(__name__)
+
+class CheckpointError(ValueError):
+    """A checkpoint file that is empty, truncated, damaged, unsafe or incomplete."""
+
 
 _PRIMITIVES = (str, int, float, bool, type(None), torch.Tensor, torch.Size, torch.dtype)
 
@@ -103,33 +116,93 @@ def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Loads a checkpoint with ``torch.load(weights_only=True)``.
+def verify_checkpoint_file(path: str | os.PathLike) -> None:
+    """Checks that ``path`` is a complete, undamaged ``torch.save`` zip archive.
+
+    Reads every record once and compares its CRC-32 with the one stored in the
+    archive; nothing is unpickled.
+
+    Args:
+        path: the checkpoint file.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        CheckpointError: naming what is wrong (empty, truncated or not a zip archive,
+            a damaged record).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist.")
+    size = path.stat().st_size
+    if size == 0:
+        raise CheckpointError(f"checkpoint {str(path)!r} is empty (0 bytes).")
+    if not zipfile.is_zipfile(path):
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} ({size} bytes) is truncated or not a torch.save archive: "
+            "its zip directory is missing."
+        )
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as err:  # damaged headers or directory
+        raise CheckpointError(f"checkpoint {str(path)!r} is damaged: {err}.") from err
+    if bad is not None:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is damaged: record {bad!r} fails its CRC-32 check."
+        )
+
+
+def _unsafe_reason(err: Exception) -> str:
+    """The line of a weights_only refusal that names what was refused, without torch's advice."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    for line in lines:
+        if "WeightsUnpickler error" in line or "Unsupported global" in line:
+            return line
+    return lines[0] if lines else type(err).__name__
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    map_location: str | torch.device = "cpu",
+    required: Iterable[str] = (),
+) -> dict:
+    """Verifies and loads a checkpoint with ``torch.load(weights_only=True)``.
 
     Args:
         path: the checkpoint file.
         map_location: where tensors are loaded. Defaults to the CPU.
+        required: top-level keys the caller needs; a state lacking any of them is
+            refused.
 
     Returns:
         The state dict that was saved.
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the file holds objects a weights_only load refuses.
+        CheckpointError: if the file is empty, truncated, damaged (see
+            :func:`verify_checkpoint_file`), holds objects a weights_only load refuses,
+            is not a dict, or lacks a required key.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {str(path)!r} does not exist.")
+    verify_checkpoint_file(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as err:
-        raise ValueError(
-            f"checkpoint {str(path)!r} is not weights_only-safe (it holds objects other "
-            f"than tensors and primitives): {err}"
-        ) from err
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was refused as unsafe: it holds objects other than "
+            f"tensors and primitives ({_unsafe_reason(err)}). equievo writes only "
+            "weights_only-safe checkpoints; this file was not written by save_checkpoint."
+        ) from None
+    except (RuntimeError, EOFError) as err:
+        raise CheckpointError(f"checkpoint {str(path)!r} could not be read: {_unsafe_reason(err)}") from None
     if not isinstance(state, dict):
-        raise ValueError(
+        raise CheckpointError(
             f"checkpoint {str(path)!r}: expected a dict at the top level, got {type(state).__name__}."
+        )
+    missing = [key for key in required if key not in state]
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is incomplete: missing keys {missing}; it has {sorted(state)}."
         )
     return state
 

@@ -101,3 +101,87 @@ def test_rng_states_round_trip(tmp_path):
     ckpt.set_rng_states(ckpt.load_checkpoint(tmp_path / "r.pt")["rng"])
     got = (torch.rand(3), random.random(), np.random.rand())
     assert torch.equal(expected[0], got[0]) and expected[1:] == got[1:]
+
+
+# ---- integrity on load ---------------------------------------------------------------
+
+
+def _big_state() -> dict:
+    gen = torch.Generator().manual_seed(0)
+    return {"critic": {"weight": torch.randn(256, 256, generator=gen, dtype=torch.float64)}, "iteration": 1}
+
+
+def _data_record_span(path) -> tuple[int, int]:
+    """(start, length) of the largest tensor record's bytes inside the zip file."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        info = max(archive.infolist(), key=lambda i: i.file_size)
+        with open(path, "rb") as f:
+            f.seek(info.header_offset + 26)
+            name_len, extra_len = int.from_bytes(f.read(2), "little"), int.from_bytes(f.read(2), "little")
+    return info.header_offset + 30 + name_len + extra_len, info.file_size
+
+
+def test_flipped_bytes_in_weight_data_are_refused(tmp_path):
+    path = ckpt.save_checkpoint(tmp_path / "c.pt", _big_state())
+    start, length = _data_record_span(path)
+    raw = bytearray(path.read_bytes())
+    gen = np.random.default_rng(0)
+    for offset in gen.choice(length, size=2000, replace=False):
+        raw[start + offset] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    # torch.load alone accepts it, with silently changed weights (the bug this guards)
+    silently = torch.load(path, weights_only=True)
+    assert not torch.equal(silently["critic"]["weight"], _big_state()["critic"]["weight"])
+    with pytest.raises(ckpt.CheckpointError, match="damaged.*CRC-32"):
+        ckpt.load_checkpoint(path)
+
+
+def test_undamaged_file_passes_verification(tmp_path):
+    # negative control of the test above: the same file before the flips loads unchanged
+    path = ckpt.save_checkpoint(tmp_path / "c.pt", _big_state())
+    ckpt.verify_checkpoint_file(path)
+    assert torch.equal(ckpt.load_checkpoint(path)["critic"]["weight"], _big_state()["critic"]["weight"])
+
+
+def test_empty_file_is_named(tmp_path):
+    (tmp_path / "e.pt").write_bytes(b"")
+    with pytest.raises(ckpt.CheckpointError, match="empty"):
+        ckpt.load_checkpoint(tmp_path / "e.pt")
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.99])
+def test_truncated_file_is_named(tmp_path, keep):
+    path = ckpt.save_checkpoint(tmp_path / "t.pt", _big_state())
+    raw = path.read_bytes()
+    path.write_bytes(raw[: int(len(raw) * keep)])
+    with pytest.raises(ckpt.CheckpointError, match="truncated"):
+        ckpt.load_checkpoint(path)
+
+
+def test_missing_required_keys_are_listed(tmp_path):
+    path = ckpt.save_checkpoint(tmp_path / "m.pt", {"actor": {}, "iteration": 2})
+    with pytest.raises(ckpt.CheckpointError, match=r"incomplete: missing keys \['critic', 'optimizers'\]"):
+        ckpt.load_checkpoint(path, required=("actor", "critic", "optimizers"))
+    assert ckpt.load_checkpoint(path, required=("actor",))["iteration"] == 2
+
+
+def test_unsafe_refusal_names_the_global_without_torch_advice(tmp_path):
+    torch.save({"obj": NotSafe()}, tmp_path / "u.pt")
+    with pytest.raises(ckpt.CheckpointError) as info:
+        ckpt.load_checkpoint(tmp_path / "u.pt")
+    message = str(info.value)
+    assert "NotSafe" in message and "unsafe" in message
+    assert "weights_only=False" not in message and "weights_only` to `False" not in message
+    assert info.value.__cause__ is None and info.value.__suppress_context__
+
+
+def test_committed_run_checkpoint_verifies():
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "docs/runs/standard_equievo/ant_navigation_equievo_seed0/checkpoints/last.pt"
+    if not path.exists():
+        pytest.skip("committed run checkpoint not present")
+    state = ckpt.load_checkpoint(path, required=("actor", "critic", "optimizers", "config"))
+    assert state["iteration"] >= 1
