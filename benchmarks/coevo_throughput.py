@@ -38,8 +38,8 @@ from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
 from equievo.envs.ant_navigation import AntNavigation
-from equievo.envs.stage import Stage
-from equievo.envs.stages import AttributeStage, StructureStage
+from equievo.episode import Stage
+from equievo.envs.design_stages import AttributeStage, StructureStage
 
 logger = logging.getLogger("coevo_throughput")
 

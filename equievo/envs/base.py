@@ -35,31 +35,23 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
-from equievo.envs.builder import AgentIndex, SceneOptions, compile_scene, to_mjcf
-from equievo.envs.morphology import (
-    JOINT_MASK_KEY,
-    MORPHOLOGY_LEAVES,
-    Morphology,
-    MorphologyError,
-    stack_morphologies,
-)
+from equievo.envs.builder import SceneOptions, compile_scene
+from equievo.envs.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
+from equievo.envs.morphology import JOINT_MASK_KEY, Morphology, MorphologyError, stack_morphologies
 from equievo.envs.observation import (
-    NUM_SCALARS,
-    NUM_VECTORS,
     VECTOR_CHANNEL_NAMES,
     BodyState,
-    MorphologyStatics,
     graph_observation_from_statics,
-    morphology_statics,
     rest_pose_state,
 )
 from equievo.envs.physics import BatchedPhysics
-from equievo.envs.presets import preset
 from equievo.envs.render import SceneRenderer
+from equievo.envs.task_inputs import check_positive, resolve_morphologies, select_rows
+from equievo.envs.task_specs import task_specs
+from equievo.envs.task_views import SceneViews
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
@@ -68,56 +60,7 @@ logger = logging.getLogger(__name__)
 _MODEL_CACHE_SIZE = 256
 
 
-def _content_key(row: TensorDictBase) -> bytes:
-    return b"".join(row[name].numpy().tobytes() for name in MORPHOLOGY_LEAVES)
-
-
-def _select_rows(keep: torch.Tensor, td: TensorDictBase, other: TensorDictBase) -> TensorDict:
-    """``td.where(keep, other)`` for flat TensorDicts of tensors, one ``torch.where`` per leaf.
-
-    Args:
-        keep: ``[B]`` bool, rows taken from ``td`` (the others from ``other``).
-        td: flat ``[B]`` TensorDict.
-        other: flat ``[B]`` TensorDict with (at least) ``td``'s keys.
-    """
-    rows = keep.view(-1)
-    out = {}
-    for name, value in td.items():
-        out[name] = torch.where(rows.view((-1,) + (1,) * (value.dim() - 1)), value, other.get(name))
-    return TensorDict._new_unsafe(out, batch_size=td.batch_size, device=td.device)
-
-
-def _resolve_morphologies(morphology, batch: int) -> list[Morphology]:
-    if isinstance(morphology, str):
-        base = preset(morphology)
-        return [base] * batch
-    if isinstance(morphology, Morphology):
-        return [morphology] * batch
-    if isinstance(morphology, Sequence):
-        items = list(morphology)
-        if len(items) != batch:
-            raise ValueError(f"argument 'morphology': expected {batch} morphologies (batch size), got {len(items)}")
-        out = []
-        for i, item in enumerate(items):
-            if isinstance(item, str):
-                item = preset(item)
-            if not isinstance(item, Morphology):
-                raise ValueError(f"argument 'morphology'[{i}]: expected a Morphology or preset name, got {type(item)}")
-            out.append(item)
-        return out
-    raise ValueError(
-        f"argument 'morphology': expected a preset name, a Morphology or a list of them, got {type(morphology)}"
-    )
-
-
-def _check_positive(name: str, value, integer: bool = False) -> None:
-    if integer and (not isinstance(value, int) or isinstance(value, bool)):
-        raise ValueError(f"argument {name!r}: expected a positive int, got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"argument {name!r}: expected a finite positive value, got {value!r}")
-
-
-class MorphologyTaskEnv(EnvBase):
+class MorphologyTaskEnv(SceneViews, EnvBase):
     """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
 
     Args:
@@ -171,10 +114,10 @@ class MorphologyTaskEnv(EnvBase):
         batch_size = torch.Size(batch_size)
         if len(batch_size) != 1 or batch_size[0] < 1:
             raise ValueError(f"argument 'batch_size': expected [B] with B >= 1, got {list(batch_size)}")
-        _check_positive("max_nodes", max_nodes, integer=True)
-        _check_positive("timestep", timestep)
-        _check_positive("frame_skip", frame_skip, integer=True)
-        _check_positive("max_steps", max_steps, integer=True)
+        check_positive("max_nodes", max_nodes, integer=True)
+        check_positive("timestep", timestep)
+        check_positive("frame_skip", frame_skip, integer=True)
+        check_positive("max_steps", max_steps, integer=True)
         low, high = (float(v) for v in height_bounds)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
@@ -188,7 +131,7 @@ class MorphologyTaskEnv(EnvBase):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
         if num_threads is not None:
-            _check_positive("num_threads", num_threads, integer=True)
+            check_positive("num_threads", num_threads, integer=True)
         super().__init__(device=device, batch_size=batch_size)
         b = batch_size[0]
         self.max_nodes = max_nodes
@@ -210,21 +153,20 @@ class MorphologyTaskEnv(EnvBase):
             self._rng.seed()
         else:
             self._rng.manual_seed(int(seed))
-        self._initial_morphologies = _resolve_morphologies(morphology, b)
+        self._initial_morphologies = resolve_morphologies(morphology, b)
         self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)
-        self._model_cache: dict[bytes, tuple[mujoco.MjModel, AgentIndex, int]] = {}
+        self._model_cache = ModelCache(_MODEL_CACHE_SIZE, on_evict=self._forget_model)
         self._initial_models = []
-        pinned: dict[int, tuple[mujoco.MjModel, AgentIndex, int]] = {}
+        pinned: dict[int, CompiledAgent] = {}
         for i, morph in enumerate(self._initial_morphologies):
             if id(morph) not in pinned:
-                pinned[id(morph)] = self._compile_cached(morph, _content_key(self._initial_td[i]))
+                pinned[id(morph)] = self._compile_cached(morph, content_key(self._initial_td[i]))
             self._initial_models.append(pinned[id(morph)])
         self._physics = BatchedPhysics(b, max_nodes, frame_skip, num_threads)
         self._renderer = SceneRenderer()
         self._goal_mocap = np.full(b, -1, dtype=np.int64)
         self._morph = self._initial_td.clone()
-        # (leaves, their versions, a snapshot of their values, statics): _morphology_statics
-        self._statics: tuple[list, list, list, MorphologyStatics] | None = None
+        self._statics = StaticsCache()
         zeros = torch.zeros(b, dtype=torch.int64)
         self._stage = torch.full((b,), int(Stage.CONTROL), dtype=torch.int64)
         self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
@@ -274,63 +216,24 @@ class MorphologyTaskEnv(EnvBase):
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
-        b, n = self.batch_size[0], self.max_nodes
-        f32 = torch.float32
-        morph = Composite(
-            {
-                leaf(keys.NODE_MASK): Binary(n=n, shape=(b, n), dtype=torch.bool),
-                leaf(keys.PARENT): Bounded(low=-1, high=n - 1, shape=(b, n), dtype=torch.int64),
-                leaf(keys.DEPTH): Bounded(low=0, high=n - 1, shape=(b, n), dtype=torch.int64),
-                leaf(keys.BONE): Unbounded(shape=(b, n, 3), dtype=f32),
-                leaf(keys.RADIUS): Unbounded(shape=(b, n), dtype=f32),
-                leaf(keys.JOINT_MASK): Binary(n=3, shape=(b, n, 3), dtype=torch.bool),
-                leaf(keys.JOINT_AXIS): Unbounded(shape=(b, n, 3, 3), dtype=f32),
-                leaf(keys.JOINT_RANGE): Unbounded(shape=(b, n, 3, 2), dtype=f32),
-                leaf(keys.GEAR): Unbounded(shape=(b, n, 3), dtype=f32),
-            },
-            shape=(b,),
-        )
-        obs = Composite(shape=(b,))
-        obs[keys.MORPHOLOGY] = morph
-        obs[keys.NODE_SCALARS] = Unbounded(shape=(b, n, NUM_SCALARS), dtype=f32)
-        obs[keys.NODE_VECTORS] = Unbounded(shape=(b, n, 3, NUM_VECTORS), dtype=f32)
-        obs[keys.NODE_POSITIONS] = Unbounded(shape=(b, n, 3), dtype=f32)
-        obs[keys.GRAVITY] = Unbounded(shape=(b, 3), dtype=f32)
-        obs[keys.GOAL] = Unbounded(shape=(b, 3), dtype=f32)
-        obs[keys.ACTUATOR_MASK] = Binary(n=3, shape=(b, n, 3), dtype=torch.bool)
-        obs[keys.STAGE] = Categorical(n=len(Stage), shape=(b,), dtype=torch.int64)
-        obs[keys.STRUCTURE_STEPS_LEFT] = Unbounded(shape=(b,), dtype=torch.int64)
-        obs[keys.ATTRIBUTE_STEPS_LEFT] = Unbounded(shape=(b,), dtype=torch.int64)
-        for key in (keys.GOALS_REACHED, keys.CONTROL_STEPS, keys.END_REASON):
-            obs[key] = Unbounded(shape=(b, 1), dtype=torch.int64)
-        for name in self.reward_terms:
-            obs[(keys.REWARD_TERMS, name)] = Unbounded(shape=(b, 1), dtype=f32)
-        self.observation_spec = obs
-        self.action_spec = Composite(
-            {keys.ACTION: Bounded(low=-1.0, high=1.0, shape=(b, n, 3), dtype=f32)}, shape=(b,)
-        )
-        self.reward_spec = Composite({keys.REWARD: Unbounded(shape=(b, 1), dtype=f32)}, shape=(b,))
-        self.done_spec = Composite(
-            {
-                key: Categorical(n=2, shape=(b, 1), dtype=torch.bool)
-                for key in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
-            },
-            shape=(b,),
-        )
+        specs = task_specs(self.batch_size[0], self.max_nodes, self.reward_terms)
+        self.observation_spec = specs["observation"]
+        self.action_spec = specs["action"]
+        self.reward_spec = specs["reward"]
+        self.done_spec = specs["done"]
 
     # ------------------------------------------------------------------ models
-    def _compile_cached(self, morph: Morphology, key: bytes) -> tuple[mujoco.MjModel, AgentIndex, int]:
-        hit = self._model_cache.get(key)
-        if hit is not None:
-            return hit
+    def _compile_cached(self, morph: Morphology, key: bytes) -> CompiledAgent:
+        """The compiled task scene of ``morph`` (``key``: its ``content_key``), from the cache."""
+        return self._model_cache.get(key, lambda: self._compile(morph))
+
+    def _compile(self, morph: Morphology) -> CompiledAgent:
         model, scene = compile_scene([morph], self.scene_options, max_nodes=self.max_nodes)
-        entry = (model, scene[0], int(scene.goal_mocap_id))
-        if len(self._model_cache) >= _MODEL_CACHE_SIZE:
-            evicted = self._model_cache.pop(next(iter(self._model_cache)))[0]
-            if hasattr(self, "_physics"):
-                self._physics.forget(evicted)  # its spare MjData can never be taken again
-        self._model_cache[key] = entry
-        return entry
+        return model, scene[0], int(scene.goal_mocap_id)
+
+    def _forget_model(self, model: mujoco.MjModel) -> None:
+        if hasattr(self, "_physics"):
+            self._physics.forget(model)
 
     def _start_control(self, ids: list[int]) -> BodyState:
         """Draws start states for elements ``ids`` (models already set) and resets their episode.
@@ -362,28 +265,6 @@ class MorphologyTaskEnv(EnvBase):
         return state
 
     # ------------------------------------------------------------------ observation
-    def _morphology_statics(self) -> MorphologyStatics:
-        """The observation's morphology-only parts, recomputed only when the morphology changes.
-
-        ``_morph`` is handed out in the observation, so a caller may replace one of its
-        leaves or edit one in place (TorchRL's partial reset writes into it): when a
-        leaf's identity or in-place version differs from the cached one, the values
-        are compared with a snapshot and the statics recomputed only if they differ.
-        """
-        leaves = list(self._morph.values())
-        versions = [leaf._version for leaf in leaves]
-        cached = self._statics
-        if cached is not None and cached[1] == versions and all(a is b for a, b in zip(cached[0], leaves)):
-            return cached[3]
-        if cached is not None and len(cached[2]) == len(leaves) and all(
-            a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b) for a, b in zip(cached[2], leaves)
-        ):
-            self._statics = (leaves, versions, cached[2], cached[3])
-            return cached[3]
-        snapshot = [leaf.clone() for leaf in leaves]
-        self._statics = (leaves, versions, snapshot, morphology_statics(self._morph))
-        return self._statics[3]
-
     def _state(self) -> tuple[BodyState, torch.Tensor]:
         """The gathered physics state (non-finite elements zeroed) and its ``[B]`` finite mask."""
         state = self._physics.body_state()
@@ -413,7 +294,7 @@ class MorphologyTaskEnv(EnvBase):
         if design_rest is not None:
             state = state.where(~design_rest, rest_pose_state(self._morph))
             valid = ~design_rest
-        graph = graph_observation_from_statics(state, self._morphology_statics(), self._target_position(), valid)
+        graph = graph_observation_from_statics(state, self._statics.get(self._morph), self._target_position(), valid)
         b = self.batch_size
         if terms is None:
             zeros = torch.zeros(b[0], 1)
@@ -467,7 +348,7 @@ class MorphologyTaskEnv(EnvBase):
         mask = torch.ones(b, dtype=torch.bool) if reset is None else reset.reshape(b).cpu().bool()
         ids = mask.nonzero().squeeze(-1).tolist()
         if ids:
-            self._morph = _select_rows(~mask, self._morph, self._initial_td)
+            self._morph = select_rows(~mask, self._morph, self._initial_td)
             for i in ids:
                 model, index, mocap = self._initial_models[i]
                 self._physics.set_element(i, model, index)
@@ -499,7 +380,7 @@ class MorphologyTaskEnv(EnvBase):
         compile_failed = None
         if any_design:
             morph_in = tensordict.get(keys.MORPHOLOGY).detach().cpu()
-            self._morph = _select_rows(control, self._morph, morph_in)
+            self._morph = select_rows(control, self._morph, morph_in)
             if bool(starting.any()):
                 compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())
                 if not bool(compile_failed.any()):
@@ -556,7 +437,7 @@ class MorphologyTaskEnv(EnvBase):
             row = self._morph[i]
             try:
                 morph = Morphology.from_tensordict(row)
-                model, index, mocap = self._compile_cached(morph, _content_key(row))
+                model, index, mocap = self._compile_cached(morph, content_key(row))
             except (MorphologyError, ValueError) as error:
                 logger.warning("element %d: morphology failed to compile, ending its episode: %s", i, error)
                 failed[i] = True
@@ -643,69 +524,6 @@ class MorphologyTaskEnv(EnvBase):
     def generator(self) -> torch.Generator:
         """The env's own random generator (start states, goals); save ``get_state()`` to resume."""
         return self._rng
-
-    def render_morphology(
-        self,
-        morphology: Morphology | TensorDictBase,
-        width: int = 320,
-        height: int = 240,
-        camera: int | str | mujoco.MjvCamera | None = None,
-    ) -> np.ndarray:
-        """Renders a morphology standing at rest in the task scene (design stages, pictures).
-
-        Args:
-            morphology: a ``Morphology`` or one row of ``keys.MORPHOLOGY`` (batch ``[]``).
-            width: image width in pixels.
-            height: image height in pixels.
-            camera: camera id, name or ``MjvCamera``; ``None`` for the agent's tracking camera.
-
-        Returns:
-            ``uint8 [height, width, 3]`` RGB image.
-
-        Raises:
-            MorphologyError: if the morphology does not compile.
-        """
-        if isinstance(morphology, TensorDictBase):
-            key, morphology = _content_key(morphology), Morphology.from_tensordict(morphology)
-        else:
-            key = _content_key(morphology.to_tensordict(self.max_nodes))
-        model, index, _ = self._compile_cached(morphology, key)
-        data = mujoco.MjData(model)
-        mujoco.mj_forward(model, data)  # tracking cameras need the subtree centres of mass
-        return self._renderer.render(
-            model, data, width=width, height=height, camera=index.camera_id if camera is None else camera
-        )
-
-    def morphology(self, index: int) -> Morphology:
-        """The current morphology of element ``index`` (as used by its model)."""
-        return Morphology.from_tensordict(self._morph[index])
-
-    def morphology_to_mjcf(self, index: int = 0) -> str:
-        """MJCF XML of element ``index``'s current (possibly evolved) morphology in the task scene."""
-        return to_mjcf([self.morphology(index)], self.scene_options)
-
-    def render(
-        self,
-        index: int = 0,
-        width: int = 320,
-        height: int = 240,
-        camera: int | str | mujoco.MjvCamera | None = None,
-    ) -> np.ndarray:
-        """Renders element ``index`` offscreen (``MUJOCO_GL=egl``) to ``uint8 [height, width, 3]``.
-
-        Args:
-            index: batch element.
-            width: image width (at most ``scene_options.offscreen_size[0]``).
-            height: image height.
-            camera: camera id or name, an ``MjvCamera``, or ``None`` for the agent's
-                tracking camera.
-        """
-        if not 0 <= index < self.batch_size[0]:
-            raise ValueError(f"render argument 'index': expected 0 <= index < {self.batch_size[0]}, got {index}")
-        model, data = self._physics.models[index], self._physics.datas[index]
-        if camera is None:
-            camera = self._physics.indices[index].camera_id
-        return self._renderer.render(model, data, width=width, height=height, camera=camera)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Closes the renderers and the physics thread pool."""
