@@ -12,7 +12,7 @@ def _run(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("package", ["equievo.modules", "equievo.objectives", "equievo.utils", "equievo.episode"])
+@pytest.mark.parametrize("package", ["equievo.modules", "equievo.objectives", "equievo.utils", "equievo.episode", "equievo.testing"])
 def test_imports_without_mujoco(package):
     # sys.modules["mujoco"] = None makes every `import mujoco` raise ImportError, so this
     # fails if `package` (or anything it imports from equievo) needs MuJoCo.

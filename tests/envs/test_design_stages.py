@@ -1,9 +1,10 @@
 """Tests of StructureStage and AttributeStage (equievo.envs.design_stages).
 
-``_ContractEnv`` is a physics-free task env that follows docs/design.md §3 to the
-letter (no physics for design elements, model compiled at the step into control, next
-stage from the counters), so the transforms are tested independently of the real task
-envs; tests against the real ``AntNavigation`` are at the end.
+``equievo.testing.StageContractEnv`` is a physics-free task env that follows
+docs/design.md §3 to the letter (no physics for design elements, model compiled at the
+step into control, next stage from the counters), so the transforms are tested
+independently of the real task envs; tests against the real ``AntNavigation`` are at
+the end.
 """
 
 from __future__ import annotations
@@ -13,91 +14,19 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from equievo import keys
 from equievo.envs import design_ops as D
-from equievo.envs.builder import compile_scene, to_mjcf
+from equievo.envs.builder import to_mjcf
 from equievo.envs.morphology import Morphology, stack_morphologies
 from equievo.envs.presets import preset
-from equievo.episode import Stage, stage_from_counters
+from equievo.episode import Stage
 from equievo.envs.design_stages import AttributeStage, StructureStage
+from equievo.testing import StageContractEnv
 
 N = 12
-
-
-class _ContractEnv(EnvBase):
-    """A task env without physics that implements the stage contract of docs/design.md §3."""
-
-    batch_locked = True
-
-    def __init__(self, batch_size: int = 4, morphology: str = "atomic", episode_len: int = 3):
-        super().__init__(batch_size=torch.Size([batch_size]))
-        self.initial = stack_morphologies([preset(morphology)] * batch_size, max_nodes=N)
-        self.episode_len = episode_len
-        self.compiled: list[int] = []  # node counts of the models compiled at control starts
-        b = (batch_size,)
-        morph = Composite(
-            {k: Unbounded(shape=v.shape, dtype=v.dtype) for k, v in self.initial.items()}, shape=b
-        )
-        counter = Unbounded(shape=b, dtype=torch.int64)
-        self.observation_spec = Composite(
-            {
-                keys.MORPHOLOGY: morph,
-                keys.NODE_SCALARS: Unbounded(shape=(batch_size, N, 2)),
-                keys.STAGE: Bounded(low=0, high=2, shape=b, dtype=torch.int64),
-                keys.STRUCTURE_STEPS_LEFT: counter.clone(),
-                keys.ATTRIBUTE_STEPS_LEFT: counter.clone(),
-                keys.CONTROL_STEPS: Unbounded(shape=(batch_size, 1), dtype=torch.int64),
-            },
-            shape=b,
-        )
-        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(batch_size, N, 3))
-        self.reward_spec = Unbounded(shape=(batch_size, 1))
-
-    def _observe(self, morphology, structure, attribute, steps):
-        bone = morphology[D.BONE_KEY].norm(dim=-1)
-        out = TensorDict(
-            {
-                keys.MORPHOLOGY: morphology,
-                keys.NODE_SCALARS: torch.stack([bone, morphology[D.RADIUS_KEY]], -1),
-                keys.STRUCTURE_STEPS_LEFT: structure,
-                keys.ATTRIBUTE_STEPS_LEFT: attribute,
-                keys.STAGE: stage_from_counters(structure, attribute),
-                keys.CONTROL_STEPS: steps,
-            },
-            batch_size=self.batch_size,
-        )
-        return out
-
-    def _reset(self, tensordict):
-        zeros = torch.zeros(self.batch_size, dtype=torch.int64)
-        return self._observe(self.initial.clone(), zeros, zeros.clone(), zeros[:, None].clone())
-
-    def _step(self, tensordict):
-        stage = tensordict[keys.STAGE]
-        structure, attribute = tensordict[keys.STRUCTURE_STEPS_LEFT], tensordict[keys.ATTRIBUTE_STEPS_LEFT]
-        morphology = tensordict[keys.MORPHOLOGY]
-        design = stage != int(Stage.CONTROL)
-        start = design & (structure == 0) & (attribute == 0)
-        for i in start.nonzero().flatten().tolist():
-            body = Morphology.from_tensordict(morphology[i])
-            compile_scene([body], max_nodes=N)
-            self.compiled.append(body.num_nodes)
-        steps = tensordict[keys.CONTROL_STEPS]
-        control = ~design[:, None]
-        steps = torch.where(control, steps + 1, torch.zeros_like(steps))
-        out = self._observe(morphology.clone(), structure.clone(), attribute.clone(), steps)
-        out.set(keys.REWARD, control.float())
-        done = control & (steps >= self.episode_len)
-        out.set(keys.DONE, done)
-        out.set(keys.TERMINATED, done.clone())
-        return out
-
-    def _set_seed(self, seed):
-        torch.manual_seed(seed)
 
 
 def _stages(variant: str):
@@ -110,17 +39,17 @@ def _stages(variant: str):
 
 @pytest.mark.parametrize("variant", ["both", "attribute", "none"])
 def test_check_env_specs(variant):
-    env = TransformedEnv(_ContractEnv(morphology="ant" if variant == "attribute" else "atomic"), _stages(variant))
+    env = TransformedEnv(StageContractEnv(morphology="ant" if variant == "attribute" else "atomic"), _stages(variant))
     check_env_specs(env, seed=0)
 
 
 def test_specs_added():
-    env = TransformedEnv(_ContractEnv(batch_size=3), Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(StageContractEnv(batch_size=3), Compose(StructureStage(5), AttributeStage(1)))
     assert env.full_action_spec[keys.STRUCTURE_ACTION].shape == (3, N)
     assert env.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, D.attribute_dim())
     assert env.full_observation_spec[keys.STRUCTURE_MASK].shape == (3, N, 3)
     assert env.full_observation_spec[keys.INVALID_ACTIONS].dtype == torch.int64
-    competevo = TransformedEnv(_ContractEnv(batch_size=3, morphology="ant"), AttributeStage(1, mode="competevo"))
+    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant"), AttributeStage(1, mode="competevo"))
     assert competevo.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, 5)
     assert keys.STRUCTURE_ACTION not in competevo.full_action_spec.keys(True)
 
@@ -130,7 +59,7 @@ def test_specs_added():
     [("both", [0] * 5 + [1] + [2] * 3), ("attribute", [1] + [2] * 3), ("none", [2] * 3)],
 )
 def test_episode_timing(variant, expected):
-    base = _ContractEnv(batch_size=2, morphology="ant" if variant == "attribute" else "atomic")
+    base = StageContractEnv(batch_size=2, morphology="ant" if variant == "attribute" else "atomic")
     env = TransformedEnv(base, _stages(variant))
     torch.manual_seed(0)
     rollout = env.rollout(len(expected) + 2, break_when_any_done=False)
@@ -147,7 +76,7 @@ def test_episode_timing(variant, expected):
 
 
 def test_structure_changes_morphology_and_caller_keeps_pre_action_state():
-    env = TransformedEnv(_ContractEnv(batch_size=8), Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(StageContractEnv(batch_size=8), Compose(StructureStage(5), AttributeStage(1)))
     td = env.reset()
     before = td.clone()
     td.set(keys.STRUCTURE_ACTION, torch.ones(8, N, dtype=torch.int64))  # add everywhere
@@ -166,7 +95,7 @@ def test_structure_changes_morphology_and_caller_keeps_pre_action_state():
 
 
 def test_only_elements_in_the_stage_are_edited():
-    env = TransformedEnv(_ContractEnv(batch_size=2), Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(StageContractEnv(batch_size=2), Compose(StructureStage(5), AttributeStage(1)))
     td = env.reset()
     td.set(keys.STAGE, torch.tensor([int(Stage.STRUCTURE), int(Stage.ATTRIBUTE)]))
     td.set(keys.STRUCTURE_ACTION, torch.ones(2, N, dtype=torch.int64))
@@ -182,7 +111,7 @@ def test_only_elements_in_the_stage_are_edited():
 
 
 def test_design_result_converts_to_mjcf():
-    env = TransformedEnv(_ContractEnv(batch_size=6), Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(StageContractEnv(batch_size=6), Compose(StructureStage(5), AttributeStage(1)))
     torch.manual_seed(3)
     td = env.reset()
     for _ in range(6):
@@ -196,7 +125,7 @@ def test_design_result_converts_to_mjcf():
 
 
 def test_collector_runs_through_stage_transitions():
-    env = TransformedEnv(_ContractEnv(batch_size=4, episode_len=4), Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(StageContractEnv(batch_size=4, episode_len=4), Compose(StructureStage(5), AttributeStage(1)))
     collector = Collector(env, None, frames_per_batch=4 * 25, total_frames=4 * 50, auto_register_policy_transforms=False)
     seen = set()
     for batch in collector:
@@ -226,10 +155,29 @@ def test_arguments_are_checked():
 
 
 def test_inverse_pass_needs_stage():
-    env = TransformedEnv(_ContractEnv(batch_size=2), StructureStage(5))
+    env = TransformedEnv(StageContractEnv(batch_size=2), StructureStage(5))
     td = env.reset().exclude(keys.STAGE)
     with pytest.raises(KeyError, match="STAGE"):
         env.transform.inv(td)
+
+
+def test_contract_env_docstring_example_runs():
+    import doctest
+
+    import equievo.testing.stage_contract as module
+
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_contract_env_is_public_and_checked():
+    import equievo.testing
+
+    assert "StageContractEnv" in equievo.testing.__all__ and "StageContractEnv" in dir(equievo.testing)
+    with pytest.raises(ValueError, match="episode_len"):
+        StageContractEnv(episode_len=0)
+    with pytest.raises(AttributeError, match="NoSuchHelper"):
+        equievo.testing.NoSuchHelper  # noqa: B018
 
 
 # --- the real task env ---------------------------------------------------------------
@@ -356,7 +304,7 @@ def test_actions_that_require_grad_step_through_the_stages():
 
 def test_attribute_mask_is_published_and_follows_the_morphology():
     stages = Compose(StructureStage(5), AttributeStage(1))
-    env = TransformedEnv(_ContractEnv(batch_size=2, morphology="four_leg"), stages)
+    env = TransformedEnv(StageContractEnv(batch_size=2, morphology="four_leg"), stages)
     assert env.full_observation_spec[keys.ATTRIBUTE_MASK].shape == (2, N, D.attribute_dim())
     assert env.full_observation_spec[keys.ATTRIBUTE_MASK].dtype == torch.bool
     td = env.reset()
@@ -373,7 +321,7 @@ def test_attribute_mask_is_published_and_follows_the_morphology():
     torch.testing.assert_close(td[keys.ATTRIBUTE_MASK], D.attribute_mask(td[keys.MORPHOLOGY]))
     assert td[keys.ATTRIBUTE_MASK][:, 5].any(-1).all()
     xyz = TransformedEnv(
-        _ContractEnv(batch_size=2, morphology="four_leg"),
+        StageContractEnv(batch_size=2, morphology="four_leg"),
         AttributeStage(1, bounds=D.AttributeBounds(bone=(-0.5, 0.5), bone_plane="xyz")),
     )
     assert xyz.reset()[keys.ATTRIBUTE_MASK][0, 1, 2]
