@@ -55,6 +55,11 @@ GOALS_REACHED: NestedKey = (INFO, "goals_reached")  # [B, 1] int64, this episode
 CONTROL_STEPS: NestedKey = (INFO, "control_steps")  # [B, 1] int64, this episode
 END_REASON: NestedKey = (INFO, "end_reason")  # [B, 1] int64, see envs.EndReason
 
+# --- task state: per-episode entries a task env reads back on step (docs/design.md §4)
+TASK: NestedKey = "task"
+TARGET: NestedKey = (TASK, "target")  # [B, 3] world goal position (navigation), 0 before control
+TARGET_DISTANCE: NestedKey = (TASK, "target_distance")  # [B, 1] horizontal root-goal distance
+
 # --- policy and value ------------------------------------------------------------
 LOC: NestedKey = "loc"  # [B, N, 3] control mean
 SCALE: NestedKey = "scale"  # [B, N, 3] control std

@@ -28,7 +28,10 @@ import dataclasses
 from collections.abc import Sequence
 
 import torch
+from tensordict.utils import NestedKey
+from torchrl.data import TensorSpec, Unbounded
 
+from equievo import keys
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
@@ -154,6 +157,13 @@ class AntNavigation(MorphologyTaskEnv):
             adr = index.root_qpos_adr
             root = torch.as_tensor(data.qpos[adr : adr + 2])
             self._prev_distance[i] = float(horizontal_distance(self._target[i], root))
+
+    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """The target and ``keys.TARGET_DISTANCE``, the distance the next step's progress starts from."""
+        return {**super()._task_state_specs(), keys.TARGET_DISTANCE: Unbounded(shape=(self.batch_size[0], 1))}
+
+    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
+        return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])

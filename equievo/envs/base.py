@@ -22,6 +22,18 @@ A task subclass sets ``reward_terms`` and overrides the hooks:
 * ``_task_termination(state)``: terminated mask and ``EndReason`` (default: torso height
   outside ``height_bounds``).
 * ``_target_position()``: ``[B, 3]`` world target read into the observation.
+* ``_task_state_specs()`` / ``_task_state()``: the per-episode task state under
+  ``keys.TASK`` (default: ``keys.TARGET``, the world goal) as specs and as the env's
+  ``[B, ...]`` copies.
+
+Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs: the
+task state under ``keys.TASK`` and the episode counters ``keys.CONTROL_STEPS`` and
+``keys.GOALS_REACHED`` are in both the observation and the state spec, written on
+reset and on every step, and read back from the step's input (the env's own copy is
+used only where an entry is missing). So an env stepped from a TensorDict continues
+from what that TensorDict says (``set_state``'s observation, a ``ParallelEnv``
+worker's input, a partial reset), never from state hidden on the env. The physics
+state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's MuJoCo envs.
 """
 
 from __future__ import annotations
@@ -35,6 +47,8 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, TensorSpec, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
@@ -49,7 +63,7 @@ from equievo.envs.observation import (
 )
 from equievo.envs.physics import BatchedPhysics
 from equievo.envs.render import SceneRenderer
-from equievo.envs.task_inputs import check_positive, resolve_morphologies, select_rows
+from equievo.envs.task_inputs import check_positive, resolve_morphologies, select_rows, step_entry
 from equievo.envs.task_specs import task_specs
 from equievo.envs.task_views import SceneViews
 from equievo.episode import EndReason, Stage, stage_from_counters
@@ -214,13 +228,53 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
         """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
         return self._target
 
+    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """Specs of the per-episode task state under ``keys.TASK`` (default: the target)."""
+        return {keys.TARGET: Unbounded(shape=(self.batch_size[0], 3), dtype=torch.float32)}
+
+    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
+        """The env's copies of the ``_task_state_specs`` entries (``[B, ...]``, same numel)."""
+        return {keys.TARGET: self._target}
+
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
         specs = task_specs(self.batch_size[0], self.max_nodes, self.reward_terms)
-        self.observation_spec = specs["observation"]
+        observation = specs["observation"]
+        for key, spec in self._task_state_specs().items():
+            observation[key] = spec
+        self.observation_spec = observation
+        self.state_spec = Composite(
+            {key: observation[key].clone() for key in self._carried_state()}, shape=observation.shape
+        )
         self.action_spec = specs["action"]
         self.reward_spec = specs["reward"]
         self.done_spec = specs["done"]
+
+    # ------------------------------------------------------------------ carried state
+    def _carried_state(self) -> dict[NestedKey, torch.Tensor]:
+        """Every entry the step input carries back: the task state and the episode counters."""
+        return {**self._task_state(), keys.CONTROL_STEPS: self._steps, keys.GOALS_REACHED: self._goals_reached}
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the carried state back from a step's input into the env's copies.
+
+        Raises:
+            ValueError: an entry of the wrong size (names the key and both shapes).
+        """
+        for key, copy in self._carried_state().items():
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            if value.numel() != copy.numel():
+                expected = list(self.state_spec[key].shape)
+                raise ValueError(f"{key}: expected shape {expected}, got {list(value.shape)}")
+            value = value.detach().reshape(copy.shape).cpu()
+            if key == keys.TARGET:
+                moved = (value != copy).any(-1).nonzero().squeeze(-1).tolist()
+                copy.copy_(value)
+                self._move_goal_markers(moved)
+            else:
+                copy.copy_(value)
 
     # ------------------------------------------------------------------ models
     def _compile_cached(self, morph: Morphology, key: bytes) -> CompiledAgent:
@@ -322,6 +376,7 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
                 leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
             },
             leaf(keys.REWARD_TERMS): term_out,
+            leaf(keys.TASK): {leaf(k): v.reshape(self.state_spec[k].shape).clone() for k, v in self._task_state().items()},
         }
         if terms is not None:
             total = torch.stack([terms[name] for name in self.reward_terms], dim=-1).sum(-1, keepdim=True)
@@ -366,7 +421,8 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
-        action = tensordict.get(keys.ACTION).detach().cpu()
+        action = step_entry(tensordict, keys.ACTION, (b, self.max_nodes, 3)).detach().cpu()
+        self._load_carried_state(tensordict)
         stage_in = tensordict.get(keys.STAGE, None)
         stage_in = self._stage if stage_in is None else stage_in.reshape(b).cpu()
         s_left = tensordict.get(keys.STRUCTURE_STEPS_LEFT, None)
@@ -509,6 +565,10 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
         Moves their goal markers to their targets (rendering only); a task that keeps
         state derived from the target (a previous distance) extends it.
         """
+        self._move_goal_markers(ids)
+
+    def _move_goal_markers(self, ids: Sequence[int]) -> None:
+        """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""
         for i in ids:
             mocap = int(self._goal_mocap[i])
             if mocap >= 0:

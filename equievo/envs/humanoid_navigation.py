@@ -42,7 +42,10 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 import torch
+from tensordict.utils import NestedKey
+from torchrl.data import TensorSpec, Unbounded
 
+from equievo import keys
 from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
@@ -170,6 +173,13 @@ class HumanoidNavigation(MorphologyTaskEnv):
     # ------------------------------------------------------------------ hooks
     def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
         return dataclasses.replace(options, goal_marker=True)
+
+    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """The target and ``keys.TARGET_DISTANCE``, the distance the next step's progress starts from."""
+        return {**super()._task_state_specs(), keys.TARGET_DISTANCE: Unbounded(shape=(self.batch_size[0], 1))}
+
+    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
+        return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])

@@ -75,6 +75,7 @@ from equievo.envs.sumo_outcome import (
     sparse_terms,
 )
 from equievo.envs.sumo_scene import NUM_AGENTS, PairTables, pair_index, resolve_pairs, set_arena_radius, start_layout
+from equievo.envs.task_inputs import step_entry
 from equievo.keys import leaf
 
 logger = logging.getLogger(__name__)
@@ -452,6 +453,36 @@ class AntsSumo(EnvBase):
         done = Composite({key: Categorical(n=2, shape=(b, 1), dtype=torch.bool) for key in flags}, shape=(b,))
         done[keys.AGENTS] = agent_done
         self.full_done_spec = done
+        # Carried back from the step input (docs/design.md §6): the episode's step count
+        # and the arena radius.
+        carried = Composite({keys.CONTROL_STEPS: agents[keys.CONTROL_STEPS].clone()}, shape=shape)
+        state = Composite({keys.AGENTS: carried}, shape=(b,))
+        state[keys.ARENA_RADIUS] = obs[keys.ARENA_RADIUS].clone()
+        self.state_spec = state
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the step count and the arena radius back from a step's input (the env's own where missing).
+
+        A radius that differs from the scene's is written into its model
+        (``sumo_scene.set_arena_radius``), so physics, outcome and observation follow it.
+
+        Raises:
+            ValueError: an entry of the wrong size (names the key and both shapes).
+        """
+        b = self.batch_size[0]
+        for key, size in ((keys.AGENT_CONTROL_STEPS, b * NUM_AGENTS), (keys.ARENA_RADIUS, b)):
+            value = tensordict.get(key, None)
+            if value is not None and value.numel() != size:
+                raise ValueError(f"{key}: expected shape {list(self.state_spec[key].shape)}, got {list(value.shape)}")
+        steps = tensordict.get(keys.AGENT_CONTROL_STEPS, None)
+        if steps is not None:
+            self._steps = steps.detach().reshape(b, NUM_AGENTS)[:, 0].cpu().to(torch.int64)
+        radius = tensordict.get(keys.ARENA_RADIUS, None)
+        if radius is not None:
+            radius = radius.detach().reshape(b).cpu().to(self._radius.dtype)
+            for i in (radius != self._radius).nonzero().squeeze(-1).tolist():
+                set_arena_radius(self._models[i], self._scenes[i], float(radius[i]))
+            self._radius = radius.clone()
 
     # ------------------------------------------------------------------ EnvBase hooks
     def _set_seed(self, seed: int | None) -> None:
@@ -496,13 +527,8 @@ class AntsSumo(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         b = self.batch_size[0]
-        action = tensordict.get(keys.AGENT_ACTION, None)
-        expected = [b, NUM_AGENTS, self.max_nodes, 3]
-        if action is None:
-            raise KeyError(f"{keys.AGENT_ACTION}: missing from the step input (expected shape {expected})")
-        if list(action.shape) != expected:
-            raise ValueError(f"{keys.AGENT_ACTION}: expected shape {expected}, got {list(action.shape)}")
-        action = action.detach().cpu()
+        action = step_entry(tensordict, keys.AGENT_ACTION, (b, NUM_AGENTS, self.max_nodes, 3)).detach().cpu()
+        self._load_carried_state(tensordict)
         stage_in = self._per_agent(tensordict, keys.AGENT_STAGE, self._stage)
         s_left = self._per_agent(tensordict, keys.AGENT_STRUCTURE_STEPS_LEFT, self._structure_left)
         a_left = self._per_agent(tensordict, keys.AGENT_ATTRIBUTE_STEPS_LEFT, self._attribute_left)
