@@ -27,6 +27,7 @@ from equievo import keys
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds, AttributeMode, HipTemplate, StructureLimits
 from equievo.envs.morphology import NODE_MASK_KEY
+from equievo.envs.task_inputs import step_entry
 from equievo.episode import Stage, stage_from_counters
 
 logger = logging.getLogger(__name__)
@@ -113,9 +114,17 @@ class _DesignStage(Transform):
         if stage is None:
             raise KeyError(f"{type(self).__name__}: input key {self.stage_key!r} (STAGE) missing; reset the env first")
         active = stage == int(self.stage)
+        any_active = bool(active.any())
+        morphology = tensordict.get(self.morphology_key, None)
+        if morphology is None:
+            if any_active:
+                raise KeyError(f"{type(self).__name__}: input key {self.morphology_key!r} (MORPHOLOGY) missing")
+        else:
+            # a present action is checked in every step, so a wrong shape is named before it is used
+            node_shape = morphology.get(NODE_MASK_KEY).shape
+            step_entry(tensordict, self.action_key, self._action_shape(node_shape), required=any_active)
         counter = tensordict.get(self.counter_key)
-        if bool(active.any()):
-            morphology = tensordict.get(self.morphology_key)
+        if any_active:
             edited = self._edit(tensordict, morphology, active)
             set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
             set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
@@ -159,6 +168,10 @@ class _DesignStage(Transform):
 
     # --- stage-specific parts -------------------------------------------------------
     def _stage(self, counter: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _action_shape(self, node_shape: torch.Size) -> tuple[int, ...]:
+        """The shape of ``action_key`` for a morphology whose ``NODE_MASK`` has ``node_shape``."""
         raise NotImplementedError
 
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
@@ -246,6 +259,9 @@ class StructureStage(_DesignStage):
 
     def _stage(self, counter: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
         return stage_from_counters(counter, other)
+
+    def _action_shape(self, node_shape: torch.Size) -> tuple[int, ...]:
+        return tuple(node_shape)
 
     def _mask(self, td: TensorDictBase) -> torch.Tensor:
         return design_ops.structure_mask(td.get(self.morphology_key), self.limits)
@@ -367,6 +383,9 @@ class AttributeStage(_DesignStage):
 
     def _stage(self, counter: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
         return stage_from_counters(other, counter)
+
+    def _action_shape(self, node_shape: torch.Size) -> tuple[int, ...]:
+        return (*node_shape, self.action_dim)
 
     def _mask(self, td: TensorDictBase) -> torch.Tensor:
         return design_ops.attribute_mask(td.get(self.morphology_key), self.mode, self.bounds, self.edit_range)

@@ -42,6 +42,7 @@ from equievo.envs.design_ops import AttributeBounds, AttributeMode
 from equievo.envs.morphology import NODE_MASK_KEY
 from equievo.episode import Stage, stage_from_counters
 from equievo.envs.design_stages import set_owned
+from equievo.envs.task_inputs import step_entry
 
 
 class SumoAttributeStage(Transform):
@@ -142,11 +143,16 @@ class SumoAttributeStage(Transform):
         if stage is None:
             raise KeyError(f"SumoAttributeStage: input key {self.stage_key!r} (STAGE) missing; reset the env first")
         active = stage == int(self.stage)
-        if bool(active.any()):
-            morphology = tensordict.get(self.morphology_key)
-            action = tensordict.get(self.action_key, None)
-            if action is None:
-                raise KeyError(f"SumoAttributeStage: input key {self.action_key!r} (the attribute action) missing")
+        any_active = bool(active.any())
+        morphology = tensordict.get(self.morphology_key, None)
+        if morphology is None:
+            if any_active:
+                raise KeyError(f"SumoAttributeStage: input key {self.morphology_key!r} (MORPHOLOGY) missing")
+            return tensordict
+        # a present action is checked in every step, so a wrong shape is named before it is used
+        shape = (*morphology.get(NODE_MASK_KEY).shape, self.action_dim)
+        action = step_entry(tensordict, self.action_key, shape, required=any_active)
+        if any_active:
             action = action.detach()
             if self.mode == "competevo":
                 edited = design_ops.scale_attributes(morphology, action, self.bounds)
