@@ -31,7 +31,7 @@ from typing import Literal
 import mujoco
 import numpy as np
 
-from equievo.envs.morphology import MAX_HINGES, Morphology, MorphologyError
+from equievo.envs.morphology import MAX_HINGES, MAX_NODES, Morphology, MorphologyError
 
 logger = logging.getLogger(__name__)
 
@@ -355,7 +355,7 @@ def _add_agent(
 
 
 def _build(
-    agents: Sequence[Morphology], options: SceneOptions, names: Sequence[str] | None
+    agents: Sequence[Morphology], options: SceneOptions, names: Sequence[str] | None, max_nodes: int
 ) -> tuple[mujoco.MjSpec, list[str], list[_AgentElements]]:
     if len(agents) == 0:
         raise ValueError("build_scene argument 'agents': expected at least one morphology, got 0")
@@ -369,7 +369,7 @@ def _build(
     elements = []
     for slot, (morphology, name) in enumerate(zip(agents, agent_names)):
         try:
-            morphology.validate(max_nodes=max(morphology.num_nodes, 1))
+            morphology.validate(max_nodes=max_nodes)
         except MorphologyError as error:
             raise MorphologyError(f"agent '{name}': {error}") from error
         x = (slot - (len(agents) - 1) / 2) * options.agent_spacing
@@ -381,23 +381,26 @@ def build_scene(
     agents: Sequence[Morphology],
     options: SceneOptions | None = None,
     names: Sequence[str] | None = None,
+    max_nodes: int = MAX_NODES,
 ) -> tuple[mujoco.MjSpec, list[str]]:
     """Builds the ``MjSpec`` of a scene with one or several agents.
 
     Args:
-        agents: the agents' morphologies (validated here).
+        agents: the agents' morphologies (validated here, as the env validates them).
         options: scene settings; ``SceneOptions()`` when ``None``.
         names: agent names (element prefixes); default ``"agent0"``, ``"agent1"``, ...
+        max_nodes: the most nodes an agent may have (the env's ``max_nodes``).
 
     Returns:
         The spec (not compiled) and the agent names.
 
     Raises:
-        MorphologyError: an agent's morphology is invalid (the message names the agent).
+        MorphologyError: an agent's morphology is invalid or has more than ``max_nodes``
+            nodes (the message names the agent, then the node and field).
         ValueError: no agents, too many agents, or bad names.
     """
     options = options if options is not None else SceneOptions()
-    spec, agent_names, _ = _build(agents, options, names)
+    spec, agent_names, _ = _build(agents, options, names, max_nodes)
     return spec, agent_names
 
 
@@ -474,7 +477,7 @@ def compile_scene(
     agents: Sequence[Morphology],
     options: SceneOptions | None = None,
     names: Sequence[str] | None = None,
-    max_nodes: int = 32,
+    max_nodes: int = MAX_NODES,
 ) -> tuple[mujoco.MjModel, SceneIndex]:
     """Builds and compiles a scene, and indexes every agent in the model.
 
@@ -494,13 +497,7 @@ def compile_scene(
         ValueError: no agents or bad names.
     """
     options = options if options is not None else SceneOptions()
-    for i, morphology in enumerate(agents):
-        if morphology.num_nodes > max_nodes:
-            name = names[i] if names is not None and i < len(names) else f"agent{i}"
-            raise MorphologyError(
-                f"agent '{name}' field 'nodes': {morphology.num_nodes} nodes exceed max_nodes={max_nodes}"
-            )
-    spec, agent_names, elements = _build(agents, options, names)
+    spec, agent_names, elements = _build(agents, options, names, max_nodes)
     model = _compile(spec, agent_names)
     index = [_agent_index(model, m, n, e, max_nodes) for m, n, e in zip(agents, agent_names, elements)]
     goal_body = model.body(GOAL_BODY).id if options.goal_marker else -1
@@ -518,6 +515,7 @@ def to_mjcf(
     agents: Sequence[Morphology],
     options: SceneOptions | None = None,
     names: Sequence[str] | None = None,
+    max_nodes: int = MAX_NODES,
 ) -> str:
     """MJCF XML text of a scene; it loads in plain MuJoCo (``MjModel.from_xml_string``).
 
@@ -525,6 +523,7 @@ def to_mjcf(
         agents: the agents' morphologies.
         options: scene settings; ``SceneOptions()`` when ``None``.
         names: agent names; default ``"agent0"``, ``"agent1"``, ...
+        max_nodes: the most nodes an agent may have (the env's ``max_nodes``).
 
     Returns:
         The XML text.
@@ -532,7 +531,7 @@ def to_mjcf(
     Raises:
         MorphologyError: as ``compile_scene``.
     """
-    spec, agent_names = build_scene(agents, options, names)
+    spec, agent_names = build_scene(agents, options, names, max_nodes)
     _compile(spec, agent_names)
     return spec.to_xml()
 

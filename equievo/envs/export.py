@@ -13,12 +13,17 @@ import xml.etree.ElementTree as ET
 from dm_control import mjcf
 
 from equievo.envs.builder import SceneOptions, to_mjcf
-from equievo.envs.morphology import Morphology
+from equievo.envs.morphology import MAX_NODES, Morphology
 
 _AGENT = "agent0"
 
 
-def to_dm_control(morphology: Morphology, model_name: str = "agent", options: SceneOptions | None = None):
+def to_dm_control(
+    morphology: Morphology,
+    model_name: str = "agent",
+    options: SceneOptions | None = None,
+    max_nodes: int = MAX_NODES,
+):
     """The body as a dm_control MJCF model (no floor, light, goal or task objects).
 
     Element names are those of the task scene without the agent prefix, with ``/``
@@ -29,22 +34,24 @@ def to_dm_control(morphology: Morphology, model_name: str = "agent", options: Sc
     ``options``.
 
     Args:
-        morphology: the body; validated by the builder.
+        morphology: the body; validated by the builder as the env validates it.
         model_name: the MJCF model name (the scope of its names once attached).
         options: scene options for timestep, integrator and defaults. Default
             ``SceneOptions()`` (the goal marker is always left out).
+        max_nodes: the most nodes the body may have (the env's ``max_nodes``).
 
     Returns:
         A ``dm_control.mjcf.RootElement``; ``arena_site.attach(model)`` places it.
 
     Raises:
-        MorphologyError: if the morphology is invalid or does not compile.
+        MorphologyError: if the morphology is invalid, has more than ``max_nodes``
+            nodes, or does not compile (the message names the node and field).
         ValueError: if ``model_name`` is empty or contains ``/``.
     """
     if not model_name or "/" in model_name:
         raise ValueError(f"to_dm_control: model_name must be non-empty without '/', got {model_name!r}")
     base = options if options is not None else SceneOptions()
-    xml = to_mjcf([morphology], SceneOptions(**{**base.__dict__, "goal_marker": False}))
+    xml = to_mjcf([morphology], SceneOptions(**{**base.__dict__, "goal_marker": False}), max_nodes=max_nodes)
     root = ET.fromstring(xml)
     root.set("model", model_name)
     worldbody = root.find("worldbody")

@@ -37,6 +37,9 @@ from equievo.keys import leaf
 MAX_HINGES = 3
 """The most hinges a node can have to its parent (``H`` in docs/design.md)."""
 
+MAX_NODES = 32
+"""Default padded node count ``N`` (``max_nodes``): the most nodes the env, the builder and the exports accept."""
+
 
 NODE_MASK_KEY = leaf(keys.NODE_MASK)
 PARENT_KEY = leaf(keys.PARENT)
@@ -195,7 +198,7 @@ class Morphology:
         out.nodes[i] = dataclasses.replace(out.nodes[i], **changes)
         return out
 
-    def validate(self, max_nodes: int = 32, max_depth: int | None = None) -> Morphology:
+    def validate(self, max_nodes: int = MAX_NODES, max_depth: int | None = None) -> Morphology:
         """Checks the morphology and returns it.
 
         Args:
@@ -280,7 +283,7 @@ class Morphology:
                     f"{where} hinge {k} field 'gear': expected a finite positive value, got {hinge.gear}"
                 )
 
-    def to_tensordict(self, max_nodes: int = 32) -> TensorDict:
+    def to_tensordict(self, max_nodes: int = MAX_NODES) -> TensorDict:
         """The padded tensor form (docs/design.md §1), batch size ``[]``.
 
         The morphology is validated first; hinge axes are normalised.
@@ -380,7 +383,7 @@ class Morphology:
         return cls(nodes).validate(max_nodes=mask.shape[-1])
 
 
-def stack_morphologies(morphologies: Sequence[Morphology], max_nodes: int = 32) -> TensorDict:
+def stack_morphologies(morphologies: Sequence[Morphology], max_nodes: int = MAX_NODES) -> TensorDict:
     """Stacks morphologies into one ``[B]`` TensorDict of their tensor forms.
 
     Args:

@@ -57,7 +57,7 @@ class SceneViews:
 
     def morphology_to_mjcf(self, index: int = 0) -> str:
         """MJCF XML of element ``index``'s current (possibly evolved) morphology in the task scene."""
-        return to_mjcf([self.morphology(index)], self.scene_options)
+        return to_mjcf([self.morphology(index)], self.scene_options, max_nodes=self.max_nodes)
 
     def render(
         self,

@@ -263,7 +263,7 @@ def test_invalid_morphology_is_reported_with_the_agent_name():
     bad = preset("ant").replace_node(4, radius=-0.1)
     with pytest.raises(MorphologyError, match=r"agent 'agent1': node 4 field 'radius'"):
         build_scene([preset("ant"), bad])
-    with pytest.raises(MorphologyError, match=r"agent 'agent0' field 'nodes'.*max_nodes=8"):
+    with pytest.raises(MorphologyError, match=r"agent 'agent0': morphology field 'nodes': 9 nodes exceed max_nodes=8"):
         compile_scene([preset("ant")], max_nodes=8)
 
 
