@@ -230,3 +230,23 @@ def test_oversize_limit_is_max_nodes(target):
 def test_malformed_body_is_refused_the_same_way(target):
     with pytest.raises(MorphologyError, match=DANGLING):
         BUILDERS[target](_dangling())
+
+
+# --- docs/bad_inputs.md: every row names a test that exists --------------------------
+
+
+def test_table_rows_name_existing_tests():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    rows = [
+        line for line in (root / "docs" / "bad_inputs.md").read_text().splitlines()
+        if line.startswith("| ") and not line.startswith("| Bad input") and not line.startswith("| ---")
+    ]
+    assert len(rows) >= 20
+    for row in rows:
+        found = re.findall(r"`(tests/[\w/]+\.py)::(\w+)`", row.rsplit("|", 2)[-2])
+        assert found, f"row names no test: {row}"
+        for path, name in found:
+            source = (root / path).read_text()
+            assert re.search(rf"^def {name}\(", source, re.M), f"{path}::{name} does not exist (row: {row[:60]})"
