@@ -26,14 +26,13 @@ A task subclass sets ``reward_terms`` and overrides the hooks:
   ``keys.TASK`` (default: ``keys.TARGET``, the world goal) as specs and as the env's
   ``[B, ...]`` copies.
 
-Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs: the
-task state under ``keys.TASK`` and the episode counters ``keys.CONTROL_STEPS`` and
-``keys.GOALS_REACHED`` are in both the observation and the state spec, written on
-reset and on every step, and read back from the step's input (the env's own copy is
-used only where an entry is missing). So an env stepped from a TensorDict continues
-from what that TensorDict says (``set_state``'s observation, a ``ParallelEnv``
-worker's input, a partial reset), never from state hidden on the env. The physics
-state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's MuJoCo envs.
+Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs
+(``equievo.envs.task_state``): the task state under ``keys.TASK`` and the episode
+counters are in the observation and the state spec and are read back from each step's
+input, so an env stepped from a TensorDict continues from what that TensorDict says.
+The physics state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's
+MuJoCo envs. Rendering and MJCF export: ``equievo.envs.task_views``; compiled models
+and observation statics per design: ``equievo.envs.model_cache``.
 """
 
 from __future__ import annotations
@@ -47,8 +46,7 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.utils import NestedKey
-from torchrl.data import Composite, TensorSpec, Unbounded
+from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 from equievo import keys
@@ -65,6 +63,7 @@ from equievo.envs.physics import BatchedPhysics
 from equievo.envs.render import SceneRenderer
 from equievo.envs.task_inputs import check_positive, resolve_morphologies, select_rows, step_entry
 from equievo.envs.task_specs import task_specs
+from equievo.envs.task_state import TaskState
 from equievo.envs.task_views import SceneViews
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
@@ -74,7 +73,7 @@ logger = logging.getLogger(__name__)
 _MODEL_CACHE_SIZE = 256
 
 
-class MorphologyTaskEnv(SceneViews, EnvBase):
+class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
     """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
 
     Args:
@@ -228,14 +227,6 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
         """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
         return self._target
 
-    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
-        """Specs of the per-episode task state under ``keys.TASK`` (default: the target)."""
-        return {keys.TARGET: Unbounded(shape=(self.batch_size[0], 3), dtype=torch.float32)}
-
-    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
-        """The env's copies of the ``_task_state_specs`` entries (``[B, ...]``, same numel)."""
-        return {keys.TARGET: self._target}
-
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
         specs = task_specs(self.batch_size[0], self.max_nodes, self.reward_terms)
@@ -249,32 +240,6 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
         self.action_spec = specs["action"]
         self.reward_spec = specs["reward"]
         self.done_spec = specs["done"]
-
-    # ------------------------------------------------------------------ carried state
-    def _carried_state(self) -> dict[NestedKey, torch.Tensor]:
-        """Every entry the step input carries back: the task state and the episode counters."""
-        return {**self._task_state(), keys.CONTROL_STEPS: self._steps, keys.GOALS_REACHED: self._goals_reached}
-
-    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
-        """Reads the carried state back from a step's input into the env's copies.
-
-        Raises:
-            ValueError: an entry of the wrong size (names the key and both shapes).
-        """
-        for key, copy in self._carried_state().items():
-            value = tensordict.get(key, None)
-            if value is None:
-                continue
-            if value.numel() != copy.numel():
-                expected = list(self.state_spec[key].shape)
-                raise ValueError(f"{key}: expected shape {expected}, got {list(value.shape)}")
-            value = value.detach().reshape(copy.shape).cpu()
-            if key == keys.TARGET:
-                moved = (value != copy).any(-1).nonzero().squeeze(-1).tolist()
-                copy.copy_(value)
-                self._move_goal_markers(moved)
-            else:
-                copy.copy_(value)
 
     # ------------------------------------------------------------------ models
     def _compile_cached(self, morph: Morphology, key: bytes) -> CompiledAgent:
@@ -506,43 +471,6 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
         return failed
 
     # ------------------------------------------------------------------ user helpers
-    def set_state(
-        self,
-        index: int,
-        root_position: Sequence[float],
-        root_quaternion: Sequence[float],
-        joint_position: np.ndarray | None = None,
-        target: Sequence[float] | None = None,
-    ) -> TensorDict:
-        """Sets element ``index``'s physics state explicitly (tests, demos) and returns the observation.
-
-        The task state that depends on the body and the target (Ant Navigation's
-        previous goal distance) is recomputed, so the next step's reward measures
-        progress from this state.
-
-        Args:
-            index: batch element.
-            root_position: root xyz (world).
-            root_quaternion: root orientation, wxyz.
-            joint_position: ``[N, 3]`` hinge angles (padding ignored); ``None``: zeros.
-            target: world target position; ``None``: unchanged.
-
-        Returns:
-            The observation TensorDict of the whole batch.
-        """
-        data, idx = self._physics.datas[index], self._physics.indices[index]
-        adr = idx.root_qpos_adr
-        data.qpos[adr : adr + 3] = np.asarray(root_position, dtype=np.float64)
-        data.qpos[adr + 3 : adr + 7] = np.asarray(root_quaternion, dtype=np.float64)
-        data.qvel[:] = 0.0
-        valid = idx.qpos_adr >= 0
-        data.qpos[idx.qpos_adr[valid]] = 0.0 if joint_position is None else np.asarray(joint_position)[valid]
-        if target is not None:
-            self._target[index] = torch.as_tensor(target, dtype=torch.float32)
-        self._physics.forward([index])
-        self._on_target_changed([index])
-        return self.observe()
-
     def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:
         """The current observation of the whole batch, without stepping.
 
@@ -558,22 +486,6 @@ class MorphologyTaskEnv(SceneViews, EnvBase):
             rest_pose = self._stage != int(Stage.CONTROL)
         rest_pose = rest_pose.reshape(self.batch_size[0]).cpu().bool()
         return self._output(self._state()[0], rest_pose if bool(rest_pose.any()) else None)
-
-    def _on_target_changed(self, ids: Sequence[int]) -> None:
-        """Called after the targets or root positions of elements ``ids`` changed.
-
-        Moves their goal markers to their targets (rendering only); a task that keeps
-        state derived from the target (a previous distance) extends it.
-        """
-        self._move_goal_markers(ids)
-
-    def _move_goal_markers(self, ids: Sequence[int]) -> None:
-        """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""
-        for i in ids:
-            mocap = int(self._goal_mocap[i])
-            if mocap >= 0:
-                goal = self._target[i].tolist()
-                self._physics.datas[i].mocap_pos[mocap] = (goal[0], goal[1], self.scene_options.goal_size)
 
     @property
     def vector_channel_names(self) -> tuple[str, ...]:
