@@ -93,7 +93,7 @@ def test_record_match_renders_the_arena_until_the_end():
         env.base_env.render(5)
     td = env.reset()
     td.set(keys.AGENT_ACTION, torch.zeros(2, 2, N, 3))
-    with pytest.raises(KeyError, match="attribute action"):
+    with pytest.raises(KeyError, match=r"attribute_action.*missing from the step input"):
         env.step(td)
     env.close()
 
