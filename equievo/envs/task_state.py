@@ -70,9 +70,11 @@ class TaskState:
     ) -> TensorDict:
         """Sets element ``index``'s physics state explicitly (tests, demos) and returns the observation.
 
-        The task state that depends on the body and the target (Ant Navigation's
-        previous goal distance) is recomputed, so the next step's reward measures
-        progress from this state.
+        The task state that depends on the body and the target (the navigation tasks'
+        ``keys.TARGET_DISTANCE``) is recomputed, so the next step's reward measures
+        progress from this state. The returned observation carries it: step with that
+        TensorDict (a TensorDict observed before this call still steps from its own
+        target and distance).
 
         Args:
             index: batch element.
