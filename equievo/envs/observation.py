@@ -38,7 +38,9 @@ index  content
 ====== ==================================================================
 
 All entries are zero on padding rows. Scalars are invariant and vectors equivariant
-under any rotation about the gravity axis and any reflection through a vertical plane:
+under any rotation about the gravity axis (and under the *formal* reflection of every
+vector, as the paper treats reflections; a physically mirrored body is different:
+``PSEUDOVECTOR_CHANNELS``, ``PSEUDOSCALAR_INDICES`` and docs/design.md "Reflections"):
 heights, lengths and morphology attributes are frame-free, and every vector comes from
 world-frame quantities (never the free joint's body-frame ``qvel[3:6]``, SPEC §9).
 During design stages (rest pose) the dynamic entries are zero and the target channels
@@ -98,6 +100,49 @@ VECTOR_CHANNEL_NAMES: tuple[str, ...] = tuple(
     for k in range(s.stop - s.start)
 )
 """One name per ``NODE_VECTORS`` channel (``"hinge_axes0"`` ... for multi-channel slices)."""
+
+
+PSEUDOVECTOR_CHANNELS: tuple[str, ...] = ("angular_velocity", "hinge_axes")
+"""``VECTOR_LAYOUT`` entries that are pseudovectors under a physical mirror (``-R z``).
+
+With the mirrored body built as ``equievo.envs.mirror`` does (hinge axes ``-S a``,
+docs/design.md "Reflections"): the angular velocity and the world hinge axes map to
+``-R z``; every other channel is a vector (``R z``)."""
+
+PSEUDOSCALAR_INDICES: tuple[int, ...] = (SCALAR_LAYOUT["bone"].start + 1,)
+"""``NODE_SCALARS`` columns that change sign under a physical mirror: the ``y``
+component of the bone in the parent's frame (the body mirror is ``S = diag(1, -1, 1)``).
+Hinge angles, velocities, ranges and gears keep their values (they are scalars)."""
+
+
+def channel_parity(num_scalars: int = NUM_SCALARS, num_vectors: int = NUM_VECTORS) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Per-channel parity (``+1`` true, ``-1`` pseudo) of a graph observation.
+
+    The first ``NUM_SCALARS`` / ``NUM_VECTORS`` channels follow this module's layout;
+    channels past them (the task extras, e.g. Ants Sumo's arena radius, arena centre
+    and opponent velocity) are true scalars and vectors.
+
+    Args:
+        num_scalars: ``S`` (at least ``NUM_SCALARS``).
+        num_vectors: ``C`` (at least ``NUM_VECTORS``).
+
+    Returns:
+        ``(scalar_parity [S], vector_parity [C])`` tuples of ``+1`` / ``-1``.
+
+    Raises:
+        ValueError: fewer channels than the layout.
+    """
+    if num_scalars < NUM_SCALARS or num_vectors < NUM_VECTORS:
+        raise ValueError(
+            f"channel_parity: expected at least {NUM_SCALARS} scalars and {NUM_VECTORS} vector channels "
+            f"(the graph observation layout), got {num_scalars} and {num_vectors}"
+        )
+    scalars = [-1 if i in PSEUDOSCALAR_INDICES else 1 for i in range(num_scalars)]
+    vectors = [1] * num_vectors
+    for name in PSEUDOVECTOR_CHANNELS:
+        for c in range(VECTOR_LAYOUT[name].start, VECTOR_LAYOUT[name].stop):
+            vectors[c] = -1
+    return tuple(scalars), tuple(vectors)
 
 
 @dataclass
@@ -216,19 +261,21 @@ class MorphologyStatics:
 _STATE_SCALARS = ("joint_position", "joint_velocity", "height")
 
 
-def morphology_statics(morphology: TensorDictBase) -> MorphologyStatics:
+def morphology_statics(morphology: TensorDictBase, dtype: torch.dtype = torch.float32) -> MorphologyStatics:
     """The morphology-only parts of the observation of a batch (see ``MorphologyStatics``).
 
     Args:
         morphology: ``[B]`` TensorDict with the morphology leaves.
+        dtype: floating dtype of the statics, and so of the observation built from
+            them (the envs use float32; float64 serves exact checks).
 
     Returns:
-        The statics, all float32.
+        The statics in ``dtype``.
     """
     mask = morphology[NODE_MASK_KEY]
-    node = mask.unsqueeze(-1).float()
-    hinge = morphology[JOINT_MASK_KEY].float()
-    bone = morphology[BONE_KEY].float()
+    node = mask.unsqueeze(-1).to(dtype)
+    hinge = morphology[JOINT_MASK_KEY].to(dtype)
+    bone = morphology[BONE_KEY].to(dtype)
     b, n = mask.shape
     is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
     state_channels = {name: bone.new_zeros(b, n, SCALAR_LAYOUT[name].stop - SCALAR_LAYOUT[name].start)
@@ -238,16 +285,16 @@ def morphology_statics(morphology: TensorDictBase) -> MorphologyStatics:
         "hinge_mask": hinge,
         "bone": bone,
         "bone_length": bone.norm(dim=-1, keepdim=True),
-        "radius": morphology[RADIUS_KEY].float().unsqueeze(-1),
-        "gear": morphology[GEAR_KEY].float(),
-        "range": morphology[JOINT_RANGE_KEY].float().flatten(-2),
-        "depth": morphology[DEPTH_KEY].float().unsqueeze(-1),
-        "is_root": is_root.float().unsqueeze(-1),
+        "radius": morphology[RADIUS_KEY].to(dtype).unsqueeze(-1),
+        "gear": morphology[GEAR_KEY].to(dtype),
+        "range": morphology[JOINT_RANGE_KEY].to(dtype).flatten(-2),
+        "depth": morphology[DEPTH_KEY].to(dtype).unsqueeze(-1),
+        "is_root": is_root.to(dtype).unsqueeze(-1),
     }
     scalars = torch.cat([parts[name] for name in SCALAR_LAYOUT], dim=-1) * node
     hinge_node = hinge * node
     real_rows = mask.reshape(-1).nonzero().squeeze(-1)
-    frames = torch.cat([bone.unsqueeze(-1), morphology[JOINT_AXIS_KEY].float().transpose(-1, -2)], dim=-1)
+    frames = torch.cat([bone.unsqueeze(-1), morphology[JOINT_AXIS_KEY].to(dtype).transpose(-1, -2)], dim=-1)
     return MorphologyStatics(
         node=node,
         hinge_node=hinge_node,
@@ -287,13 +334,13 @@ def graph_observation_from_statics(
     # Every channel is written once into the output (no stack / cat copies), then the
     # whole tensor is masked by the node mask; multiplying by 0.0 / 1.0 is exact, so
     # the values equal the masked stack of ``VECTOR_LAYOUT`` bit for bit.
-    vectors = torch.empty(b, n, 3, NUM_VECTORS)
+    vectors = torch.empty(b, n, 3, NUM_VECTORS, dtype=node.dtype)
     torch.sub(position, root.unsqueeze(1), out=vectors[..., VECTOR_LAYOUT["position"].start])
     vectors[..., VECTOR_LAYOUT["linear_velocity"].start] = state.linear_velocity
     vectors[..., VECTOR_LAYOUT["angular_velocity"].start] = state.angular_velocity
     # Bone and hinge axes in world: one small matmul per real node only (padding rows
     # are zero, as the node mask makes them anyway).
-    world = torch.zeros(b * n, 3, 4)
+    world = torch.zeros(b * n, 3, 4, dtype=node.dtype)
     rows = statics.real_rows
     world.index_copy_(0, rows, torch.bmm(rot.reshape(b * n, 3, 3).index_select(0, rows), statics.frames))
     world = world.view(b, n, 3, 4)
@@ -301,7 +348,7 @@ def graph_observation_from_statics(
     target_channel = vectors[..., VECTOR_LAYOUT["target"].start]
     torch.sub(target.unsqueeze(1), position, out=target_channel)
     if target_valid is not None:
-        valid = target_valid.view(-1, 1).float()
+        valid = target_valid.view(-1, 1).to(node.dtype)
         goal = goal * valid
         target_channel.mul_(valid.unsqueeze(-1))
     torch.mul(world[..., 1:], statics.axes_mask, out=vectors[..., VECTOR_LAYOUT["hinge_axes"]])  # [B, N, xyz, k]
@@ -325,25 +372,29 @@ def graph_observation(
     morphology: TensorDictBase,
     target: torch.Tensor,
     target_valid: torch.Tensor | None = None,
+    dtype: torch.dtype = torch.float32,
 ) -> dict[str, torch.Tensor]:
     """Builds the graph observation of a batch.
 
     Args:
-        state: per-node world-frame state (finite).
+        state: per-node world-frame state (finite), in ``dtype``.
         morphology: ``[B]`` TensorDict with the morphology leaves.
-        target: ``[B, 3]`` world position of the task target (the goal).
+        target: ``[B, 3]`` world position of the task target (the goal), in ``dtype``.
         target_valid: ``[B]`` bool; where false the target channels and ``goal`` are
             zero (design stages). ``None``: all valid.
+        dtype: floating dtype of the observation (the envs use float32).
 
     Returns:
         A dict with ``"node_scalars"`` ``[B, N, 26]``, ``"node_vectors"`` ``[B, N, 3, 9]``,
         ``"node_positions"`` ``[B, N, 3]`` and ``"goal"`` ``[B, 3]`` (target minus root),
-        all float32.
+        all in ``dtype``.
     """
-    return graph_observation_from_statics(state, morphology_statics(morphology), target, target_valid)
+    return graph_observation_from_statics(state, morphology_statics(morphology, dtype), target, target_valid)
 
 
 __all__ = [
+    "PSEUDOSCALAR_INDICES",
+    "PSEUDOVECTOR_CHANNELS",
     "BodyState",
     "MorphologyStatics",
     "NUM_SCALARS",
@@ -351,6 +402,7 @@ __all__ = [
     "SCALAR_LAYOUT",
     "VECTOR_CHANNEL_NAMES",
     "VECTOR_LAYOUT",
+    "channel_parity",
     "graph_observation",
     "graph_observation_from_statics",
     "morphology_statics",
