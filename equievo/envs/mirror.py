@@ -23,8 +23,9 @@ obey mirrored dynamics under the same hinge controls. The alternative constructi
 control negated (``range' = [-high, -low]``); ``hinge_sign=-1`` builds it.
 
 ``scene_observation`` compiles one body, sets a state and returns the float64 graph
-observation with everything the networks read. ``body_state_of`` reads the per-node ``BodyState`` of one agent straight from an
-``MjData`` in float64 (``mj_objectVelocity`` in world orientation, independent of
+observation with everything the networks read; ``mirrored_observations`` does so for
+a body and its mirror image. ``body_state_of`` reads the per-node ``BodyState`` of
+one agent straight from an ``MjData`` in float64 (``mj_objectVelocity`` in world orientation, independent of
 ``BatchedPhysics``' batched gathers), for exact checks.
 """
 
@@ -240,6 +241,39 @@ def scene_observation(
     return td
 
 
+def mirrored_observations(
+    morphology: Morphology,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    target: np.ndarray,
+    mirror: np.ndarray,
+    max_nodes: int = 16,
+    hinge_sign: int = 1,
+) -> tuple[TensorDict, TensorDict]:
+    """``scene_observation`` of a body in a state and of its mirror image in the mirrored state.
+
+    Args:
+        morphology: the body.
+        qpos: ``[nq]`` its state. qvel: ``[nv]``.
+        target: ``[3]`` goal (mirrored too).
+        mirror: ``[3, 3]`` world reflection (``vertical_mirror``).
+        max_nodes: padded node count.
+        hinge_sign: construction of the mirror body (``mirror_morphology``).
+
+    Returns:
+        The two float64 observations (node ``i`` of the second is the mirror of node ``i``).
+    """
+    mirrored = mirror_morphology(morphology, hinge_sign)
+    _, index = compile_scene([morphology], max_nodes=max_nodes)
+    _, mirror_index = compile_scene([mirrored], max_nodes=max_nodes)
+    qpos2, qvel2 = mirror_state(qpos, qvel, index[0], mirror_index[0], mirror, hinge_sign=hinge_sign)
+    return (
+        scene_observation(morphology, qpos, qvel, target, max_nodes),
+        scene_observation(mirrored, qpos2, qvel2, mirror @ np.asarray(target, dtype=float), max_nodes),
+    )
+
+
 __all__ = [
-    "BODY_MIRROR", "body_state_of", "mirror_morphology", "mirror_state", "scene_observation", "vertical_mirror",
+    "BODY_MIRROR", "body_state_of", "mirror_morphology", "mirror_state", "mirrored_observations",
+    "scene_observation", "vertical_mirror",
 ]

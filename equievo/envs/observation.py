@@ -115,7 +115,9 @@ component of the bone in the parent's frame (the body mirror is ``S = diag(1, -1
 Hinge angles, velocities, ranges and gears keep their values (they are scalars)."""
 
 
-def channel_parity(num_scalars: int = NUM_SCALARS, num_vectors: int = NUM_VECTORS) -> tuple[tuple[int, ...], tuple[int, ...]]:
+def channel_parity(
+    num_scalars: int = NUM_SCALARS, num_vectors: int = NUM_VECTORS
+) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Per-channel parity (``+1`` true, ``-1`` pseudo) of a graph observation.
 
     The first ``NUM_SCALARS`` / ``NUM_VECTORS`` channels follow this module's layout;

@@ -39,6 +39,7 @@ from equievo.modules.graph_conv import JSMLP, GraphConvNet
 from equievo.modules.inputs import (
     NUM_STAGES,
     GraphInputs,
+    PseudoChannels,
     node_features,
     packed_design_features,
     packed_node_features,
@@ -91,6 +92,10 @@ class CoEvolutionActor(TensorDictModuleBase):
             (``equievo.modules.packed``, the fast path); ``False`` runs the padded
             reference. Both give the same outputs (tested in float64); every head's
             per-node output is zero on padding rows either way.
+        pseudo: pseudo channels of the observation, whose control features are
+            multiplied by the frame's handedness (docs/design.md "Reflections");
+            ``None``: the paper's treatment. Hinge controls are true scalars under
+            the mirror construction used, so the action needs no sign.
     """
 
     def __init__(
@@ -111,8 +116,10 @@ class CoEvolutionActor(TensorDictModuleBase):
         clamp_actions: bool = True,
         trim_padding: bool = True,
         packed: bool = True,
+        pseudo: PseudoChannels | None = None,
     ) -> None:
         super().__init__()
+        self.pseudo = pseudo
         self.in_keys = [
             keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
             keys.NODE_MASK, keys.PARENT, keys.ACTUATOR_MASK, keys.STAGE, keys.STRUCTURE_MASK,
@@ -221,10 +228,10 @@ class CoEvolutionActor(TensorDictModuleBase):
             inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
         )  # fmt: skip
         if graph is None:
-            control = self.control_gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)
+            control = self.control_gnn(node_features(inputs, frame, self.pseudo), inputs.parent, inputs.node_mask)
             return self._node_output(self.control_out, control, inputs.node_mask, num_nodes), frame
         plan = graph.plan(len(self.control_gnn.layers), "all")
-        control = self.control_gnn.forward_packed(packed_node_features(inputs, frame, graph), plan)
+        control = self.control_gnn.forward_packed(packed_node_features(inputs, frame, graph, pseudo=self.pseudo), plan)
         if isinstance(self.control_out, JSMLP):  # slot-indexed weights: needs the padded grid
             return self._node_output(self.control_out, graph.unpack(control), inputs.node_mask, num_nodes), frame
         return graph.unpack(self.control_out(control), num_nodes), frame

@@ -17,7 +17,7 @@ from torch import nn
 
 from equievo import keys
 from equievo.modules.graph_conv import GraphConvNet
-from equievo.modules.inputs import NUM_STAGES, node_features, packed_node_features, read_graph
+from equievo.modules.inputs import NUM_STAGES, PseudoChannels, node_features, packed_node_features, read_graph
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.packed import PackedGraph
 from equievo.modules.subequivariant import make_mlp
@@ -37,6 +37,8 @@ class CoEvolutionCritic(TensorDictModuleBase):
             (same value, less work; see ``equievo.modules.inputs.trim_padding``).
         packed: run on the packed real nodes (the fast path) instead of the padded grid.
         prune: with ``packed``, compute only what reaches the root.
+        pseudo: pseudo channels of the observation (docs/design.md "Reflections"),
+            corrected by the frame's handedness; ``None``: the paper's treatment.
     """
 
     def __init__(
@@ -50,8 +52,10 @@ class CoEvolutionCritic(TensorDictModuleBase):
         trim_padding: bool = True,
         packed: bool = True,
         prune: bool = True,
+        pseudo: PseudoChannels | None = None,
     ) -> None:
         super().__init__()
+        self.pseudo = pseudo
         self.in_keys = [
             keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
             keys.NODE_MASK, keys.PARENT, keys.STAGE,
@@ -81,10 +85,12 @@ class CoEvolutionCritic(TensorDictModuleBase):
             inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
         )  # fmt: skip
         if graph is None:
-            root = self.gnn(node_features(inputs, frame), inputs.parent, inputs.node_mask)[:, 0]
+            root = self.gnn(node_features(inputs, frame, self.pseudo), inputs.parent, inputs.node_mask)[:, 0]
         else:
             plan = graph.plan(len(self.gnn.layers), "root" if self.prune else "all")
-            h = self.gnn.forward_packed(packed_node_features(inputs, frame, graph, plan.input_rows), plan)
+            h = self.gnn.forward_packed(
+                packed_node_features(inputs, frame, graph, plan.input_rows, self.pseudo), plan
+            )
             root = graph.at_roots(h, plan.output_rows)
         value = self.mlp(root)
         td.set(keys.STATE_VALUE, value.reshape(*td.batch_size, 1))

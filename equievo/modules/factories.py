@@ -9,27 +9,37 @@ and picks by ``keys.STAGE``; without design transforms the stage is always CONTR
 so ``"plain"`` and ``"evo"`` build the same networks, as do ``"equi"`` and
 ``"equievo"``. Ablations: ``frame="goal"`` (Evo+DN), ``frame="heading"`` (Evo+HN),
 ``equi_actor`` / ``equi_critic`` (EquiActor, EquiCritic), ``jsmlp``.
+
+``parity`` (docs/design.md "Reflections"): ``"physical"`` (default) treats the
+observation's pseudovectors and pseudoscalars so that a physically mirrored scene
+gets the mirrored action and the same value; ``"paper"`` treats every channel as a
+true vector / scalar, as the paper does (invariant under the formal reflection only).
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Literal
 
+import torch
 from torch import nn
 
 from equievo import keys
 from equievo.modules.actor import CoEvolutionActor
 from equievo.modules.critic import CoEvolutionCritic
 from equievo.modules.frames import GoalFrame, HeadingFrame, IdentityFrame, LocalReferenceFrame
+from equievo.modules.inputs import PseudoChannels
 from equievo.modules.normalizer import GraphObsNormalizer
 
 logger = logging.getLogger(__name__)
 
 Method = Literal["plain", "equi", "evo", "equievo"]
 Frame = Literal["learned", "goal", "heading", "none"]
+Parity = Literal["physical", "paper"]
 METHODS: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
 FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
+PARITIES: tuple[str, ...] = ("physical", "paper")
 #: Vector channel used as ``v`` by the hand-crafted frames (linear velocity, docs/design.md §2).
 VELOCITY_CHANNEL = 1
 
@@ -112,6 +122,57 @@ def _heading_channel(env, heading_channel: int | None) -> int:
     return VELOCITY_CHANNEL
 
 
+def make_pseudo_channels(
+    parity: str,
+    num_scalars: int,
+    num_vectors: int,
+    scalar_parity: Sequence[int] | None = None,
+    vector_parity: Sequence[int] | None = None,
+) -> PseudoChannels | None:
+    """The ``PseudoChannels`` of a parity treatment, or ``None`` when there are none.
+
+    ``"physical"`` takes the parities given, else the graph observation's
+    (``equievo.envs.observation.channel_parity``: its layout, task extras true). A
+    graph narrower than that layout (a synthetic test graph) with no parities given
+    has no known pseudo channels: every channel is taken as true (logged).
+
+    Args:
+        parity: one of ``PARITIES``.
+        num_scalars: ``S``. num_vectors: ``C``.
+        scalar_parity: optional ``+1`` / ``-1`` per scalar column.
+        vector_parity: optional ``+1`` / ``-1`` per vector channel.
+
+    Returns:
+        ``PseudoChannels``, or ``None`` for ``"paper"`` and for graphs without pseudo channels.
+
+    Raises:
+        ValueError: unknown parity, or parities of the wrong length.
+    """
+    _check_choice("parity", parity, PARITIES)
+    if parity == "paper":
+        return None
+    if scalar_parity is None or vector_parity is None:
+        from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, channel_parity
+
+        if num_scalars >= NUM_SCALARS and num_vectors >= NUM_VECTORS:
+            default_s, default_v = channel_parity(num_scalars, num_vectors)
+        else:
+            logger.info(
+                "parity='physical': a %d-scalar, %d-vector graph is narrower than the observation layout "
+                "and no parities were given; every channel is taken as true", num_scalars, num_vectors
+            )
+            default_s, default_v = (1,) * num_scalars, (1,) * num_vectors
+        scalar_parity = default_s if scalar_parity is None else scalar_parity
+        vector_parity = default_v if vector_parity is None else vector_parity
+    widths = (("scalar_parity", scalar_parity, num_scalars), ("vector_parity", vector_parity, num_vectors))
+    for name, values, width in widths:
+        if len(values) != width:
+            raise ValueError(f"{name}: expected {width} entries, got {len(values)}")
+    if all(p > 0 for p in scalar_parity) and all(p > 0 for p in vector_parity):
+        return None
+    return PseudoChannels(scalar_parity, vector_parity)
+
+
 def lrf_options(
     vector_channels: int | tuple[int, ...] | None = None,
     scalar_channels: int | tuple[int, ...] | None = None,
@@ -164,6 +225,7 @@ def make_frame(
     lrf_vector_channels: int | tuple[int, ...] | None = None,
     lrf_scalar_channels: int | tuple[int, ...] | None = None,
     lrf_layers: int | None = None,
+    pseudo: PseudoChannels | None = None,
     **lrf_kwargs,
 ) -> nn.Module:
     """Builds a frame module by name.
@@ -176,6 +238,8 @@ def make_frame(
         lrf_vector_channels: LRF GNN vector channels (``lrf_options``; learned frame only).
         lrf_scalar_channels: LRF GNN scalar channels.
         lrf_layers: LRF message-passing layers.
+        pseudo: pseudo channels (``make_pseudo_channels``): the frame is built from the
+            true channels only; ``None``: from every channel.
         **lrf_kwargs: more ``LocalReferenceFrame`` arguments (``hidden``, ``packed``, ...).
 
     Returns:
@@ -184,13 +248,13 @@ def make_frame(
     _check_choice("frame", name, FRAMES)
     if name == "learned":
         sizes = lrf_options(lrf_vector_channels, lrf_scalar_channels, lrf_layers)
-        return LocalReferenceFrame(num_vectors, num_scalars, **sizes, **lrf_kwargs)
+        return LocalReferenceFrame(num_vectors, num_scalars, **sizes, pseudo=pseudo, **lrf_kwargs)
     if name == "goal":
-        return GoalFrame(second_channel=VELOCITY_CHANNEL)
+        return GoalFrame(second_channel=VELOCITY_CHANNEL, pseudo=pseudo)
     if name == "heading":
         channel = _heading_channel(env, heading_channel)
         second = VELOCITY_CHANNEL if channel != VELOCITY_CHANNEL else 0
-        return HeadingFrame(channel, second_channel=second)
+        return HeadingFrame(channel, second_channel=second, pseudo=pseudo)
     return IdentityFrame()
 
 
@@ -209,6 +273,9 @@ def make_actor(
     lrf_vector_channels: int | tuple[int, ...] | None = None,
     lrf_scalar_channels: int | tuple[int, ...] | None = None,
     lrf_layers: int | None = None,
+    parity: Parity = "physical",
+    scalar_parity: Sequence[int] | None = None,
+    vector_parity: Sequence[int] | None = None,
     **kwargs,
 ) -> CoEvolutionActor:
     """Builds the actor of a method / ablation.
@@ -233,6 +300,9 @@ def make_actor(
             see ``lrf_options``). Used by ``frame="learned"`` only.
         lrf_scalar_channels: LRF GNN scalar channels (``network.scalar_channels``).
         lrf_layers: LRF message-passing layers (default: the tuples' length, else 3).
+        parity: ``"physical"`` or ``"paper"`` (module docstring, ``make_pseudo_channels``).
+        scalar_parity: ``+1`` / ``-1`` per scalar column (default: the env's layout).
+        vector_parity: ``+1`` / ``-1`` per vector channel (default: the env's layout).
         **kwargs: forwarded to ``CoEvolutionActor``.
 
     Returns:
@@ -243,14 +313,15 @@ def make_actor(
     """
     name = resolve_frame(method, frame, equi_actor, "actor")
     dims = graph_dims(env, num_scalars, num_vectors, attribute_dim, max_nodes)
+    pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
         name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
-        lrf_vector_channels, lrf_scalar_channels, lrf_layers,
+        lrf_vector_channels, lrf_scalar_channels, lrf_layers, pseudo=_copy(pseudo),
     )  # fmt: skip
-    normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
+    normalizer = _normalizer(dims, pseudo) if normalize else None
     return CoEvolutionActor(
         dims["num_scalars"], dims["num_vectors"], dims["attribute_dim"], dims["max_nodes"],
-        frame_module, jsmlp=jsmlp, normalizer=normalizer, **kwargs,
+        frame_module, jsmlp=jsmlp, normalizer=normalizer, pseudo=pseudo, **kwargs,
     )  # fmt: skip
 
 
@@ -267,6 +338,9 @@ def make_critic(
     lrf_vector_channels: int | tuple[int, ...] | None = None,
     lrf_scalar_channels: int | tuple[int, ...] | None = None,
     lrf_layers: int | None = None,
+    parity: Parity = "physical",
+    scalar_parity: Sequence[int] | None = None,
+    vector_parity: Sequence[int] | None = None,
     **kwargs,
 ) -> CoEvolutionCritic:
     """Builds the critic of a method / ablation (same mapping as ``make_actor``).
@@ -282,6 +356,9 @@ def make_critic(
         lrf_vector_channels: LRF GNN vector channels (as for ``make_actor``).
         lrf_scalar_channels: LRF GNN scalar channels.
         lrf_layers: LRF message-passing layers.
+        parity: ``"physical"`` or ``"paper"`` (as for ``make_actor``).
+        scalar_parity: ``+1`` / ``-1`` per scalar column (default: the env's layout).
+        vector_parity: ``+1`` / ``-1`` per vector channel (default: the env's layout).
         **kwargs: forwarded to ``CoEvolutionCritic``.
 
     Returns:
@@ -292,9 +369,31 @@ def make_critic(
     """
     name = resolve_frame(method, frame, equi_critic, "critic")
     dims = graph_dims(env, num_scalars, num_vectors, 0, max_nodes if max_nodes is not None else 1)
+    pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
         name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
-        lrf_vector_channels, lrf_scalar_channels, lrf_layers,
+        lrf_vector_channels, lrf_scalar_channels, lrf_layers, pseudo=_copy(pseudo),
     )  # fmt: skip
-    normalizer = GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"]) if normalize else None
-    return CoEvolutionCritic(dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, **kwargs)
+    normalizer = _normalizer(dims, pseudo) if normalize else None
+    return CoEvolutionCritic(
+        dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, pseudo=pseudo, **kwargs
+    )
+
+
+def _pseudo_for(frame: str, parity: str, dims: dict, scalar_parity, vector_parity) -> PseudoChannels | None:
+    """Pseudo channels for a network: none without a frame (``"none"``: nothing is equivariant)."""
+    pseudo = make_pseudo_channels(parity, dims["num_scalars"], dims["num_vectors"], scalar_parity, vector_parity)
+    return None if frame == "none" else pseudo
+
+
+def _copy(pseudo: PseudoChannels | None) -> PseudoChannels | None:
+    """A separate instance for the frame (no module shared between two parents)."""
+    if pseudo is None:
+        return None
+    signs = (torch.where(pseudo.odd_scalars, -1, 1).tolist(), torch.where(pseudo.odd_vectors, -1, 1).tolist())
+    return PseudoChannels(*signs)
+
+
+def _normalizer(dims: dict, pseudo: PseudoChannels | None) -> GraphObsNormalizer:
+    odd = [] if pseudo is None else pseudo.odd_scalars.nonzero().squeeze(-1).tolist()
+    return GraphObsNormalizer(dims["num_scalars"], dims["num_vectors"], odd_scalars=odd)

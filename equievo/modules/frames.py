@@ -21,15 +21,27 @@ Degenerate inputs (``orthonormal_frame``):
   ``e1`` and ``e3``; if all vanish (every vector lies in one vertical plane, a
   reflection-symmetric scene), ``e2 = e3 x e1`` (a fixed handedness) is used.
 * Norms are ``sqrt(|x|^2 + tiny)``, so neither values nor gradients are ever NaN.
+
+Physical reflections (docs/design.md "Reflections"): a mirrored body's angular
+velocity and hinge axes are pseudovectors (``-R z``), which would make the frame
+non-equivariant under a physical mirror. Given ``pseudo`` (``PseudoChannels``), every
+frame builds itself from the true vectors and true scalars only (the LRF's GNN input
+and the fallbacks), so ``O -> R O`` for the physical mirror too, and
+``frame_handedness`` (``det O``) tells the parity of the scene.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from equievo.modules.message_passing import SubequivariantGNN
 from equievo.modules.packed import PackedGraph
+
+if TYPE_CHECKING:
+    from equievo.modules.inputs import PseudoChannels
 
 
 def canonicalize(frame: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
@@ -47,6 +59,32 @@ def canonicalize(frame: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:
     if vectors.ndim == 3:
         return torch.einsum("bji,bjc->bic", frame, vectors)
     return torch.einsum("bji,bnjc->bnic", frame, vectors)
+
+
+def frame_handedness(frame: torch.Tensor) -> torch.Tensor:
+    """``det O`` of orthonormal frames, exactly ``+1`` or ``-1``: ``sign(e1 . (e2 x e3))``.
+
+    Args:
+        frame: ``[B, 3, 3]`` orthonormal frames, columns ``e1, e2, e3``.
+
+    Returns:
+        ``[B]``, in the frame's dtype (``+1`` where the triple product is 0, which an
+        orthonormal frame never has).
+    """
+    e1, e2, e3 = frame.unbind(-1)
+    triple = (e1 * torch.linalg.cross(e2, e3, dim=-1)).sum(-1)
+    return torch.where(triple < 0, -1.0, 1.0).to(frame.dtype)
+
+
+def _true_fallbacks(vectors, positions, node_mask, pseudo: PseudoChannels | None) -> torch.Tensor:
+    if pseudo is not None:
+        vectors = pseudo.true_vectors(vectors)
+    return fallback_vectors(vectors, positions, node_mask)
+
+
+def _check_true_channel(pseudo: PseudoChannels | None, channel: int, name: str) -> None:
+    if pseudo is not None and bool(pseudo.odd_vectors[channel]):
+        raise ValueError(f"{name}: vector channel {channel} is a pseudovector; a frame axis needs a true vector")
 
 
 def _safe_norm(x: torch.Tensor, tiny: float) -> torch.Tensor:
@@ -148,6 +186,9 @@ class LocalReferenceFrame(nn.Module):
         eps: guard blend scale of ``orthonormal_frame``.
         packed: run on the packed real nodes (the fast path) instead of the padded grid.
         prune: with ``packed``, compute only what reaches the root.
+        pseudo: pseudo channels of the observation (``PseudoChannels``): the GNN and the
+            fallbacks read the true channels only (module docstring). ``None``: every
+            channel (the paper).
     """
 
     def __init__(
@@ -162,8 +203,17 @@ class LocalReferenceFrame(nn.Module):
         eps: float = 1e-8,
         packed: bool = True,
         prune: bool = True,
+        pseudo: PseudoChannels | None = None,
     ) -> None:
         super().__init__()
+        if pseudo is not None:
+            if (pseudo.odd_vectors.numel(), pseudo.odd_scalars.numel()) != (in_vectors, in_scalars):
+                raise ValueError(
+                    f"LocalReferenceFrame argument 'pseudo': expected parities of {in_scalars} scalars and "
+                    f"{in_vectors} vectors, got {pseudo.odd_scalars.numel()} and {pseudo.odd_vectors.numel()}"
+                )
+            in_vectors, in_scalars = pseudo.num_true_vectors, pseudo.num_true_scalars
+        self.pseudo = pseudo
         self.gnn = SubequivariantGNN(
             in_vectors, in_scalars, vector_channels, scalar_channels, num_layers, hidden, basis_vectors
         )
@@ -201,6 +251,8 @@ class LocalReferenceFrame(nn.Module):
 
         Args: as ``predict_candidates``.
         """
+        if self.pseudo is not None:
+            vectors, scalars = self.pseudo.true_vectors(vectors), self.pseudo.true_scalars(scalars)
         if not self.packed:
             z, _ = self.gnn(vectors, scalars, positions, gravity, parent, node_mask)
             return z[:, 0]
@@ -241,7 +293,7 @@ class LocalReferenceFrame(nn.Module):
             ``[B, 3, 3]`` frame, columns ``e1, e2, e3``.
         """
         u, v = self.predict_candidates(vectors, scalars, positions, gravity, parent, node_mask, graph)
-        fallbacks = fallback_vectors(vectors, positions, node_mask)
+        fallbacks = _true_fallbacks(vectors, positions, node_mask, self.pseudo)
         return orthonormal_frame(u, v, gravity, fallbacks, self.eps)
 
 
@@ -257,12 +309,18 @@ class GoalFrame(nn.Module):
     Args:
         second_channel: root vector channel used as ``v``.
         eps: guard blend scale.
+        pseudo: pseudo channels (fallbacks from true vectors only); ``None``: all.
+
+    Raises:
+        ValueError: ``second_channel`` is a pseudovector channel.
     """
 
-    def __init__(self, second_channel: int = 1, eps: float = 1e-8) -> None:
+    def __init__(self, second_channel: int = 1, eps: float = 1e-8, pseudo: PseudoChannels | None = None) -> None:
         super().__init__()
+        _check_true_channel(pseudo, second_channel, "GoalFrame argument 'second_channel'")
         self.second_channel = second_channel
         self.eps = eps
+        self.pseudo = pseudo
 
     def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None, graph=None):
         """Builds ``O`` from the goal (same signature as ``LocalReferenceFrame``).
@@ -277,7 +335,7 @@ class GoalFrame(nn.Module):
         """
         if goal is None:
             raise ValueError("GoalFrame needs the goal vector (keys.GOAL, [B, 3]), got None")
-        fallbacks = fallback_vectors(vectors, positions, node_mask)
+        fallbacks = _true_fallbacks(vectors, positions, node_mask, self.pseudo)
         return orthonormal_frame(goal, vectors[:, 0, :, self.second_channel], gravity, fallbacks, self.eps)
 
 
@@ -293,13 +351,22 @@ class HeadingFrame(nn.Module):
         heading_channel: root vector channel giving the heading.
         second_channel: root vector channel used as ``v``.
         eps: guard blend scale.
+        pseudo: pseudo channels (fallbacks from true vectors only); ``None``: all.
+
+    Raises:
+        ValueError: ``heading_channel`` or ``second_channel`` is a pseudovector channel.
     """
 
-    def __init__(self, heading_channel: int, second_channel: int = 1, eps: float = 1e-8) -> None:
+    def __init__(
+        self, heading_channel: int, second_channel: int = 1, eps: float = 1e-8, pseudo: PseudoChannels | None = None
+    ) -> None:
         super().__init__()
+        _check_true_channel(pseudo, heading_channel, "HeadingFrame argument 'heading_channel'")
+        _check_true_channel(pseudo, second_channel, "HeadingFrame argument 'second_channel'")
         self.heading_channel = heading_channel
         self.second_channel = second_channel
         self.eps = eps
+        self.pseudo = pseudo
 
     def forward(self, vectors, scalars, positions, gravity, parent, node_mask, goal=None, graph=None):
         """Builds ``O`` from the heading (same signature as ``LocalReferenceFrame``).
@@ -312,7 +379,7 @@ class HeadingFrame(nn.Module):
             ``[B, 3, 3]`` frame.
         """
         root = vectors[:, 0]
-        fallbacks = fallback_vectors(vectors, positions, node_mask)
+        fallbacks = _true_fallbacks(vectors, positions, node_mask, self.pseudo)
         return orthonormal_frame(
             root[..., self.heading_channel], root[..., self.second_channel], gravity, fallbacks, self.eps
         )

@@ -7,19 +7,29 @@ back with ``pad_nodes``); ``select_samples`` picks a subset of the batch (the ac
 runs each head on its own stage's samples only); ``node_features`` builds the invariant per-node input of the topological GNNs:
 the node scalars, the node vectors projected into a frame (Eq. 12) and flattened,
 and a one-hot of the stage.
+
+Physical reflections (docs/design.md "Reflections"): with a ``PseudoChannels`` the
+features of pseudovector channels (``O^T z``) and of pseudoscalar columns are multiplied
+by the frame's handedness ``det O`` (``frame_handedness``). The frame is equivariant
+(``O -> R O`` under a mirror ``R``, so ``det O`` changes sign) and a pseudo quantity
+changes sign relative to a true one, so the product is invariant under the physical
+mirror, and unchanged under rotations (``det O`` is). Without one, every channel is
+treated as a true scalar or vector (the paper's formal treatment).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torch import nn
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.modules.frames import canonicalize
+from equievo.modules.frames import canonicalize, frame_handedness
 from equievo.modules.packed import PackedGraph
 
 NUM_STAGES = len(Stage)
@@ -48,6 +58,71 @@ GRAPH_KEYS: dict[str, NestedKey] = {
     "node_mask": keys.NODE_MASK,
     "stage": keys.STAGE,
 }
+
+
+class PseudoChannels(nn.Module):
+    """Which observation channels are odd under a physical mirror, and their invariant form.
+
+    Holds no parameters (its buffers are not saved in the ``state_dict``).
+
+    Args:
+        scalar_parity: per ``keys.NODE_SCALARS`` column ``+1`` (scalar) or ``-1``
+            (pseudoscalar), e.g. ``equievo.envs.observation.channel_parity()[0]``.
+        vector_parity: per ``keys.NODE_VECTORS`` channel ``+1`` (vector) or ``-1``
+            (pseudovector).
+
+    Raises:
+        ValueError: an entry other than ``+1`` / ``-1``.
+    """
+
+    def __init__(self, scalar_parity: Sequence[int], vector_parity: Sequence[int]) -> None:
+        super().__init__()
+        for name, parity in (("scalar_parity", scalar_parity), ("vector_parity", vector_parity)):
+            bad = [p for p in parity if p not in (1, -1)]
+            if bad:
+                raise ValueError(f"PseudoChannels argument {name!r}: expected entries +1 or -1, got {bad}")
+        odd_s = torch.tensor([p < 0 for p in scalar_parity], dtype=torch.bool)
+        odd_v = torch.tensor([p < 0 for p in vector_parity], dtype=torch.bool)
+        self.register_buffer("odd_scalars", odd_s, persistent=False)
+        self.register_buffer("odd_vectors", odd_v, persistent=False)
+        self.register_buffer("true_scalar_index", (~odd_s).nonzero().squeeze(-1), persistent=False)
+        self.register_buffer("true_vector_index", (~odd_v).nonzero().squeeze(-1), persistent=False)
+
+    @property
+    def num_true_scalars(self) -> int:
+        """Scalar columns that are true scalars."""
+        return int(self.true_scalar_index.numel())
+
+    @property
+    def num_true_vectors(self) -> int:
+        """Vector channels that are true vectors."""
+        return int(self.true_vector_index.numel())
+
+    def _check(self, key: NestedKey, width: int, expected: int) -> None:
+        if width != expected:
+            raise ValueError(f"{key!r}: PseudoChannels expected {expected} channels, got {width}")
+
+    def true_scalars(self, scalars: torch.Tensor) -> torch.Tensor:
+        """The true-scalar columns of ``[..., S]``."""
+        self._check(keys.NODE_SCALARS, scalars.shape[-1], self.odd_scalars.numel())
+        return scalars.index_select(-1, self.true_scalar_index)
+
+    def true_vectors(self, vectors: torch.Tensor) -> torch.Tensor:
+        """The true-vector channels of ``[..., 3, C]``."""
+        self._check(keys.NODE_VECTORS, vectors.shape[-1], self.odd_vectors.numel())
+        return vectors.index_select(-1, self.true_vector_index)
+
+    def correct_scalars(self, scalars: torch.Tensor, handedness: torch.Tensor) -> torch.Tensor:
+        """Pseudoscalar columns of ``[..., S]`` times ``handedness`` ``[...]`` (broadcast over columns)."""
+        self._check(keys.NODE_SCALARS, scalars.shape[-1], self.odd_scalars.numel())
+        sign = torch.where(self.odd_scalars, handedness.unsqueeze(-1).to(scalars.dtype), 1.0)
+        return scalars * sign
+
+    def correct_vectors(self, vectors: torch.Tensor, handedness: torch.Tensor) -> torch.Tensor:
+        """Pseudovector channels of ``[..., 3, C]`` times ``handedness`` ``[...]``."""
+        self._check(keys.NODE_VECTORS, vectors.shape[-1], self.odd_vectors.numel())
+        sign = torch.where(self.odd_vectors, handedness[..., None, None].to(vectors.dtype), 1.0)
+        return vectors * sign
 
 
 def read_graph(
@@ -166,24 +241,35 @@ def stage_one_hot(stage: torch.Tensor, num_nodes: int, dtype: torch.dtype) -> to
     return one_hot[:, None, :].expand(-1, num_nodes, -1)
 
 
-def node_features(inputs: GraphInputs, frame: torch.Tensor) -> torch.Tensor:
+def node_features(inputs: GraphInputs, frame: torch.Tensor, pseudo: PseudoChannels | None = None) -> torch.Tensor:
     """Invariant node input: ``[h_i, flatten(O^T z_i), one_hot(stage)]``.
 
     Args:
         inputs: the graph observation.
         frame: ``[B, 3, 3]`` frame (identity for the non-equivariant baselines).
+        pseudo: pseudo channels, corrected by ``det O`` (module docstring); ``None``:
+            every channel true (the paper).
 
     Returns:
         ``[B, N, S + 3 C + 3]``, zero on padding rows.
     """
-    z = canonicalize(frame, inputs.vectors).flatten(-2)
-    n = inputs.scalars.shape[1]
-    feats = torch.cat([inputs.scalars, z, stage_one_hot(inputs.stage, n, z.dtype)], dim=-1)
+    z = canonicalize(frame, inputs.vectors)
+    scalars = inputs.scalars
+    if pseudo is not None:
+        hand = frame_handedness(frame)[:, None]  # [B, 1]: broadcast over nodes
+        z, scalars = pseudo.correct_vectors(z, hand), pseudo.correct_scalars(scalars, hand)
+    z = z.flatten(-2)
+    n = scalars.shape[1]
+    feats = torch.cat([scalars, z, stage_one_hot(inputs.stage, n, z.dtype)], dim=-1)
     return feats * inputs.node_mask[..., None].to(feats.dtype)
 
 
 def packed_node_features(
-    inputs: GraphInputs, frame: torch.Tensor, graph: PackedGraph, rows: torch.Tensor | None = None
+    inputs: GraphInputs,
+    frame: torch.Tensor,
+    graph: PackedGraph,
+    rows: torch.Tensor | None = None,
+    pseudo: PseudoChannels | None = None,
 ) -> torch.Tensor:
     """``node_features`` on packed real nodes (the same values, without padding rows).
 
@@ -192,14 +278,20 @@ def packed_node_features(
         frame: ``[B, 3, 3]`` frame.
         graph: ``PackedGraph`` of ``inputs``.
         rows: optional packed rows to compute (default: all real nodes).
+        pseudo: pseudo channels (as for ``node_features``).
 
     Returns:
         ``[R, S + 3 C + 3]`` for the packed rows.
     """
     vectors = graph.pack(inputs.vectors, rows)
-    z = torch.einsum("rji,rjc->ric", graph.per_node(frame, rows), vectors).flatten(-2)
+    z = torch.einsum("rji,rjc->ric", graph.per_node(frame, rows), vectors)
+    scalars = graph.pack(inputs.scalars, rows)
+    if pseudo is not None:
+        hand = graph.per_node(frame_handedness(frame), rows)
+        z, scalars = pseudo.correct_vectors(z, hand), pseudo.correct_scalars(scalars, hand)
+    z = z.flatten(-2)
     one_hot = torch.nn.functional.one_hot(graph.per_node(inputs.stage, rows).long(), NUM_STAGES).to(z.dtype)
-    return torch.cat([graph.pack(inputs.scalars, rows), z, one_hot], dim=-1)
+    return torch.cat([scalars, z, one_hot], dim=-1)
 
 
 def packed_design_features(inputs: GraphInputs, graph: PackedGraph) -> torch.Tensor:

@@ -6,9 +6,15 @@ a running mean of its squared norm (no centring), which commutes with every rota
 and reflection. Statistics are over real nodes only and live in buffers (saved in the
 ``state_dict``). They change only through ``update``; ``forward`` never updates, so
 an actor evaluated during collection and during the PPO update sees the same stats.
+
+Pseudoscalar columns (``odd_scalars``: they change sign under a physical mirror,
+docs/design.md "Reflections") are divided by their running root mean square and never
+centred, so their normalised value is odd too and stays a pseudoscalar.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -22,11 +28,17 @@ class GraphObsNormalizer(nn.Module):
         num_vectors: ``C``.
         eps: variance floor.
         clip: scalars are clipped to ``[-clip, clip]`` after normalising (scalars only).
+        odd_scalars: scalar columns scaled by their root mean square, not centred.
     """
 
-    def __init__(self, num_scalars: int, num_vectors: int, eps: float = 1e-4, clip: float = 10.0) -> None:
+    def __init__(
+        self, num_scalars: int, num_vectors: int, eps: float = 1e-4, clip: float = 10.0, odd_scalars: Sequence[int] = ()
+    ) -> None:
         super().__init__()
         self.eps, self.clip = eps, clip
+        odd = torch.zeros(num_scalars, dtype=torch.bool)
+        odd[list(odd_scalars)] = True
+        self.register_buffer("odd_scalars", odd, persistent=False)
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
         self.register_buffer("scalar_mean", torch.zeros(num_scalars, dtype=torch.float64))
         self.register_buffer("scalar_m2", torch.zeros(num_scalars, dtype=torch.float64))
@@ -83,8 +95,12 @@ class GraphObsNormalizer(nn.Module):
         """
         dtype = scalars.dtype
         if self.count > 1:
-            var = (self.scalar_m2 / self.count).clamp_min(self.eps)
-            scalars = ((scalars - self.scalar_mean.to(dtype)) / var.sqrt().to(dtype)).clamp(-self.clip, self.clip)
+            var, mean = self.scalar_m2 / self.count, self.scalar_mean
+            if bool(self.odd_scalars.any()):
+                var = torch.where(self.odd_scalars, var + mean.square(), var)
+                mean = torch.where(self.odd_scalars, 0.0, mean)
+            var = var.clamp_min(self.eps)
+            scalars = ((scalars - mean.to(dtype)) / var.sqrt().to(dtype)).clamp(-self.clip, self.clip)
         vec_scale = self.vector_sq.clamp_min(self.eps).sqrt().to(dtype)
         vectors = vectors / vec_scale
         positions = positions / self.position_sq.clamp_min(self.eps).sqrt().to(dtype)

@@ -16,7 +16,14 @@ import torch
 
 from equievo import keys
 from equievo.envs import compile_scene, preset
-from equievo.envs.mirror import BODY_MIRROR, mirror_morphology, mirror_state, scene_observation, vertical_mirror
+from equievo.envs.mirror import (
+    BODY_MIRROR,
+    mirror_morphology,
+    mirror_state,
+    mirrored_observations,
+    scene_observation,
+    vertical_mirror,
+)
 from equievo.envs.morphology import Hinge, Morphology, Node
 from equievo.envs.observation import (
     NUM_SCALARS,
@@ -36,9 +43,8 @@ def evolved_body() -> Morphology:
     body = preset("four_leg")
     nodes = list(body.nodes)
     nodes[2] = Node(parent=0, bone=(-0.45, 0.3, 0.05), radius=0.07, hinges=nodes[2].hinges)
-    nodes.append(
-        Node(1, (0.3, 0.1, -0.2), 0.06, [Hinge((0.2, 0.9, 0.3), (-0.5, 0.7), 90.0), Hinge((1.0, -0.2, 0.4), (-0.3, 0.4), 60.0)])
-    )
+    two = [Hinge((0.2, 0.9, 0.3), (-0.5, 0.7), 90.0), Hinge((1.0, -0.2, 0.4), (-0.3, 0.4), 60.0)]
+    nodes.append(Node(1, (0.3, 0.1, -0.2), 0.06, two))
     nodes.append(
         Node(
             3, (-0.1, -0.35, -0.15), 0.05,
@@ -68,12 +74,8 @@ def random_state(morphology: Morphology, seed: int) -> tuple[np.ndarray, np.ndar
 
 def mirrored_pair(morphology: Morphology, seed: int, mirror: np.ndarray, hinge_sign: int = 1):
     """Observations of a body in a random state and of its mirror image in the mirrored state."""
-    mirrored = mirror_morphology(morphology, hinge_sign)
     qpos, qvel, target = random_state(morphology, seed)
-    _, index = compile_scene([morphology], max_nodes=N)
-    _, mirror_index = compile_scene([mirrored], max_nodes=N)
-    qpos2, qvel2 = mirror_state(qpos, qvel, index[0], mirror_index[0], mirror, hinge_sign=hinge_sign)
-    return scene_observation(morphology, qpos, qvel, target, N), scene_observation(mirrored, qpos2, qvel2, mirror @ target, N)
+    return mirrored_observations(morphology, qpos, qvel, target, mirror, N, hinge_sign)
 
 
 def reflect(mirror: np.ndarray, vectors: torch.Tensor) -> torch.Tensor:

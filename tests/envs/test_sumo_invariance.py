@@ -91,11 +91,11 @@ def _act_and_value(actor, critic, td):
     return out.get(keys.LOC), out.get(keys.ACTION), out.get(keys.STATE_VALUE)
 
 
-def _networks(env, method):
+def _networks(env, method, parity="physical"):
     torch.manual_seed(0)
     dims = env.graph_dims()
-    actor = make_actor(method=method, **dims)
-    critic = make_critic(method=method, num_scalars=dims["num_scalars"], num_vectors=dims["num_vectors"])
+    actor = make_actor(method=method, parity=parity, **dims)
+    critic = make_critic(method=method, num_scalars=dims["num_scalars"], num_vectors=dims["num_vectors"], parity=parity)
     return actor, critic
 
 
@@ -115,7 +115,9 @@ def test_equievo_action_and_value_unchanged_by_scene_rotation(scene_pair):
 @pytest.mark.parametrize("reflect", [True, False])
 def test_equievo_invariant_under_og3_on_the_real_observation(scene_pair, reflect):
     env, td, _ = scene_pair
-    actor, critic = _networks(env, "equievo")
+    # apply_og3 reflects every channel formally: the paper's symmetry (the physical mirror,
+    # which maps pseudovectors to -R z, is tested in tests/modules/test_physical_reflection.py)
+    actor, critic = _networks(env, "equievo", "paper" if reflect else "physical")
     g, _ = random_og3_element(torch.Generator().manual_seed(4), torch.float32, reflect=reflect)
     a = _agents(td, 0)
     moved = apply_og3(a, g, vector_keys=AGENT_VECTORS)
