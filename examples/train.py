@@ -126,6 +126,7 @@ def make_networks(
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
         attribute_init_log_std=n.attribute_log_std,
+        parity=n.parity,
         **lrf_options(cfg),
         **dims,
     )
@@ -136,6 +137,7 @@ def make_networks(
         equi_critic=m.critic_frame != "none",
         gnn_hidden=n.value_hidden,
         mlp_hidden=n.value_mlp,
+        parity=n.parity,
         **lrf_options(cfg),
         **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
     )

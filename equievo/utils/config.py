@@ -227,6 +227,9 @@ class NetworkConfig:
         control_log_std: initial log standard deviation of the control Gaussian.
         attribute_log_std: initial log standard deviation of the attribute Gaussian
             (both reference codebases: -2.3, sigma 0.1).
+        parity: reflections, physically (``"physical"``: a mirrored scene gets the
+            mirrored action and the same value) or formally as the paper
+            (``"paper"``); docs/design.md "Reflections".
     """
 
     structure_hidden: tuple[int, ...] = (64, 64, 64)
@@ -238,6 +241,7 @@ class NetworkConfig:
     value_mlp: tuple[int, ...] = (512, 256)
     control_log_std: float = 0.0
     attribute_log_std: float = -2.3
+    parity: Literal["physical", "paper"] = "physical"
 
 
 @dataclasses.dataclass

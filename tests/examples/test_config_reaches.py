@@ -321,13 +321,30 @@ NETWORK = {
     "value_mlp": ("13", lambda a, c: c.mlp[0].out_features, 13),
     "control_log_std": ("0.7", lambda a, c: float(a.control_log_std.detach()[0]), 0.7),
 }
+COVERED_ELSEWHERE_PARITY = {"parity"}  # test_parity_reaches_both_networks
 COVERED_ELSEWHERE = {"attribute_log_std", "vector_channels", "scalar_channels"}  # tests above
 
 
 def test_every_network_field_is_covered():
     from equievo.utils.config import NetworkConfig
 
-    assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(NETWORK) | COVERED_ELSEWHERE
+    assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(NETWORK) | COVERED_ELSEWHERE | COVERED_ELSEWHERE_PARITY
+
+
+@pytest.mark.parametrize("method", [["method=equievo"], ["method=evo", "method.frame=goal"]])
+def test_parity_reaches_both_networks(method):
+    """network.parity: 'physical' (default) gives the actor, the critic and their frames the
+    observation's pseudo channels; 'paper' gives none."""
+    def pseudo(overrides):
+        cfg = make_config(BASE + method + overrides)
+        env = train.make_env(cfg, cfg.collector.num_envs, 0)
+        actor, critic = train.make_networks(cfg, env)
+        return [m.pseudo is not None for m in (actor, actor.frame, critic, critic.frame)]
+
+    assert pseudo([]) == [True, True, True, True]
+    assert pseudo(["network.parity=paper"]) == [False, False, False, False]
+    with pytest.raises(ConfigError, match="parity"):
+        pseudo(["network.parity=formal"])
 
 
 @pytest.mark.parametrize("field", sorted(NETWORK))
