@@ -219,3 +219,25 @@ def test_channel_parity_covers_the_layout_and_task_extras():
     assert s[NUM_SCALARS:] == (1,) and v[NUM_VECTORS:] == (1, 1)
     with pytest.raises(ValueError, match="at least 26 scalars"):
         channel_parity(5, 9)
+
+
+def test_humanoid_preset_mixes_both_conventions():
+    """Left vs right: ``y`` hinges follow ``-S a``, ``x`` hinges ``S a``, thigh ``z`` neither."""
+    body = preset("humanoid")
+    names = [node.name for node in body.nodes]
+    kinds = {}
+    for sign in (1, -1):
+        mirrored = mirror_morphology(body, sign)
+        for i, node in enumerate(body.nodes):
+            if not node.name.endswith("_l"):
+                continue
+            right = body.nodes[names.index(node.name[:-2] + "_r")]
+            assert np.allclose(mirrored.nodes[i].bone, right.bone)
+            for k, (h, g) in enumerate(zip(mirrored.nodes[i].hinges, right.hinges)):
+                if np.allclose(h.axis, g.axis) and np.allclose(h.range, g.range):
+                    kinds[(node.name, k)] = sign
+    axis_of = {(n.name, k): h.axis for n in body.nodes if n.name.endswith("_l") for k, h in enumerate(n.hinges)}
+    for key, axis in axis_of.items():
+        expected = {(0.0, 1.0, 0.0): 1, (1.0, 0.0, 0.0): -1}.get(tuple(axis))
+        assert kinds.get(key) == expected, key
+    assert axis_of[("thigh_l", 1)] == (0.0, 0.0, 1.0) and ("thigh_l", 1) not in kinds
