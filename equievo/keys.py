@@ -66,7 +66,12 @@ SCALE: NestedKey = "scale"  # [B, N, 3] control std
 STRUCTURE_LOGITS: NestedKey = (DESIGN, "structure_logits")  # [B, N, 3]
 ATTRIBUTE_LOC: NestedKey = (DESIGN, "attribute_loc")  # [B, N, A]
 ATTRIBUTE_SCALE: NestedKey = (DESIGN, "attribute_scale")  # [B, N, A]
-LOG_PROB: NestedKey = "sample_log_prob"  # [B] sum over the stage's valid nodes
+LOG_PROB: NestedKey = "sample_log_prob"  # [B] sum over the stage's valid nodes (sum of the heads')
+# per-head log-probabilities written by TorchRL's ProbabilisticTensorDictModule (its "<sample>_log_prob"
+# names); a head whose stage is not the sample's writes 0
+CONTROL_LOG_PROB: NestedKey = "action_sample_log_prob"  # [B]
+STRUCTURE_LOG_PROB: NestedKey = (DESIGN, "structure_action_log_prob")  # [B]
+ATTRIBUTE_LOG_PROB: NestedKey = (DESIGN, "attribute_sample_log_prob")  # [B]
 STATE_VALUE: NestedKey = "state_value"  # [B, 1]
 ADVANTAGE: NestedKey = "advantage"  # [B, 1]
 VALUE_TARGET: NestedKey = "value_target"  # [B, 1]

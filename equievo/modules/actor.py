@@ -1,36 +1,53 @@
-"""The co-evolution actor: structure, attribute and control heads picked by stage.
+"""The co-evolution actor: a TorchRL probabilistic policy with one head per stage.
 
-Contract (what any policy swapped in for ``CoEvolutionActor`` must satisfy; see
-docs/design.md §2, §5). Reads:
+``CoEvolutionActor`` is a tensordict ``ProbabilisticTensorDictSequential`` of three
+modules (paper Eqs. 3, 13; Algorithm 1; docs/design.md §5):
 
-* ``keys.NODE_SCALARS`` ``[B, N, S]``, ``keys.NODE_VECTORS`` ``[B, N, 3, C]``,
-  ``keys.NODE_POSITIONS`` ``[B, N, 3]``, ``keys.GRAVITY`` ``[B, 3]``, ``keys.GOAL`` ``[B, 3]``;
-* ``keys.NODE_MASK``, ``keys.PARENT`` ``[B, N]``; ``keys.ACTUATOR_MASK`` ``[B, N, 3]``;
-* ``keys.STAGE`` ``[B]`` (missing means CONTROL) and ``keys.STRUCTURE_MASK``
-  ``[B, N, 3]`` (missing means every choice valid).
+1. :class:`StageHeads` (the networks) reads the graph observation and writes the
+   distribution parameters ``keys.LOC``, ``keys.SCALE``, ``keys.STRUCTURE_LOGITS``,
+   ``keys.ATTRIBUTE_LOC``, ``keys.ATTRIBUTE_SCALE`` and the frame ``keys.LRF``;
+2. a ``ProbabilisticTensorDictModule`` over :func:`equievo.modules.heads.stage_distribution`,
+   a ``CompositeDistribution`` of a ``MaskedNodeCategorical`` (structure) and two
+   ``MaskedNormal`` (attribute, control) heads, samples ``keys.STRUCTURE_ACTION``,
+   ``keys.ATTRIBUTE_SAMPLE``, ``keys.ACTION_SAMPLE`` and writes their log-probabilities
+   (``keys.STRUCTURE_LOG_PROB``, ``keys.ATTRIBUTE_LOG_PROB``, ``keys.CONTROL_LOG_PROB``);
+3. :class:`StageActions` clamps the samples into ``keys.ACTION`` and
+   ``keys.ATTRIBUTE_ACTION`` (the env's ``[-1, 1]``) and writes ``keys.LOG_PROB`` ``[B]``,
+   the sum of the heads' log-probabilities.
 
-Writes: ``keys.ACTION`` ``[B, N, 3]`` (clamped to [-1, 1]), ``keys.STRUCTURE_ACTION``
-``[B, N]`` int64, ``keys.ATTRIBUTE_ACTION`` ``[B, N, A]`` (clamped), each zero for the
-samples of the other stages and on invalid entries; the parameters ``keys.LOC``,
-``keys.SCALE``, ``keys.STRUCTURE_LOGITS``, ``keys.ATTRIBUTE_LOC``, ``keys.ATTRIBUTE_SCALE``;
-the unclamped samples ``keys.ACTION_SAMPLE`` and ``keys.ATTRIBUTE_SAMPLE``; ``keys.LRF``
-``[B, 3, 3]``; and ``keys.LOG_PROB`` ``[B]``: the log-probability of the *unclamped*
-sample of the sample's own stage, summed over that stage's valid entries (actuated
-hinges for control, real nodes for design). For PPO it also offers
-``log_prob_and_entropy(td) -> (log_prob [B], entropy [B])`` on stored actions
-(``equievo.objectives.StageAwareActor``).
+Each head's mask includes "the sample is in my stage", so per sample only the active
+stage's head decides the action (the others sample zeros) and the log-probability;
+padding nodes, absent hinges and attribute entries outside ``keys.ATTRIBUTE_MASK``
+contribute exactly zero. ``actor.get_dist(td)`` returns the composite distribution of
+stored transitions, so TorchRL's losses (``CoEvolutionPPOLoss``, ``ClipPPOLoss``) work
+with it as with any probabilistic policy.
 
-Deterministic mode (loc / argmax) is on when torchrl's
-``set_exploration_type(ExplorationType.DETERMINISTIC)`` (or ``MODE`` / ``MEAN``) is set.
+Reads ``keys.NODE_SCALARS`` ``[B, N, S]``, ``keys.NODE_VECTORS`` ``[B, N, 3, C]``,
+``keys.NODE_POSITIONS`` ``[B, N, 3]``, ``keys.GRAVITY`` ``[B, 3]``, ``keys.GOAL`` ``[B, 3]``,
+``keys.NODE_MASK``, ``keys.PARENT`` ``[B, N]``, ``keys.ACTUATOR_MASK`` ``[B, N, 3]``,
+``keys.STAGE`` ``[B]`` (missing means CONTROL), ``keys.STRUCTURE_MASK`` ``[B, N, 3]``
+(missing: every choice valid) and ``keys.ATTRIBUTE_MASK`` ``[B, N, A]`` (missing: every
+entry of the real nodes). Any batch shape works.
+
+Sampling follows tensordict's interaction type (torchrl's ``set_exploration_type``):
+``RANDOM`` (also the default outside any context) samples; ``DETERMINISTIC``, ``MODE``
+and ``MEAN`` take the means and the most likely structure choices.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import (
+    InteractionType,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModuleBase,
+)
+from torch import distributions as D
 from torch import nn
-from torchrl.envs.utils import ExplorationType, exploration_type
 
 from equievo import keys
 from equievo.episode import Stage
@@ -51,13 +68,21 @@ from equievo.modules.inputs import (
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.packed import PackedGraph
 
-_DETERMINISTIC = (ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN)
 NUM_STRUCTURE_CHOICES = 3  # no-op, add child, remove
 HINGES = 3
+#: Where :func:`heads.stage_distribution` reads each argument.
+DISTRIBUTION_KEYS: Mapping[str, keys.NestedKey] = {
+    "loc": keys.LOC, "scale": keys.SCALE, "actuator_mask": keys.ACTUATOR_MASK,
+    "logits": keys.STRUCTURE_LOGITS, "structure_mask": keys.STRUCTURE_MASK,
+    "attribute_loc": keys.ATTRIBUTE_LOC, "attribute_scale": keys.ATTRIBUTE_SCALE,
+    "attribute_mask": keys.ATTRIBUTE_MASK, "node_mask": keys.NODE_MASK, "stage": keys.STAGE,
+}  # fmt: skip
+#: The heads' log-probability keys, in the order of ``heads.STAGE_SAMPLE_KEYS``.
+HEAD_LOG_PROB_KEYS = (keys.STRUCTURE_LOG_PROB, keys.ATTRIBUTE_LOG_PROB, keys.CONTROL_LOG_PROB)
 
 
-class CoEvolutionActor(TensorDictModuleBase):
-    """Stage-switched policy (paper Eqs. 3, 13; Algorithm 1).
+class StageHeads(TensorDictModuleBase):
+    """The networks of the stage-switched policy: distribution parameters per stage.
 
     Design heads are topological GNNs on the invariant node scalars and the stage
     (Transform2Act's design policies); the control head is a GraphConv GNN on the
@@ -84,7 +109,6 @@ class CoEvolutionActor(TensorDictModuleBase):
         attribute_init_log_std: initial log standard deviation of the attribute
             Gaussian; ``None`` uses ``init_log_std`` (both reference codebases: -2.3).
         normalizer: optional ``GraphObsNormalizer`` (``update_normalizer`` feeds it).
-        clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
         trim_padding: run the networks on the node rows up to the batch's last real
             node only (``equievo.modules.inputs.trim_padding``) and pad back; same
             outputs, less work when the batch's morphologies are smaller than ``N``.
@@ -113,7 +137,6 @@ class CoEvolutionActor(TensorDictModuleBase):
         init_log_std: float = -1.0,
         attribute_init_log_std: float | None = None,
         normalizer: GraphObsNormalizer | None = None,
-        clamp_actions: bool = True,
         trim_padding: bool = True,
         packed: bool = True,
         pseudo: PseudoChannels | None = None,
@@ -122,17 +145,12 @@ class CoEvolutionActor(TensorDictModuleBase):
         self.pseudo = pseudo
         self.in_keys = [
             keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
-            keys.NODE_MASK, keys.PARENT, keys.ACTUATOR_MASK, keys.STAGE, keys.STRUCTURE_MASK,
-            keys.ATTRIBUTE_MASK,
+            keys.NODE_MASK, keys.PARENT, keys.STAGE, keys.STRUCTURE_MASK,
         ]  # fmt: skip
         self.out_keys = [
-            keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE,
-            keys.STRUCTURE_ACTION, keys.STRUCTURE_LOGITS,
-            keys.ATTRIBUTE_ACTION, keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE,
-            keys.LOG_PROB, keys.LRF,
+            keys.LOC, keys.SCALE, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE, keys.LRF,
         ]  # fmt: skip
         self.attribute_dim = attribute_dim
-        self.clamp_actions = clamp_actions
         self.trim_padding = trim_padding
         self.packed = packed
         self.frame = frame
@@ -158,10 +176,10 @@ class CoEvolutionActor(TensorDictModuleBase):
             td: observation TensorDict (see the module docstring).
 
         Returns:
-            Dict with ``inputs`` (``GraphInputs``, node rows trimmed), ``node_mask``
-            (``[B, N]``), ``frame``, ``loc``, ``scale``, ``logits`` (masked),
-            ``attr_loc``, ``attr_scale``, ``actuator_mask``; every ``[B, N, ...]``
-            output is padded back to ``N`` rows.
+            Dict from out key to value: ``keys.LOC``, ``keys.SCALE``,
+            ``keys.STRUCTURE_LOGITS`` (invalid choices at ``heads.INVALID_LOGIT``),
+            ``keys.ATTRIBUTE_LOC``, ``keys.ATTRIBUTE_SCALE`` (``[B, N, ...]``, padded
+            back to ``N`` rows) and ``keys.LRF`` (``[B, 3, 3]``).
         """
         inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
         flat = td.reshape(-1) if td.batch_dims != 1 else td
@@ -184,19 +202,23 @@ class CoEvolutionActor(TensorDictModuleBase):
         else:
             attr_loc = loc.new_zeros(b, num_nodes, 0)
             attr_scale = loc.new_ones(b, num_nodes, 0)
-        actuator = flat.get(keys.ACTUATOR_MASK) & node_mask[..., None]
-        attr_mask = node_mask[..., None].expand_as(attr_loc)
-        changes_body = flat.get(keys.ATTRIBUTE_MASK, None)
-        if changes_body is not None and self.attribute_dim > 0:
-            if changes_body.shape != attr_loc.shape:
-                raise ValueError(
-                    f"{keys.ATTRIBUTE_MASK}: expected shape {list(attr_loc.shape)}, got {list(changes_body.shape)}"
-                )
-            attr_mask = attr_mask & changes_body
-        return dict(
-            inputs=inputs, node_mask=node_mask, frame=frame, loc=loc, scale=scale, logits=logits,
-            attr_loc=attr_loc, attr_scale=attr_scale, attr_mask=attr_mask, actuator_mask=actuator,
-        )  # fmt: skip
+        return {
+            keys.LOC: loc, keys.SCALE: scale, keys.STRUCTURE_LOGITS: logits,
+            keys.ATTRIBUTE_LOC: attr_loc, keys.ATTRIBUTE_SCALE: attr_scale, keys.LRF: frame,
+        }  # fmt: skip
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        """Writes the distribution parameters and the frame, shaped like ``td``'s batch.
+
+        Args:
+            td: observation TensorDict (module docstring), any batch shape.
+
+        Returns:
+            ``td`` with ``out_keys`` written.
+        """
+        for key, value in self.distribution_params(td).items():
+            td.set(key, value.reshape(*td.batch_size, *value.shape[1:]))
+        return td
 
     def _on_stage(self, inputs: GraphInputs, stage: Stage, head, neutral: tuple, num_nodes: int) -> tuple:
         """Runs ``head`` on the samples of ``stage`` only and scatters into ``neutral``.
@@ -263,108 +285,6 @@ class CoEvolutionActor(TensorDictModuleBase):
         feats = torch.cat([inputs.scalars, one_hot[:, None].expand(-1, n, -1)], -1)
         return feats * inputs.node_mask[..., None].to(feats.dtype)
 
-    # --- log-probabilities ------------------------------------------------------------
-    def stage_log_probs(self, params: dict, control, structure, attribute) -> tuple[torch.Tensor, ...]:
-        """Log-probabilities and entropies of each head, ``[B]`` each.
-
-        Args:
-            params: from ``distribution_params``.
-            control: ``[B, N, 3]`` control sample. structure: ``[B, N]`` choices.
-            attribute: ``[B, N, A]`` attribute sample.
-
-        Returns:
-            ``((lp_structure, lp_attribute, lp_control), (ent_structure, ent_attribute, ent_control))``.
-        """
-        node_mask, attr_mask = params["node_mask"], params["attr_mask"]
-        lp = (
-            heads.categorical_log_prob(params["logits"], structure, node_mask),
-            heads.gaussian_log_prob(attribute, params["attr_loc"], params["attr_scale"], attr_mask),
-            heads.gaussian_log_prob(control, params["loc"], params["scale"], params["actuator_mask"]),
-        )
-        ent = (
-            heads.categorical_entropy(params["logits"], node_mask),
-            heads.gaussian_entropy(params["attr_scale"], attr_mask),
-            heads.gaussian_entropy(params["scale"], params["actuator_mask"]),
-        )
-        return lp, ent
-
-    @staticmethod
-    def select_stage(stage: torch.Tensor, per_stage: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        """Picks ``per_stage[stage[b]][b]`` for every sample (stage-id order)."""
-        return torch.stack(per_stage, -1).gather(-1, stage.long().unsqueeze(-1)).squeeze(-1)
-
-    def log_prob_and_entropy(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """Log-probability of the stored actions and entropy under the current parameters.
-
-        Reads the unclamped samples (``keys.ACTION_SAMPLE``, ``keys.ATTRIBUTE_SAMPLE``)
-        when present, else ``keys.ACTION`` / ``keys.ATTRIBUTE_ACTION``.
-
-        Args:
-            td: transitions with the observation and the stored actions.
-
-        Returns:
-            ``(log_prob, entropy)`` shaped like ``td.batch_size``, each the sample's own
-            stage's value summed over that stage's valid entries.
-        """
-        params = self.distribution_params(td)
-        flat = td.reshape(-1) if td.batch_dims != 1 else td
-        control = flat.get(keys.ACTION_SAMPLE, None)
-        control = flat.get(keys.ACTION) if control is None else control
-        attribute = flat.get(keys.ATTRIBUTE_SAMPLE, None)
-        if attribute is None:
-            attribute = flat.get(keys.ATTRIBUTE_ACTION, None)
-        if attribute is None:
-            attribute = torch.zeros_like(params["attr_loc"])
-        lp, ent = self.stage_log_probs(params, control, flat.get(keys.STRUCTURE_ACTION), attribute)
-        stage = params["inputs"].stage
-        return (
-            self.select_stage(stage, lp).reshape(td.batch_size),
-            self.select_stage(stage, ent).reshape(td.batch_size),
-        )
-
-    # --- acting -------------------------------------------------------------------------
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        """Samples (or takes the mode of) every head and writes the stage's action.
-
-        Args:
-            td: observation TensorDict (module docstring).
-
-        Returns:
-            ``td`` with the out keys written.
-        """
-        params = self.distribution_params(td)
-        deterministic = exploration_type() in _DETERMINISTIC
-        loc, scale, logits = params["loc"], params["scale"], params["logits"]
-        attr_loc, attr_scale = params["attr_loc"], params["attr_scale"]
-        if deterministic:
-            control, structure, attribute = loc, logits.argmax(-1), attr_loc
-        else:
-            control = loc + scale * torch.randn_like(loc)
-            attribute = attr_loc + attr_scale * torch.randn_like(attr_loc)
-            structure = torch.distributions.Categorical(logits=logits).sample()
-        stage, node_mask = params["inputs"].stage, params["node_mask"]
-        control = control * params["actuator_mask"].to(control.dtype)
-        attribute = attribute * node_mask[..., None].to(attribute.dtype)
-        structure = structure * node_mask.long()
-        lp, _ = self.stage_log_probs(params, control, structure, attribute)
-        log_prob = self.select_stage(stage, lp)
-        is_c = (stage == int(Stage.CONTROL))[:, None, None].to(control.dtype)
-        is_a = (stage == int(Stage.ATTRIBUTE))[:, None, None].to(attribute.dtype)
-        control, attribute = control * is_c, attribute * is_a
-        structure = structure * (stage == int(Stage.STRUCTURE)).long()[:, None]
-        clamp = (lambda x: x.clamp(-1.0, 1.0)) if self.clamp_actions else (lambda x: x)
-        shape = td.batch_size
-        out = {
-            keys.ACTION: clamp(control), keys.ACTION_SAMPLE: control, keys.LOC: loc, keys.SCALE: scale,
-            keys.STRUCTURE_ACTION: structure, keys.STRUCTURE_LOGITS: logits,
-            keys.ATTRIBUTE_ACTION: clamp(attribute), keys.ATTRIBUTE_SAMPLE: attribute,
-            keys.ATTRIBUTE_LOC: attr_loc, keys.ATTRIBUTE_SCALE: attr_scale,
-            keys.LOG_PROB: log_prob, keys.LRF: params["frame"],
-        }  # fmt: skip
-        for key, value in out.items():
-            td.set(key, value.reshape(*shape, *value.shape[1:]))
-        return td
-
     @torch.no_grad()
     def update_normalizer(self, td: TensorDictBase) -> None:
         """Feeds a batch of observations to the normaliser (no-op without one).
@@ -375,3 +295,136 @@ class CoEvolutionActor(TensorDictModuleBase):
         if self.normalizer is not None:
             raw = read_graph(td)
             self.normalizer.update(raw.scalars, raw.vectors, raw.positions, raw.goal, raw.node_mask)
+
+
+class StageActions(TensorDictModuleBase):
+    """Clamps the sampled actions into the env's box and sums the heads' log-probabilities.
+
+    Writes ``keys.ACTION`` and ``keys.ATTRIBUTE_ACTION`` (the samples ``keys.ACTION_SAMPLE``
+    and ``keys.ATTRIBUTE_SAMPLE`` clamped to [-1, 1], or copied when ``clamp`` is off)
+    and ``keys.LOG_PROB``, the sum of ``HEAD_LOG_PROB_KEYS`` (the log-probability of
+    the unclamped sample of each sample's own stage). The log-probabilities are left
+    out when absent (``return_log_prob`` off).
+
+    Args:
+        clamp: clamp to [-1, 1].
+    """
+
+    def __init__(self, clamp: bool = True) -> None:
+        super().__init__()
+        self.clamp = clamp
+        self.in_keys = [keys.ACTION_SAMPLE, keys.ATTRIBUTE_SAMPLE, *HEAD_LOG_PROB_KEYS]
+        self.out_keys = [keys.ACTION, keys.ATTRIBUTE_ACTION, keys.LOG_PROB]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        """Writes the clamped actions and the summed log-probability into ``td``."""
+        for sample_key, action_key in ((keys.ACTION_SAMPLE, keys.ACTION), (keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_ACTION)):
+            sample = td.get(sample_key)
+            td.set(action_key, sample.clamp(-1.0, 1.0) if self.clamp else sample)
+        head_lps = [td.get(key, None) for key in HEAD_LOG_PROB_KEYS]
+        if all(lp is not None for lp in head_lps):
+            td.set(keys.LOG_PROB, sum(head_lps[1:], head_lps[0]))
+        return td
+
+
+class CoEvolutionActor(ProbabilisticTensorDictSequential):
+    """Stage-switched probabilistic policy (paper Eqs. 3, 13; Algorithm 1).
+
+    ``StageHeads`` (networks) -> ``ProbabilisticTensorDictModule`` over
+    :func:`heads.stage_distribution` -> ``StageActions``; see the module docstring.
+    ``get_dist(td)`` builds the composite distribution from the networks' parameters
+    (without sampling); ``log_prob(td)`` evaluates stored samples under TorchRL's
+    ``composite_lp_aggregate`` convention.
+
+    Args:
+        num_scalars: ``S``.
+        num_vectors: ``C``.
+        attribute_dim: ``A``, attribute action width (0: no attribute head).
+        max_nodes: ``N`` (needed by the JSMLP head).
+        frame: frame module (``LocalReferenceFrame``, ``GoalFrame``, ``HeadingFrame``,
+            ``IdentityFrame``).
+        clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
+        **head_kwargs: the other :class:`StageHeads` arguments (``control_hidden``,
+            ``structure_hidden``, ``attribute_hidden``, ``jsmlp``, ``jsmlp_hidden``,
+            ``init_log_std``, ``attribute_init_log_std``, ``normalizer``,
+            ``trim_padding``, ``packed``).
+    """
+
+    def __init__(
+        self,
+        num_scalars: int,
+        num_vectors: int,
+        attribute_dim: int,
+        max_nodes: int,
+        frame: nn.Module,
+        clamp_actions: bool = True,
+        **head_kwargs,
+    ) -> None:
+        networks = StageHeads(num_scalars, num_vectors, attribute_dim, max_nodes, frame, **head_kwargs)
+        distribution = ProbabilisticTensorDictModule(
+            in_keys=dict(DISTRIBUTION_KEYS),
+            out_keys=list(heads.STAGE_SAMPLE_KEYS),
+            distribution_class=heads.stage_distribution,
+            return_log_prob=True,
+            default_interaction_type=InteractionType.RANDOM,
+        )
+        super().__init__(networks, distribution, StageActions(clamp_actions))
+        self._register_load_state_dict_pre_hook(_legacy_state_dict_keys)
+
+    @property
+    def networks(self) -> StageHeads:
+        """The :class:`StageHeads` module (the parameters)."""
+        return self.module[0]
+
+    @property
+    def frame(self) -> nn.Module:
+        """The control head's frame module."""
+        return self.networks.frame
+
+    @property
+    def normalizer(self) -> GraphObsNormalizer | None:
+        """The observation normaliser (or ``None``)."""
+        return self.networks.normalizer
+
+    @property
+    def control_log_std(self) -> nn.Parameter:
+        """State-independent log standard deviation of the control Gaussian ``[3]``."""
+        return self.networks.control_log_std
+
+    @property
+    def attribute_log_std(self) -> nn.Parameter:
+        """State-independent log standard deviation of the attribute Gaussian ``[A]``."""
+        return self.networks.attribute_log_std
+
+    @property
+    def packed(self) -> bool:
+        """Whether the networks run on the packed real nodes."""
+        return self.networks.packed
+
+    def get_dist(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs) -> D.Distribution:
+        """The heads' composite distribution for ``tensordict`` (nothing is sampled).
+
+        Args:
+            tensordict: observations (and any stored actions), any batch shape.
+            tensordict_out: unused (TorchRL's signature).
+            **kwargs: unused.
+
+        Returns:
+            The ``CompositeDistribution`` of :func:`heads.stage_distribution`.
+        """
+        params = self.networks(tensordict.copy())
+        return self.module[1].get_dist(params)
+
+    def update_normalizer(self, td: TensorDictBase) -> None:
+        """Feeds a batch of observations to the normaliser (no-op without one).
+
+        Args:
+            td: observation TensorDict, any batch shape.
+        """
+        self.networks.update_normalizer(td)
+
+
+def _legacy_state_dict_keys(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    """Maps checkpoints of the single-module actor (``frame.*``, ``normalizer.*``) onto ``module.0.*``."""
+    for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(prefix + "module.")]:
+        state_dict[prefix + "module.0." + key[len(prefix):]] = state_dict.pop(key)

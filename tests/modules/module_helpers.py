@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from tensordict.nn import set_composite_lp_aggregate
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
@@ -23,6 +24,17 @@ def build_actor(method="equievo", dtype=torch.float64, **kwargs):
 def build_critic(method="equievo", dtype=torch.float64, **kwargs):
     torch.manual_seed(1)
     return make_critic(method=method, num_scalars=S, num_vectors=C, **kwargs).to(dtype)
+
+
+def log_prob_and_entropy(policy, td):
+    """``[*B]`` log-probability of the stored samples and entropy, by TorchRL's protocol.
+
+    ``policy.get_dist(td)`` and the composite distribution's summed log-probability
+    and entropy (``set_composite_lp_aggregate(True)``).
+    """
+    dist = policy.get_dist(td)
+    with set_composite_lp_aggregate(True):
+        return dist.log_prob(td), dist.entropy()
 
 
 def deterministic_outputs(actor):

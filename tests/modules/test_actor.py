@@ -1,19 +1,72 @@
-"""Actor heads, stage selection, log-probabilities, factories and a custom-policy swap."""
+"""Actor: TorchRL probabilistic protocol, stage selection, masked log-probs, factories."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
-from tensordict.nn import TensorDictModule
-from torch import nn
+from tensordict.nn import (
+    CompositeDistribution,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    set_composite_lp_aggregate,
+)
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.modules import make_actor, make_critic
+from equievo.modules import heads, make_actor, make_critic
 from equievo.testing import random_graph_batch
 
-from module_helpers import A, C, N, S, build_actor, build_critic
+from module_helpers import A, C, N, S, build_actor, build_critic, log_prob_and_entropy
+
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+# --- the hand-written masked log-probs the actor used before its TorchRL distributions ------
+def _ref_gaussian_log_prob(x, loc, scale, mask):
+    lp = -0.5 * ((x - loc) / scale).square() - scale.log() - _LOG_SQRT_2PI
+    return (lp * mask.to(lp.dtype)).flatten(1).sum(-1)
+
+
+def _ref_gaussian_entropy(scale, mask):
+    ent = (0.5 + _LOG_SQRT_2PI + scale.log()).expand(mask.shape)
+    return (ent * mask.to(ent.dtype)).flatten(1).sum(-1)
+
+
+def _ref_categorical_log_prob(logits, choice, mask):
+    logp = torch.log_softmax(logits, -1).gather(-1, choice.clamp(0, logits.shape[-1] - 1).unsqueeze(-1))
+    return (logp.squeeze(-1) * mask.to(logp.dtype)).sum(-1)
+
+
+def _ref_categorical_entropy(logits, mask):
+    logp = torch.log_softmax(logits, -1)
+    return (-(logp.exp() * logp).sum(-1) * mask.to(logp.dtype)).sum(-1)
+
+
+def _ref_stage_log_prob_and_entropy(td):
+    """The old actor's per-sample value: each head over its valid entries, picked by stage."""
+    node_mask, stage = td.get(keys.NODE_MASK), td.get(keys.STAGE)
+    attr_mask = node_mask[..., None].expand_as(td.get(keys.ATTRIBUTE_LOC))
+    if td.get(keys.ATTRIBUTE_MASK, None) is not None:
+        attr_mask = attr_mask & td.get(keys.ATTRIBUTE_MASK)
+    actuator = td.get(keys.ACTUATOR_MASK) & node_mask[..., None]
+    lp = (
+        _ref_categorical_log_prob(td.get(keys.STRUCTURE_LOGITS), td.get(keys.STRUCTURE_ACTION), node_mask),
+        _ref_gaussian_log_prob(td.get(keys.ATTRIBUTE_SAMPLE), td.get(keys.ATTRIBUTE_LOC), td.get(keys.ATTRIBUTE_SCALE), attr_mask),
+        _ref_gaussian_log_prob(td.get(keys.ACTION_SAMPLE), td.get(keys.LOC), td.get(keys.SCALE), actuator),
+    )  # fmt: skip
+    ent = (
+        _ref_categorical_entropy(td.get(keys.STRUCTURE_LOGITS), node_mask),
+        _ref_gaussian_entropy(td.get(keys.ATTRIBUTE_SCALE), attr_mask),
+        _ref_gaussian_entropy(td.get(keys.SCALE), actuator),
+    )
+
+    def pick(per_stage):
+        return torch.stack(per_stage, -1).gather(-1, stage[:, None]).squeeze(-1)
+
+    return pick(lp), pick(ent)
 
 
 def _graph(batch=8, stage=None, seed=3, dtype=torch.float64):
@@ -21,13 +74,95 @@ def _graph(batch=8, stage=None, seed=3, dtype=torch.float64):
                               generator=torch.Generator().manual_seed(seed))  # fmt: skip
 
 
+MIXED = torch.tensor([0, 1, 2, 0, 1, 2, 2, 0])
+
+
+def _with_attribute_mask(td):
+    mask = td.get(keys.NODE_MASK)[..., None].expand(*td.get(keys.NODE_MASK).shape, A).clone()
+    mask[:, 0] = False  # the root's attributes are fixed
+    mask[:, :, -1] = False  # and, say, the last attribute of every node
+    td.set(keys.ATTRIBUTE_MASK, mask)
+    return td
+
+
+def test_actor_is_a_torchrl_probabilistic_policy():
+    actor = build_actor("equievo")
+    assert isinstance(actor, ProbabilisticTensorDictSequential)
+    assert isinstance(actor.module[1], ProbabilisticTensorDictModule)
+    assert actor.dist_sample_keys == [keys.STRUCTURE_ACTION, keys.ATTRIBUTE_SAMPLE, keys.ACTION_SAMPLE]
+    assert actor.log_prob_keys == [keys.STRUCTURE_LOG_PROB, keys.ATTRIBUTE_LOG_PROB, keys.CONTROL_LOG_PROB]
+    td = actor(_graph(stage=MIXED))
+    dist = actor.get_dist(td)
+    assert isinstance(dist, CompositeDistribution) and dist.batch_shape == (8,)
+    assert isinstance(dist[keys.STRUCTURE_ACTION], heads.MaskedNodeCategorical)
+    per_head = dist.log_prob(td)  # TorchRL's default: one log-prob per head
+    for key in actor.log_prob_keys:
+        torch.testing.assert_close(per_head.get(key), td.get(key))
+    total = sum(td.get(key) for key in actor.log_prob_keys)
+    torch.testing.assert_close(td.get(keys.LOG_PROB), total)
+
+
 @pytest.mark.parametrize("method", ["plain", "equievo"])
-def test_log_prob_matches_recomputation(method):
-    actor = build_actor(method)
-    td = actor(_graph())
-    log_prob, entropy = actor.log_prob_and_entropy(td)
-    torch.testing.assert_close(log_prob, td.get(keys.LOG_PROB))
-    assert entropy.shape == (8,) and torch.isfinite(entropy).all()
+def test_log_probs_equal_the_hand_written_ones(method):
+    """float64: composite log-prob and entropy == the old masked formulas on the same parameters."""
+    actor = build_actor(method, init_log_std=0.3)
+    td = actor(_with_attribute_mask(_graph(stage=MIXED)))
+    ref_lp, ref_ent = _ref_stage_log_prob_and_entropy(td)
+    lp, ent = log_prob_and_entropy(actor, td)
+    torch.testing.assert_close(lp, ref_lp, atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(ent, ref_ent, atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(td.get(keys.LOG_PROB), ref_lp, atol=1e-12, rtol=1e-12)
+    # the same on stored actions that are not the actor's samples
+    other = td.clone()
+    other.set(keys.ACTION_SAMPLE, 2 * torch.randn_like(td.get(keys.ACTION_SAMPLE)))
+    other.set(keys.ATTRIBUTE_SAMPLE, 2 * torch.randn_like(td.get(keys.ATTRIBUTE_SAMPLE)))
+    torch.testing.assert_close(log_prob_and_entropy(actor, other)[0], _ref_stage_log_prob_and_entropy(other)[0],
+                               atol=1e-12, rtol=1e-12)  # fmt: skip
+
+
+def test_distributions_equal_the_hand_written_ones():
+    g = torch.Generator().manual_seed(0)
+    loc = torch.randn(5, N, 3, generator=g, dtype=torch.float64)
+    scale = torch.rand(3, generator=g, dtype=torch.float64) + 0.1
+    mask = torch.rand(5, N, 3, generator=g) > 0.4
+    x = torch.randn(5, N, 3, generator=g, dtype=torch.float64)
+    dist = heads.MaskedNormal(loc, scale, mask)
+    torch.testing.assert_close(dist.log_prob(x), _ref_gaussian_log_prob(x, loc, scale, mask), atol=1e-12, rtol=0)
+    torch.testing.assert_close(dist.entropy(), _ref_gaussian_entropy(scale, mask), atol=1e-12, rtol=0)
+    valid = torch.rand(5, N, 3, generator=g) > 0.5
+    node_mask = torch.rand(5, N, generator=g) > 0.3
+    logits = heads.masked_logits(torch.randn(5, N, 3, generator=g, dtype=torch.float64), valid & node_mask[..., None])
+    cat = heads.MaskedNodeCategorical(logits, valid, node_mask)
+    choice = cat.sample()
+    torch.testing.assert_close(cat.log_prob(choice), _ref_categorical_log_prob(logits, choice, node_mask),
+                               atol=1e-12, rtol=0)  # fmt: skip
+    torch.testing.assert_close(cat.entropy(), _ref_categorical_entropy(logits, node_mask), atol=1e-12, rtol=0)
+
+
+def test_unused_entries_contribute_exactly_zero():
+    """Padding, absent hinges, entries outside ATTRIBUTE_MASK, inactive heads: any value, same log-prob."""
+    actor = build_actor("equievo")
+    td = actor(_with_attribute_mask(_graph(stage=MIXED)))
+    lp, _ = log_prob_and_entropy(actor, td)
+    node_mask, stage = td.get(keys.NODE_MASK), td.get(keys.STAGE)
+    control_used = td.get(keys.ACTUATOR_MASK) & node_mask[..., None] & (stage == int(Stage.CONTROL))[:, None, None]
+    attr_used = td.get(keys.ATTRIBUTE_MASK) & (stage == int(Stage.ATTRIBUTE))[:, None, None]
+    struct_used = node_mask & (stage == int(Stage.STRUCTURE))[:, None]
+    for key, used in ((keys.ACTION_SAMPLE, control_used), (keys.ATTRIBUTE_SAMPLE, attr_used),
+                      (keys.STRUCTURE_ACTION, struct_used)):  # fmt: skip
+        value = td.get(key)
+        bump = torch.ones_like(value) if value.dtype == torch.long else 3.0 * torch.ones_like(value)
+        unused = td.clone().set(key, torch.where(used, value, value + bump))
+        torch.testing.assert_close(log_prob_and_entropy(actor, unused)[0], lp, atol=0, rtol=0)
+        used_changed = td.clone().set(key, torch.where(used, (value + bump) % 3 if value.dtype == torch.long
+                                                       else value + bump, value))  # fmt: skip
+        changed = log_prob_and_entropy(actor, used_changed)[0] != lp
+        assert changed.any()  # negative control: a used entry counts
+        assert (changed <= used.flatten(1).any(-1)).all()  # ... and only in its own samples
+    # samples are zero where unused, so the stored actions are too
+    assert (td.get(keys.ACTION_SAMPLE)[~control_used] == 0).all()
+    assert (td.get(keys.ATTRIBUTE_SAMPLE)[~attr_used] == 0).all()
+    assert (td.get(keys.STRUCTURE_ACTION)[~struct_used] == 0).all()
 
 
 def test_log_prob_uses_unclamped_sample():
@@ -35,7 +170,7 @@ def test_log_prob_uses_unclamped_sample():
     td = actor(_graph(stage=int(Stage.CONTROL)))
     assert td.get(keys.ACTION).abs().max() <= 1.0
     assert td.get(keys.ACTION_SAMPLE).abs().max() > 1.0
-    torch.testing.assert_close(actor.log_prob_and_entropy(td)[0], td.get(keys.LOG_PROB))
+    torch.testing.assert_close(log_prob_and_entropy(actor, td)[0], td.get(keys.LOG_PROB))
 
 
 def test_log_prob_by_hand_for_control():
@@ -48,41 +183,33 @@ def test_log_prob_by_hand_for_control():
 
 def test_stage_selection_per_sample():
     actor = build_actor("equievo")
-    stage = torch.tensor([0, 1, 2, 0, 1, 2, 2, 0])
-    td = actor(_graph(stage=stage))
+    td = actor(_graph(stage=MIXED))
     ctrl, attr, struct = td.get(keys.ACTION), td.get(keys.ATTRIBUTE_ACTION), td.get(keys.STRUCTURE_ACTION)
-    is_c, is_a, is_s = stage == 2, stage == 1, stage == 0
+    is_c, is_a, is_s = MIXED == 2, MIXED == 1, MIXED == 0
     assert ctrl[~is_c].abs().sum() == 0 and ctrl[is_c].abs().sum() > 0
     assert attr[~is_a].abs().sum() == 0 and attr[is_a].abs().sum() > 0
     assert struct[~is_s].abs().sum() == 0
-    # Each sample's log-prob is that of its own stage's head: relabel every sample as
-    # stage s and re-evaluate; the samples that were in s keep their stored log-prob,
-    # and under the control head every sample's log-prob is the Gaussian's, by hand.
+    for key, own in ((keys.STRUCTURE_LOG_PROB, is_s), (keys.ATTRIBUTE_LOG_PROB, is_a), (keys.CONTROL_LOG_PROB, is_c)):
+        assert (td.get(key)[~own] == 0).all() and (td.get(key)[own] != 0).all()
+    # Relabel every sample as stage s and re-evaluate: the samples that were in s keep
+    # their stored log-prob; under the control head every sample's is the Gaussian's.
     for s in range(3):
-        other = td.clone()
-        other.set(keys.STAGE, torch.full((8,), s))
-        lp, _ = actor.log_prob_and_entropy(other)
-        torch.testing.assert_close(lp[stage == s], td.get(keys.LOG_PROB)[stage == s])
+        other = td.clone().set(keys.STAGE, torch.full((8,), s))
+        lp, _ = log_prob_and_entropy(actor, other)
+        torch.testing.assert_close(lp[MIXED == s], td.get(keys.LOG_PROB)[MIXED == s])
         if s == int(Stage.CONTROL):
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 params = actor(other.clone())
             dist = torch.distributions.Normal(params.get(keys.LOC), params.get(keys.SCALE))
             by_hand = dist.log_prob(td.get(keys.ACTION_SAMPLE)) * td.get(keys.ACTUATOR_MASK)
             torch.testing.assert_close(lp, by_hand.sum((-1, -2)))
-            assert not torch.allclose(lp[~is_c], td.get(keys.LOG_PROB)[~is_c])
-    design = td.clone()
-    design.set(keys.ACTION_SAMPLE, torch.randn_like(td.get(keys.ACTION_SAMPLE)))
-    lp_changed, _ = actor.log_prob_and_entropy(design)
-    torch.testing.assert_close(lp_changed[~is_c], td.get(keys.LOG_PROB)[~is_c])
-    assert not torch.allclose(lp_changed[is_c], td.get(keys.LOG_PROB)[is_c])
 
 
 def test_structure_mask_respected():
     actor = build_actor("plain", dtype=torch.float32)
     td = _graph(batch=4, stage=int(Stage.STRUCTURE), dtype=torch.float32)
     valid = td.get(keys.STRUCTURE_MASK)
-    big = td.expand(64, 4).clone().reshape(256)
-    out = actor(big)
+    out = actor(td.expand(64, 4).clone().reshape(256))
     choice = out.get(keys.STRUCTURE_ACTION).reshape(64, 4, N)
     picked = torch.nn.functional.one_hot(choice, 3).bool()
     node_mask = td.get(keys.NODE_MASK)
@@ -91,18 +218,30 @@ def test_structure_mask_respected():
     assert picked[..., 1:].any()  # non-trivial choices do occur
 
 
-def test_deterministic_mode():
+@pytest.mark.parametrize("mode", [ExplorationType.DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN])
+def test_deterministic_actions_are_the_old_ones(mode):
+    """loc (clamped) on actuated hinges, argmax of the masked logits, attribute loc: per own stage."""
     actor = build_actor("equievo")
-    td = _graph(stage=torch.tensor([0, 1, 2, 2, 1, 0, 2, 2]))
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
+    td = _with_attribute_mask(_graph(stage=MIXED))
+    with set_exploration_type(mode):
         a, b = actor(td.clone()), actor(td.clone())
-    torch.testing.assert_close(a.get(keys.ACTION), b.get(keys.ACTION))
-    c = a.get(keys.STAGE) == 2
-    loc = (a.get(keys.LOC) * a.get(keys.ACTUATOR_MASK)).clamp(-1, 1)
-    torch.testing.assert_close(a.get(keys.ACTION)[c], loc[c])
-    s = a.get(keys.STAGE) == 0
-    argmax = a.get(keys.STRUCTURE_LOGITS).argmax(-1) * a.get(keys.NODE_MASK)
-    torch.testing.assert_close(a.get(keys.STRUCTURE_ACTION)[s], argmax[s])
+    for key in (keys.ACTION, keys.STRUCTURE_ACTION, keys.ATTRIBUTE_ACTION):
+        assert torch.equal(a.get(key), b.get(key))
+    stage, node_mask = a.get(keys.STAGE), a.get(keys.NODE_MASK)
+    is_c = (stage == int(Stage.CONTROL))[:, None, None]
+    loc = (a.get(keys.LOC) * (a.get(keys.ACTUATOR_MASK) & node_mask[..., None]) * is_c).clamp(-1, 1)
+    torch.testing.assert_close(a.get(keys.ACTION), loc, atol=0, rtol=0)
+    argmax = a.get(keys.STRUCTURE_LOGITS).argmax(-1) * node_mask * (stage == int(Stage.STRUCTURE))[:, None]
+    assert torch.equal(a.get(keys.STRUCTURE_ACTION), argmax)
+    is_a = (stage == int(Stage.ATTRIBUTE))[:, None, None]
+    attr = (a.get(keys.ATTRIBUTE_LOC) * (a.get(keys.ATTRIBUTE_MASK) & node_mask[..., None]) * is_a).clamp(-1, 1)
+    torch.testing.assert_close(a.get(keys.ATTRIBUTE_ACTION), attr, atol=0, rtol=0)
+
+
+def test_random_outside_any_exploration_context():
+    actor = build_actor("plain")
+    td = _graph(stage=int(Stage.CONTROL))
+    assert not torch.equal(actor(td.clone()).get(keys.ACTION), actor(td.clone()).get(keys.ACTION))
 
 
 def test_batch_shapes_and_grads():
@@ -113,10 +252,27 @@ def test_batch_shapes_and_grads():
     assert td.get(keys.LOG_PROB).shape == (2, 3)
     assert td.get(keys.ACTION).shape == (2, 3, N, 3)
     assert td.get(keys.STATE_VALUE).shape == (2, 3, 1)
-    lp, ent = actor.log_prob_and_entropy(td)
+    lp, ent = log_prob_and_entropy(actor, td)
+    assert lp.shape == ent.shape == (2, 3)
+    torch.testing.assert_close(lp, td.get(keys.LOG_PROB))
     (lp.sum() + ent.sum() + td.get(keys.STATE_VALUE).sum()).backward()
     for name, p in list(actor.named_parameters()) + list(critic.named_parameters()):
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
+
+
+def test_aggregated_log_prob_mode():
+    """Under TorchRL's set_composite_lp_aggregate(True) the actor writes the same sum."""
+    td = _graph(stage=MIXED)
+    plain = build_actor("equievo")
+    torch.manual_seed(7)
+    per_head = plain(td.clone())
+    with set_composite_lp_aggregate(True):
+        actor = build_actor("equievo")
+        assert actor.log_prob_keys == [keys.LOG_PROB]
+        torch.manual_seed(7)
+        summed = actor(td.clone())
+        torch.testing.assert_close(actor.get_dist(summed).log_prob(summed), summed.get(keys.LOG_PROB))
+    torch.testing.assert_close(summed.get(keys.LOG_PROB), per_head.get(keys.LOG_PROB))
 
 
 def test_factory_errors_and_defaults():
@@ -140,73 +296,31 @@ def test_normalizer_state_dict_and_update():
     assert all(torch.equal(before[k], v) for k, v in actor.normalizer.state_dict().items())  # forward: no update
     actor.update_normalizer(_graph())
     state = actor.state_dict()
-    assert "normalizer.scalar_mean" in state and state["normalizer.count"] > 0
+    assert "module.0.normalizer.scalar_mean" in state and state["module.0.normalizer.count"] > 0
     fresh = build_actor("equievo")
     fresh.load_state_dict(state)
     torch.testing.assert_close(fresh.normalizer.scalar_mean, actor.normalizer.scalar_mean)
 
 
-class FlatGaussianPolicy(nn.Module):
-    """A tiny custom policy: an MLP on flattened node scalars, masked Gaussian (control only)."""
-
-    def __init__(self, num_nodes: int, num_scalars: int) -> None:
-        super().__init__()
-        self.net = nn.Sequential(nn.Linear(num_nodes * num_scalars, 32), nn.Tanh(), nn.Linear(32, num_nodes * 3))
-        self.log_std = nn.Parameter(torch.full((num_nodes, 3), -1.0))
-
-    def forward(self, scalars, actuator_mask):
-        loc = self.net(scalars.flatten(-2)).unflatten(-1, (scalars.shape[-2], 3))
-        sample = (loc + self.log_std.exp() * torch.randn_like(loc)) * actuator_mask
-        dist = torch.distributions.Normal(loc, self.log_std.exp())
-        log_prob = (dist.log_prob(sample) * actuator_mask).sum((-1, -2))
-        return sample.clamp(-1, 1), torch.zeros(*scalars.shape[:-1], dtype=torch.long), log_prob
-
-
-def make_custom_policy(num_nodes=N, num_scalars=S):
-    return TensorDictModule(
-        FlatGaussianPolicy(num_nodes, num_scalars),
-        in_keys=[keys.NODE_SCALARS, keys.ACTUATOR_MASK],
-        out_keys=[keys.ACTION, keys.STRUCTURE_ACTION, keys.LOG_PROB],
-    )
-
-
-def test_custom_policy_satisfies_contract():
-    """A user policy writing the documented keys can stand in for CoEvolutionActor."""
-    td = _graph(stage=int(Stage.CONTROL), dtype=torch.float32)
-    ours = build_actor("plain", dtype=torch.float32)(td.clone())
-    theirs = make_custom_policy()(td.clone())
-    for key in (keys.ACTION, keys.STRUCTURE_ACTION, keys.LOG_PROB):
-        assert theirs.get(key).shape == ours.get(key).shape and theirs.get(key).dtype == ours.get(key).dtype
-
-
-def test_attribute_log_prob_sums_only_entries_that_change_the_body():
-    """keys.ATTRIBUTE_MASK (AttributeStage) leaves out the root's fixed attributes, absent gears ..."""
+def test_loads_the_single_module_actors_state_dict():
+    """Checkpoints of the actor before it became a ProbabilisticTensorDictSequential still load."""
     actor = build_actor("equievo")
-    td = _graph(stage=int(Stage.ATTRIBUTE))
-    node_mask = td.get(keys.NODE_MASK)
-    mask = node_mask[..., None].expand(*node_mask.shape, A).clone()
-    mask[:, 0] = False  # the root's attributes are fixed
-    mask[:, :, -1] = False  # and, say, the last attribute of every node
-    td.set(keys.ATTRIBUTE_MASK, mask)
-    out = actor(td.clone())
-    lp, _ = actor.log_prob_and_entropy(out)
-    torch.testing.assert_close(lp, out.get(keys.LOG_PROB))
-    ignored = out.clone()
-    sample = ignored.get(keys.ATTRIBUTE_SAMPLE).clone()
-    sample[~mask] += 3.0
-    ignored.set(keys.ATTRIBUTE_SAMPLE, sample)
-    torch.testing.assert_close(actor.log_prob_and_entropy(ignored)[0], lp)
-    counted = out.clone()
-    sample = counted.get(keys.ATTRIBUTE_SAMPLE).clone()
-    sample[mask] += 3.0
-    counted.set(keys.ATTRIBUTE_SAMPLE, sample)
-    assert (actor.log_prob_and_entropy(counted)[0] < lp - 1.0).all()
-    by_hand = torch.distributions.Normal(out.get(keys.ATTRIBUTE_LOC), out.get(keys.ATTRIBUTE_SCALE))
-    expected = (by_hand.log_prob(out.get(keys.ATTRIBUTE_SAMPLE)) * mask).sum((-1, -2))
-    torch.testing.assert_close(lp, expected)
-    td.set(keys.ATTRIBUTE_MASK, mask[..., :-1])
-    with pytest.raises(ValueError, match="attribute_mask"):
+    actor.update_normalizer(_graph())
+    legacy = {key.removeprefix("module.0."): value for key, value in actor.state_dict().items()}
+    assert "control_log_std" in legacy and "normalizer.count" in legacy
+    fresh = build_actor("equievo", init_log_std=0.5)
+    fresh.load_state_dict(legacy)
+    for (name, a), b in zip(actor.state_dict().items(), fresh.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+def test_attribute_mask_shape_is_checked():
+    actor = build_actor("equievo")
+    td = _with_attribute_mask(_graph(stage=int(Stage.ATTRIBUTE)))
+    td.set(keys.ATTRIBUTE_MASK, td.get(keys.ATTRIBUTE_MASK)[..., :-1])
+    with pytest.raises(RuntimeError) as err:  # tensordict's sequence names the failing module ...
         actor(td)
+    assert isinstance(err.value.__cause__, ValueError) and "attribute_mask" in str(err.value.__cause__)
 
 
 def test_attribute_std_has_its_own_initial_value():

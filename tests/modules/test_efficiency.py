@@ -10,7 +10,7 @@ from equievo.episode import Stage
 from equievo.modules import heads
 from equievo.modules.inputs import pad_nodes, real_rows, read_graph
 
-from module_helpers import N, build_actor, build_critic, padded_graph
+from module_helpers import N, build_actor, build_critic, log_prob_and_entropy, padded_graph
 
 OUT_KEYS = (
     keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE, keys.STRUCTURE_ACTION, keys.STRUCTURE_LOGITS,
@@ -55,8 +55,8 @@ def test_trimming_keeps_actor_outputs(method, jsmlp):
         assert (a.get(key)[:, n:] == 0).all()
     for key in (keys.LOC, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC):
         torch.testing.assert_close(b.get(key)[:, n:], a.get(key)[:, n:], atol=1e-6, rtol=1e-6)
-    lp_a, ent_a = full.log_prob_and_entropy(a)
-    lp_b, ent_b = trim.log_prob_and_entropy(a)
+    lp_a, ent_a = log_prob_and_entropy(full, a)
+    lp_b, ent_b = log_prob_and_entropy(trim, a)
     torch.testing.assert_close(lp_b, lp_a, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(ent_b, ent_a, atol=1e-6, rtol=1e-6)
     (lp_a.sum() + ent_a.sum()).backward()
@@ -94,7 +94,7 @@ def test_heads_run_per_stage(method, jsmlp):
         for key in out_keys:
             torch.testing.assert_close(mixed.get(key)[idx], alone.get(key), atol=1e-6, rtol=1e-6,
                                        msg=lambda m, k=key: f"{k}: {m}")  # fmt: skip
-    lp, ent = actor.log_prob_and_entropy(mixed)
+    lp, ent = log_prob_and_entropy(actor, mixed)
     torch.testing.assert_close(lp, mixed.get(keys.LOG_PROB))
     assert torch.isfinite(ent).all()
     is_c, is_s, is_a = stage == 2, stage == 0, stage == 1
@@ -112,8 +112,8 @@ def test_stage_heads_get_gradients_without_their_stage():
     """A minibatch with no sample of a stage still gives every parameter a (zero) gradient."""
     actor = build_actor("equievo")
     td = _run(actor, padded_graph(4, 5, N, seed=6, stage=int(Stage.CONTROL)))
-    lp, ent = actor.log_prob_and_entropy(td)
+    lp, ent = log_prob_and_entropy(actor, td)
     (lp.sum() + ent.sum()).backward()
-    grad = actor.structure_gnn.layers[0].self_weight.weight.grad
+    grad = actor.networks.structure_gnn.layers[0].self_weight.weight.grad
     assert grad is not None and (grad == 0).all()
     assert actor.frame.gnn.embed.mlp[0].weight.grad.abs().sum() > 0

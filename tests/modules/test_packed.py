@@ -17,7 +17,7 @@ from equievo.modules.inputs import read_graph
 from equievo.modules.packed import PackedGraph
 from equievo.testing import assert_equivariant, random_og3_element
 
-from module_helpers import C, N, S, build_actor, build_critic, padded_graph
+from module_helpers import C, N, S, build_actor, build_critic, log_prob_and_entropy, padded_graph
 
 TOL = dict(atol=1e-10, rtol=1e-10)
 
@@ -174,7 +174,7 @@ def test_packed_actor_matches_padded(method, jsmlp, stage):
     for actor in (fast, ref):
         torch.manual_seed(5)
         out = actor(td.clone())
-        lp, ent = actor.log_prob_and_entropy(out)
+        lp, ent = log_prob_and_entropy(actor, out)
         (lp.sum() + ent.sum()).backward()
         outs.append((out, lp, ent, [p.grad for p in actor.parameters()]))
     (a, lp_a, ent_a, g_a), (b, lp_b, ent_b, g_b) = outs
