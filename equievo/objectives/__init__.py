@@ -8,13 +8,12 @@ from equievo.objectives.optim import (
     ppo_update,
     total_loss,
 )
-from equievo.objectives.ppo import STAGE_NAMES, CoEvolutionPPOLoss, StageAwareActor
+from equievo.objectives.ppo import STAGE_NAMES, CoEvolutionPPOLoss
 
 __all__ = [
     "STAGE_NAMES",
     "CoEvolutionPPOLoss",
     "FlatBatchModule",
-    "StageAwareActor",
     "clip_grad_norm",
     "is_finite_loss",
     "make_advantage_module",

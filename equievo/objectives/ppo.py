@@ -1,24 +1,30 @@
-"""Stage-aware clipped PPO loss for morphology-behaviour co-evolution (paper §3.2, SPEC §6).
+"""Stage-aware clipped PPO for morphology-behaviour co-evolution (paper §3.2, SPEC §6).
 
 One batch mixes samples of the three stages of an episode (structure, attribute,
-control). Each sample's log-probability comes from its own stage's head, summed over
-that stage's valid nodes; the actor computes it (``log_prob_and_entropy``), so the loss
-only needs the stage id of every sample to report per-stage diagnostics and to weight
-the entropy bonus per stage.
+control). :class:`CoEvolutionPPOLoss` is TorchRL's ``ClipPPOLoss`` with the parts that
+know about stages: an entropy coefficient per stage, diagnostics per stage, and a
+missing ``keys.STAGE`` read as CONTROL. Everything else is ClipPPOLoss's own machinery:
+the policy is any TorchRL probabilistic module (``get_dist``, ``log_prob_keys``,
+``dist_sample_keys``), its log-probabilities and entropies come from the distribution
+(a ``CompositeDistribution``'s per-head values are summed), advantages are standardised,
+ratios clipped and the critic loss (optionally value-clipped) computed by ClipPPOLoss.
+With ``equievo.modules.CoEvolutionActor`` a sample's log-probability is that of its
+own stage's head, summed over that stage's valid entries, because the other heads
+contribute exactly zero.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Literal, Protocol, runtime_checkable
+from typing import Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase, is_tensor_collection
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
-from torchrl.objectives import LossModule
-from torchrl.objectives.utils import ValueEstimators, distance_loss
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.utils import ValueEstimators, _sum_td_features
 
 from equievo import keys
 from equievo.episode import Stage
@@ -26,31 +32,6 @@ from equievo.objectives.advantage import make_advantage_module
 
 #: Stage names in stage-id order; per-stage diagnostics are suffixed with them.
 STAGE_NAMES: tuple[str, ...] = tuple(stage.name.lower() for stage in Stage)
-
-
-@runtime_checkable
-class StageAwareActor(Protocol):
-    """What :class:`CoEvolutionPPOLoss` needs from a policy.
-
-    Any ``nn.Module`` with this method works (``equievo.modules.CoEvolutionActor`` is
-    one); the loss never samples actions itself.
-    """
-
-    def log_prob_and_entropy(
-        self, tensordict: TensorDictBase
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Recomputes the log-probability of the stored actions and the entropy.
-
-        Args:
-            tensordict: a batch of transitions with the observation, the stored actions
-                of every stage and ``keys.STAGE``.
-
-        Returns:
-            ``(log_prob, entropy)``, both shaped like the batch: the log-probability of
-            the action of each sample's own stage, summed over that stage's valid
-            nodes, and the entropy of that stage's distribution (same summation).
-        """
-        ...
 
 
 def _entropy_coef_table(
@@ -77,31 +58,45 @@ def _entropy_coef_table(
     return torch.tensor(values, dtype=torch.float32)
 
 
-class CoEvolutionPPOLoss(LossModule):
+def _per_sample(value: torch.Tensor | TensorDictBase, size: int) -> torch.Tensor:
+    """A ``[M]`` tensor from ClipPPOLoss's ``[M, 1]`` values (a TensorDict is summed over its heads)."""
+    if is_tensor_collection(value):
+        value = _sum_td_features(value)
+    return value.reshape(size)
+
+
+class CoEvolutionPPOLoss(ClipPPOLoss):
     """Clipped PPO over a batch that mixes design and control samples.
 
     ``loss_objective = -mean(min(r A, clip(r, 1 - eps, 1 + eps) A))`` with
-    ``r = exp(log_prob - sample_log_prob)`` and ``A`` the advantage (optionally
-    standardised over the minibatch); ``loss_critic = critic_coef * mean(d(V, V_target))``
-    with ``d`` the squared error (``"l2"``) or the smooth L1 distance, optionally
-    clipped around the stored value (``clip_value``); ``loss_entropy =
-    -mean(c[stage] * entropy)`` with a coefficient per stage, present only when a
-    coefficient is non-zero.
+    ``r = exp(log_prob - stored log_prob)`` (summed over the heads of a composite
+    policy) and ``A`` the advantage (optionally standardised over the minibatch);
+    ``loss_critic = critic_coef * mean(d(V, V_target))`` with ``d`` the squared error
+    (``"l2"``) or the smooth L1 distance, optionally clipped around the stored value
+    (``clip_value``); ``loss_entropy = -mean(c[stage] * entropy)`` with a coefficient
+    per stage, present only when a coefficient is non-zero. The clipping, the
+    standardisation, the log-ratio and entropy of the policy's distribution and the
+    critic loss are ``ClipPPOLoss``'s.
 
     Beside the ``loss_*`` terms the output holds detached diagnostics: ``entropy``,
     ``clip_fraction``, ``approx_kl`` (the ``(r - 1) - log r`` estimator) over the whole
-    minibatch, and for each stage name ``s`` in ``structure, attribute, control``:
-    ``kl_s``, ``clip_fraction_s``, ``entropy_s`` over that stage's samples only, and
-    ``count_s`` (how many samples of that stage the minibatch held). A stage absent
-    from the minibatch reports 0 with ``count_s = 0``, so the set of keys is fixed.
+    minibatch, ``value_clip_fraction`` with ``clip_value``, and for each stage name
+    ``s`` in ``structure, attribute, control``: ``kl_s``, ``clip_fraction_s``,
+    ``entropy_s`` over that stage's samples only, and ``count_s`` (how many samples of
+    that stage the minibatch held). A stage absent from the minibatch reports 0 with
+    ``count_s = 0``, so the set of keys is fixed. A minibatch without the advantage
+    gets it from ``value_estimator`` first (TorchRL's convention).
 
-    The networks are used as they are (not functionalised): the loss's parameters are
-    the actor's and the critic's.
+    The networks are used as they are (``functional=False``): the loss's parameters
+    are the actor's and the critic's.
 
     Args:
-        actor: a module with ``log_prob_and_entropy(td) -> (log_prob, entropy)``
-            (:class:`StageAwareActor`).
-        critic: a ``TensorDictModule`` writing ``keys.STATE_VALUE`` (``[*B, 1]``).
+        actor: a TorchRL probabilistic policy (``ProbabilisticTensorDictSequential``,
+            ``ProbabilisticActor``, ...): ``equievo.modules.CoEvolutionActor`` or a
+            user's own. Its ``dist_sample_keys`` and ``log_prob_keys`` set the
+            ``action`` and ``sample_log_prob`` keys.
+        critic: a ``TensorDictModule`` writing ``keys.STATE_VALUE`` (``[*B, 1]``) on a
+            flat batch.
         clip_epsilon: PPO ratio clip. Defaults to 0.2 (paper Table 2).
         entropy_coef: entropy bonus, one float for all stages, or one per stage as a
             sequence in stage order or a mapping from stage name. Defaults to 0.
@@ -114,41 +109,39 @@ class CoEvolutionPPOLoss(LossModule):
 
     Examples:
         >>> loss = CoEvolutionPPOLoss(actor, critic, entropy_coef={"control": 1e-3})
-        >>> loss.set_keys(advantage="my_advantage")
+        >>> loss.make_value_estimator(gamma=0.995, lmbda=0.95)
+        >>> with torch.no_grad():
+        ...     loss.value_estimator(batch)
         >>> out = loss(minibatch)
         >>> total = out["loss_objective"] + out["loss_critic"]
     """
 
     @dataclasses.dataclass
-    class _AcceptedKeys:
+    class _AcceptedKeys(ClipPPOLoss._AcceptedKeys):
         """Every TensorDict key the loss (and its value estimator) reads.
 
         Attributes:
             advantage: the advantage ``[*B, 1]``, written by GAE.
             value_target: the value target ``[*B, 1]``, written by GAE.
             value: the critic's output ``[*B, 1]``.
-            sample_log_prob: the log-probability stored at collection ``[*B]``.
-            stage: the stage id of each sample ``[*B]``.
+            sample_log_prob: the log-probabilities stored at collection ``[*B]``, one
+                key per head (set from the actor's ``log_prob_keys``).
+            action: the stored samples, one key per head (the actor's
+                ``dist_sample_keys``).
             reward: the reward, read under ``"next"`` by the value estimator.
             done: the done flag, read under ``"next"`` by the value estimator.
             terminated: the terminated flag, read under ``"next"`` by the value
                 estimator.
-            action: the control action (read by the actor, listed for reference).
-            structure_action: the structure action (read by the actor).
-            attribute_action: the attribute action (read by the actor).
+            stage: the stage id of each sample ``[*B]`` (missing: CONTROL).
         """
 
         advantage: NestedKey = keys.ADVANTAGE
         value_target: NestedKey = keys.VALUE_TARGET
         value: NestedKey = keys.STATE_VALUE
-        sample_log_prob: NestedKey = keys.LOG_PROB
-        stage: NestedKey = keys.STAGE
         reward: NestedKey = keys.REWARD
         done: NestedKey = keys.DONE
         terminated: NestedKey = keys.TERMINATED
-        action: NestedKey = keys.ACTION
-        structure_action: NestedKey = keys.STRUCTURE_ACTION
-        attribute_action: NestedKey = keys.ATTRIBUTE_ACTION
+        stage: NestedKey = keys.STAGE
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -156,7 +149,7 @@ class CoEvolutionPPOLoss(LossModule):
 
     def __init__(
         self,
-        actor: torch.nn.Module,
+        actor: TensorDictModuleBase,
         critic: TensorDictModuleBase,
         *,
         clip_epsilon: float = 0.2,
@@ -166,10 +159,10 @@ class CoEvolutionPPOLoss(LossModule):
         normalize_advantage: bool = True,
         clip_value: float | None = None,
     ) -> None:
-        if not isinstance(actor, StageAwareActor):
+        if not hasattr(actor, "get_dist"):
             raise TypeError(
-                f"actor: expected a module with log_prob_and_entropy(td), got "
-                f"{type(actor).__name__}."
+                f"actor: expected a TorchRL probabilistic module (with get_dist, e.g. a "
+                f"ProbabilisticActor), got {type(actor).__name__}."
             )
         if not clip_epsilon > 0:
             raise ValueError(f"clip_epsilon: expected > 0, got {clip_epsilon}.")
@@ -179,31 +172,38 @@ class CoEvolutionPPOLoss(LossModule):
             )
         if clip_value is not None and not clip_value > 0:
             raise ValueError(f"clip_value: expected > 0 or None, got {clip_value}.")
-        super().__init__()
-        self.actor_network = actor
-        self.critic_network = critic
-        self.clip_epsilon = float(clip_epsilon)
+        table = _entropy_coef_table(entropy_coef)
+        super().__init__(
+            actor,
+            critic,
+            clip_epsilon=float(clip_epsilon),
+            entropy_bonus=False,  # the per-stage bonus below replaces ClipPPOLoss's
+            entropy_coeff=0.0,
+            critic_coeff=float(critic_coef),
+            loss_critic_type=loss_critic_type,
+            normalize_advantage=bool(normalize_advantage),
+            clip_value=None if clip_value is None else float(clip_value),
+            functional=False,
+            log_explained_variance=False,
+        )
         self.critic_coef = float(critic_coef)
-        self.loss_critic_type = loss_critic_type
-        self.normalize_advantage = bool(normalize_advantage)
-        self.clip_value = None if clip_value is None else float(clip_value)
-        self.register_buffer("entropy_coef", _entropy_coef_table(entropy_coef))
-
-    @property
-    def functional(self) -> bool:
-        """The networks are called as they are, not through functional parameters."""
-        return False
+        self.register_buffer("entropy_coef", table)
 
     @property
     def in_keys(self) -> list[NestedKey]:
-        """Keys read from the input TensorDict (besides the actor's own inputs)."""
+        """Keys read from the input TensorDict (besides the actor's and critic's own inputs)."""
         tk = self.tensor_keys
-        found = [tk.advantage, tk.value_target, tk.sample_log_prob, tk.stage]
-        found += list(getattr(self.actor_network, "in_keys", []))
-        found += list(self.critic_network.in_keys)
+        found = [tk.advantage, tk.value_target, tk.stage]
+        for group in (tk.sample_log_prob, tk.action):
+            found += [group] if isinstance(group, (str, tuple)) else list(group)
+        found += list(self.actor_network.in_keys) + list(self.critic_network.in_keys)
         if self.clip_value is not None:
             found.append(tk.value)
         return list(dict.fromkeys(found))
+
+    @in_keys.setter
+    def in_keys(self, value) -> None:  # ClipPPOLoss caches its own list; ours is derived
+        pass
 
     @property
     def out_keys(self) -> list[str]:
@@ -227,12 +227,12 @@ class CoEvolutionPPOLoss(LossModule):
         return bool((self.entropy_coef != 0).any())
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Builds the GAE estimator with this loss's critic and keys.
+        """Builds equievo's GAE (:func:`make_advantage_module`) with this loss's critic and keys.
 
         Args:
             value_type: only ``ValueEstimators.GAE`` (or ``None``) is supported.
             **hyperparams: passed to :func:`make_advantage_module` (``gamma``,
-                ``lmbda``, ``value_chunk_size``).
+                ``lmbda``, ``value_chunk_size``, ``critic_chunk_size``).
 
         Returns:
             The loss itself; the estimator is ``self.value_estimator``.
@@ -241,6 +241,7 @@ class CoEvolutionPPOLoss(LossModule):
             raise NotImplementedError(
                 f"value_type: only ValueEstimators.GAE is supported, got {value_type}."
             )
+        hyperparams.pop("device", None)  # LossModule.value_estimator passes it; GAE follows the critic
         tk = self.tensor_keys
         self._value_estimator = make_advantage_module(
             self.critic_network,
@@ -254,110 +255,93 @@ class CoEvolutionPPOLoss(LossModule):
         )
         return self
 
-    def _get_flat(
-        self, tensordict: TensorDictBase, name: str, trailing_one: bool
-    ) -> torch.Tensor:
-        """Reads ``tensor_keys.<name>`` and flattens it to ``[M]``, checking its shape."""
-        key = getattr(self.tensor_keys, name)
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        estimator = getattr(self, "_value_estimator", None)
+        if estimator is not None:
+            tk = self.tensor_keys
+            estimator.set_keys(
+                advantage=tk.advantage, value_target=tk.value_target, value=tk.value,
+                reward=tk.reward, done=tk.done, terminated=tk.terminated,
+            )  # fmt: skip
+
+    def _checked(self, tensordict: TensorDictBase, name: str, key: NestedKey, trailing_one: bool) -> torch.Tensor:
+        """Reads ``key`` (the ``name`` key) from a flat batch, checking its shape."""
         value = tensordict.get(key, None)
         if value is None:
-            hint = (
-                " Run the advantage module (make_advantage_module) on the batch first."
-                if name in ("advantage", "value_target")
-                else ""
-            )
-            raise KeyError(f"CoEvolutionPPOLoss: the key {key!r} ({name}) is missing.{hint}")
+            raise KeyError(f"CoEvolutionPPOLoss: the key {key!r} ({name}) is missing.")
         batch = tuple(tensordict.batch_size)
         allowed = {batch, batch + (1,)} if trailing_one else {batch}
         if tuple(value.shape) not in allowed:
             expected = " or ".join(str(list(s)) for s in sorted(allowed, key=len))
             raise ValueError(
-                f"CoEvolutionPPOLoss: {key!r} ({name}) expected shape {expected}, "
-                f"got {list(value.shape)}."
+                f"CoEvolutionPPOLoss: {key!r} ({name}) expected shape {expected}, got {list(value.shape)}."
             )
-        return value.reshape(-1)
+        return value
 
-    def _critic_loss(
-        self, tensordict: TensorDictBase
-    ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Value loss against the value target; returns ``(loss, clip_fraction)``."""
-        target = self._get_flat(tensordict, "value_target", trailing_one=True)
-        old_value = (
-            self._get_flat(tensordict, "value", trailing_one=True).detach()
-            if self.clip_value is not None
-            else None
-        )
-        critic_in = tensordict.select(*self.critic_network.in_keys, strict=False)
-        value = self.critic_network(critic_in).get(self.tensor_keys.value, None)
-        if value is None:
-            raise KeyError(
-                f"CoEvolutionPPOLoss: the critic did not write {self.tensor_keys.value!r}."
-            )
-        value = value.reshape(-1)
-        if value.shape != target.shape:
+    def _stage(self, tensordict: TensorDictBase) -> torch.Tensor:
+        key = self.tensor_keys.stage
+        if tensordict.get(key, None) is None:
+            return torch.full(tensordict.batch_size, int(Stage.CONTROL), dtype=torch.long, device=tensordict.device)
+        stage = self._checked(tensordict, "stage", key, trailing_one=False).long()
+        if stage.numel() and (stage.min() < 0 or stage.max() >= len(STAGE_NAMES)):
             raise ValueError(
-                f"CoEvolutionPPOLoss: critic output has {value.numel()} elements, "
-                f"expected {target.numel()}."
+                f"CoEvolutionPPOLoss: {key!r} expected values in [0, {len(STAGE_NAMES) - 1}], "
+                f"got min {int(stage.min())}, max {int(stage.max())}."
             )
-        loss = distance_loss(target, value, loss_function=self.loss_critic_type)
-        clip_fraction = None
-        if old_value is not None:
-            clipped = old_value + (value - old_value).clamp(-self.clip_value, self.clip_value)
-            loss_clipped = distance_loss(target, clipped, loss_function=self.loss_critic_type)
-            clip_fraction = (loss_clipped > loss).float().mean().detach()
-            loss = torch.maximum(loss, loss_clipped)
-        return self.critic_coef * loss.mean(), clip_fraction
+        return stage
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Computes the losses and diagnostics on a minibatch.
 
         Args:
-            tensordict: a minibatch of any batch shape holding the advantage, the value
-                target, the stored log-probability, the stage and whatever the actor and
-                the critic read.
+            tensordict: a minibatch of any batch shape holding the advantage (else the
+                value estimator computes it, which needs ``"next"``), the value target,
+                the stored log-probabilities and samples, the stage and whatever the
+                actor and the critic read.
 
         Returns:
             A TensorDict with no batch dimension holding ``out_keys``.
         """
-        advantage = self._get_flat(tensordict, "advantage", trailing_one=True).detach()
-        old_log_prob = self._get_flat(tensordict, "sample_log_prob", trailing_one=False)
-        stage = self._get_flat(tensordict, "stage", trailing_one=False).long()
-        if stage.numel() and (stage.min() < 0 or stage.max() >= len(STAGE_NAMES)):
-            raise ValueError(
-                f"CoEvolutionPPOLoss: {self.tensor_keys.stage!r} expected values in "
-                f"[0, {len(STAGE_NAMES) - 1}], got min {int(stage.min())}, max {int(stage.max())}."
-            )
+        tk = self.tensor_keys
+        tensordict = tensordict.clone(False)
+        if tensordict.get(tk.advantage, None) is None:
+            if tensordict.get((keys.NEXT, tk.reward), None) is None:
+                raise KeyError(
+                    f"CoEvolutionPPOLoss: the key {tk.advantage!r} (advantage) is missing, and without "
+                    f"{(keys.NEXT, tk.reward)!r} the value estimator cannot compute it; run "
+                    "loss.value_estimator on the collected batch first."
+                )
+            with torch.no_grad():
+                self.value_estimator(tensordict)
+        flat = tensordict.reshape(-1)
+        size = flat.numel()
+        advantage = self._checked(flat, "advantage", tk.advantage, trailing_one=True).detach().reshape(size, 1)
+        self._checked(flat, "value_target", tk.value_target, trailing_one=True)
+        lp_keys = [tk.sample_log_prob] if isinstance(tk.sample_log_prob, (str, tuple)) else tk.sample_log_prob
+        stored = [self._checked(flat, "sample_log_prob", key, trailing_one=False) for key in lp_keys]
+        stage = self._stage(flat)
+        advantage = self._maybe_normalize_advantage(advantage, flat, update_norm=False)
 
-        log_prob, entropy = self.actor_network.log_prob_and_entropy(tensordict)
-        if log_prob.numel() != old_log_prob.numel() or entropy.numel() != old_log_prob.numel():
-            raise ValueError(
-                f"CoEvolutionPPOLoss: log_prob_and_entropy returned {log_prob.numel()} "
-                f"log-probs and {entropy.numel()} entropies for a batch of "
-                f"{old_log_prob.numel()} samples."
-            )
-        log_prob, entropy = log_prob.reshape(-1), entropy.reshape(-1)
+        # ClipPPOLoss's log-prob of the stored samples; the stored per-head values are
+        # summed by key (so remapped keys work), the current ones over the heads.
+        log_prob, dist, _ = self._get_cur_log_prob(flat)
+        log_weight = _per_sample(log_prob, size) - sum(stored[1:], stored[0]).detach()
+        log_weight_clip = log_weight.clamp(*self._clip_bounds)
+        adv = advantage.reshape(size)
+        surrogate = torch.minimum(log_weight.exp() * adv, log_weight_clip.exp() * adv)
+        entropy = _per_sample(self._get_entropy(dist, adv_shape=advantage.shape[:-1]), size)
 
-        if self.normalize_advantage and advantage.numel() > 1:
-            advantage = (advantage - advantage.mean()) / advantage.std().clamp_min(1e-8)
-
-        log_ratio = log_prob - old_log_prob.detach()
-        ratio = log_ratio.exp()
-        clipped_ratio = ratio.clamp(1.0 - self.clip_epsilon, 1.0 + self.clip_epsilon)
-        surrogate = torch.minimum(ratio * advantage, clipped_ratio * advantage)
-
-        out = TensorDict(
-            {keys.LOSS_OBJECTIVE: -surrogate.mean()}, batch_size=[], device=surrogate.device
-        )
-        loss_critic, value_clip_fraction = self._critic_loss(tensordict)
-        out.set(keys.LOSS_CRITIC, loss_critic)
-        coef = self.entropy_coef.to(entropy.device)[stage]
+        out = TensorDict({keys.LOSS_OBJECTIVE: -surrogate.mean()}, batch_size=[], device=surrogate.device)
+        loss_critic, value_clip_fraction, _ = self.loss_critic(flat)
+        out.set(keys.LOSS_CRITIC, loss_critic.mean() * (1.0 if self._has_critic else 0.0))
+        coef = self.entropy_coef.to(device=entropy.device, dtype=entropy.dtype)[stage]
         if self._has_entropy_bonus:
             out.set(keys.LOSS_ENTROPY, -(coef * entropy).mean())
 
         with torch.no_grad():
-            log_ratio_d = log_ratio.detach()
-            kl = (log_ratio_d.exp() - 1.0) - log_ratio_d
-            clipped = ((ratio.detach() - 1.0).abs() > self.clip_epsilon).float()
+            log_ratio = log_weight.detach()
+            kl = (log_ratio.exp() - 1.0) - log_ratio
+            clipped = (log_weight_clip != log_weight).to(kl.dtype)
             entropy_d = entropy.detach()
             out.set(keys.ENTROPY, entropy_d.mean())
             out.set(keys.CLIP_FRACTION, clipped.mean())

@@ -1,19 +1,30 @@
-"""Hand-built batches and a tiny stage-aware actor and critic for the loss tests."""
+"""Hand-built batches and a tiny stage-aware TorchRL policy and critic for the loss tests."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import (
+    CompositeDistribution,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    set_composite_lp_aggregate,
+)
+from torch import distributions as D
 
 from equievo import keys
+from equievo.modules.heads import MaskedNormal
 
 N_NODES, N_SCALARS, N_ATTR = 4, 5, 2
+LOC, SCALE, LOGITS, ATTR_LOC, ATTR_SCALE = "loc", "scale", "logits", "attr_loc", "attr_scale"
+#: where the tiny policy's ProbabilisticTensorDictModule writes two of its heads' log-probabilities
+STRUCTURE_LP, CONTROL_LP = (keys.DESIGN, "structure_action_log_prob"), "action_log_prob"
 
 
-class TinyStageActor(torch.nn.Module):
-    """One linear head per stage; log-probs summed over each stage's valid entries."""
+class TinyHeads(torch.nn.Module):
+    """One linear head per stage on the node scalars."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -23,23 +34,61 @@ class TinyStageActor(torch.nn.Module):
         self.control_log_std = torch.nn.Parameter(torch.full((3,), -0.5))
         self.attribute_log_std = torch.nn.Parameter(torch.full((N_ATTR,), -0.3))
 
-    def log_prob_and_entropy(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        x = td.get(keys.NODE_SCALARS)
-        node_mask = td.get(keys.NODE_MASK).float()
-        act_mask = td.get(keys.ACTUATOR_MASK).float()
-        control = torch.distributions.Normal(self.control(x), self.control_log_std.exp())
-        lp_c = (control.log_prob(td.get(keys.ACTION)) * act_mask).sum((-1, -2))
-        ent_c = (control.entropy() * act_mask).sum((-1, -2))
-        structure = torch.distributions.Categorical(logits=self.structure(x))
-        lp_s = (structure.log_prob(td.get(keys.STRUCTURE_ACTION)) * node_mask).sum(-1)
-        ent_s = (structure.entropy() * node_mask).sum(-1)
-        attribute = torch.distributions.Normal(self.attribute(x), self.attribute_log_std.exp())
-        lp_a = (attribute.log_prob(td.get(keys.ATTRIBUTE_ACTION)).sum(-1) * node_mask).sum(-1)
-        ent_a = (attribute.entropy().sum(-1) * node_mask).sum(-1)
-        stage = td.get(keys.STAGE)
-        log_prob = torch.stack([lp_s, lp_a, lp_c], -1).gather(-1, stage[..., None]).squeeze(-1)
-        entropy = torch.stack([ent_s, ent_a, ent_c], -1).gather(-1, stage[..., None]).squeeze(-1)
-        return log_prob, entropy
+    def forward(self, x):
+        loc, attr_loc = self.control(x), self.attribute(x)
+        scale = self.control_log_std.exp().expand_as(loc)
+        return loc, scale, self.structure(x), attr_loc, self.attribute_log_std.exp().expand_as(attr_loc)
+
+
+class _NodeCategorical(D.Categorical):
+    """Per-node categorical, node rows summed over the real nodes (plain torch, not equievo's)."""
+
+    def __init__(self, logits, mask):
+        super().__init__(logits=logits)
+        self.mask = mask
+
+    def log_prob(self, value):
+        return (super().log_prob(value) * self.mask).sum(-1)
+
+    def entropy(self):
+        return (super().entropy() * self.mask).sum(-1)
+
+
+def tiny_distribution(loc, scale, logits, attr_loc, attr_scale, node_mask, actuator_mask, stage):
+    """Three heads; a head counts only on the samples of its stage (stage ids 0, 1, 2)."""
+    in_stage = [(stage == s)[..., None] & node_mask for s in range(3)]
+    heads = {
+        keys.STRUCTURE_ACTION: _NodeCategorical(logits, in_stage[0].float()),
+        keys.ATTRIBUTE_ACTION: MaskedNormal(attr_loc, attr_scale, in_stage[1][..., None].expand(attr_loc.shape)),
+        keys.ACTION: MaskedNormal(loc, scale, actuator_mask & in_stage[2][..., None]),
+    }
+    return CompositeDistribution.from_distributions(TensorDict(batch_size=stage.shape), heads)
+
+
+def TinyStageActor() -> ProbabilisticTensorDictSequential:  # noqa: N802 (a factory standing in for a class)
+    """A TorchRL probabilistic policy: a TensorDictModule of parameters + a composite distribution."""
+    return ProbabilisticTensorDictSequential(
+        TensorDictModule(TinyHeads(), in_keys=[keys.NODE_SCALARS], out_keys=[LOC, SCALE, LOGITS, ATTR_LOC, ATTR_SCALE]),
+        ProbabilisticTensorDictModule(
+            in_keys={"loc": LOC, "scale": SCALE, "logits": LOGITS, "attr_loc": ATTR_LOC, "attr_scale": ATTR_SCALE,
+                     "node_mask": keys.NODE_MASK, "actuator_mask": keys.ACTUATOR_MASK, "stage": keys.STAGE},
+            out_keys=[keys.STRUCTURE_ACTION, keys.ATTRIBUTE_ACTION, keys.ACTION],
+            distribution_class=tiny_distribution,
+            return_log_prob=True,
+        ),
+    )  # fmt: skip
+
+
+def lp_ent(policy, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    """Summed log-probability of the stored samples and entropy, through TorchRL's protocol."""
+    dist = policy.get_dist(td)
+    with set_composite_lp_aggregate(True):
+        return dist.log_prob(td), dist.entropy()
+
+
+def stored_log_prob(td: TensorDictBase, policy) -> torch.Tensor:
+    """The sum of the per-head log-probabilities stored in ``td``."""
+    return sum(td.get(key) for key in policy.log_prob_keys)
 
 
 class TinyCritic(torch.nn.Module):
@@ -68,7 +117,7 @@ def make_critic() -> TensorDictModule:
 STAGES = [0, 0, 0, 1, 1, 2, 2, 2, 2, 2, 2, 2]
 
 
-def make_batch(actor: TinyStageActor, stages=STAGES, seed: int = 0, spread: float = 0.2):
+def make_batch(actor, stages=STAGES, seed: int = 0, spread: float = 0.2):
     """A flat batch with every key the loss reads; stored log-probs are perturbed."""
     g = torch.Generator().manual_seed(seed)
     b = len(stages)
@@ -92,14 +141,17 @@ def make_batch(actor: TinyStageActor, stages=STAGES, seed: int = 0, spread: floa
         batch_size=[b],
     )
     with torch.no_grad():
-        lp, _ = actor.log_prob_and_entropy(td)
-    td.set(keys.LOG_PROB, lp + spread * torch.randn(b, generator=g))
+        per_head = actor.get_dist(td).log_prob(td)  # TorchRL's default: one entry per head
+    noise = spread * torch.randn(b, generator=g)
+    for s, key in enumerate(actor.log_prob_keys):  # structure, attribute, control
+        lp = per_head.get(key)
+        td.set(key, lp + noise * (td.get(keys.STAGE) == s))
     td.set(keys.STATE_VALUE, torch.randn(b, 1, generator=g))
     return td
 
 
 @pytest.fixture
-def actor() -> TinyStageActor:
+def actor() -> ProbabilisticTensorDictSequential:
     torch.manual_seed(0)
     return TinyStageActor()
 

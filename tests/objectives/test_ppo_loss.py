@@ -10,6 +10,8 @@ import torch
 from equievo import keys
 from equievo.objectives import STAGE_NAMES, CoEvolutionPPOLoss
 
+from conftest import CONTROL_LP, STRUCTURE_LP, lp_ent, stored_log_prob
+
 
 def direct_ppo(log_prob, old_log_prob, advantage, eps, normalize):
     """Per-sample loop in float64: ratio, clip, min, mean."""
@@ -36,9 +38,9 @@ def test_objective_matches_direct_computation(actor, critic, batch, normalize):
     loss = CoEvolutionPPOLoss(actor, critic, clip_epsilon=0.2, normalize_advantage=normalize)
     out = loss(batch)
     with torch.no_grad():
-        lp, ent = actor.log_prob_and_entropy(batch)
+        lp, ent = lp_ent(actor, batch)
     expected, clipped, kls = direct_ppo(
-        lp, batch[keys.LOG_PROB], batch[keys.ADVANTAGE], 0.2, normalize
+        lp, stored_log_prob(batch, actor), batch[keys.ADVANTAGE], 0.2, normalize
     )
     assert 0 < sum(clipped) < len(clipped), "the batch must mix clipped and unclipped"
     torch.testing.assert_close(out["loss_objective"].double(), torch.tensor(expected, dtype=torch.float64), rtol=1e-5, atol=1e-6)
@@ -52,8 +54,8 @@ def test_per_stage_diagnostics_use_only_their_stage(actor, critic, batch):
     loss = CoEvolutionPPOLoss(actor, critic)
     out = loss(batch)
     with torch.no_grad():
-        lp, ent = actor.log_prob_and_entropy(batch)
-    _, clipped, kls = direct_ppo(lp, batch[keys.LOG_PROB], batch[keys.ADVANTAGE], 0.2, True)
+        lp, ent = lp_ent(actor, batch)
+    _, clipped, kls = direct_ppo(lp, stored_log_prob(batch, actor), batch[keys.ADVANTAGE], 0.2, True)
     stage = batch[keys.STAGE].tolist()
     for sid, name in enumerate(STAGE_NAMES):
         idx = [i for i, s in enumerate(stage) if s == sid]
@@ -65,7 +67,9 @@ def test_per_stage_diagnostics_use_only_their_stage(actor, critic, batch):
     # Moving the stored log-probs of structure samples changes only structure's figures.
     edited = batch.clone()
     is_structure = edited[keys.STAGE] == 0
-    edited[keys.LOG_PROB] = torch.where(is_structure, edited[keys.LOG_PROB] - 2.0, edited[keys.LOG_PROB])
+    edited[STRUCTURE_LP] = torch.where(
+        is_structure, edited[STRUCTURE_LP] - 2.0, edited[STRUCTURE_LP]
+    )
     out2 = loss(edited)
     assert out2["kl_structure"] > out["kl_structure"] + 0.1
     for name in ("attribute", "control"):
@@ -101,7 +105,7 @@ def test_value_loss(actor, critic, batch, kind):
 
 
 def test_clipped_value_loss(actor, critic, batch):
-    loss = CoEvolutionPPOLoss(actor, critic, critic_coef=1.0, clip_value=0.1)
+    loss = CoEvolutionPPOLoss(actor, critic, critic_coef=1.0, clip_value=1.0)
     out = loss(batch)
     with torch.no_grad():
         value = critic(batch.clone())[keys.STATE_VALUE].reshape(-1).tolist()
@@ -109,10 +113,10 @@ def test_clipped_value_loss(actor, critic, batch):
     target = batch[keys.VALUE_TARGET].reshape(-1).tolist()
     per, n_clip = [], 0
     for v, o, t in zip(value, old, target):
-        vc = o + min(max(v - o, -0.1), 0.1)
+        vc = o + min(max(v - o, -1.0), 1.0)
         plain, clipped = (v - t) ** 2, (vc - t) ** 2
         per.append(max(plain, clipped))
-        n_clip += clipped > plain
+        n_clip += abs(v - o) > 1.0  # TorchRL's value clip fraction: predictions moved past the clip
     assert out["loss_critic"].item() == pytest.approx(sum(per) / len(per), rel=1e-5)
     assert out["value_clip_fraction"].item() == pytest.approx(n_clip / len(per))
     assert 0 < n_clip < len(per)
@@ -120,7 +124,7 @@ def test_clipped_value_loss(actor, critic, batch):
 
 def test_entropy_bonus_per_stage(actor, critic, batch):
     with torch.no_grad():
-        _, ent = actor.log_prob_and_entropy(batch)
+        _, ent = lp_ent(actor, batch)
     stage = batch[keys.STAGE]
     loss = CoEvolutionPPOLoss(actor, critic, entropy_coef={"control": 0.1, "structure": 0.01})
     coef = torch.tensor([0.01, 0.0, 0.1])[stage]
@@ -138,19 +142,19 @@ def test_bad_arguments(actor, critic):
         CoEvolutionPPOLoss(actor, critic, entropy_coef=(0.1, 0.2))
     with pytest.raises(ValueError, match="loss_critic_type"):
         CoEvolutionPPOLoss(actor, critic, loss_critic_type="l3")
-    with pytest.raises(TypeError, match="log_prob_and_entropy"):
+    with pytest.raises(TypeError, match="get_dist"):
         CoEvolutionPPOLoss(torch.nn.Linear(2, 2), critic)
 
 
 def test_missing_key_and_bad_shape_errors(actor, critic, batch):
     loss = CoEvolutionPPOLoss(actor, critic)
-    with pytest.raises(KeyError, match="advantage"):
+    with pytest.raises(KeyError, match="advantage.*reward"):  # no advantage: GAE would need ("next", reward)
         loss(batch.exclude(keys.ADVANTAGE))
     bad = batch.clone()
     bad[keys.STAGE] = torch.full_like(bad[keys.STAGE], 3)
     with pytest.raises(ValueError, match="expected values in"):
         loss(bad)
-    bad = batch.exclude(keys.LOG_PROB).set(keys.LOG_PROB, torch.zeros(len(batch), 2))
+    bad = batch.exclude(CONTROL_LP).set(CONTROL_LP, torch.zeros(len(batch), 2))
     with pytest.raises(ValueError, match="expected shape"):
         loss(bad)
 
@@ -161,14 +165,15 @@ def test_set_keys_remapping(actor, critic, batch):
     for old, new in [
         (keys.ADVANTAGE, "adv2"),
         (keys.VALUE_TARGET, ("targets", "v")),
-        (keys.LOG_PROB, "old_lp"),
+        (CONTROL_LP, "old_lp"),
         (keys.STATE_VALUE, "v_old"),
     ]:
         renamed.rename_key_(old, new)
     loss = CoEvolutionPPOLoss(actor, critic, clip_value=0.2)
-    with pytest.raises(KeyError, match="advantage"):
+    with pytest.raises(KeyError):
         loss(renamed)
-    loss.set_keys(advantage="adv2", value_target=("targets", "v"), sample_log_prob="old_lp")
+    head_lps = [k if k != CONTROL_LP else "old_lp" for k in actor.log_prob_keys]
+    loss.set_keys(advantage="adv2", value_target=("targets", "v"), sample_log_prob=head_lps)
     # the critic still writes STATE_VALUE: the stored value is read under the same key
     renamed.set(keys.STATE_VALUE, renamed["v_old"])
     out = loss(renamed)

@@ -33,7 +33,7 @@ def test_make_optimizers_separate_learning_rates(actor, critic):
 
 
 def test_make_optimizers_rejects_shared_weights_and_bad_lr(actor, critic):
-    shared = torch.nn.ModuleDict({"c": critic, "trunk": actor.control})
+    shared = torch.nn.ModuleDict({"c": critic, "trunk": actor.module[0].module.control})
     with pytest.raises(ValueError, match="share"):
         make_optimizers(actor, shared)
     with pytest.raises(ValueError, match="policy_lr"):

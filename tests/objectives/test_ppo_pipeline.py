@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from equievo import keys
-from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
+from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 
 
 def test_epochs_of_minibatches_reduce_the_loss(actor, critic, collector_like_batch):
@@ -16,13 +16,11 @@ def test_epochs_of_minibatches_reduce_the_loss(actor, critic, collector_like_bat
     data.set(keys.ACTION, torch.rand(b, t, 4, 3, generator=g) * 2 - 1)
     data.set(keys.STRUCTURE_ACTION, torch.randint(0, 3, (b, t, 4), generator=g))
     data.set(keys.ATTRIBUTE_ACTION, torch.rand(b, t, 4, 2, generator=g) * 2 - 1)
-    with torch.no_grad():
-        lp, _ = actor.log_prob_and_entropy(data)
-    data.set(keys.LOG_PROB, lp)
-    with torch.no_grad():
-        make_advantage_module(critic)(data)
-    flat = data.reshape(-1)
     loss = CoEvolutionPPOLoss(actor, critic, critic_coef=1.0)
+    with torch.no_grad():
+        data.update(actor.get_dist(data).log_prob(data))  # the per-head log-probs, as collected
+        loss.value_estimator(data)  # GAE (the loss's default estimator)
+    flat = data.reshape(-1)
     optimizers = make_optimizers(actor, critic, policy_lr=1e-2, value_lr=1e-2)
     with torch.no_grad():
         first = loss(flat)

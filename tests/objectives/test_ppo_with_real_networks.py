@@ -11,7 +11,7 @@ from equievo import keys
 from equievo.envs import AntNavigation
 from equievo.envs.design_stages import AttributeStage, StructureStage
 from equievo.modules import make_actor, make_critic
-from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
+from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.utils import EpisodeStatistics
 
 
@@ -33,14 +33,17 @@ def test_collect_gae_update_with_coevolution_networks():
     assert batch.shape == (2, 12)
     assert set(batch[keys.STAGE].unique().tolist()) == {0, 1, 2}
 
+    loss = CoEvolutionPPOLoss(actor, critic, entropy_coef=1e-3)
     with torch.no_grad():
-        make_advantage_module(critic)(batch)
+        on_the_fly = loss(batch)  # no advantage yet: the loss runs its value estimator (TorchRL's way)
+        loss.value_estimator(batch)
     assert batch[keys.ADVANTAGE].shape == (2, 12, 1) and torch.isfinite(batch[keys.ADVANTAGE]).all()
 
-    loss = CoEvolutionPPOLoss(actor, critic, entropy_coef=1e-3)
     flat = batch.reshape(-1)
     with torch.no_grad():
         first = loss(flat)
+    for key in first.keys():
+        torch.testing.assert_close(on_the_fly[key], first[key])
     # Same parameters as at collection: every ratio is 1.
     assert first["approx_kl"].abs() < 1e-5 and first["clip_fraction"] == 0
     assert first["count_structure"] + first["count_attribute"] + first["count_control"] == 24
