@@ -2,8 +2,9 @@
 
 Measures (CPU, median over repeats after warm-up):
 * actor and critic forward on a batch of 64 scenes of 32 nodes (no grad);
-* forward + backward on a 2048-sample minibatch (actor ``log_prob_and_entropy`` and
-  critic value, summed and back-propagated), as in one PPO step.
+* forward + backward on a 2048-sample minibatch (log-probability of the stored actions
+  and entropy of the actor's distribution, ``actor.get_dist``, and the critic value,
+  summed and back-propagated), as in one PPO step.
 
 Every scene has ``--real-nodes`` real nodes (default: all ``N``; e.g. 9 for the ant
 padded to 32, where the networks' padding trimming pays off) and random stages.
@@ -20,6 +21,7 @@ import sys
 import time
 
 import torch
+from tensordict.nn import set_composite_lp_aggregate
 
 from equievo import keys
 from equievo.modules import make_actor, make_critic
@@ -83,7 +85,9 @@ def measure(
             critic(small.clone(False))
 
     def train_step():
-        lp, ent = actor.log_prob_and_entropy(big)
+        dist = actor.get_dist(big)
+        with set_composite_lp_aggregate(True):  # one summed value per sample
+            lp, ent = dist.log_prob(big), dist.entropy()
         value = critic(big.clone(False)).get(keys.STATE_VALUE)
         (lp.mean() + ent.mean() + value.mean()).backward()
 

@@ -32,7 +32,7 @@ from equievo.envs import AntNavigation, HumanoidNavigation, AttributeStage, Stru
 from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
-from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module, make_optimizers, ppo_update
+from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
 from equievo.utils.config import Config, MethodConfig, make_config
 from equievo.utils.overrides import parse_overrides, set_from_text
@@ -151,7 +151,7 @@ def configure_torch(cfg: Config) -> None:
 
 
 def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torch.nn.Module, tuple]:
-    """The PPO loss, the GAE module and the two optimisers from ``ppo.*``."""
+    """The PPO loss, its GAE value estimator and the two optimisers from ``ppo.*``."""
     p = cfg.ppo
     loss_module = CoEvolutionPPOLoss(
         actor,
@@ -163,7 +163,7 @@ def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torc
         normalize_advantage=p.normalize_advantage,
         clip_value=p.clip_value,
     )
-    advantage = make_advantage_module(critic, gamma=p.gamma, lmbda=p.lmbda)
+    advantage = loss_module.make_value_estimator(gamma=p.gamma, lmbda=p.lmbda).value_estimator
     optimizers = make_optimizers(actor, critic, policy_lr=p.lr_policy, value_lr=p.lr_value)
     return loss_module, advantage, optimizers
 

@@ -1,6 +1,6 @@
 """Networks: subequivariant layers (Eq. 2, Eqs. 41-45), frames (Eqs. 5-12), policies and critics."""
 
-from equievo.modules.actor import CoEvolutionActor
+from equievo.modules.actor import CoEvolutionActor, StageActions, StageHeads
 from equievo.modules.critic import CoEvolutionCritic
 from equievo.modules.factories import FRAMES, METHODS, graph_dims, make_actor, make_critic, make_frame
 from equievo.modules.frames import (
@@ -12,6 +12,7 @@ from equievo.modules.frames import (
     orthonormal_frame,
 )
 from equievo.modules.graph_conv import JSMLP, GraphConvLayer, GraphConvNet
+from equievo.modules.heads import MaskedNodeCategorical, MaskedNormal, stage_distribution
 from equievo.modules.message_passing import SubequivariantGNN, SubequivariantMessagePassing
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.subequivariant import SubequivariantFunction
@@ -29,8 +30,12 @@ __all__ = [
     "JSMLP",
     "LocalReferenceFrame",
     "METHODS",
+    "MaskedNodeCategorical",
+    "MaskedNormal",
     "SubequivariantFunction",
     "SubequivariantGNN",
+    "StageActions",
+    "StageHeads",
     "SubequivariantMessagePassing",
     "canonicalize",
     "graph_dims",
@@ -38,4 +43,5 @@ __all__ = [
     "make_critic",
     "make_frame",
     "orthonormal_frame",
+    "stage_distribution",
 ]
