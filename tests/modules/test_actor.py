@@ -10,9 +10,12 @@ from tensordict.nn import (
     CompositeDistribution,
     ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
+    TensorDictModule,
     set_composite_lp_aggregate,
 )
+from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor
 
 from equievo import keys
 from equievo.episode import Stage
@@ -328,3 +331,30 @@ def test_attribute_std_has_its_own_initial_value():
                        init_log_std=0.0, attribute_init_log_std=-2.3)  # fmt: skip
     assert torch.allclose(actor.attribute_log_std, torch.full((A,), -2.3))
     assert torch.allclose(actor.control_log_std, torch.zeros(3))
+
+
+def make_custom_policy(num_nodes=N, num_scalars=S):
+    """A user's policy from plain TorchRL modules: an MLP on the flattened node scalars, masked Gaussian."""
+    net = nn.Sequential(
+        nn.Flatten(-2), MLP(in_features=num_nodes * num_scalars, out_features=num_nodes * 6, num_cells=[32]),
+        nn.Unflatten(-1, (num_nodes, 6)), NormalParamExtractor(),
+    )  # fmt: skip
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[keys.NODE_SCALARS], out_keys=[keys.LOC, keys.SCALE]),
+        in_keys={"loc": keys.LOC, "scale": keys.SCALE, "mask": keys.ACTUATOR_MASK},
+        out_keys=[keys.ACTION],
+        distribution_class=heads.MaskedNormal,
+        return_log_prob=True,
+        log_prob_key=keys.LOG_PROB,
+    )
+
+
+def test_custom_policy_satisfies_contract():
+    """A plain TorchRL policy writes the control entries like CoEvolutionActor does."""
+    td = _graph(stage=int(Stage.CONTROL), dtype=torch.float32)
+    ours = build_actor("plain", dtype=torch.float32)(td.clone())
+    theirs = make_custom_policy()(td.clone())
+    for key in (keys.ACTION, keys.LOG_PROB):
+        assert theirs.get(key).shape == ours.get(key).shape and theirs.get(key).dtype == ours.get(key).dtype
+    unused = ~(td.get(keys.ACTUATOR_MASK) & td.get(keys.NODE_MASK)[..., None])
+    assert (theirs.get(keys.ACTION)[unused] == 0).all() and theirs.get(keys.ACTION)[~unused].abs().sum() > 0
