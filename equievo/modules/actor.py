@@ -376,30 +376,15 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
         """The :class:`StageHeads` module (the parameters)."""
         return self.module[0]
 
-    @property
-    def frame(self) -> nn.Module:
-        """The control head's frame module."""
-        return self.networks.frame
-
-    @property
-    def normalizer(self) -> GraphObsNormalizer | None:
-        """The observation normaliser (or ``None``)."""
-        return self.networks.normalizer
-
-    @property
-    def control_log_std(self) -> nn.Parameter:
-        """State-independent log standard deviation of the control Gaussian ``[3]``."""
-        return self.networks.control_log_std
-
-    @property
-    def attribute_log_std(self) -> nn.Parameter:
-        """State-independent log standard deviation of the attribute Gaussian ``[A]``."""
-        return self.networks.attribute_log_std
-
-    @property
-    def packed(self) -> bool:
-        """Whether the networks run on the packed real nodes."""
-        return self.networks.packed
+    def __getattr__(self, name: str):
+        """Attributes of the networks (``actor.frame``, ``actor.normalizer``, ``actor.control_log_std``,
+        ``actor.packed`` ...) read through to :class:`StageHeads`."""
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            if name.startswith("_") or name in ("module", "networks"):
+                raise
+            return getattr(self.networks, name)
 
     def get_dist(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs) -> D.Distribution:
         """The heads' composite distribution for ``tensordict`` (nothing is sampled).
