@@ -369,7 +369,10 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
             default_interaction_type=InteractionType.RANDOM,
         )
         super().__init__(networks, distribution, StageActions(clamp_actions))
-        self._register_load_state_dict_pre_hook(_legacy_state_dict_keys)
+        # The state dict keeps the single-network layout (``frame.*``, ``normalizer.*``, ...):
+        # the other two modules hold no state, and checkpoints load across versions.
+        self.register_state_dict_post_hook(_network_state_dict_keys)
+        self._register_load_state_dict_pre_hook(_sequence_state_dict_keys)
 
     @property
     def networks(self) -> StageHeads:
@@ -409,7 +412,14 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
         self.networks.update_normalizer(td)
 
 
-def _legacy_state_dict_keys(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
-    """Maps checkpoints of the single-module actor (``frame.*``, ``normalizer.*``) onto ``module.0.*``."""
+def _network_state_dict_keys(module, state_dict, prefix, local_metadata) -> None:
+    """``module.0.frame.*`` -> ``frame.*``: the actor's state is its networks' state."""
+    inner = prefix + "module.0."
+    for key in [k for k in state_dict if k.startswith(inner)]:
+        state_dict[prefix + key[len(inner):]] = state_dict.pop(key)
+
+
+def _sequence_state_dict_keys(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
+    """``frame.*`` -> ``module.0.frame.*`` before loading (keys already under ``module.`` are kept)."""
     for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(prefix + "module.")]:
         state_dict[prefix + "module.0." + key[len(prefix):]] = state_dict.pop(key)

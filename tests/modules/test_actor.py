@@ -299,22 +299,26 @@ def test_normalizer_state_dict_and_update():
     assert all(torch.equal(before[k], v) for k, v in actor.normalizer.state_dict().items())  # forward: no update
     actor.update_normalizer(_graph())
     state = actor.state_dict()
-    assert "module.0.normalizer.scalar_mean" in state and state["module.0.normalizer.count"] > 0
+    assert "normalizer.scalar_mean" in state and state["normalizer.count"] > 0
     fresh = build_actor("equievo")
     fresh.load_state_dict(state)
     torch.testing.assert_close(fresh.normalizer.scalar_mean, actor.normalizer.scalar_mean)
 
 
-def test_loads_the_single_module_actors_state_dict():
-    """Checkpoints of the actor before it became a ProbabilisticTensorDictSequential still load."""
+def test_state_dict_keeps_the_single_network_layout():
+    """The state dict is the networks' (checkpoints load across versions), with or without ``module.0.``."""
     actor = build_actor("equievo")
     actor.update_normalizer(_graph())
-    legacy = {key.removeprefix("module.0."): value for key, value in actor.state_dict().items()}
-    assert "control_log_std" in legacy and "normalizer.count" in legacy
-    fresh = build_actor("equievo", init_log_std=0.5)
-    fresh.load_state_dict(legacy)
-    for (name, a), b in zip(actor.state_dict().items(), fresh.state_dict().values()):
-        assert torch.equal(a, b), name
+    state = actor.state_dict()
+    assert state.keys() == actor.networks.state_dict().keys()
+    assert "control_log_std" in state and "normalizer.count" in state
+    for layout in (state, {"module.0." + key: value for key, value in state.items()}):
+        fresh = build_actor("equievo", init_log_std=0.5)
+        fresh.load_state_dict(layout)
+        for (name, a), b in zip(state.items(), fresh.state_dict().values()):
+            assert torch.equal(a, b), name
+    nested = torch.nn.ModuleDict({"actor": actor}).state_dict()  # a prefix: the loss, a checkpoint bundle
+    assert "actor.frame.w_u" in nested and not any(".module.0." in key for key in nested)
 
 
 def test_attribute_mask_shape_is_checked():
