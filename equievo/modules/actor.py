@@ -37,9 +37,11 @@ and ``MEAN`` take the means and the most likely structure choices.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from types import MappingProxyType
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
 from tensordict.nn import (
     InteractionType,
     ProbabilisticTensorDictModule,
@@ -71,12 +73,12 @@ from equievo.modules.packed import PackedGraph
 NUM_STRUCTURE_CHOICES = 3  # no-op, add child, remove
 HINGES = 3
 #: Where :func:`heads.stage_distribution` reads each argument.
-DISTRIBUTION_KEYS: Mapping[str, keys.NestedKey] = {
+DISTRIBUTION_KEYS: Mapping[str, NestedKey] = MappingProxyType({
     "loc": keys.LOC, "scale": keys.SCALE, "actuator_mask": keys.ACTUATOR_MASK,
     "logits": keys.STRUCTURE_LOGITS, "structure_mask": keys.STRUCTURE_MASK,
     "attribute_loc": keys.ATTRIBUTE_LOC, "attribute_scale": keys.ATTRIBUTE_SCALE,
     "attribute_mask": keys.ATTRIBUTE_MASK, "node_mask": keys.NODE_MASK, "stage": keys.STAGE,
-}  # fmt: skip
+})  # fmt: skip
 #: The heads' log-probability keys, in the order of ``heads.STAGE_SAMPLE_KEYS``.
 HEAD_LOG_PROB_KEYS = (keys.STRUCTURE_LOG_PROB, keys.ATTRIBUTE_LOG_PROB, keys.CONTROL_LOG_PROB)
 
