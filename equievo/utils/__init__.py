@@ -1,4 +1,5 @@
-"""Pipeline utilities: checkpoints, configuration, loggers and per-iteration metrics."""
+"""Pipeline utilities: checkpoints, loggers and per-iteration metrics (the config, from
+:mod:`equievo.configs`, is re-exported here)."""
 
 from equievo.utils.checkpoint import (
     check_weights_only_safe,
@@ -7,7 +8,8 @@ from equievo.utils.checkpoint import (
     save_checkpoint,
     set_rng_states,
 )
-from equievo.utils.config import (
+from equievo.configs import (
+    ConfigError,
     METHODS,
     PRESETS,
     TASKS,
@@ -22,7 +24,6 @@ from equievo.utils.config import (
 )
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
-from equievo.utils.overrides import ConfigError
 
 __all__ = [
     "METHODS",

@@ -15,8 +15,7 @@ import torch
 
 from equievo.envs import AttributeStage, StructureStage
 from equievo.envs.sumo_stage import SumoAttributeStage
-from equievo.utils.config import CollectorConfig, PPOConfig, SelfPlayConfig, TaskConfig, make_config
-from equievo.utils.overrides import ConfigError
+from equievo.configs import CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, TaskConfig, make_config
 
 import train  # noqa: E402  (examples/, see conftest.py)
 import train_sumo  # noqa: E402
@@ -52,21 +51,21 @@ TASK = {
     "min_remove_depth": ("3", lambda e: _stage(e, StructureStage).limits.min_remove_depth, 3),
     "hip_hinges": ("yaw_pitch", lambda e: _stage(e, StructureStage).hip.hinges, "yaw_pitch"),
     "bone_plane": ("xyz", lambda e: _stage(e, AttributeStage).bounds.bone_plane, "xyz"),
-    "bone_bound": ("-0.5,0.5", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
-    "radius_bounds": ("0.02,0.2", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
-    "gear_bounds": ("10,300", lambda e: _stage(e, AttributeStage).bounds.gear, (10.0, 300.0)),
+    "bone_bound": ("[-0.5,0.5]", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
+    "radius_bounds": ("[0.02,0.2]", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
+    "gear_bounds": ("[10,300]", lambda e: _stage(e, AttributeStage).bounds.gear, (10.0, 300.0)),
     "attribute_mode": ("competevo", lambda e: _stage(e, AttributeStage).mode, "competevo"),
     "size_scale": ("0.2", lambda e: _stage(e, AttributeStage).bounds.size_scale, 0.2),
     "gear_scale": ("0.1", lambda e: _stage(e, AttributeStage).bounds.gear_scale, 0.1),
     "initial_morphology": ("atomic", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 1),
-    "goal_distance": ("1,2", lambda e: _base(e).goal_distance, (1.0, 2.0)),
+    "goal_distance": ("[1,2]", lambda e: _base(e).goal_distance, (1.0, 2.0)),
     "goal_radius": ("0.3", lambda e: _base(e).goal_radius, 0.3),
     "success_reward": ("10", lambda e: _base(e).weights["success"], 10.0),
     "distance_weight": ("2", lambda e: _base(e).weights["distance"], 2.0),
     "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights["control"], 0.5),
     "survive_reward": ("3", lambda e: _base(e).weights["survive"], 3.0),
     "forward_reward_weight": ("5", lambda e: _base(e).weights["forward"], 5.0),
-    "healthy_z": ("0.2,0.9", lambda e: _base(e).height_bounds, (0.2, 0.9)),
+    "healthy_z": ("[0.2,0.9]", lambda e: _base(e).height_bounds, (0.2, 0.9)),
     # the start fields: read from 4096 start states the built env draws (mean root height,
     # half the height range, largest hinge noise); tests/envs/test_control_start.py checks
     # that a reset puts such draws into MjData
@@ -85,7 +84,7 @@ HUMANOID_TASK = {
 PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
 # Ants Sumo's own fields, and the shared ones its env reads differently, from examples/train_sumo.py's env.
 SUMO_TASK = {
-    "arena_radius": ("2,3", lambda e: _base(e).arena_radius, (2.0, 3.0)),
+    "arena_radius": ("[2,3]", lambda e: _base(e).arena_radius, (2.0, 3.0)),
     "win_reward": ("5", lambda e: _base(e).weights.win_reward, 5.0),
     "lose_penalty": ("6", lambda e: _base(e).weights.lose_penalty, 6.0),
     "draw_penalty": ("7", lambda e: _base(e).weights.draw_penalty, 7.0),
@@ -307,18 +306,18 @@ def test_lrf_fields_reach_both_frame_networks(role):
         return len(gnn.layers), gnn.layers[0].vector_channels, gnn.layers[0].scalar_channels
 
     assert lrf([]) != (3, 5, 9)
-    assert lrf(["network.vector_channels=5,5,5", "network.scalar_channels=9,9,9"]) == (3, 5, 9)
+    assert lrf(["network.vector_channels=[5,5,5]", "network.scalar_channels=[9,9,9]"]) == (3, 5, 9)
     with pytest.raises(ValueError, match="channels"):
-        lrf(["network.vector_channels=5,6,7", "network.scalar_channels=9,9,9"])
+        lrf(["network.vector_channels=[5,6,7]", "network.scalar_channels=[9,9,9]"])
 
 
 # field: (override text, getter of the built (actor, critic), expected value read back)
 NETWORK = {
-    "structure_hidden": ("6,7,8", lambda a, c: len(a.structure_gnn.layers), 3),
-    "attribute_hidden": ("6,7,5,4", lambda a, c: len(a.attribute_gnn.layers), 4),
-    "control_hidden": ("6,7,9", lambda a, c: a.control_gnn.out_features, 9),
-    "value_hidden": ("6,11", lambda a, c: c.gnn.out_features, 11),
-    "value_mlp": ("13", lambda a, c: c.mlp[0].out_features, 13),
+    "structure_hidden": ("[6,7,8]", lambda a, c: len(a.structure_gnn.layers), 3),
+    "attribute_hidden": ("[6,7,5,4]", lambda a, c: len(a.attribute_gnn.layers), 4),
+    "control_hidden": ("[6,7,9]", lambda a, c: a.control_gnn.out_features, 9),
+    "value_hidden": ("[6,11]", lambda a, c: c.gnn.out_features, 11),
+    "value_mlp": ("[13]", lambda a, c: c.mlp[0].out_features, 13),
     "control_log_std": ("0.7", lambda a, c: float(a.control_log_std.detach()[0]), 0.7),
 }
 COVERED_ELSEWHERE_PARITY = {"parity"}  # test_parity_reaches_both_networks
@@ -326,7 +325,7 @@ COVERED_ELSEWHERE = {"attribute_log_std", "vector_channels", "scalar_channels"} 
 
 
 def test_every_network_field_is_covered():
-    from equievo.utils.config import NetworkConfig
+    from equievo.configs import NetworkConfig
 
     assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(NETWORK) | COVERED_ELSEWHERE | COVERED_ELSEWHERE_PARITY
 

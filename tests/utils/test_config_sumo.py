@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from equievo.utils.config import Config, make_config
-from equievo.utils.overrides import ConfigError
+from equievo.configs import Config, ConfigError, make_config
 
 
 def test_ants_sumo_defaults_follow_the_spec():
@@ -44,11 +43,12 @@ def test_opponent_method_alias_sets_side_one():
     [
         (["collector.num_envs=3", "collector.frames_per_batch=60", "ppo.minibatch_size=30"], r"collector.num_envs.*even"),
         (["selfplay.delta=1.0"], r"selfplay.delta"),
-        (["task.arena_radius=3,2"], r"task.arena_radius"),
+        (["task.arena_radius=[3,2]"], r"task.arena_radius"),
         (["task.win_reward=-1"], r"task.win_reward"),
         (["task.dense_anneal_iterations=-1"], r"task.dense_anneal_iterations"),
         (["task.structure_steps=2"], r"task.structure_steps"),
         (["opponent_method=fancy"], r"opponent_method"),
+        (["selfplay.opponent_method=fancy"], r"selfplay.opponent_method: expected one of"),
     ],
 )
 def test_sumo_errors_name_the_field(args, pattern):
@@ -58,7 +58,7 @@ def test_sumo_errors_name_the_field(args, pattern):
 
 def test_old_checkpoint_configs_without_selfplay_still_load():
     data = make_config(["preset=tiny"]).to_dict()
-    del data["selfplay"]
+    del data["selfplay"], data["resume"]
     assert Config.from_dict(data).selfplay.delta == 0.5
 
 
@@ -66,3 +66,9 @@ def test_paper_and_standard_presets_keep_the_sumo_episode_length():
     assert make_config(["task=ants_sumo", "preset=standard"]).task.max_control_steps == 500
     assert make_config(["preset=standard"]).task.max_control_steps == 1000  # navigation unchanged
     assert make_config(["task=ants_sumo", "preset=paper", "task.max_control_steps=300"]).task.max_control_steps == 300
+
+
+def test_the_train_sumo_primary_config_implies_the_task():
+    assert make_config(["preset=tiny"], config_name="train_sumo").task.name == "ants_sumo"
+    via_train = make_config(["task=ants_sumo", "preset=tiny", "opponent_method=evo"])
+    assert via_train == make_config(["preset=tiny", "opponent_method=evo"], config_name="train_sumo")

@@ -1,14 +1,15 @@
-"""make_config: groups, presets, typed overrides, errors and the dict round trip."""
+"""make_config (Hydra's compose API over equievo's groups): groups, presets, typed overrides,
+range checks, errors and the dict round trip."""
 
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
+from equievo.configs import METHODS, PRESETS, TASKS, Config, ConfigError, make_config
 from equievo.utils.checkpoint import check_weights_only_safe
-from equievo.utils.config import METHODS, PRESETS, TASKS, Config, make_config
-from equievo.utils.overrides import ConfigError
 
 
 def test_defaults_are_quick_equievo_ant():
@@ -16,7 +17,7 @@ def test_defaults_are_quick_equievo_ant():
     assert (cfg.preset, cfg.task.name, cfg.method.name) == ("quick", "ant_navigation", "equievo")
     assert cfg.method.evolve and cfg.method.frame == "learned"
     assert cfg.collector.frames_per_batch == 4096 and cfg.task.max_control_steps == 200
-    assert cfg.collector.frames_per_env >= 200 + 6
+    assert cfg.collector.frames_per_env >= 200 + 6 and cfg.resume == ""
 
 
 def test_paper_preset_matches_table_2():
@@ -47,17 +48,26 @@ def test_methods(method, evolve, frame):
 def test_typed_overrides():
     cfg = make_config([
         "ppo.lr_policy=1e-4", "ppo.epochs=3", "seed=7", "method=evo", "method.frame=goal",
-        "method.jsmlp=true", "ppo.clip_value=none", "network.value_mlp=(128, 64)",
-        "task.forward_reward_weight=5", "collector.frames_per_batch=8e3", "logging.backend=wandb",
-        "ppo.loss_critic_type=smooth_l1", "task.goal_distance=2.5,3",
+        "method.jsmlp=true", "ppo.clip_value=null", "network.value_mlp=[128,64]",
+        "task.forward_reward_weight=5", "collector.frames_per_batch=8000", "logging.backend=wandb",
+        "ppo.loss_critic_type=smooth_l1", "task.goal_distance=[2.5,3]",
     ])
     assert cfg.ppo.lr_policy == 1e-4 and isinstance(cfg.ppo.epochs, int) and cfg.ppo.epochs == 3
     assert cfg.seed == 7 and cfg.method.name == "evo" and cfg.method.frame == "goal"
     assert cfg.method.jsmlp is True and cfg.ppo.clip_value is None
     assert cfg.network.value_mlp == (128, 64) and cfg.task.forward_reward_weight == 5.0
+    assert isinstance(cfg.task.forward_reward_weight, float)
     assert cfg.collector.frames_per_batch == 8000 and cfg.logging.backend == "wandb"
     assert cfg.task.goal_distance == (2.5, 3.0)
     assert make_config(["ppo.clip_value=0.3"]).ppo.clip_value == 0.3
+    assert make_config(["method.jsmlp=yes"]).method.jsmlp is True  # OmegaConf's bool words
+
+
+def test_the_brief_command_line():
+    cfg = make_config(["task=humanoid_navigation", "method=plain", "preset=quick", "ppo.lr_policy=1e-4",
+                       "collector.num_envs=8", "seed=2"])
+    assert (cfg.task.name, cfg.method.name, cfg.collector.num_envs, cfg.seed) == ("humanoid_navigation", "plain", 8, 2)
+    assert cfg.run_name == "humanoid_navigation_plain_seed2"
 
 
 def test_user_override_beats_preset_and_method():
@@ -68,10 +78,10 @@ def test_user_override_beats_preset_and_method():
 def test_ablation_frames():
     cfg = make_config(["method.equi_actor_only=true"])
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == ("learned", "none")
-    cfg = make_config(["method.equi_critic_only=yes"])
+    cfg = make_config(["method.equi_critic_only=true"])
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == ("none", "learned")
     with pytest.raises(ConfigError, match="at most one"):
-        make_config(["method.equi_actor_only=1", "method.equi_critic_only=1"])
+        make_config(["method.equi_actor_only=true", "method.equi_critic_only=true"])
     with pytest.raises(ConfigError, match="need a frame"):
         make_config(["method=plain", "method.equi_actor_only=true"])
 
@@ -79,18 +89,23 @@ def test_ablation_frames():
 @pytest.mark.parametrize(
     "args, pattern",
     [
-        (["task=humanoid_walk"], r"unknown task 'humanoid_walk'; choose one of \['ant_navigation', 'ants_sumo', 'humanoid_navigation'\]"),
-        (["method=equievo2"], r"unknown method.*\['equi', 'equievo', 'evo', 'plain'\]"),
-        (["preset=huge"], r"unknown preset.*'paper', 'quick', 'standard', 'tiny'"),
-        (["ppo.learning_rate=1"], r"unknown config key 'ppo.learning_rate'.*ppo.lr_policy"),
-        (["sed=1"], r"unknown config key 'sed'.*seed"),
-        (["ppo.epochs=ten"], r"ppo.epochs: expected int, got 'ten'"),
-        (["ppo.epochs=2.5"], r"ppo.epochs: expected int"),
-        (["method.frame=lrf"], r"method.frame: expected one of 'learned', 'goal', 'heading', 'none'"),
-        (["method.jsmlp=maybe"], r"method.jsmlp: expected bool"),
-        (["ppo=3"], r"ppo: is a section"),
-        (["ppo.epochs.x=3"], r"'epochs' is a value"),
-        (["epochs"], r"expected key=value"),
+        # Hydra's own messages list the group's options
+        (["task=humanoid_walk"], r"(?s)task/humanoid_walk.*Available options in 'task'.*ant_navigation.*ants_sumo.*humanoid_navigation"),
+        (["method=equievo2"], r"(?s)Available options in 'method'.*equi.*equievo.*evo.*plain"),
+        (["preset=huge"], r"(?s)Available options in 'preset'.*paper.*quick.*standard.*tiny"),
+        (["opponent_method=fancy"], r"(?s)Available options in 'opponent_method'.*plain"),
+        # unknown keys are named
+        (["ppo.learning_rate=1"], r"(?s)'ppo.learning_rate'.*Key 'learning_rate' not in 'PPOConfig'"),
+        (["sed=1"], r"(?s)'sed'.*Key 'sed' not in 'Config'"),
+        (["ppo.epochs=ten"], r"(?s)ppo.epochs=ten.*could not be converted to Integer"),
+        (["ppo.epochs=2.5"], r"(?s)ppo.epochs.*Integer"),
+        (["method.frame=lrf"], r"method.frame: expected one of \['learned', 'goal', 'heading', 'none'\], got 'lrf'"),
+        (["method.jsmlp=maybe"], r"(?s)method.jsmlp.*not a valid bool"),
+        (["ppo=3"], r"(?s)ppo=3.*PPOConfig"),
+        (["epochs"], r"Error parsing override 'epochs'"),
+        (["task.goal_distance=2.5,3"], r"(?s)Ambiguous value.*key=\[value1,value2\]"),
+        (["task.name=humanoid_navigation"], r"task.name: set by the task group, use task=<name>"),
+        (["method.name=plain"], r"method.name: set by the method group"),
         (["collector.frames_per_batch=100", "collector.num_envs=16"], r"multiple of collector.num_envs"),
         (["ppo.minibatch_size=100000"], r"ppo.minibatch_size"),
     ],
@@ -98,6 +113,40 @@ def test_ablation_frames():
 def test_errors_name_key_and_choices(args, pattern):
     with pytest.raises(ConfigError, match=pattern):
         make_config(args)
+
+
+@pytest.mark.parametrize(
+    "arg, pattern",
+    [
+        ("task.goal_radius=nan", r"task.goal_radius: expected a finite number > 0, got nan"),
+        ("task.goal_radius=0", r"task.goal_radius: expected a number > 0, got 0"),
+        ("task.success_reward=inf", r"task.success_reward: expected a finite number, got inf"),
+        ("task.healthy_z=[0.2,nan]", r"task.healthy_z: expected a finite number"),
+        ("task.healthy_z=[0.9,0.2]", r"task.healthy_z: expected \(low, high\) with low < high"),
+        ("task.goal_distance=[1,2,3]", r"task.goal_distance: expected 2 values, got 3"),
+        ("task.radius_bounds=[-0.1,0.2]", r"task.radius_bounds: expected a number > 0"),
+        ("ppo.gamma=1.5", r"ppo.gamma: expected a number >= 0 and <= 1, got 1.5"),
+        ("ppo.lmbda=-0.1", r"ppo.lmbda: expected a number >= 0 and <= 1"),
+        ("ppo.lr_policy=-1e-4", r"ppo.lr_policy: expected a number > 0"),
+        ("ppo.clip_value=-1", r"ppo.clip_value: expected a number > 0"),
+        ("ppo.epochs=0", r"ppo.epochs: expected a number >= 1, got 0"),
+        ("collector.num_envs=-2", r"collector.num_envs: expected a number >= 1, got -2"),
+        ("collector.iterations=0", r"collector.iterations"),
+        ("task.structure_steps=-1", r"task.structure_steps: expected a number >= 0"),
+        ("task.max_nodes=0", r"task.max_nodes"),
+        ("task.size_scale=1", r"task.size_scale: expected a number >= 0 and < 1, got 1"),
+        ("task.init_noise=-0.1", r"task.init_noise: expected a number >= 0"),
+        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose'\]"),
+        ("selfplay.delta=1.0", r"selfplay.delta: expected a number >= 0 and < 1"),
+        ("network.value_hidden=[64,0]", r"network.value_hidden: expected a number >= 1, got 0"),
+        ("logging.checkpoint_every=0", r"logging.checkpoint_every"),
+        ("logging.backend=tensorboard", r"logging.backend: expected one of \['csv', 'wandb'\]"),
+        ("seed=-1", r"seed: expected a number >= 0"),
+    ],
+)
+def test_out_of_range_values_are_refused_when_the_config_is_built(arg, pattern):
+    with pytest.raises(ConfigError, match=pattern):
+        make_config([arg])
 
 
 def test_dict_round_trip_and_safety():
@@ -108,12 +157,16 @@ def test_dict_round_trip_and_safety():
     back = Config.from_dict(json.loads(json.dumps(data)))
     assert back == cfg
     assert back.network.value_mlp == (16,)
-    data["ppo"]["epochs"] = "3"
-    with pytest.raises(ConfigError, match="config.ppo.epochs: expected int"):
+    data["ppo"]["epochs"] = "three"
+    with pytest.raises(ConfigError, match=r"(?s)Integer.*full_key: ppo.epochs"):
         Config.from_dict(data)
     data["ppo"]["epochs"] = 3
     data["ppo"]["epoch"] = 3
-    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['epoch'\]"):
+    with pytest.raises(ConfigError, match=r"(?s)Key 'epoch' not in 'PPOConfig'"):
+        Config.from_dict(data)
+    data["ppo"].pop("epoch")
+    data["task"]["goal_radius"] = math.nan
+    with pytest.raises(ConfigError, match="task.goal_radius"):
         Config.from_dict(data)
 
 

@@ -1,0 +1,66 @@
+"""Configs of the training scripts: Hydra structured configs (dataclasses) and their groups.
+
+- :mod:`~equievo.configs.schema` and :mod:`~equievo.configs.task`: the dataclasses, one
+  per section (``task``, ``method``, ``network``, ``ppo``, ``collector``, ``selfplay``,
+  ``logging``), each field with its declared range (:mod:`~equievo.configs.fields`).
+- :mod:`~equievo.configs.groups`: the ``task`` / ``method`` / ``preset`` /
+  ``opponent_method`` groups and the primary configs ``train`` and ``train_sumo``,
+  registered in Hydra's ConfigStore.
+- :mod:`~equievo.configs.build`: :func:`make_config` (Hydra's compose API), reading a
+  checkpoint's dict and resuming it with overrides.
+
+``docs/design.md`` ("Configuration") shows the command lines and sweeps.
+"""
+
+from equievo.configs.build import (
+    config_from_dict,
+    make_config,
+    read_hydra_run,
+    read_run,
+    resume_config,
+    to_config,
+)
+from equievo.configs.fields import ConfigError
+from equievo.configs.groups import METHODS, PRESETS, TASKS, register_configs
+from equievo.configs.schema import (
+    CollectorConfig,
+    Config,
+    LoggingConfig,
+    MethodConfig,
+    NetworkConfig,
+    PPOConfig,
+    SelfPlayConfig,
+)
+from equievo.configs.task import (
+    ATTRIBUTE_ONLY_TASKS,
+    CONTACT_TASKS,
+    STARTS,
+    TWO_PLAYER_TASKS,
+    TaskConfig,
+)
+
+__all__ = [
+    "ATTRIBUTE_ONLY_TASKS",
+    "CONTACT_TASKS",
+    "METHODS",
+    "PRESETS",
+    "STARTS",
+    "TASKS",
+    "TWO_PLAYER_TASKS",
+    "CollectorConfig",
+    "Config",
+    "ConfigError",
+    "LoggingConfig",
+    "MethodConfig",
+    "NetworkConfig",
+    "PPOConfig",
+    "SelfPlayConfig",
+    "TaskConfig",
+    "config_from_dict",
+    "make_config",
+    "read_hydra_run",
+    "read_run",
+    "register_configs",
+    "resume_config",
+    "to_config",
+]

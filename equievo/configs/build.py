@@ -1,0 +1,224 @@
+"""Building a :class:`~equievo.configs.schema.Config`: from command-line overrides (Hydra's
+compose API), from Hydra's ``DictConfig`` inside ``@hydra.main``, from a checkpoint's dict,
+and resuming a checkpoint with overrides on top.
+
+Hydra's errors (an unknown task, method or preset, with the valid options; an unknown
+key; a value of the wrong type) and the schema's range checks all surface as
+:class:`~equievo.configs.fields.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from hydra import compose, initialize
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import OverrideType
+from hydra.errors import HydraException
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from equievo.configs.fields import ConfigError
+from equievo.configs.groups import register_configs
+from equievo.configs.schema import Config
+
+#: Command-line keys that pick a config group (not settable on a resumed run).
+GROUPS: frozenset[str] = frozenset({"task", "method", "preset", "opponent_method"})
+#: Fields that only their group sets: overriding one alone would mix two registry entries.
+GROUP_FIELDS: dict[str, str] = {"task.name": "task", "method.name": "method"}
+
+
+def _message(error: BaseException) -> str:
+    """Hydra's message and, where Hydra wraps OmegaConf's error, the cause (key, type)."""
+    cause = error.__cause__
+    return f"{error}\n{cause}" if cause is not None and str(cause) not in str(error) else str(error)
+
+
+def check_group_fields(overrides: Sequence[str]) -> None:
+    """Refuses ``task.name=`` and ``method.name=``: ``task=`` and ``method=`` pick a task's
+    or method's whole entry, its name alone would not.
+
+    Raises:
+        ConfigError: naming the key and the group to use instead.
+    """
+    for text in overrides:
+        key = text.split("=", 1)[0].lstrip("+~")
+        if key in GROUP_FIELDS:
+            group = GROUP_FIELDS[key]
+            raise ConfigError(f"{key}: set by the {group} group, use {group}=<name> instead, got {text!r}.")
+
+
+def to_config(node: DictConfig) -> Config:
+    """The checked :class:`Config` of a composed ``DictConfig`` (runs every range check).
+
+    Raises:
+        ConfigError: naming the key of a value out of its range or of the wrong type.
+    """
+    try:
+        cfg = OmegaConf.to_object(node)
+    except OmegaConfBaseException as error:
+        raise ConfigError(str(error)) from error
+    if not isinstance(cfg, Config):
+        raise ConfigError(f"expected a config of the Config schema, got {type(cfg).__name__}.")
+    return cfg
+
+
+def compose_config(overrides: Sequence[str] = (), config_name: str = "train") -> DictConfig:
+    """Hydra's composition of ``config_name`` with ``overrides`` (not yet checked).
+
+    Raises:
+        ConfigError: Hydra's message (an unknown group option lists the valid ones).
+    """
+    register_configs()
+    check_group_fields(overrides)
+    try:
+        if GlobalHydra.instance().is_initialized():  # inside a @hydra.main job
+            return compose(config_name=config_name, overrides=list(overrides))
+        with initialize(version_base=None):
+            return compose(config_name=config_name, overrides=list(overrides))
+    except (HydraException, OmegaConfBaseException) as error:
+        raise ConfigError(_message(error)) from error
+
+
+def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Config:
+    """Builds a checked :class:`Config` from Hydra ``key=value`` overrides.
+
+    Args:
+        overrides: e.g. ``["task=ant_navigation", "method=evo", "preset=tiny",
+            "ppo.lr_policy=1e-4", "method.frame=goal", "seed=3"]``: ``task=``,
+            ``method=``, ``preset=`` and ``opponent_method=`` pick group options, other
+            keys are field paths (Hydra's syntax: lists as ``[64,64]``, ``null``).
+        config_name: the primary config (``train``, or ``train_sumo`` whose default
+            task is ``ants_sumo``).
+
+    Returns:
+        The config.
+
+    Raises:
+        ConfigError: on an unknown task, method, preset or key, a badly typed value or a
+            value out of its range.
+
+    Examples:
+        >>> cfg = make_config(["method=plain", "preset=tiny", "ppo.epochs=2"])
+        >>> (cfg.method.evolve, cfg.ppo.epochs, cfg.collector.iterations)
+        (False, 2, 2)
+    """
+    return to_config(compose_config(overrides, config_name))
+
+
+def config_from_dict(data: Mapping[str, Any]) -> Config:
+    """Reads a dict written by :meth:`Config.to_dict` (a checkpoint's ``"config"``).
+
+    Missing keys keep the schema's defaults (checkpoints written before a field existed,
+    e.g. before ``selfplay`` or ``resume``); unknown keys and bad values are refused.
+
+    Raises:
+        ConfigError: on an unknown key or a bad value, naming it.
+    """
+    try:
+        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(dict(data)))
+    except OmegaConfBaseException as error:
+        raise ConfigError(f"config: {error}") from error
+    return to_config(node)
+
+
+def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
+    """Sets ``key=value`` overrides (Hydra's grammar) on an existing config, in place.
+
+    Args:
+        node: a structured config (unknown keys are refused).
+        overrides: field overrides; group choices (``method=...``) are refused, a
+            resumed run keeps its groups.
+
+    Returns:
+        ``node``.
+
+    Raises:
+        ConfigError: on a group choice, a sweep, an unknown key or a bad value.
+    """
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except HydraException as error:
+        raise ConfigError(str(error)) from error
+    for override in parsed:
+        key, text = override.key_or_group, override.input_line
+        if override.type != OverrideType.CHANGE or override.package or override.is_sweep_override():
+            raise ConfigError(f"{text!r}: a resumed run takes plain key=value overrides only.")
+        check_group_fields([text])
+        if key in GROUPS:
+            raise ConfigError(f"{key}: a resumed run keeps its task, method, preset and opponent; "
+                              f"set fields instead (e.g. {key}.<field>=...), got {text!r}.")
+        if OmegaConf.select(node, key, default=_MISSING) is _MISSING:
+            raise ConfigError(f"unknown config key {key!r} (from {text!r}).")
+        try:
+            OmegaConf.update(node, key, override.value(), merge=False)
+        except OmegaConfBaseException as error:
+            raise ConfigError(str(error)) from error
+    return node
+
+
+_MISSING = object()
+
+
+def resume_config(saved: Mapping[str, Any], overrides: Sequence[str] = (), resume: str = "") -> Config:
+    """A resumed run's config: the checkpoint's, with field overrides on top.
+
+    Args:
+        saved: the checkpoint's ``"config"`` dict (current or pre-Hydra layout).
+        overrides: field overrides, e.g. ``["collector.iterations=60"]``.
+        resume: the checkpoint's path, recorded in ``resume``.
+
+    Raises:
+        ConfigError: on a group choice, an unknown key or a bad value.
+    """
+    try:
+        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(dict(saved)))
+    except OmegaConfBaseException as error:
+        raise ConfigError(f"config: {error}") from error
+    apply_overrides(node, [o for o in overrides if not o.startswith("resume=")])
+    node.resume = resume
+    return to_config(node)
+
+
+def split_resume(argv: Sequence[str]) -> tuple[str, list[str]]:
+    """``(path of resume=, the other arguments)``; the path is ``""`` without one."""
+    resume = ""
+    rest = []
+    for arg in argv:
+        if arg.startswith("resume="):
+            resume = arg.split("=", 1)[1]
+        else:
+            rest.append(arg)
+    return resume, rest
+
+
+def read_run(argv: Sequence[str], config_name: str = "train") -> tuple[Config, dict | None]:
+    """A script's config and, with ``resume=<path>``, the checkpoint it continues.
+
+    Args:
+        argv: the command line's ``key=value`` overrides.
+        config_name: the script's primary config.
+
+    Returns:
+        ``(config, checkpoint)``; the checkpoint is ``None`` for a fresh run.
+    """
+    from equievo.utils.checkpoint import load_checkpoint
+
+    resume, rest = split_resume(argv)
+    if not resume:
+        return make_config(rest, config_name), None
+    checkpoint = load_checkpoint(resume)
+    return resume_config(checkpoint["config"], rest, resume), checkpoint
+
+
+def read_hydra_run(node: DictConfig, config_name: str = "train") -> tuple[Config, dict | None]:
+    """:func:`read_run` inside ``@hydra.main``: ``node`` is Hydra's composed config."""
+    from hydra.core.hydra_config import HydraConfig
+
+    overrides = list(HydraConfig.get().overrides.task)
+    check_group_fields(overrides)
+    if not node.get("resume"):
+        return to_config(node), None
+    return read_run(overrides, config_name)

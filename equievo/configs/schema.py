@@ -1,0 +1,305 @@
+"""The whole training run's config: one documented dataclass per section, and their checks.
+
+These dataclasses are Hydra's structured-config schema (registered in
+:mod:`equievo.configs.groups`): OmegaConf checks every key and type against them while
+composing, and building the object (:func:`equievo.configs.make_config`) runs each
+section's ``__post_init__``, which checks every value against its declared range
+(:mod:`equievo.configs.fields`) and the cross-field rules, naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from equievo.configs.fields import ConfigError, check_section, setting
+from equievo.configs.task import TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
+
+METHOD_NAMES: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
+PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
+FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
+
+
+@dataclasses.dataclass
+class MethodConfig:
+    """Which method and ablation switches (SPEC §8); ``method=<name>`` sets the first two.
+
+    Attributes:
+        name: ``plain`` (neither), ``equi`` (subequivariance only), ``evo`` (design
+            stages only) or ``equievo`` (both).
+        evolve: run the structure and attribute stages.
+        frame: the frame the networks canonicalise by: ``learned`` (the LRF),
+            ``goal`` or ``heading`` (hand-crafted, Evo+DN / Evo+HN) or ``none``.
+        equi_actor_only: only the actor uses the frame (EquiActor ablation).
+        equi_critic_only: only the critic uses the frame (EquiCritic ablation).
+        jsmlp: add the joint-specific MLP head.
+    """
+
+    name: str = setting("equievo", choices=METHOD_NAMES)
+    evolve: bool = True
+    frame: str = setting("learned", choices=FRAMES)
+    equi_actor_only: bool = False
+    equi_critic_only: bool = False
+    jsmlp: bool = False
+
+    def __post_init__(self) -> None:
+        check_section(self, "method")
+        if self.equi_actor_only and self.equi_critic_only:
+            raise ConfigError("method.equi_actor_only and method.equi_critic_only: at most one may be true.")
+        if self.frame == "none" and (self.equi_actor_only or self.equi_critic_only):
+            raise ConfigError(f"method.equi_actor_only / equi_critic_only need a frame, got method.frame='none' "
+                              f"(method {self.name!r}).")
+
+    @property
+    def actor_frame(self) -> str:
+        """The frame the actor uses."""
+        return "none" if self.equi_critic_only else self.frame
+
+    @property
+    def critic_frame(self) -> str:
+        """The frame the critic uses."""
+        return "none" if self.equi_actor_only else self.frame
+
+
+@dataclasses.dataclass
+class NetworkConfig:
+    """Network sizes (paper Table 2, SPEC §5).
+
+    Attributes:
+        structure_hidden: topological GNN widths of the structure head.
+        attribute_hidden: topological GNN widths of the attribute head.
+        control_hidden: topological GNN widths of the control head.
+        vector_channels: vector channels of the geometric (LRF) GNN layers.
+        scalar_channels: scalar channels of the geometric (LRF) GNN layers.
+        value_hidden: GNN widths of the critic.
+        value_mlp: MLP widths of the critic's head.
+        control_log_std: initial log standard deviation of the control Gaussian.
+        attribute_log_std: initial log standard deviation of the attribute Gaussian
+            (both reference codebases: -2.3, sigma 0.1).
+        parity: reflections, physically (``"physical"``: a mirrored scene gets the
+            mirrored action and the same value) or formally as the paper
+            (``"paper"``); docs/design.md "Reflections".
+    """
+
+    structure_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
+    attribute_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
+    control_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
+    vector_channels: tuple[int, ...] = setting((16, 16, 16), ge=1)
+    scalar_channels: tuple[int, ...] = setting((32, 32, 32), ge=1)
+    value_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
+    value_mlp: tuple[int, ...] = setting((512, 256), ge=1)
+    control_log_std: float = setting(0.0)
+    attribute_log_std: float = setting(-2.3)
+    parity: str = setting("physical", choices=("physical", "paper"))
+
+    def __post_init__(self) -> None:
+        check_section(self, "network")
+
+
+@dataclasses.dataclass
+class PPOConfig:
+    """PPO hyper-parameters (paper Table 2, SPEC §6).
+
+    Attributes:
+        lr_policy: policy learning rate.
+        lr_value: value learning rate.
+        clip_epsilon: ratio clip.
+        gamma: discount.
+        lmbda: GAE lambda.
+        epochs: optimisation epochs per batch.
+        minibatch_size: samples per gradient step.
+        max_grad_norm: gradient-norm clip per optimiser.
+        entropy_coef: entropy bonus (all stages).
+        critic_coef: value-loss weight.
+        loss_critic_type: value-loss distance.
+        normalize_advantage: standardise advantages per minibatch.
+        clip_value: value clipping around the stored value, ``None`` disables it.
+    """
+
+    lr_policy: float = setting(5e-5, gt=0)
+    lr_value: float = setting(3e-4, gt=0)
+    clip_epsilon: float = setting(0.2, gt=0)
+    gamma: float = setting(0.995, ge=0, le=1)
+    lmbda: float = setting(0.95, ge=0, le=1)
+    epochs: int = setting(10, ge=1)
+    minibatch_size: int = setting(2048, ge=1)
+    max_grad_norm: float = setting(40.0, gt=0)
+    entropy_coef: float = setting(0.0, ge=0)
+    critic_coef: float = setting(0.5, ge=0)
+    loss_critic_type: str = setting("l2", choices=("l2", "smooth_l1"))
+    normalize_advantage: bool = True
+    clip_value: float | None = setting(None, gt=0)
+
+    def __post_init__(self) -> None:
+        check_section(self, "ppo")
+
+
+@dataclasses.dataclass
+class CollectorConfig:
+    """Data collection.
+
+    Attributes:
+        num_envs: scenes stepped together (the env batch size ``B``).
+        frames_per_batch: transitions per iteration (a multiple of ``num_envs``).
+        iterations: collect-and-update iterations.
+        device: torch device of the networks and the collector.
+        num_threads: physics threads (MuJoCo steps the batch from a thread pool).
+        torch_threads: torch intra-op threads. 1 by default: the networks' tensors are
+            small, and on a 2-core machine with other load, 2 torch threads were
+            measured up to 45x slower per policy step than 1 (thread barriers).
+    """
+
+    num_envs: int = setting(50, ge=1)
+    frames_per_batch: int = setting(50_000, ge=1)
+    iterations: int = setting(500, ge=1)
+    device: str = "cpu"
+    num_threads: int = setting(2, ge=1)
+    torch_threads: int = setting(1, ge=1)
+
+    def __post_init__(self) -> None:
+        check_section(self, "collector")
+        if self.frames_per_batch % self.num_envs:
+            raise ConfigError(f"collector.frames_per_batch: expected a positive multiple of collector.num_envs "
+                              f"({self.num_envs}), got {self.frames_per_batch}.")
+
+    @property
+    def frames_per_env(self) -> int:
+        """Time steps ``T`` of one batch per env."""
+        return self.frames_per_batch // self.num_envs
+
+    @property
+    def total_frames(self) -> int:
+        """Transitions over the whole run."""
+        return self.frames_per_batch * self.iterations
+
+
+@dataclasses.dataclass
+class SelfPlayConfig:
+    """Two-player training (Ants Sumo, ``examples/train_sumo.py``).
+
+    Attributes:
+        opponent_method: the method of side 1 (``plain``, ``equi``, ``evo`` or
+            ``equievo``; its ablation switches at their defaults); empty: the same
+            method config as side 0 (``method``). ``opponent_method=`` on the command
+            line is short for ``selfplay.opponent_method=``.
+        delta: opponents are drawn uniformly from the newest ``1 - delta`` of the other
+            side's past snapshots (Bansal et al. 2018's delta-uniform; CompetEvo: 0.5).
+    """
+
+    opponent_method: str = setting("", choices=("", *METHOD_NAMES))
+    delta: float = setting(0.5, ge=0, lt=1)
+
+    def __post_init__(self) -> None:
+        check_section(self, "selfplay")
+
+    def side_methods(self, method: MethodConfig) -> tuple[MethodConfig, MethodConfig]:
+        """The method configs of side 0 (``method``) and side 1."""
+        from equievo.configs.groups import METHODS
+
+        if not self.opponent_method:
+            return method, dataclasses.replace(method)
+        return method, MethodConfig(**METHODS[self.opponent_method])
+
+
+@dataclasses.dataclass
+class LoggingConfig:
+    """Where results go and how often.
+
+    Attributes:
+        backend: ``csv`` (no account needed) or ``wandb``.
+        output_dir: root directory of runs (logs, checkpoints, videos).
+        exp_name: run name; empty means ``<task>_<method>_seed<seed>``.
+        wandb_project: wandb project name.
+        wandb_offline: keep wandb offline (sync later with ``wandb sync``).
+        checkpoint_every: iterations between checkpoints (one is always written at the end).
+        progress_bar: show a tqdm progress bar.
+        eval_episodes: deterministic evaluation episodes at the end.
+    """
+
+    backend: str = setting("csv", choices=("csv", "wandb"))
+    output_dir: str = "outputs"
+    exp_name: str = ""
+    wandb_project: str = "equievo"
+    wandb_offline: bool = True
+    checkpoint_every: int = setting(10, ge=1)
+    progress_bar: bool = True
+    eval_episodes: int = setting(5, ge=1)
+
+    def __post_init__(self) -> None:
+        check_section(self, "logging")
+
+
+@dataclasses.dataclass
+class Config:
+    """A whole training run; build it with :func:`equievo.configs.make_config` (or Hydra).
+
+    Attributes:
+        preset: the preset the run started from (``preset=<name>`` selects the group,
+            :data:`equievo.configs.groups.PRESETS`).
+        seed: the run's seed.
+        resume: the checkpoint this run continues from (``resume=<path>``): its saved
+            config is used, and the other ``key=value`` overrides apply on top; empty
+            for a fresh run.
+        task: the environment.
+        method: the method and its ablation switches.
+        network: network sizes.
+        ppo: PPO hyper-parameters.
+        collector: data collection.
+        selfplay: two-player training (Ants Sumo).
+        logging: output and logging.
+    """
+
+    preset: str = setting("quick", choices=PRESET_NAMES)
+    seed: int = setting(0, ge=0)
+    resume: str = ""
+    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    collector: CollectorConfig = dataclasses.field(default_factory=CollectorConfig)
+    selfplay: SelfPlayConfig = dataclasses.field(default_factory=SelfPlayConfig)
+    logging: LoggingConfig = dataclasses.field(default_factory=LoggingConfig)
+
+    def __post_init__(self) -> None:
+        check_section(self, "")
+        c, p, t, m = self.collector, self.ppo, self.task, self.method
+        checks = [
+            (p.minibatch_size <= c.frames_per_batch,
+             f"ppo.minibatch_size: expected in [1, collector.frames_per_batch={c.frames_per_batch}], "
+             f"got {p.minibatch_size}."),
+            (t.root_max_children != 0 or t.initial_morphology != "atomic" or not m.evolve or t.structure_steps == 0,
+             "task.root_max_children: the atomic start (task.initial_morphology='atomic') can only grow "
+             "from its root, expected > 0 or None, got 0."),
+            (t.name not in TWO_PLAYER_TASKS or c.num_envs % 2 == 0,
+             f"collector.num_envs: task {t.name!r} splits the envs into two halves (one per learning side), "
+             f"expected an even number, got {c.num_envs}."),
+        ]  # fmt: skip
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(message)
+
+    @property
+    def run_name(self) -> str:
+        """``logging.exp_name`` or ``<task>_<method>[_vs_<opponent_method>]_seed<seed>``."""
+        versus = f"_vs_{self.selfplay.opponent_method}" if self.selfplay.opponent_method else ""
+        return self.logging.exp_name or f"{self.task.name}_{self.method.name}{versus}_seed{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain nested dict of primitives (tuples as lists), e.g. for checkpoints and loggers."""
+
+        def plain(value):
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [plain(v) for v in value]
+            return value
+
+        return plain(dataclasses.asdict(self))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Config:
+        """Reads a dict written by :meth:`to_dict` (also the layout of checkpoints written
+        before the Hydra configs); see :func:`equievo.configs.config_from_dict`."""
+        from equievo.configs.build import config_from_dict
+
+        return config_from_dict(data)
