@@ -33,7 +33,7 @@ from equievo import keys
 from equievo.envs import Morphology
 from equievo.evaluation import evaluate_policy, record_episode, save_video
 from equievo.utils.checkpoint import load_checkpoint
-from equievo.utils.config import Config
+from equievo.configs import Config
 from train import make_env, make_networks
 
 log = logging.getLogger("equievo.evaluate")

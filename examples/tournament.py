@@ -29,7 +29,7 @@ import torch
 from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
-from equievo.utils.config import Config, METHODS, MethodConfig
+from equievo.configs import METHODS, Config, MethodConfig
 from train_sumo import make_env, make_side_networks
 
 log = logging.getLogger("equievo.tournament")

@@ -6,36 +6,40 @@ Run it as::
     python examples/train.py method=plain seed=1              # the "Ant" baseline
     python examples/train.py preset=paper method=evo method.frame=goal   # Evo+DN, paper budget
     python examples/train.py resume=outputs/<run>/checkpoints/last.pt    # continue a run
+    python examples/train.py --multirun seed=0,1,2 method=plain,equievo  # a sweep, one run after another
 
-Every ``key=value`` is documented in ``equievo/utils/config.py`` (the one config file):
-``task=``, ``method=`` and ``preset=`` select groups, other keys are dotted field paths.
+The config is Hydra's (``equievo/configs/``, the one config schema): ``task=``,
+``method=``, ``preset=`` (and ``opponent_method=``) pick group options, other keys are
+dotted field paths in Hydra's override syntax (``network.value_mlp=[128,64]``,
+``ppo.clip_value=null``); ``--cfg job`` prints the resolved config, ``--help`` the groups.
 The script reads top to bottom: config, env (task + design stages), networks, loss and
 optimisers, collector, then the loop (collect, GAE, PPO epochs, log, checkpoint) and a
 final deterministic evaluation. Outputs go to ``<logging.output_dir>/<run name>/``:
-``scalars/*.csv`` (CSV logger), ``checkpoints/{iter_XXXX,last}.pt`` and ``eval.json``.
+``scalars/*.csv`` (CSV logger), ``checkpoints/{iter_XXXX,last}.pt`` and ``eval.json``;
+Hydra itself writes nothing and keeps the working directory.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
+import hydra
 import torch
+from omegaconf import DictConfig
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
+from equievo.configs import TWO_PLAYER_TASKS, Config, MethodConfig, read_hydra_run, read_run, register_configs
 from equievo.envs import AntNavigation, HumanoidNavigation, AttributeStage, StructureStage
 from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
-from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
-from equievo.utils.config import Config, MethodConfig, make_config
-from equievo.utils.overrides import parse_overrides, set_from_text
+from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
 
@@ -200,21 +204,20 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     return loss_sums, n_steps, skipped
 
 
-def main(argv: list[str]) -> dict:
-    if {"task=ants_sumo", "task.name=ants_sumo"} & set(argv):  # two sides, own loop
-        from train_sumo import main as train_sumo_main
-        return train_sumo_main(argv)
+def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint: dict | None = None) -> dict:
+    """Trains one run; returns its last metrics, its evaluation and its directory.
+
+    Args:
+        argv: ``key=value`` overrides (as on the command line, ``resume=<path>`` included).
+        cfg: an already built config instead of ``argv`` (the Hydra entry point).
+        checkpoint: the checkpoint ``cfg`` resumes, with ``cfg``.
+    """
     # ---- config ------------------------------------------------------------------
-    resume = next((a.split("=", 1)[1] for a in argv if a.startswith("resume=")), None)
-    overrides = [a for a in argv if not a.startswith("resume=")]
-    if checkpoint := (load_checkpoint(resume) if resume else None):
-        # A resumed run keeps its config; overrides may extend it (e.g. collector.iterations=).
-        cfg = Config.from_dict(checkpoint["config"])
-        for key, text in parse_overrides(overrides):
-            set_from_text(cfg, key, text)
-        cfg.validate()
-    else:
-        cfg = make_config(overrides)
+    if cfg is None:
+        cfg, checkpoint = read_run(argv or [], "train")
+    if cfg.task.name in TWO_PLAYER_TASKS:  # two sides, own loop
+        from train_sumo import main as train_sumo_main
+        return train_sumo_main(cfg=cfg, checkpoint=checkpoint)
     c = cfg.collector
     configure_torch(cfg)
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
@@ -231,7 +234,7 @@ def main(argv: list[str]) -> dict:
         for opt, state in zip(optimizers, checkpoint["optimizers"]):
             opt.load_state_dict(state)
         start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
-        log.info("resumed %s at iteration %d", resume, start_iteration)
+        log.info("resumed %s at iteration %d", cfg.resume, start_iteration)
     iterations = c.iterations - start_iteration
     if iterations <= 0:
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
@@ -306,7 +309,14 @@ def main(argv: list[str]) -> dict:
     return {"metrics": metrics, "eval": result, "run_dir": str(run_dir)}
 
 
-if __name__ == "__main__":
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    out = main(sys.argv[1:])
+@hydra.main(version_base=None, config_name="train")
+def cli(node: DictConfig) -> None:
+    """The command line: Hydra composes the config (``--multirun`` sweeps call this per run)."""
+    cfg, checkpoint = read_hydra_run(node, "train")
+    out = main(cfg=cfg, checkpoint=checkpoint)
     print(json.dumps(out["eval"], indent=2))
+
+
+if __name__ == "__main__":
+    register_configs()
+    cli()

@@ -6,11 +6,12 @@ Run it as::
     python examples/train_sumo.py method=equievo opponent_method=plain   # two methods in one arena (§4.2)
     python examples/train.py task=ants_sumo ...                      # the same (train.py hands over)
     python examples/train_sumo.py resume=outputs/<run>/checkpoints/last.pt
+    python examples/train_sumo.py --multirun opponent_method=plain,equi,evo   # one run per opponent
 
-Every ``key=value`` is a field of ``equievo/utils/config.py`` (``task=ants_sumo`` is
-implied; ``opponent_method=`` is ``selfplay.opponent_method=``; the sumo reward weights
-and ``task.dense_anneal_iterations`` are task fields, ``selfplay.delta`` the opponent
-window). Side 0 trains ``method``, side 1 ``opponent_method`` (default: the same).
+The config is Hydra's primary config ``train_sumo`` (``equievo/configs/``; ``task=ants_sumo``
+is its default; the ``opponent_method=`` group sets ``selfplay.opponent_method``; the sumo
+reward weights and ``task.dense_anneal_iterations`` are task fields, ``selfplay.delta`` the
+opponent window). Side 0 trains ``method``, side 1 ``opponent_method`` (default: the same).
 
 The rule that lets both sides learn from the same rollouts while each plays past
 opponents is in ``equievo/selfplay.py``'s docstring: the first half of the scenes pits
@@ -31,14 +32,16 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
+import hydra
 import torch
+from omegaconf import DictConfig
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
+from equievo.configs import Config, MethodConfig, read_hydra_run, read_run, register_configs
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds
 from equievo.envs.sumo import AntsSumo
@@ -47,11 +50,9 @@ from equievo.envs.sumo_stage import SumoAttributeStage
 from equievo.matches import play_matches
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
-from equievo.utils.checkpoint import get_rng_states, load_checkpoint, save_checkpoint, set_rng_states
-from equievo.utils.config import Config, MethodConfig, make_config
+from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
-from equievo.utils.overrides import parse_overrides, set_from_text
 from train import configure_torch, make_collector, make_networks, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
@@ -107,25 +108,25 @@ def make_pool(cfg: Config) -> OpponentPool:
     return OpponentPool(cfg.selfplay.delta, seed=cfg.seed)
 
 
-def read_config(argv: list[str]) -> tuple[Config, dict | None]:
-    """The run's config (``task=ants_sumo`` implied) and the checkpoint to resume, if any."""
-    resume = next((a.split("=", 1)[1] for a in argv if a.startswith("resume=")), None)
-    overrides = [a for a in argv if not a.startswith("resume=")]
-    if checkpoint := (load_checkpoint(resume) if resume else None):
-        cfg = Config.from_dict(checkpoint["config"])
-        for key, text in parse_overrides(overrides):
-            set_from_text(cfg, key, text)
-        cfg.validate()
-    else:
-        cfg = make_config([f"task={TASK}", *overrides])
+def check_task(cfg: Config) -> Config:
+    """Refuses a config of another task than Ants Sumo (``task.name``)."""
     if cfg.task.name != TASK:
         raise ValueError(f"task.name: train_sumo trains {TASK!r}, got {cfg.task.name!r}")
-    return cfg, checkpoint
+    return cfg
 
 
-def main(argv: list[str]) -> dict:
+def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint: dict | None = None) -> dict:
+    """Trains both sides; returns the last metrics, the final matches and the run directory.
+
+    Args:
+        argv: ``key=value`` overrides (``task=ants_sumo`` implied, ``resume=<path>`` included).
+        cfg: an already built config instead of ``argv`` (Hydra, or ``train.py task=ants_sumo``).
+        checkpoint: the checkpoint ``cfg`` resumes, with ``cfg``.
+    """
     # ---- config ------------------------------------------------------------------
-    cfg, checkpoint = read_config(argv)
+    if cfg is None:
+        cfg, checkpoint = read_run(argv or [], "train_sumo")
+    check_task(cfg)
     c = cfg.collector
     configure_torch(cfg)
     methods = cfg.selfplay.side_methods(cfg.method)
@@ -253,7 +254,14 @@ def main(argv: list[str]) -> dict:
     return {"metrics": metrics, "eval": result, "run_dir": str(run_dir)}
 
 
-if __name__ == "__main__":
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    out = main(sys.argv[1:])
+@hydra.main(version_base=None, config_name="train_sumo")
+def cli(node: DictConfig) -> None:
+    """The command line: Hydra composes the config (``--multirun`` sweeps call this per run)."""
+    cfg, checkpoint = read_hydra_run(node, "train_sumo")
+    out = main(cfg=cfg, checkpoint=checkpoint)
     print(json.dumps({k: v for k, v in out["eval"].items() if not isinstance(v, list)}, indent=2))
+
+
+if __name__ == "__main__":
+    register_configs()
+    cli()

@@ -14,7 +14,7 @@ is, in order (each layer overrides the one before, command-line ``key=value`` la
 groups; Hydra lists the valid options of an unknown one. The primary configs also set
 Hydra itself: no change of working directory, no ``outputs/`` or ``.hydra`` directory
 (``hydra.run.dir=.``, ``hydra.output_subdir=null``), logs to stdout only; runs write
-where ``logging.output_dir`` says.
+where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``.
 """
 
 from __future__ import annotations
@@ -34,10 +34,12 @@ SCHEMA = "equievo_schema"
 #: Primary config name -> its default task.
 PRIMARY_CONFIGS: Mapping[str, str] = MappingProxyType({"train": "ant_navigation", "train_sumo": "ants_sumo"})
 #: Hydra's own settings in every primary config: stay in the working directory and write
-#: nothing of Hydra's (no outputs/<date>/, no .hydra/, no <job>.log).
+#: nothing of Hydra's for a run (no outputs/<date>/, no .hydra/, no <job>.log); a
+#: ``--multirun`` sweep leaves only Hydra's record of it, ``multirun.yaml``, in
+#: ``logging.output_dir`` beside its runs.
 HYDRA_SETTINGS: Mapping[str, Any] = MappingProxyType({
     "run": {"dir": "."},
-    "sweep": {"dir": ".", "subdir": "."},
+    "sweep": {"dir": "${logging.output_dir}", "subdir": "."},
     "output_subdir": None,
     "job": {"chdir": False},
 })

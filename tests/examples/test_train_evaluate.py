@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from equievo.utils.checkpoint import load_checkpoint
-from equievo.utils.overrides import ConfigError
+from equievo.configs import ConfigError
 
 import evaluate  # noqa: E402  (examples/, see conftest.py)
 import train  # noqa: E402
@@ -69,14 +69,31 @@ def test_evaluate_writes_json_video_pictures_and_mjcf(tiny_run, tmp_path):
 @pytest.mark.parametrize(
     "argv, expected",
     [
-        (["task=cartpole"], "ant_navigation"),
-        (["method=equivariant"], "equievo"),
-        (["ppo.learning_rate=1e-3"], "lr_policy"),
+        (["task=cartpole"], "(?s)Available options in 'task'.*ant_navigation"),
+        (["method=equivariant"], "(?s)Available options in 'method'.*equievo"),
+        (["ppo.learning_rate=1e-3"], "ppo.learning_rate"),
+        (["task.goal_radius=nan"], "task.goal_radius: expected a finite number"),
     ],
 )
 def test_bad_config_names_the_valid_choices(argv, expected):
     with pytest.raises(ConfigError, match=expected):
         train.main(TINY + argv)
+
+
+@pytest.mark.parametrize(
+    "argv, expected",
+    [
+        (["method=plain"], "method: a resumed run keeps its task, method, preset"),
+        (["ppo.learning_rate=1e-3"], "unknown config key 'ppo.learning_rate'"),
+        (["collector.iterations=-1"], "collector.iterations: expected a number >= 1"),
+        (["seed=0,1"], "plain key=value overrides only"),
+    ],
+)
+def test_resume_takes_field_overrides_only(tiny_run, argv, expected):
+    out, _ = tiny_run
+    half = out / "ant_navigation_equievo_seed0" / "checkpoints" / "iter_0002.pt"
+    with pytest.raises(ConfigError, match=expected):
+        train.main([f"resume={half}", *argv])
 
 
 def test_plot_draws_the_curves(tiny_run, tmp_path):

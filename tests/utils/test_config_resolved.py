@@ -1,0 +1,55 @@
+"""The Hydra groups resolve every task x method x preset to the values the pre-Hydra
+``make_config`` produced (``data/resolved_configs.json``, written by that code at commit
+44be8f9 before it was removed), checkpoints of the old layout still load, and the
+resolved task-dependent rules (structure rules, control start) are unchanged."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from equievo.configs import METHODS, PRESETS, TASKS, Config, make_config
+
+EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
+RUN = Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo" / "ant_navigation_equievo_seed0"
+
+
+def test_the_fixture_covers_every_combination():
+    assert set(EXPECTED) == {f"{t}/{m}/{p}" for t in TASKS for m in METHODS for p in PRESETS}
+
+
+@pytest.mark.parametrize("combination", sorted(EXPECTED))
+def test_resolved_config_equals_the_old_one(combination):
+    task, method, preset = combination.split("/")
+    cfg = make_config([f"task={task}", f"method={method}", f"preset={preset}"])
+    expected = EXPECTED[combination]
+    data = cfg.to_dict()
+    assert data.pop("resume") == ""  # the one new field
+    assert data == expected["config"]
+    assert cfg.task.structure_rules() == expected["structure_rules"]
+    assert cfg.task.start_state() == expected["start_state"]
+    assert cfg.run_name == expected["run_name"]
+    assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (expected["frames_per_env"], expected["total_frames"])
+    assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
+    assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
+    assert Config.from_dict(expected["config"]) == cfg  # an old-layout dict reads back to the same object
+
+
+def test_a_checkpoint_of_the_running_experiments_loads():
+    """docs/runs' EquiEvo checkpoint (old dict layout) loads into the new Config, read-only."""
+    from equievo.utils.checkpoint import load_checkpoint
+
+    path = RUN / "checkpoints" / "last.pt"
+    if not path.exists():
+        pytest.skip("docs/runs checkpoint not in this checkout")
+    checkpoint = load_checkpoint(path)
+    assert "resume" not in checkpoint["config"]
+    cfg = Config.from_dict(checkpoint["config"])
+    assert (cfg.preset, cfg.task.name, cfg.method.name, cfg.run_name) == (
+        "standard", "ant_navigation", "equievo", "ant_navigation_equievo_seed0")
+    assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
+    data = cfg.to_dict()
+    data.pop("resume")
+    assert data == checkpoint["config"]
