@@ -53,3 +53,18 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     data = cfg.to_dict()
     data.pop("resume")
     assert data == checkpoint["config"]
+
+
+def test_resuming_a_checkpoint_of_the_running_experiments_takes_field_overrides():
+    from equievo.configs import ConfigError, resume_config
+    from equievo.utils.checkpoint import load_checkpoint
+
+    path = RUN / "checkpoints" / "last.pt"
+    if not path.exists():
+        pytest.skip("docs/runs checkpoint not in this checkout")
+    saved = load_checkpoint(path)["config"]
+    cfg = resume_config(saved, ["collector.iterations=60", "logging.progress_bar=true"], str(path))
+    assert (cfg.collector.iterations, cfg.logging.progress_bar, cfg.resume) == (60, True, str(path))
+    assert cfg.ppo == Config.from_dict(saved).ppo and cfg.run_name == "ant_navigation_equievo_seed0"
+    with pytest.raises(ConfigError, match="collector.iterations: expected a number >= 1"):
+        resume_config(saved, ["collector.iterations=0"])
