@@ -28,6 +28,7 @@ from equievo.configs.schema import Config
 GROUPS: frozenset[str] = frozenset({"task", "method", "preset", "opponent_method"})
 #: Fields that only their group sets: overriding one alone would mix two registry entries.
 GROUP_FIELDS: dict[str, str] = {"task.name": "task", "method.name": "method"}
+_MISSING = object()
 
 
 def _message(error: BaseException) -> str:
@@ -149,7 +150,7 @@ def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
         check_group_fields([text])
         if key in GROUPS:
             raise ConfigError(f"{key}: a resumed run keeps its task, method, preset and opponent; "
-                              f"set fields instead (e.g. {key}.<field>=...), got {text!r}.")
+                              f"set fields instead (e.g. collector.iterations=60), got {text!r}.")
         if OmegaConf.select(node, key, default=_MISSING) is _MISSING:
             raise ConfigError(f"unknown config key {key!r} (from {text!r}).")
         try:
@@ -157,9 +158,6 @@ def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
         except OmegaConfBaseException as error:
             raise ConfigError(str(error)) from error
     return node
-
-
-_MISSING = object()
 
 
 def resume_config(saved: Mapping[str, Any], overrides: Sequence[str] = (), resume: str = "") -> Config:

@@ -22,7 +22,7 @@ FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
 
 @dataclasses.dataclass
 class MethodConfig:
-    """Which method and ablation switches (SPEC §8); ``method=<name>`` sets the first two.
+    """Which method and ablation switches (SPEC §8); ``method=<name>`` sets the first three.
 
     Attributes:
         name: ``plain`` (neither), ``equi`` (subequivariance only), ``evo`` (design

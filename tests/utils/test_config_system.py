@@ -63,7 +63,7 @@ def test_typed_overrides():
     assert make_config(["method.jsmlp=yes"]).method.jsmlp is True  # OmegaConf's bool words
 
 
-def test_the_brief_command_line():
+def test_a_typical_command_line():
     cfg = make_config(["task=humanoid_navigation", "method=plain", "preset=quick", "ppo.lr_policy=1e-4",
                        "collector.num_envs=8", "seed=2"])
     assert (cfg.task.name, cfg.method.name, cfg.collector.num_envs, cfg.seed) == ("humanoid_navigation", "plain", 8, 2)
