@@ -1,6 +1,6 @@
 """The Hydra groups resolve every task x method x preset to the values the pre-Hydra
-``make_config`` produced (``data/resolved_configs.json``, written by that code at commit
-44be8f9 before it was removed), checkpoints of the old layout still load, and the
+``make_config`` produced (``data/resolved_configs.json``, written by that code at main's
+commit 4eda595, the last before it was removed), checkpoints of the old layout still load, and the
 resolved task-dependent rules (structure rules, control start) are unchanged."""
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
     data.pop("resume")
+    assert data["network"].pop("parity") == "physical"  # written before network.parity: the default
     assert data == checkpoint["config"]
 
 
