@@ -57,7 +57,7 @@ def parse(argv: list[str]) -> dict[str, str]:
 def main(argv: list[str]) -> dict:
     args = parse(argv)
     ckpt_path = Path(args["checkpoint"])
-    checkpoint = load_checkpoint(ckpt_path)
+    checkpoint = load_checkpoint(ckpt_path, required=("config", "iteration"))
     cfg = Config.from_dict(checkpoint["config"])
     out = Path(args["out"]) if args["out"] else ckpt_path.parent.parent / "eval"
     out.mkdir(parents=True, exist_ok=True)

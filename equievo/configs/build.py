@@ -10,6 +10,7 @@ key; a value of the wrong type) and the schema's range checks all surface as
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 from hydra import compose, initialize
@@ -109,17 +110,42 @@ def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Co
     return to_config(compose_config(overrides, config_name))
 
 
+#: Fields added after checkpoints were already being written, whose default differs from
+#: what those checkpoints ran with: a saved config that lacks one gets this value, so a
+#: run resumes (or evaluates) with the networks it was trained with.
+LEGACY_VALUES = MappingProxyType({("network", "parity"): "paper"})
+
+#: Top-level checkpoint keys each primary config's training script writes and resumes from.
+CHECKPOINT_KEYS = MappingProxyType(
+    {
+        "train": ("actor", "critic", "optimizers", "rng", "env_rng", "iteration", "frames", "config"),
+        "train_sumo": ("actors", "critics", "optimizers", "pool", "methods", "rng", "env_rng",
+                       "iteration", "frames", "config"),
+    }
+)
+
+
+def with_legacy_values(saved: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of a saved config dict with :data:`LEGACY_VALUES` filled in where absent."""
+    data = {k: dict(v) if isinstance(v, Mapping) else v for k, v in saved.items()}
+    for (section, field), value in LEGACY_VALUES.items():
+        if isinstance(data.get(section), dict) and field not in data[section]:
+            data[section][field] = value
+    return data
+
+
 def config_from_dict(data: Mapping[str, Any]) -> Config:
     """Reads a dict written by :meth:`Config.to_dict` (a checkpoint's ``"config"``).
 
     Missing keys keep the schema's defaults (checkpoints written before a field existed,
-    e.g. before ``selfplay`` or ``resume``); unknown keys and bad values are refused.
+    e.g. before ``selfplay`` or ``resume``), except the fields of :data:`LEGACY_VALUES`,
+    which get the value such checkpoints ran with; unknown keys and bad values are refused.
 
     Raises:
         ConfigError: on an unknown key or a bad value, naming it.
     """
     try:
-        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(dict(data)))
+        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(with_legacy_values(data)))
     except OmegaConfBaseException as error:
         raise ConfigError(f"config: {error}") from error
     return to_config(node)
@@ -172,7 +198,7 @@ def resume_config(saved: Mapping[str, Any], overrides: Sequence[str] = (), resum
         ConfigError: on a group choice, an unknown key or a bad value.
     """
     try:
-        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(dict(saved)))
+        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(with_legacy_values(saved)))
     except OmegaConfBaseException as error:
         raise ConfigError(f"config: {error}") from error
     apply_overrides(node, [o for o in overrides if not o.startswith("resume=")])
@@ -207,7 +233,7 @@ def read_run(argv: Sequence[str], config_name: str = "train") -> tuple[Config, d
     resume, rest = split_resume(argv)
     if not resume:
         return make_config(rest, config_name), None
-    checkpoint = load_checkpoint(resume)
+    checkpoint = load_checkpoint(resume, required=CHECKPOINT_KEYS.get(config_name, ("config",)))
     return resume_config(checkpoint["config"], rest, resume), checkpoint
 
 

@@ -13,7 +13,9 @@ import pytest
 from equievo.configs import METHODS, PRESETS, TASKS, Config, make_config
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
-RUN = Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo" / "ant_navigation_equievo_seed0"
+# a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
+_RUNS = sorted((Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt"))
+RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 
 
 def test_the_fixture_covers_every_combination():
@@ -48,11 +50,11 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     assert "resume" not in checkpoint["config"]
     cfg = Config.from_dict(checkpoint["config"])
     assert (cfg.preset, cfg.task.name, cfg.method.name, cfg.run_name) == (
-        "standard", "ant_navigation", "equievo", "ant_navigation_equievo_seed0")
+        "standard", "ant_navigation", "equievo", RUN.name)
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
     data.pop("resume")
-    assert data["network"].pop("parity") == "physical"  # written before network.parity: the default
+    assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
     assert data == checkpoint["config"]
 
 
@@ -66,6 +68,35 @@ def test_resuming_a_checkpoint_of_the_running_experiments_takes_field_overrides(
     saved = load_checkpoint(path)["config"]
     cfg = resume_config(saved, ["collector.iterations=60", "logging.progress_bar=true"], str(path))
     assert (cfg.collector.iterations, cfg.logging.progress_bar, cfg.resume) == (60, True, str(path))
-    assert cfg.ppo == Config.from_dict(saved).ppo and cfg.run_name == "ant_navigation_equievo_seed0"
+    assert cfg.ppo == Config.from_dict(saved).ppo and cfg.run_name == RUN.name
     with pytest.raises(ConfigError, match="collector.iterations: expected a number >= 1"):
         resume_config(saved, ["collector.iterations=0"])
+
+
+def test_a_checkpoint_of_the_running_experiments_loads_into_its_networks():
+    """The weights of a pre-parity checkpoint fit the networks its config builds (parity=paper)."""
+    import sys
+
+    examples = str(Path(__file__).resolve().parents[2] / "examples")
+    if examples not in sys.path:
+        sys.path.insert(0, examples)
+    import train
+
+    from equievo.utils.checkpoint import load_checkpoint
+
+    path = RUN / "checkpoints" / "last.pt"
+    if not path.exists():
+        pytest.skip("docs/runs checkpoint not in this checkout")
+    checkpoint = load_checkpoint(path)
+    cfg = Config.from_dict(checkpoint["config"])
+    assert cfg.network.parity == "paper"
+    env = train.make_env(cfg, 2, 0)
+    actor, critic = train.make_networks(cfg, env)
+    actor.load_state_dict(checkpoint["actor"])
+    critic.load_state_dict(checkpoint["critic"])
+    # negative control: the default (physical) networks read fewer frame inputs and refuse them
+    cfg.network.parity = "physical"
+    physical_actor, _ = train.make_networks(cfg, env)
+    with pytest.raises(RuntimeError, match="size mismatch"):
+        physical_actor.load_state_dict(checkpoint["actor"])
+    env.close()
