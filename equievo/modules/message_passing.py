@@ -215,6 +215,76 @@ class SubequivariantMessagePassing(nn.Module):
         basis = as_receiver.index_select(0, recv) + as_sender.index_select(0, send) + rel * w_rel
         return basis, h_ij
 
+    def packed_messages(
+        self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, level: GraphLevel
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eqs. 41-43 on packed nodes: ``phi_g(z_ij, h_ij)`` for every edge of ``level``.
+
+        Every per-edge quantity that is linear in the node features is computed per
+        node and gathered: the basis ``[p_s - p_r, z_r, z_s, g] W`` from ``z W_r + g W_g``
+        and ``z W_s``, and the first MLP layer's scalar part
+        ``[|p_s - p_r|, h_r, h_s] A^T + b`` from ``h A_r^T + b`` and ``h A_s^T`` (plus
+        the distance column). Each side's node terms and positions are gathered in one
+        ``index_select``; only the Gram matrix and the rest of the MLP run per edge.
+        With ``basis_vectors=None`` the edge vectors are concatenated as is.
+
+        Args:
+            z: ``[R, 3, m]`` node vectors. h: ``[R, d]`` node scalars.
+            p: ``[R, 3]`` node positions. g: ``[R, 3]`` each node's gravity.
+            level: the layer's plan (rows index these ``R`` input nodes).
+
+        Returns:
+            ``(m_ij [E, 3, m], m_ij scalar [E, d])``.
+        """
+        mix = self.phi.mix
+        if mix is None:
+            return self.messages(*self.packed_edge_features(z, h, p, g, level))
+        m, d = self.vector_channels, self.scalar_channels
+        k = mix.shape[-1]
+        w_rel, w_r, w_s, w_g = mix.split([1, m, m, 1])
+        weight, bias = self.phi.scalar_weight()
+        a_dist, a_r, a_s = weight.split([1, d, d], dim=1)
+        hidden = weight.shape[0]
+        receiver = torch.cat(
+            [(z @ w_r + g.unsqueeze(-1) * w_g).flatten(-2), nn.functional.linear(h, a_r, bias)], dim=-1
+        ).index_select(0, level.receiver_inputs)
+        sender = torch.cat([(z @ w_s).flatten(-2), nn.functional.linear(h, a_s)], dim=-1)
+        r_vec, r_sca = receiver.split([3 * k, hidden], dim=-1)
+        s_vec, s_sca = sender.index_select(0, level.senders).split([3 * k, hidden], dim=-1)
+        rel = (p.index_select(0, level.senders) - p.index_select(0, level.receiver_inputs)).unsqueeze(-1)
+        dist = rel.square().sum(dim=-2).clamp_min(1e-12).sqrt()
+        basis = (r_vec + s_vec).unflatten(-1, (3, k)) + rel * w_rel
+        coeff, scalars = self.phi.coefficients(basis, r_sca + s_sca + dist * a_dist.squeeze(-1))
+        return basis @ coeff, scalars
+
+    def packed_update(
+        self, z: torch.Tensor, h: torch.Tensor, m_vec: torch.Tensor, m_sca: torch.Tensor, g: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. 45 on packed nodes: ``(z, h) + psi_g([m_i, z_i], [m_i, h_i])``.
+
+        ``psi_g``'s inputs enter it linearly first (the mixing ``W`` and the first
+        MLP layer), so each block is multiplied separately instead of concatenating.
+
+        Args:
+            z: ``[R, 3, m]``. h: ``[R, d]``. m_vec: ``[R, 3, m]``. m_sca: ``[R, d]``.
+            g: ``[R, 3]``.
+
+        Returns:
+            ``(z' [R, 3, m], h' [R, d])``.
+        """
+        psi = self.psi
+        if psi.mix is None:
+            dz, dh = psi(torch.cat([m_vec, z], dim=-1), torch.cat([m_sca, h], dim=-1), g)
+            return z + dz, h + dh
+        m, d = self.vector_channels, self.scalar_channels
+        w_m, w_z, w_g = psi.mix.split([m, m, 1])
+        weight, bias = psi.scalar_weight()
+        a_m, a_h = weight.split([d, d], dim=1)
+        basis = m_vec @ w_m + z @ w_z + g.unsqueeze(-1) * w_g
+        scalar_part = nn.functional.linear(m_sca, a_m, bias) + nn.functional.linear(h, a_h)
+        coeff, dh = psi.coefficients(basis, scalar_part)
+        return z + basis @ coeff, h + dh
+
     def forward_packed(
         self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, level: GraphLevel
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -229,14 +299,13 @@ class SubequivariantMessagePassing(nn.Module):
             ``(z' [R_out, 3, m], h' [R_out, d], p [R_out, 3], g [R_out, 3])`` for the
             kept rows (positions and gravity passed through for the next layer).
         """
-        basis, h_ij = self.packed_edge_features(z, h, p, g, level)
-        m_vec, m_sca = self.messages(basis, h_ij)
+        m_vec, m_sca = self.packed_messages(z, h, p, g, level)
         m = m_vec.shape[-1]
         total = sum_messages(torch.cat([m_vec.flatten(-2), m_sca], dim=-1), level)
         m_vec, m_sca = total.split([3 * m, m_sca.shape[-1]], dim=-1)
         z, h, p, g = level.kept(z), level.kept(h), level.kept(p), level.kept(g)
-        dz, dh = self.psi(torch.cat([m_vec.unflatten(-1, (3, m)), z], dim=-1), torch.cat([m_sca, h], dim=-1), g)
-        return z + dz, h + dh, p, g
+        z, h = self.packed_update(z, h, m_vec.unflatten(-1, (3, m)), m_sca, g)
+        return z, h, p, g
 
 
 class SubequivariantGNN(nn.Module):

@@ -69,6 +69,60 @@ def signed_log1p(x: torch.Tensor) -> torch.Tensor:
     return _SignedLog1p.apply(x)
 
 
+class _GramTriangle(torch.autograd.Function):
+    """``signed_log1p`` of the upper triangle of ``basis^T basis`` as one autograd node.
+
+    Autograd through ``matmul`` / ``index_select`` / ``signed_log1p`` spends two
+    batched products, a zero fill and a scatter of the triangle's gradient in the
+    backward pass. With ``G = B^T B`` and ``D`` the upper-triangular matrix holding
+    the triangle's gradient, ``dL/dB = B (D + D^T)``: one gather of the triangle's
+    gradient into the symmetric ``D + D^T`` (diagonal doubled) and one batched product.
+    """
+
+    @staticmethod
+    def forward(ctx, basis, triu, sym_index, diag_scale):
+        gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, triu)
+        a = gram.abs()
+        if ctx.needs_input_grad[0]:  # d/dx of signed_log1p, the diagonal counted twice
+            ctx.save_for_backward(basis, diag_scale / (1.0 + a), sym_index)
+        return torch.log1p(a).copysign(gram)
+
+    @staticmethod
+    def backward(ctx, grad):
+        basis, slope, sym_index = ctx.saved_tensors
+        sym = (grad * slope).index_select(-1, sym_index)
+        return basis @ sym.unflatten(-1, (basis.shape[-1], basis.shape[-1])), None, None, None
+
+
+def gram_triangle(basis: torch.Tensor, width: int | None = None) -> torch.Tensor:
+    """``signed_log1p`` of the upper triangle of ``basis^T basis`` (row-major order).
+
+    Args:
+        basis: ``[..., 3, k]`` vectors.
+        width: ``k`` (default: ``basis.shape[-1]``).
+
+    Returns:
+        ``[..., k (k + 1) / 2]``, same values as the plain composition
+        ``signed_log1p((basis^T basis).flatten(-2)[..., triu])``.
+    """
+    k = basis.shape[-1] if width is None else width
+    triu, sym_index, sym_scale = _triangle_indices(k, basis.device, basis.dtype)
+    return _GramTriangle.apply(basis, triu, sym_index, sym_scale)
+
+
+def _triangle_indices(k: int, device, dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Flat upper-triangle cells of a ``k x k`` matrix (row-major), the triangle entry of
+    each of the ``k^2`` cells (``D + D^T``'s layout) and each entry's weight in
+    ``D + D^T`` (2 on the diagonal, 1 off it)."""
+    rows, cols = torch.triu_indices(k, k, device=device)
+    entry = torch.empty(k, k, dtype=torch.long, device=device)
+    order = torch.arange(rows.numel(), device=device)
+    entry[rows, cols] = order
+    entry[cols, rows] = order
+    scale = torch.where(rows == cols, 2.0, 1.0).to(dtype)
+    return rows * k + cols, entry.flatten(), scale
+
+
 class SubequivariantFunction(nn.Module):
     """Eq. 2: ``f_g(Z, h) = [Z, g] MLP([Z, g]^T [Z, g], h)``.
 
@@ -117,10 +171,13 @@ class SubequivariantFunction(nn.Module):
             self.mix = nn.Parameter(torch.randn(in_vectors + 1, basis_vectors) / (in_vectors + 1) ** 0.5)
             width = basis_vectors
         self.basis_width = width
-        rows, cols = torch.triu_indices(width, width)
-        self.register_buffer("_triu", rows * width + cols, persistent=False)
+        triu, sym_index, sym_scale = _triangle_indices(width, None, torch.get_default_dtype())
+        self.register_buffer("_triu", triu, persistent=False)
+        self.register_buffer("_sym_index", sym_index, persistent=False)
+        self.register_buffer("_diag_scale", sym_scale, persistent=False)
+        self.num_gram = triu.numel()
         self.mlp = make_mlp(
-            rows.numel() + in_scalars, hidden, width * out_vectors + out_scalars, activation
+            self.num_gram + in_scalars, hidden, width * out_vectors + out_scalars, activation
         )
         # Coefficients start at ~1/width so the output vectors start at the scale of one
         # input vector (a sum of ``width`` terms); keeps stacked layers well conditioned.
@@ -159,18 +216,51 @@ class SubequivariantFunction(nn.Module):
         return torch.cat([self._gram(basis), h], dim=-1)
 
     def _gram(self, basis: torch.Tensor) -> torch.Tensor:
+        if basis.requires_grad and torch.is_grad_enabled():
+            return _GramTriangle.apply(basis, self._triu, self._sym_index, self._diag_scale)
         gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, self._triu)
-        return signed_log1p(gram)
+        return torch.log1p(gram.abs()).copysign(gram)  # no graph to build (inference)
 
-    def _mlp(self, basis: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    def scalar_weight(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first MLP layer's columns and bias acting on the scalars ``h``.
+
+        Returns:
+            ``(weight [hidden, d], bias [hidden])``: ``scalar_part(h) = h weight^T + bias``.
+            Since that part is linear, callers may compute it per node and gather it
+            per edge (``coefficients`` then adds the Gram part).
+        """
+        first = self.mlp[0]
+        return first.weight[:, self.num_gram :], first.bias
+
+    def _mlp(self, basis: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``mlp(invariants(basis, h))`` without concatenating: the first layer is
         split into its Gram and scalar column blocks (same weights, same sums)."""
-        first = self.mlp[0]
-        gram = self._gram(basis)
-        t = gram.shape[-1]
-        x = nn.functional.linear(h, first.weight[:, t:], first.bias)
-        x = x + nn.functional.linear(gram, first.weight[:, :t])
-        return self.mlp[1:](x)
+        weight, bias = self.scalar_weight()
+        return self.coefficients(basis, nn.functional.linear(h, weight, bias))
+
+    def coefficients(self, basis: torch.Tensor, scalar_part: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The MLP output given the first layer's scalar part (see ``scalar_weight``).
+
+        The last layer is applied as two products, one per output block, so neither
+        the forward nor the backward pass copies a split or a concatenation.
+
+        Args:
+            basis: ``[..., 3, k]`` basis vectors.
+            scalar_part: ``[..., hidden]``, ``h weight^T + bias`` (or an equal sum).
+
+        Returns:
+            ``(coeff [..., k, out_vectors], scalars [..., out_scalars])``: the MLP
+            output ``mlp(invariants(basis, h))`` split into the coefficients of the
+            basis and the scalar output.
+        """
+        x = scalar_part + nn.functional.linear(self._gram(basis), self.mlp[0].weight[:, : self.num_gram])
+        _, *middle, last = self.mlp  # (iterating is cheap; slicing builds a Sequential)
+        for layer in middle:
+            x = layer(x)
+        split = self.basis_width * self.out_vectors
+        coeff = nn.functional.linear(x, last.weight[:split], last.bias[:split])
+        scalars = nn.functional.linear(x, last.weight[split:], last.bias[split:])
+        return coeff.unflatten(-1, (self.basis_width, self.out_vectors)), scalars
 
     def forward(
         self, z: torch.Tensor, h: torch.Tensor, g: torch.Tensor
@@ -199,7 +289,5 @@ class SubequivariantFunction(nn.Module):
         Returns:
             ``(vectors [..., 3, out_vectors], scalars [..., out_scalars])``.
         """
-        out = self._mlp(basis, h)
-        coeff, scalars = out.split([self.basis_width * self.out_vectors, self.out_scalars], dim=-1)
-        coeff = coeff.reshape(*out.shape[:-1], self.basis_width, self.out_vectors)
+        coeff, scalars = self._mlp(basis, h)
         return basis @ coeff, scalars
