@@ -17,8 +17,9 @@ runs GAE, then
 3. prints the ``torch.profiler`` top operators (self CPU time, share of the total)
    of the PPO step, of the LRF forward + backward alone and of the policy call.
 
-All times are medians of ``--repeats`` calls on 1 torch thread; shares are what to
-compare (the machine is shared).
+All times are medians of ``--repeats`` calls on 1 torch thread, in CPU time of the
+process (``time.process_time``, less sensitive than wall time to other processes on a
+shared machine); shares are what to compare.
 """
 
 from __future__ import annotations
@@ -41,9 +42,9 @@ def _median(fn, repeats: int) -> float:
     fn()
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(time.process_time() - start)
     return statistics.median(times)
 
 

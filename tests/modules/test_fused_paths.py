@@ -30,7 +30,8 @@ def _plain_gram(basis: torch.Tensor) -> torch.Tensor:
 
 def _grads(out, inputs):
     weight = torch.linspace(-1, 1, out.numel(), dtype=out.dtype).reshape(out.shape)
-    return torch.autograd.grad((out * weight).sum(), inputs, retain_graph=True, allow_unused=True, materialize_grads=True)
+    total = (out * weight).sum()
+    return torch.autograd.grad(total, inputs, retain_graph=True, allow_unused=True, materialize_grads=True)
 
 
 @pytest.mark.parametrize("shape", [(7, 3, 4), (2, 5, 3, 16), (3, 3, 1)])
