@@ -7,8 +7,8 @@ Usage::
 
 Exports the base commit's ``equievo`` package (``git archive``) into a temporary
 folder under the name ``equievo_base`` (imports rewritten), collects one batch with
-this tree's equievo policy, copies each LRF network's weights into a base-commit
-``LocalReferenceFrame`` and times, interleaved in random order on the same inputs:
+this tree's equievo policy, gives a copy of each LRF network the base commit's
+``SubequivariantGNN`` with the same weights and times, interleaved in random order on the same inputs:
 each LRF's forward + backward (actor's on its control samples, critic's on all), the
 whole PPO step (loss forward + backward) and one policy call at ``B`` in inference
 mode, with this tree's frames swapped for the base ones. Times are CPU time of the
@@ -53,17 +53,23 @@ def export_base(commit: str, into: Path) -> None:
         path.write_text(text)
 
 
-def base_frame(frame, frames_module):
-    """A base-commit ``LocalReferenceFrame`` with ``frame``'s sizes and weights."""
+def base_frame(frame, mp_module):
+    """A copy of ``frame`` whose GNN is the base commit's ``SubequivariantGNN`` with the same weights.
+
+    Only the GNN is swapped (this pass changed the GNN's modules, not the frame
+    wrapper), so the comparison holds whatever the frame's own inputs are.
+    """
     gnn = frame.gnn
     embed, layer = gnn.embed, gnn.layers[0]
-    out = frames_module.LocalReferenceFrame(
+    hidden = tuple(m.out_features for m in list(layer.phi.mlp)[:-1] if isinstance(m, torch.nn.Linear))
+    base_gnn = mp_module.SubequivariantGNN(
         embed.in_vectors, embed.mlp[0].in_features - embed.num_gram, layer.vector_channels,
-        layer.scalar_channels, len(gnn.layers), tuple(m.out_features for m in layer.phi.mlp[:-1]
-                                                      if isinstance(m, torch.nn.Linear)),
-        layer.phi.basis_width if layer.phi.mix is not None else None, frame.eps,
+        layer.scalar_channels, len(gnn.layers), hidden,
+        layer.phi.basis_width if layer.phi.mix is not None else None,
     )  # fmt: skip
-    out.load_state_dict(frame.state_dict())
+    base_gnn.load_state_dict(gnn.state_dict())
+    out = copy.deepcopy(frame)
+    out.gnn = base_gnn.to(next(gnn.parameters()).dtype)
     return out
 
 
@@ -95,7 +101,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     tmp = tempfile.TemporaryDirectory()
     export_base(args.base, Path(tmp.name))
     sys.path.insert(0, tmp.name)
-    frames_base = importlib.import_module("equievo_base.modules.frames")
+    mp_base = importlib.import_module("equievo_base.modules.message_passing")
     pipe = Pipeline("equievo", args.batch, args.steps, args.minibatch, 200, 2)
     try:
         batch, _ = pipe.collect(1)
@@ -110,8 +116,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         observation = batch[:, -1].exclude("next").clone()
         actor, critic, loss = pipe.loss.actor_network, pipe.loss.critic_network, pipe.loss
         old_loss = copy.deepcopy(loss)
-        old_loss.actor_network.frame = base_frame(actor.frame, frames_base)
-        old_loss.critic_network.frame = base_frame(critic.frame, frames_base)
+        old_loss.actor_network.frame = base_frame(actor.frame, mp_base)
+        old_loss.critic_network.frame = base_frame(critic.frame, mp_base)
 
         def step(module):
             out = module(minibatch)
@@ -137,7 +143,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         for name, new_frame, old_frame in (("actor LRF fwd+bwd", actor.frame, old_loss.actor_network.frame),
                                            ("critic LRF fwd+bwd", critic.frame, old_loss.critic_network.frame)):
             a, kw = calls["actor" if "actor" in name else "critic"]
-            kw_old = {k: v for k, v in kw.items() if k != "graph"}
+            kw_old = kw
 
             def fwd_bwd(frame, kwargs):
                 out = frame(*a, **kwargs)
