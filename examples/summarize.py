@@ -66,6 +66,15 @@ def evaluation_lines(root: Path) -> dict[str, str]:
             found.setdefault(name, []).append(json.loads(result.read_text()))
     lines = {}
     for name, results in found.items():
+        if all("win_rate" in r for r in results):  # a train_sumo.py match series, side 0 vs side 1
+            rates = {k: [r[k] for r in results] for k in ("win_rate", "lose_rate", "draw_rate")}
+            lines[name] = (
+                f"final match series ({len(results)} seeds, {results[0]['episodes']} matches each, side 0 "
+                f"{results[0].get('methods', ['?'])[0]} vs side 1 {results[0].get('methods', ['?', '?'])[1]}): "
+                + "; ".join(f"{k.split('_')[0]} rate per seed {[round(x, 2) for x in v]}, mean {np.mean(v):.2f}"
+                            for k, v in rates.items())
+            )
+            continue
         ret = [r["return_mean"] for r in results]
         goals = [r["goals_mean"] for r in results]
         length = [r.get("length_mean", float("nan")) for r in results]

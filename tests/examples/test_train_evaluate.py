@@ -136,3 +136,21 @@ def test_train_humanoid_navigation(method, tmp_path):
     assert (run / "checkpoints" / "last.pt").exists() and (run / "eval.json").exists()
     assert (run / "scalars" / "train" / "reward_contact.csv").exists()
     assert result["eval"]["episodes"] == 1
+
+
+def test_summarize_reads_sumo_match_series(tmp_path):
+    import json
+
+    import summarize
+
+    for seed, (win, lose, draw) in enumerate([(0.5, 0.25, 0.25), (0.0, 1.0, 0.0)]):
+        run = tmp_path / f"sumo_seed{seed}"
+        (run / "scalars" / "train").mkdir(parents=True)
+        (run / "config.json").write_text(json.dumps(
+            {"task": {"name": "ants_sumo"}, "method": {"name": "equievo", "frame": "learned"}}))
+        (run / "scalars" / "train" / "side0_return.csv").write_text("1,10.0\n2,20.0\n")
+        (run / "eval.json").write_text(json.dumps({"episodes": 4, "win_rate": win, "lose_rate": lose,
+                                                   "draw_rate": draw, "methods": ["equievo", "plain"]}))
+    text = summarize.main([f"root={tmp_path}", "every=1", "metrics=train/side0_return"])
+    assert "final match series (2 seeds, 4 matches each, side 0 equievo vs side 1 plain)" in text
+    assert "win rate per seed [0.5, 0.0], mean 0.25" in text and "lose rate per seed [0.25, 1.0]" in text
