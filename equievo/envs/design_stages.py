@@ -183,6 +183,18 @@ class _DesignStage(Transform):
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         return next_tensordict
 
+    def _carry_mask(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> None:
+        """Writes the stage's action mask (``self.mask_key``, from ``self._mask``) into ``next_tensordict``.
+
+        Only design elements change their morphology: in an all-control step the
+        morphology, hence the mask, carries over from ``tensordict`` without recomputing.
+        """
+        mask = tensordict.get(self.mask_key, None)
+        stage = tensordict.get(self.stage_key, None)
+        if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
+            mask = self._mask(next_tensordict)
+        set_owned(next_tensordict, self.mask_key, mask)
+
     def _observation_spec_extra(self, observation_spec: Composite) -> Composite:
         return observation_spec
 
@@ -281,12 +293,7 @@ class StructureStage(_DesignStage):
         return edited
 
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        # Only design elements change their morphology: in an all-control step the mask carries over.
-        mask = tensordict.get(self.mask_key, None)
-        stage = tensordict.get(self.stage_key, None)
-        if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
-            mask = self._mask(next_tensordict)
-        set_owned(next_tensordict, self.mask_key, mask)
+        self._carry_mask(tensordict, next_tensordict)
         total = tensordict.get(self.invalid_key, None)
         if total is None:
             total = torch.zeros(next_tensordict.batch_size, dtype=torch.int64, device=next_tensordict.device)
@@ -395,12 +402,7 @@ class AttributeStage(_DesignStage):
         return tensordict_reset
 
     def _step_extra(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        # As the structure mask: in an all-control step the morphology, hence the mask, carries over.
-        mask = tensordict.get(self.mask_key, None)
-        stage = tensordict.get(self.stage_key, None)
-        if mask is None or stage is None or bool((stage != int(Stage.CONTROL)).any()):
-            mask = self._mask(next_tensordict)
-        set_owned(next_tensordict, self.mask_key, mask)
+        self._carry_mask(tensordict, next_tensordict)
         return next_tensordict
 
     def _observation_spec_extra(self, observation_spec: Composite) -> Composite:
