@@ -180,8 +180,9 @@ def test_unsafe_refusal_names_the_global_without_torch_advice(tmp_path):
 def test_committed_run_checkpoint_verifies():
     from pathlib import Path
 
-    path = Path(__file__).parents[2] / "docs/runs/standard_equievo/ant_navigation_equievo_seed0/checkpoints/last.pt"
-    if not path.exists():
-        pytest.skip("committed run checkpoint not present")
+    paths = sorted((Path(__file__).parents[2] / "docs/runs").glob("*/*/checkpoints/last.pt"))
+    if not paths:
+        pytest.skip("no committed run checkpoint (a run in progress keeps one in docs/runs)")
+    path = paths[0]
     state = ckpt.load_checkpoint(path, required=("actor", "critic", "optimizers", "config"))
     assert state["iteration"] >= 1
