@@ -42,6 +42,7 @@ from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
+from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train")
 
@@ -149,7 +150,8 @@ def make_networks(
 
 
 def configure_torch(cfg: Config) -> None:
-    """Seeds torch with ``seed`` and sets its intra-op threads to ``collector.torch_threads``."""
+    """Seeds torch with ``seed`` and sets its intra-op threads to ``collector.torch_threads``
+    (the update switches to ``ppo.update_threads`` for its own phase)."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.collector.torch_threads)
 
@@ -272,11 +274,12 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
         collect_s = time.perf_counter() - t_collect
         t_update = time.perf_counter()
         frames += batch.numel()
-        with torch.no_grad():
-            advantage(batch)
-        metrics = EpisodeStatistics(c.num_envs).update(batch)  # every batch starts fresh episodes
-        flat = batch.reshape(-1)
-        loss_sums, n_steps, skipped = optimise(cfg, loss_module, optimizers, flat)
+        with intra_op_threads(cfg.ppo.update_threads):
+            with torch.no_grad():
+                advantage(batch)
+            metrics = EpisodeStatistics(c.num_envs).update(batch)  # every batch starts fresh episodes
+            flat = batch.reshape(-1)
+            loss_sums, n_steps, skipped = optimise(cfg, loss_module, optimizers, flat)
         actor.update_normalizer(flat)
         critic.update_normalizer(flat)
         collector.update_policy_weights_()

@@ -53,6 +53,7 @@ from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_on
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
+from equievo.utils.threads import intra_op_threads
 from train import configure_torch, make_collector, make_networks, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
@@ -210,21 +211,22 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
         metrics = {}
         if env.base_env.dense_weight is not None:  # None: annealing off, the plain sum of every term
             metrics["train/dense_weight"] = env.base_env.dense_weight
-        for k in range(NUM_SIDES):
-            side = side_batch(batch, k)
-            with torch.no_grad():
-                advantages[k](side)
-            metrics.update({f"train/side{k}_{name}": v for name, v in side_metrics(side).items()})
-            metrics[f"train/side{k}_opponent_iteration"] = float(drawn[1 - k])
-            flat = side.reshape(-1)
-            if evolve and not methods[k].evolve:
-                flat = control_only(flat)
-            loss_sums, n_steps, skipped = optimise(cfg, losses[k], optimizers[k], flat)
-            actors[k].update_normalizer(flat)
-            critics[k].update_normalizer(flat)
-            pool.add(k, actors[k].state_dict(), iteration)
-            metrics.update({f"loss/side{k}_{name}": v / n_steps for name, v in loss_sums.items()})
-            metrics[f"loss/side{k}_skipped_updates"] = float(skipped)
+        with intra_op_threads(cfg.ppo.update_threads):  # GAE and the epochs on all cores
+            for k in range(NUM_SIDES):
+                side = side_batch(batch, k)
+                with torch.no_grad():
+                    advantages[k](side)
+                metrics.update({f"train/side{k}_{name}": v for name, v in side_metrics(side).items()})
+                metrics[f"train/side{k}_opponent_iteration"] = float(drawn[1 - k])
+                flat = side.reshape(-1)
+                if evolve and not methods[k].evolve:
+                    flat = control_only(flat)
+                loss_sums, n_steps, skipped = optimise(cfg, losses[k], optimizers[k], flat)
+                actors[k].update_normalizer(flat)
+                critics[k].update_normalizer(flat)
+                pool.add(k, actors[k].state_dict(), iteration)
+                metrics.update({f"loss/side{k}_{name}": v / n_steps for name, v in loss_sums.items()})
+                metrics[f"loss/side{k}_skipped_updates"] = float(skipped)
         update_s = time.perf_counter() - t_update
         metrics.update(time_metrics(batch.numel(), collect_s, update_s))
         metrics["time/frames"] = float(frames)

@@ -114,6 +114,11 @@ class PPOConfig:
         loss_critic_type: value-loss distance.
         normalize_advantage: standardise advantages per minibatch.
         clip_value: value clipping around the stored value, ``None`` disables it.
+        update_threads: torch intra-op threads of GAE and the PPO epochs (collection keeps
+            ``collector.torch_threads``). 2 by default, both cores of the project's
+            machine: measured idle, 1.5-1.6x faster updates than 1 thread
+            (``benchmarks/train_throughput.py --update-threads 1 2``); on a machine whose
+            cores are busy with other work, 1 can be faster (thread barriers).
     """
 
     lr_policy: float = setting(5e-5, gt=0)
@@ -129,6 +134,7 @@ class PPOConfig:
     loss_critic_type: str = setting("l2", choices=("l2", "smooth_l1"))
     normalize_advantage: bool = True
     clip_value: float | None = setting(None, gt=0)
+    update_threads: int = setting(2, ge=1)
 
     def __post_init__(self) -> None:
         check_section(self, "ppo")

@@ -142,7 +142,7 @@ def test_every_field_is_covered():
     task = {f.name for f in dataclasses.fields(TaskConfig)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
     assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY)
-    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE)
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
 
@@ -240,6 +240,32 @@ def _collector_objects(overrides):
     actor, _ = train.make_networks(cfg, env)
     collector = train.make_collector(cfg, env, actor, cfg.collector.iterations)
     return cfg, env, collector
+
+
+# update_threads acts around GAE and the epochs of the training loop: read it there
+THREADS = {"update_threads"}
+
+
+@pytest.mark.parametrize("script", [train, train_sumo])
+def test_update_threads_reach_gae_and_the_epochs(monkeypatch, tmp_path, script):
+    seen = {"update": set()}
+    original_optimise = script.optimise
+
+    def optimise(*args):
+        seen["update"].add(torch.get_num_threads())
+        return original_optimise(*args)
+
+    monkeypatch.setattr(script, "optimise", optimise)
+    task = ["task=ants_sumo", "task.max_control_steps=8"] if script is train_sumo else []
+    before = torch.get_num_threads()
+    try:
+        script.main(BASE + task + ["ppo.update_threads=2", "collector.torch_threads=1", "collector.iterations=1",
+                                   "logging.eval_episodes=1", f"logging.output_dir={tmp_path}"])
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+    assert seen["update"] == {2}, "the PPO epochs did not run on ppo.update_threads"
+    assert after == 1, "collection threads (collector.torch_threads) not restored after the update"
 
 
 COLLECTOR = {

@@ -16,6 +16,8 @@ EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json")
 # a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
 _RUNS = sorted((Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt"))
 RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
+#: Fields added after the fixture was written: (section or None, field) -> default value.
+NEW_FIELDS = {(None, "resume"): "", ("ppo", "update_threads"): 2}
 
 
 def test_the_fixture_covers_every_combination():
@@ -28,7 +30,8 @@ def test_resolved_config_equals_the_old_one(combination):
     cfg = make_config([f"task={task}", f"method={method}", f"preset={preset}"])
     expected = EXPECTED[combination]
     data = cfg.to_dict()
-    assert data.pop("resume") == ""  # the one new field
+    for (section, field), default in NEW_FIELDS.items():
+        assert (data[section] if section else data).pop(field) == default, f"{section}.{field}"
     assert data == expected["config"]
     assert cfg.task.structure_rules() == expected["structure_rules"]
     assert cfg.task.start_state() == expected["start_state"]
@@ -53,7 +56,8 @@ def test_a_checkpoint_of_the_running_experiments_loads():
         "standard", "ant_navigation", "equievo", RUN.name)
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
-    data.pop("resume")
+    for section, field in NEW_FIELDS:  # written before these fields: the defaults
+        (data[section] if section else data).pop(field)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
     assert data == checkpoint["config"]
 
