@@ -53,27 +53,35 @@ def group_name(config: dict) -> str:
     return f"{config['task']['name']}/{m['name']}" + (f" ({', '.join(tags)})" if tags else "")
 
 
+def run_curve(run: Path, metric: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(frames, values)`` of one run directory's ``metric``; ``None`` if it did not log it."""
+    values_path = run / "scalars" / f"{metric}.csv"
+    frames_path = run / "scalars" / "time" / "frames.csv"
+    if not values_path.exists():
+        return None
+    values = read_series(values_path)
+    frames = read_series(frames_path) if frames_path.exists() else {}
+    steps = sorted(values)
+    x = np.array([frames.get(s, s) for s in steps], dtype=float)
+    return x, np.array([values[s] for s in steps])
+
+
 def collect(root: Path, metric: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """Group name -> one ``(frames, values)`` pair per run that logged ``metric``."""
     groups: dict[str, list] = defaultdict(list)
     for config_path in sorted(root.glob("*/config.json")):
-        run = config_path.parent
-        values_path = run / "scalars" / f"{metric}.csv"
-        frames_path = run / "scalars" / "time" / "frames.csv"
-        if not values_path.exists():
-            continue
-        values = read_series(values_path)
-        frames = read_series(frames_path) if frames_path.exists() else {}
-        steps = sorted(values)
-        x = np.array([frames.get(s, s) for s in steps], dtype=float)
-        groups[group_name(json.loads(config_path.read_text()))].append((x, np.array([values[s] for s in steps])))
+        curve = run_curve(config_path.parent, metric)
+        if curve is not None:
+            groups[group_name(json.loads(config_path.read_text()))].append(curve)
     return groups
 
 
-def plot(groups: dict, metric: str, out: Path) -> Path:
+def plot(groups: dict, metric: str, out: Path, title: str = "") -> Path:
     """Draws mean +- std per group (runs truncated to the shortest) and saves a PNG."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name, runs in sorted(groups.items()):
+    if title:
+        ax.set_title(title)
+    for name, runs in groups.items():
         length = min(len(v) for _, v in runs)
         x = runs[0][0][:length]
         ys = np.stack([v[:length] for _, v in runs])

@@ -6,6 +6,7 @@ Run it as::
     python examples/train.py method=plain seed=1              # the "Ant" baseline
     python examples/train.py preset=paper method=evo method.frame=goal   # Evo+DN, paper budget
     python examples/train.py resume=outputs/<run>/checkpoints/last.pt    # continue a run
+    python examples/train.py resume=auto chunk=5   # skip if finished, else continue; 5 iterations at most
     python examples/train.py --multirun seed=0,1,2 method=plain,equievo  # a sweep, one run after another
 
 The config is Hydra's (``equievo/configs/``, the one config schema): ``task=``,
@@ -16,7 +17,10 @@ The script reads top to bottom: config, env (task + design stages), networks, lo
 optimisers, collector, then the loop (collect, GAE, PPO epochs, log, checkpoint) and a
 final deterministic evaluation. Outputs go to ``<logging.output_dir>/<run name>/``:
 ``scalars/*.csv`` (CSV logger), ``checkpoints/{iter_XXXX,last}.pt`` and ``eval.json``;
-Hydra itself writes nothing and keeps the working directory.
+Hydra itself writes nothing and keeps the working directory. ``chunk=N`` stops after N
+iterations of this invocation (``last.pt`` written, no evaluation yet) without changing the
+result; ``resume=auto`` skips a finished run and continues a partial one
+(``examples/experiments.py`` runs the paper's experiments this way, docs/experiments.md).
 """
 
 from __future__ import annotations
@@ -33,7 +37,15 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
-from equievo.configs import TWO_PLAYER_TASKS, Config, MethodConfig, read_hydra_run, read_run, register_configs
+from equievo.configs import (
+    TWO_PLAYER_TASKS,
+    Config,
+    MethodConfig,
+    finished_run,
+    read_hydra_run,
+    read_run,
+    register_configs,
+)
 from equievo.envs import AntNavigation, HumanoidNavigation, AttributeStage, StructureStage
 from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
@@ -220,9 +232,11 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     if cfg.task.name in TWO_PLAYER_TASKS:  # two sides, own loop
         from train_sumo import main as train_sumo_main
         return train_sumo_main(cfg=cfg, checkpoint=checkpoint)
+    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
+    if (done := finished_run(cfg)) is not None:  # resume=auto on a finished run
+        return {"metrics": {}, "eval": done, "run_dir": str(run_dir), "skipped": True}
     c = cfg.collector
     configure_torch(cfg)
-    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     ckpt_dir = run_dir / "checkpoints"
 
     # ---- env, networks, loss, optimisers --------------------------------------------
@@ -237,13 +251,14 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
             opt.load_state_dict(state)
         start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
         log.info("resumed %s at iteration %d", cfg.resume, start_iteration)
-    iterations = c.iterations - start_iteration
-    if iterations <= 0:
+    remaining = c.iterations - start_iteration
+    if remaining < 0:  # 0: a finished checkpoint, only its final evaluation is (re)done
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
-                         f"expected more than that, got {c.iterations}.")
+                         f"expected at least that, got {c.iterations}.")
+    iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
 
     # ---- collector ------------------------------------------------------------------
-    collector = make_collector(cfg, env, actor, iterations)
+    collector = make_collector(cfg, env, actor, max(iterations, 1))
     if checkpoint:
         # After the collector's construction, which resets the env and may call the policy:
         # the next batch then draws exactly what the uninterrupted run drew.
@@ -268,8 +283,9 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
 
     # ---- the loop --------------------------------------------------------------------
     metrics: dict[str, float] = {}
+    iteration = start_iteration
     t_collect = time.perf_counter()
-    for offset, batch in enumerate(collector):
+    for offset, batch in enumerate(collector if iterations else ()):
         iteration = start_iteration + offset + 1
         collect_s = time.perf_counter() - t_collect
         t_update = time.perf_counter()
@@ -295,10 +311,15 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
                         fps=f"{metrics.get('time/fps', 0.0):.0f}")
         if iteration % cfg.logging.checkpoint_every == 0 or iteration == c.iterations:
             save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
+        if iteration % cfg.logging.checkpoint_every == 0 or offset + 1 == iterations:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
         t_collect = time.perf_counter()
     bar.close()
     collector.shutdown()
+    if iteration < c.iterations:  # chunk=N stopped it: the next invocation resumes last.pt
+        log.info("stopped after iteration %d of %d (chunk=%d)", iteration, c.iterations, cfg.chunk)
+        env.close()
+        return {"metrics": metrics, "eval": None, "run_dir": str(run_dir), "iteration": iteration}
 
     # ---- final deterministic evaluation ---------------------------------------------
     eval_env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)

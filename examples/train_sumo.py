@@ -6,6 +6,7 @@ Run it as::
     python examples/train_sumo.py method=equievo opponent_method=plain   # two methods in one arena (§4.2)
     python examples/train.py task=ants_sumo ...                      # the same (train.py hands over)
     python examples/train_sumo.py resume=outputs/<run>/checkpoints/last.pt
+    python examples/train_sumo.py resume=auto chunk=5    # skip / continue / start, 5 iterations at most
     python examples/train_sumo.py --multirun opponent_method=plain,equi,evo   # one run per opponent
 
 The config is Hydra's primary config ``train_sumo`` (``equievo/configs/``; ``task=ants_sumo``
@@ -24,7 +25,8 @@ TorchRL ``Collector`` (the ``SumoAttributeStage`` in front when a side evolves),
 per side GAE and PPO epochs exactly as ``examples/train.py`` (``make_objective``,
 ``optimise``), the side's actor snapshot into the pool, log, checkpoint (atomic), draw
 the next opponents. At the end: a deterministic match series side 0 vs side 1
-(``eval.json``). Outputs go to ``<logging.output_dir>/<run name>/``.
+(``eval.json``). Outputs go to ``<logging.output_dir>/<run name>/``. ``chunk=`` and
+``resume=auto`` work as in ``examples/train.py``.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from omegaconf import DictConfig
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
-from equievo.configs import Config, MethodConfig, read_hydra_run, read_run, register_configs
+from equievo.configs import Config, MethodConfig, finished_run, read_hydra_run, read_run, register_configs
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds
 from equievo.envs.sumo import AntsSumo
@@ -128,11 +130,13 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     if cfg is None:
         cfg, checkpoint = read_run(argv or [], "train_sumo")
     check_task(cfg)
+    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
+    if (done := finished_run(cfg)) is not None:  # resume=auto on a finished run
+        return {"metrics": {}, "eval": done, "run_dir": str(run_dir), "skipped": True}
     c = cfg.collector
     configure_torch(cfg)
     methods = cfg.selfplay.side_methods(cfg.method)
     evolve = any(m.evolve for m in methods)
-    run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     ckpt_dir = run_dir / "checkpoints"
 
     # ---- env, one actor / critic / loss / optimisers per side, opponents ----------
@@ -160,14 +164,15 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     else:
         for k in range(NUM_SIDES):
             pool.add(k, actors[k].state_dict(), 0)
-    iterations = c.iterations - start_iteration
-    if iterations <= 0:
+    remaining = c.iterations - start_iteration
+    if remaining < 0:  # 0: a finished checkpoint, only its final matches are (re)played
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
-                         f"expected more than that, got {c.iterations}.")
+                         f"expected at least that, got {c.iterations}.")
+    iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
     policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods])
 
     # ---- collector ------------------------------------------------------------------
-    collector = make_collector(cfg, env, policy, iterations)
+    collector = make_collector(cfg, env, policy, max(iterations, 1))
     if checkpoint:
         set_rng_states(checkpoint["rng"])
         env.base_env.generator.set_state(checkpoint["env_rng"])
@@ -202,8 +207,9 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     # ---- the loop --------------------------------------------------------------------
     metrics: dict[str, float] = {}
     prepare(start_iteration + 1)
+    iteration = start_iteration
     t_collect = time.perf_counter()
-    for offset, batch in enumerate(collector):
+    for offset, batch in enumerate(collector if iterations else ()):
         iteration = start_iteration + offset + 1
         collect_s = time.perf_counter() - t_collect
         t_update = time.perf_counter()
@@ -235,12 +241,17 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
         bar.set_postfix(frames=frames, win0=f"{metrics.get('train/side0_win_rate', float('nan')):.2f}")
         if iteration % cfg.logging.checkpoint_every == 0 or iteration == c.iterations:
             save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
+        if iteration % cfg.logging.checkpoint_every == 0 or offset + 1 == iterations:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
         if iteration < c.iterations:
             prepare(iteration + 1)
         t_collect = time.perf_counter()
     bar.close()
     collector.shutdown()
+    if iteration < c.iterations:  # chunk=N stopped it: the next invocation resumes last.pt
+        log.info("stopped after iteration %d of %d (chunk=%d)", iteration, c.iterations, cfg.chunk)
+        env.close()
+        return {"metrics": metrics, "eval": None, "run_dir": str(run_dir), "iteration": iteration}
 
     # ---- final deterministic matches: side 0 (agent 0) against side 1 ----------------
     eval_env = make_env(cfg, 2 * max(1, (cfg.logging.eval_episodes + 1) // 2), cfg.seed + 10_000, evolve)
@@ -261,7 +272,7 @@ def cli(node: DictConfig) -> None:
     """The command line: Hydra composes the config (``--multirun`` sweeps call this per run)."""
     cfg, checkpoint = read_hydra_run(node, "train_sumo")
     out = main(cfg=cfg, checkpoint=checkpoint)
-    print(json.dumps({k: v for k, v in out["eval"].items() if not isinstance(v, list)}, indent=2))
+    print(json.dumps({k: v for k, v in (out["eval"] or {}).items() if not isinstance(v, list)}, indent=2))
 
 
 if __name__ == "__main__":

@@ -7,17 +7,23 @@
   ``opponent_method`` groups and the primary configs ``train`` and ``train_sumo``,
   registered in Hydra's ConfigStore.
 - :mod:`~equievo.configs.build`: :func:`make_config` (Hydra's compose API), reading a
-  checkpoint's dict and resuming it with overrides.
+  checkpoint's dict and resuming it with overrides, ``resume=auto`` (:func:`auto_resume`).
+- :mod:`~equievo.configs.experiments`: the paper's experiments as data (variants, seeds,
+  claims) and the verdict rule; ``variant=<name>`` is a group.
 
 ``docs/design.md`` ("Configuration") shows the command lines and sweeps.
 """
 
 from equievo.configs.build import (
+    auto_resume,
     config_from_dict,
+    finished_run,
     make_config,
     read_hydra_run,
     read_run,
     resume_config,
+    run_directory,
+    run_state,
     to_config,
 )
 from equievo.configs.fields import ConfigError
@@ -56,11 +62,15 @@ __all__ = [
     "PPOConfig",
     "SelfPlayConfig",
     "TaskConfig",
+    "auto_resume",
     "config_from_dict",
+    "finished_run",
     "make_config",
     "read_hydra_run",
     "read_run",
     "register_configs",
     "resume_config",
+    "run_directory",
+    "run_state",
     "to_config",
 ]

@@ -2,6 +2,9 @@
 compose API), from Hydra's ``DictConfig`` inside ``@hydra.main``, from a checkpoint's dict,
 and resuming a checkpoint with overrides on top.
 
+``resume=auto`` (:func:`auto_resume`) decides per run from its directory whether to skip,
+continue or start it, so a grid restarted under any Hydra launcher picks up where it stopped.
+
 Hydra's errors (an unknown task, method or preset, with the valid options; an unknown
 key; a value of the wrong type) and the schema's range checks all surface as
 :class:`~equievo.configs.fields.ConfigError` naming the key.
@@ -9,9 +12,13 @@ key; a value of the wrong type) and the schema's range checks all surface as
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import logging
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Literal
 
 from hydra import compose, initialize
 from hydra.core.global_hydra import GlobalHydra
@@ -24,6 +31,8 @@ from omegaconf.errors import OmegaConfBaseException
 from equievo.configs.fields import ConfigError
 from equievo.configs.groups import register_configs
 from equievo.configs.schema import Config
+
+log = logging.getLogger(__name__)
 
 #: Command-line keys that pick a config group (not settable on a resumed run).
 GROUPS: frozenset[str] = frozenset({"task", "method", "preset", "opponent_method"})
@@ -233,6 +242,8 @@ def read_run(argv: Sequence[str], config_name: str = "train") -> tuple[Config, d
     resume, rest = split_resume(argv)
     if not resume:
         return make_config(rest, config_name), None
+    if resume == AUTO:
+        return auto_resume(make_config([*rest, f"resume={AUTO}"], config_name), config_name)
     checkpoint = load_checkpoint(resume, required=CHECKPOINT_KEYS.get(config_name, ("config",)))
     return resume_config(checkpoint["config"], rest, resume), checkpoint
 
@@ -245,4 +256,110 @@ def read_hydra_run(node: DictConfig, config_name: str = "train") -> tuple[Config
     check_group_fields(overrides)
     if not node.get("resume"):
         return to_config(node), None
+    if node.get("resume") == AUTO:
+        return auto_resume(to_config(node), config_name)
     return read_run(overrides, config_name)
+
+
+# ---- the run directory's state and resume=auto --------------------------------------
+
+#: ``resume=`` value that decides from the run directory (:func:`auto_resume`).
+AUTO = "auto"
+#: Fields of one invocation rather than of the run: an automatic resume takes them from
+#: the command line, every other field from the checkpoint.
+INVOCATION_FIELDS: tuple[str, ...] = ("chunk", "logging.output_dir", "logging.progress_bar")
+#: Fields that say which run a directory holds: an automatic resume refuses a checkpoint
+#: whose config differs from the command line's in one of them (or below one).
+IDENTITY_FIELDS: tuple[str, ...] = ("preset", "seed", "task", "method", "selfplay")
+RunState = Literal["done", "partial", "missing"]
+
+
+def run_directory(cfg: Config) -> Path:
+    """``<logging.output_dir>/<run name>``: where a run writes everything."""
+    return Path(cfg.logging.output_dir) / cfg.run_name
+
+
+def run_state(directory: str | Path) -> RunState:
+    """``done`` (``eval.json`` exists), ``partial`` (only ``checkpoints/last.pt``) or ``missing``."""
+    directory = Path(directory)
+    if (directory / "eval.json").exists():
+        return "done"
+    return "partial" if (directory / "checkpoints" / "last.pt").exists() else "missing"
+
+
+def _flat(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def check_same_run(saved: Config, wanted: Config, path: str | Path) -> None:
+    """Refuses to continue a checkpoint of another run than the command line's.
+
+    Differences in :data:`IDENTITY_FIELDS` (task, method, seed, ...) are errors; others
+    (e.g. a default changed since the run started) are logged, and the checkpoint's
+    values kept, so a resumed run stays the run it was.
+
+    Raises:
+        ConfigError: naming the first differing identity field, both values and ``path``.
+    """
+    skip = (*INVOCATION_FIELDS, "resume", "logging.exp_name")
+    old, new = _flat(saved.to_dict()), _flat(wanted.to_dict())
+    for key in sorted(set(old) | set(new)):
+        if key in skip or old.get(key) == new.get(key):
+            continue
+        if any(key == f or key.startswith(f"{f}.") for f in IDENTITY_FIELDS):
+            raise ConfigError(f"{key}: {path} holds another run, expected {new.get(key)!r} (the command "
+                              f"line's), got {old.get(key)!r} (the checkpoint's).")
+        log.warning("%s: the checkpoint %s has %r, the command line %r; resuming with the checkpoint's",
+                    key, path, old.get(key), new.get(key))
+
+
+def auto_resume(cfg: Config, config_name: str = "train") -> tuple[Config, dict | None]:
+    """``resume=auto``: the config and checkpoint a run continues from, by its directory's state.
+
+    - ``done``: ``(cfg, None)`` with ``cfg.resume == "auto"``; the training scripts then
+      skip the run (:func:`finished_run`).
+    - ``partial``: the checkpoint ``checkpoints/last.pt`` and its saved config, with the
+      :data:`INVOCATION_FIELDS` (``chunk``, ...) of ``cfg``, after :func:`check_same_run`.
+    - ``missing``: ``cfg`` as a fresh run (``resume`` empty).
+
+    Args:
+        cfg: the command line's config (``resume="auto"``).
+        config_name: the script's primary config (which checkpoint keys to expect).
+
+    Raises:
+        ConfigError: if the checkpoint holds another run.
+    """
+    from equievo.utils.checkpoint import load_checkpoint
+
+    directory = run_directory(cfg)
+    state = run_state(directory)
+    if state == "done":
+        return cfg, None
+    if state == "missing":
+        return dataclasses.replace(cfg, resume=""), None
+    path = directory / "checkpoints" / "last.pt"
+    checkpoint = load_checkpoint(path, required=CHECKPOINT_KEYS.get(config_name, ("config",)))
+    saved = config_from_dict(checkpoint["config"])
+    if saved.run_name != cfg.run_name:
+        raise ConfigError(f"logging.exp_name: {path} holds run {saved.run_name!r}, expected {cfg.run_name!r}.")
+    check_same_run(saved, cfg, path)
+    wanted = _flat(cfg.to_dict())
+    overrides = [f"{key}={json.dumps(wanted[key])}" for key in INVOCATION_FIELDS]
+    log.info("%s: partial at iteration %d, resuming", directory, checkpoint["iteration"])
+    return resume_config(checkpoint["config"], overrides, str(path)), checkpoint
+
+
+def finished_run(cfg: Config) -> dict | None:
+    """The final evaluation (``eval.json``) of a finished run started with ``resume=auto``,
+    which the training scripts then skip; ``None`` for a run to train."""
+    path = run_directory(cfg) / "eval.json"
+    if cfg.resume != AUTO or not path.exists():
+        return None
+    log.info("%s is finished (eval.json): skipped", path.parent)
+    return json.loads(path.read_text())

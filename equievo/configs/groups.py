@@ -9,9 +9,12 @@ is, in order (each layer overrides the one before, command-line ``key=value`` la
     preset: quick             # PRESETS: sizes and budgets (package _global_)
     method: equievo           # METHODS: name, evolve, frame (package method)
     opponent_method: null     # Ants Sumo: side 1's method (package selfplay)
+    variant: null             # an experiment variant (package _global_, variant_node)
 
 ``task=``, ``preset=``, ``method=`` and ``opponent_method=`` pick options of these
-groups; Hydra lists the valid options of an unknown one. The primary configs also set
+groups; ``variant=<name>`` applies one of the experiment variants
+(:data:`equievo.configs.experiments.VARIANTS`: a method and its switches, and the run name
+``<task>_<variant>_seed<seed>``), so a sweep over ``variant=`` is an experiment's grid; Hydra lists the valid options of an unknown one. The primary configs also set
 Hydra itself: no change of working directory, no ``outputs/`` or ``.hydra`` directory
 (``hydra.run.dir=.``, ``hydra.output_subdir=null``), logs to stdout only; runs write
 where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``.
@@ -20,12 +23,15 @@ where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from types import MappingProxyType
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
+from hydra.core.override_parser.overrides_parser import OverridesParser
 
+from equievo.configs.experiments import VARIANTS
+from equievo.configs.fields import ConfigError
 from equievo.configs.schema import METHOD_NAMES, PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
 
@@ -190,10 +196,46 @@ def primary_config(task: str) -> dict[str, Any]:
             {"preset": "quick"},
             {"method": "equievo"},
             {"opponent_method": None},
+            {"variant": None},
             {"override hydra/job_logging": "stdout"},
         ],
         "hydra": copy.deepcopy(dict(HYDRA_SETTINGS)),
     }
+
+
+#: Groups a variant may choose (as ``override /<group>`` in its defaults list).
+VARIANT_GROUPS = ("method", "opponent_method")
+
+
+def variant_node(name: str, overrides: Sequence[str]) -> dict[str, Any]:
+    """The ``variant`` group option of an experiment variant (package ``_global_``).
+
+    Group choices (``method=evo``) become ``override /method: evo`` in its defaults list,
+    field overrides (``method.frame=goal``) its values, and ``logging.exp_name`` is
+    ``${task.name}_<name>_seed${seed}``: the experiment suite's run name.
+
+    Raises:
+        ConfigError: on an override of another group than :data:`VARIANT_GROUPS`, or a sweep.
+    """
+    defaults: list[Any] = []
+    node: dict[str, Any] = {}
+    for override in OverridesParser.create().parse_overrides(list(overrides)):
+        key, value = override.key_or_group, override.value()
+        if override.is_sweep_override() or override.package:
+            raise ConfigError(f"variant {name}: {override.input_line!r}, expected a plain key=value override.")
+        if "." not in key:
+            if key not in VARIANT_GROUPS:
+                raise ConfigError(f"variant {name}: {key}= may not be set by a variant, expected one of "
+                                  f"{VARIANT_GROUPS} or a field, got {override.input_line!r}.")
+            defaults.append({f"override /{key}": value})
+            continue
+        *sections, field = key.split(".")
+        target = node
+        for section in sections:
+            target = target.setdefault(section, {})
+        target[field] = value
+    node.setdefault("logging", {})["exp_name"] = "${task.name}_" + name + "_seed${seed}"
+    return {"defaults": [*defaults, "_self_"], **node}
 
 
 def register_configs(store: ConfigStore | None = None, force: bool = False) -> ConfigStore:
@@ -217,6 +259,8 @@ def register_configs(store: ConfigStore | None = None, force: bool = False) -> C
         store.store(group="opponent_method", name=name, node={"opponent_method": name}, package="selfplay")
     for name in PRESET_NAMES:
         store.store(group="preset", name=name, node={"preset": name, **nested(PRESETS[name])}, package="_global_")
+    for name, overrides in VARIANTS.items():
+        store.store(group="variant", name=name, node=variant_node(name, overrides), package="_global_")
     for name, task in PRIMARY_CONFIGS.items():
         store.store(name=name, node=primary_config(task))
     return store

@@ -245,7 +245,15 @@ class Config:
         seed: the run's seed.
         resume: the checkpoint this run continues from (``resume=<path>``): its saved
             config is used, and the other ``key=value`` overrides apply on top; empty
-            for a fresh run.
+            for a fresh run. ``resume=auto`` decides from the run directory
+            (``<logging.output_dir>/<run name>``), the same under any Hydra launcher: a
+            finished run (``eval.json``) is skipped, a partial one (``checkpoints/last.pt``)
+            continues with its saved config, a missing one starts fresh
+            (:func:`equievo.configs.build.auto_resume`).
+        chunk: train at most this many iterations in this invocation (0: to the end).
+            A run stopped early writes ``checkpoints/last.pt`` and no ``eval.json``;
+            resuming it gives bitwise the weights of the uninterrupted run, whose final
+            evaluation happens once all ``collector.iterations`` are done.
         task: the environment.
         method: the method and its ablation switches.
         network: network sizes.
@@ -258,6 +266,7 @@ class Config:
     preset: str = setting("quick", choices=PRESET_NAMES)
     seed: int = setting(0, ge=0)
     resume: str = ""
+    chunk: int = setting(0, ge=0)
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)

@@ -1,0 +1,354 @@
+"""The paper's experiments: run a grid through Hydra's launcher, then its status, table and plots.
+
+Run it as::
+
+    python examples/experiments.py list
+    python examples/experiments.py status fig4_ant_navigation
+    python examples/experiments.py run fig4_ant_navigation                 # quick preset, seeds 0,1,2
+    python examples/experiments.py run fig7_frames preset=standard seeds=0,1 chunk=5
+    python examples/experiments.py run fig4_ant_navigation launcher=submitit_slurm hydra.launcher.partition=cpu
+    python examples/experiments.py table fig4_ant_navigation               # markdown + json, with a verdict
+    python examples/experiments.py plot fig4_ant_navigation out=docs/figures
+
+Commands: ``list``; ``status <exp>`` (done / partial / missing per run, with frames);
+``run <exp>``; ``table <exp>``; ``plot <exp>`` (training curves; for
+``fig10_morphology`` pictures of the evolved bodies over training). Arguments
+(``key=value``):
+    preset: the preset of the runs. Default: the experiment's (``quick``).
+    seeds: comma-separated seeds. Default: the experiment's (``0,1,2``).
+    variants: comma-separated subset of the experiment's variants. Default: all.
+    root: the run store. Default ``outputs/experiments``; runs are
+        ``<root>/<preset>/<task>_<variant>_seed<k>``, shared between experiments.
+    chunk: ``run`` trains at most this many iterations per run and invocation (0: to
+        the end); run again to continue. Default 0.
+    rounds: ``run`` repeats the sweep up to this many times while runs are unfinished
+        (with ``chunk``: round-robin over the grid). Default 1.
+    launcher: Hydra's launcher: ``basic`` (in-process, one run after another),
+        ``submitit_local`` or ``submitit_slurm`` (``pip install equievo[cluster]``).
+    episodes: matches per pair in the Ants Sumo tournament (``fig5_ants_sumo``). Default 10.
+    metric: the curve ``plot`` draws. Default ``train/episode_return``.
+    out: where ``table`` and ``plot`` write. Default ``<root>/<preset>/reports`` (table),
+        ``docs/figures`` (plot).
+Any other ``key=value`` with a dot (``collector.num_threads=1``,
+``hydra.launcher.timeout_min=600``) goes to the training script as a Hydra override.
+
+``run`` is one ``--multirun`` sweep of the training script, ``variant=<all> seed=<all>``,
+with ``resume=auto``: inside each job a finished run (``eval.json``) is skipped, a partial
+one (``checkpoints/last.pt``) continues exactly, a missing one starts. For
+``fig5_ants_sumo``, once a seed's four self-play runs are finished, their side-0 agents
+play a cross-method tournament (``examples/tournament.py``). docs/experiments.md has the
+recipes and the verdict rule.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import plot as curves  # examples/plot.py
+from equievo.configs import make_config, run_state
+from equievo.configs.experiments import DEFAULT_ROOT, EXPERIMENTS, Experiment, Summary, get_experiment, verdict
+from equievo.utils.checkpoint import load_checkpoint
+
+log = logging.getLogger("equievo.experiments")
+
+EXAMPLES = Path(__file__).resolve().parent
+COMMANDS = ("list", "status", "run", "table", "plot")
+DEFAULTS = {"preset": "", "seeds": "", "variants": "", "root": DEFAULT_ROOT, "chunk": "0", "rounds": "1",
+            "launcher": "basic", "episodes": "10", "metric": "train/episode_return", "out": ""}
+USAGE = f"usage: experiments.py {{{'|'.join(COMMANDS)}}} [experiment] [key=value ...]; keys {sorted(DEFAULTS)}"
+
+
+def parse(argv: list[str]) -> tuple[str, Experiment | None, dict[str, str], list[str]]:
+    """``(command, experiment, arguments, overrides for the training script)``."""
+    if not argv or argv[0] not in COMMANDS:
+        raise SystemExit(USAGE)
+    command, rest = argv[0], argv[1:]
+    exp = None
+    if command != "list":
+        if not rest or "=" in rest[0]:
+            raise SystemExit(f"experiments.py {command}: name an experiment, one of {list(EXPERIMENTS)}")
+        exp, rest = get_experiment(rest[0]), rest[1:]
+    args, overrides = dict(DEFAULTS), []
+    for item in rest:
+        key, sep, value = item.partition("=")
+        if sep and key in DEFAULTS:
+            args[key] = value
+        elif sep and "." in key:
+            overrides.append(item)
+        else:
+            raise SystemExit(f"experiments.py: unknown argument {item!r}; {USAGE}")
+    return command, exp, args, overrides
+
+
+def grid(exp: Experiment, args: dict[str, str]) -> tuple[str, list[int], list[str]]:
+    """``(preset, seeds, variants)`` of this invocation."""
+    seeds = [int(s) for s in args["seeds"].split(",")] if args["seeds"] else list(exp.seeds)
+    variants = args["variants"].split(",") if args["variants"] else list(exp.variants)
+    unknown = [v for v in variants if v not in exp.variants]
+    if unknown:
+        raise SystemExit(f"experiments.py: variants {unknown} are not in {exp.name}, expected some of {exp.variants}")
+    return args["preset"] or exp.preset, seeds, variants
+
+
+# ---- status --------------------------------------------------------------------------
+
+
+def run_status(exp: Experiment, variant: str, seed: int, preset: str, root: str, overrides=()) -> dict:
+    """One run's state, iteration and frames (done: from ``eval.json``; partial: ``last.pt``)."""
+    directory = exp.run_dir(variant, seed, preset, root)
+    state = run_state(directory)
+    planned = make_config([*exp.overrides(variant, seed, preset, root), *overrides], exp.script).collector
+    row = {"run": directory.name, "variant": variant, "seed": seed, "state": state, "iteration": 0, "frames": 0,
+           "iterations": planned.iterations, "budget_frames": planned.total_frames}
+    if state == "done":
+        result = json.loads((directory / "eval.json").read_text())
+        row.update(iteration=result.get("iteration", 0), frames=result.get("frames", 0))
+    elif state == "partial":
+        checkpoint = load_checkpoint(directory / "checkpoints" / "last.pt", required=("iteration", "frames"))
+        row.update(iteration=checkpoint["iteration"], frames=checkpoint["frames"])
+    return row
+
+
+def status(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
+    preset, seeds, variants = grid(exp, args)
+    return [run_status(exp, v, s, preset, args["root"], overrides) for v in variants for s in seeds]
+
+
+def status_lines(exp: Experiment, rows: list[dict]) -> str:
+    lines = [f"{exp.name} ({exp.figure}): {sum(r['state'] == 'done' for r in rows)}/{len(rows)} runs done",
+             "| run | state | iteration | frames |", "|---|---|---|---|"]
+    lines += [f"| {r['run']} | {r['state']} | {r['iteration']}/{r['iterations']} | {r['frames']}/{r['budget_frames']} |"
+              for r in rows]
+    return "\n".join(lines)
+
+
+# ---- run -----------------------------------------------------------------------------
+
+
+def sweep_command(exp: Experiment, args: dict[str, str], overrides=()) -> list[str]:
+    """The training script's ``--multirun`` command line of the grid."""
+    preset, seeds, variants = grid(exp, args)
+    command = [sys.executable, str(EXAMPLES / f"{exp.script}.py"), "--multirun",
+               f"variant={','.join(variants)}", f"seed={','.join(map(str, seeds))}", f"task={exp.task}",
+               f"preset={preset}", f"logging.output_dir={Path(args['root']) / preset}", "resume=auto",
+               f"chunk={int(args['chunk'])}"]  # fmt: skip
+    if args["launcher"] != "basic":
+        command.append(f"hydra/launcher={args['launcher']}")
+    return [*command, *overrides]
+
+
+def run(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
+    """Sweeps the grid (``rounds`` times at most, while runs are unfinished); returns the status."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(EXAMPLES.parent), os.environ.get("PYTHONPATH")])))
+    for round_ in range(max(1, int(args["rounds"]))):
+        if all(r["state"] == "done" for r in status(exp, args, overrides)):
+            break
+        command = sweep_command(exp, args, overrides)
+        log.info("round %d: %s", round_ + 1, " ".join(command))
+        subprocess.run(command, env=env, check=True)
+    if exp.metric == "win_rate":
+        tournaments(exp, args, overrides)
+    return status(exp, args, overrides)
+
+
+def tournament_dir(exp: Experiment, preset: str, root: str, seed: int) -> Path:
+    return Path(root) / preset / "reports" / exp.name / f"tournament_seed{seed}"
+
+
+def tournaments(exp: Experiment, args: dict[str, str], overrides=()) -> None:
+    """For every seed whose runs are all finished: the cross-method tournament (once)."""
+    import tournament  # examples/tournament.py
+
+    preset, seeds, variants = grid(exp, args)
+    for seed in seeds:
+        out = tournament_dir(exp, preset, args["root"], seed)
+        dirs = [exp.run_dir(v, seed, preset, args["root"]) for v in variants]
+        if (out / "tournament.json").exists() or any(run_state(d) != "done" for d in dirs):
+            continue
+        checkpoints = ",".join(str(d / "checkpoints" / "last.pt") for d in dirs)
+        tournament.main([f"checkpoints={checkpoints}", f"episodes={args['episodes']}", f"out={out}"])
+        (out / "variants.json").write_text(json.dumps(variants))
+
+
+def tournament_win_rate(result: dict, index: int) -> float:
+    """A player's win rate against the others: as agent 0 (its row) and agent 1 (its column)."""
+    n = len(result["players"])
+    rates = [(result["win_rate"][index][j] + result["lose_rate"][j][index]) / 2 for j in range(n) if j != index]
+    return float(np.mean(rates)) if rates else float("nan")
+
+
+# ---- table ---------------------------------------------------------------------------
+
+
+def measurements(exp: Experiment, args: dict[str, str]) -> dict[str, dict[str, list[float]]]:
+    """Variant -> metric -> one value per finished seed (``return``, ``goals``, ``frames``
+    from ``eval.json``; ``win_rate`` from the tournaments)."""
+    preset, seeds, variants = grid(exp, args)
+    values: dict[str, dict[str, list[float]]] = {v: {"seeds": []} for v in variants}
+    for variant in variants:
+        for seed in seeds:
+            directory = exp.run_dir(variant, seed, preset, args["root"])
+            if run_state(directory) != "done":
+                continue
+            result = json.loads((directory / "eval.json").read_text())
+            if exp.metric == "win_rate":
+                path = tournament_dir(exp, preset, args["root"], seed) / "tournament.json"
+                names = tournament_dir(exp, preset, args["root"], seed) / "variants.json"
+                if not path.exists() or variant not in json.loads(names.read_text()):
+                    continue
+                index = json.loads(names.read_text()).index(variant)
+                values[variant].setdefault("win_rate", []).append(tournament_win_rate(json.loads(path.read_text()), index))
+            else:
+                values[variant].setdefault("return", []).append(result["return_mean"])
+                values[variant].setdefault("goals", []).append(result["goals_mean"])
+            values[variant].setdefault("frames", []).append(result["frames"])
+            values[variant]["seeds"].append(seed)
+    return values
+
+
+def table(exp: Experiment, args: dict[str, str]) -> dict:
+    """Per variant: mean and std over seeds, frames, seeds done; the claim and the verdict."""
+    preset, seeds, _ = grid(exp, args)
+    values = measurements(exp, args)
+    key = "win_rate" if exp.metric == "win_rate" else "return"
+    rows, summaries = [], {}
+    for variant, found in values.items():
+        summary = Summary.of(found.get(key, []))
+        summaries[variant] = summary
+        rows.append({"variant": variant, "seeds_done": found["seeds"], "frames": sorted(set(found.get("frames", []))),
+                     **{name: {"mean": Summary.of(v).mean, "std": Summary.of(v).std, "values": v}
+                        for name, v in found.items() if name not in ("seeds", "frames")}})
+    outcome, reason = verdict(summaries, exp.ordering, len(seeds)) if exp.ordering else ("not at this budget", "pictures")
+    return {"experiment": exp.name, "figure": exp.figure, "preset": preset, "task": exp.task, "metric": key,
+            "claim": exp.claim, "ordering": list(exp.ordering), "verdict": outcome, "reason": reason, "rows": rows}
+
+
+def markdown(result: dict, seeds: int) -> str:
+    """The table as markdown (std: sample standard deviation over the finished seeds)."""
+    def cell(row, name):
+        if name not in row:
+            return "-"
+        return f"{row[name]['mean']:.4g} ± {row[name]['std']:.3g}" if len(row[name]["values"]) > 1 else \
+            f"{row[name]['mean']:.4g}"
+    names = ["win_rate"] if result["metric"] == "win_rate" else ["return", "goals"]
+    lines = [f"### {result['experiment']} ({result['figure']}, {result['task']}, preset {result['preset']})", "",
+             "| variant | seeds done | frames per run | " + " | ".join(f"{n} (mean ± std)" for n in names) + " |",
+             "|---" * (3 + len(names)) + "|"]
+    for row in result["rows"]:
+        frames = ", ".join(f"{f:,}" for f in row["frames"]) or "-"
+        lines.append(f"| {row['variant']} | {len(row['seeds_done'])}/{seeds} | {frames} | "
+                     + " | ".join(cell(row, n) for n in names) + " |")
+    lines += ["", f"Claim: {result['claim']}", f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
+              f"Verdict: **{result['verdict']}** ({result['reason']})", ""]
+    return "\n".join(lines)
+
+
+def write_table(exp: Experiment, args: dict[str, str]) -> tuple[str, dict]:
+    result = table(exp, args)
+    preset, seeds, _ = grid(exp, args)
+    text = markdown(result, len(seeds))
+    out = Path(args["out"]) if args["out"] else Path(args["root"]) / preset / "reports"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{exp.name}.md").write_text(text)
+    (out / f"{exp.name}.json").write_text(json.dumps(result, indent=2))
+    return text, result
+
+
+# ---- plot ----------------------------------------------------------------------------
+
+
+def plot_curves(exp: Experiment, args: dict[str, str]) -> Path:
+    """Mean +- std over seeds of ``metric`` per variant, against frames."""
+    preset, seeds, variants = grid(exp, args)
+    groups = {}
+    for variant in variants:
+        found = [c for s in seeds if (c := curves.run_curve(exp.run_dir(variant, s, preset, args["root"]), args["metric"]))]
+        if found:
+            groups[variant] = found
+    if not groups:
+        raise SystemExit(f"experiments.py plot: no run of {exp.name} logged {args['metric']!r} yet")
+    out = Path(args["out"] or "docs/figures") / f"{exp.name}_{args['metric'].replace('/', '_')}.png"
+    return curves.plot(groups, args["metric"], out, title=f"{exp.name} ({exp.figure}, preset {preset})")
+
+
+def checkpoint_at(directory: Path, fraction: float) -> Path | None:
+    """The ``iter_XXXX.pt`` nearest to ``fraction`` of the run's iterations."""
+    found = sorted(directory.glob("checkpoints/iter_*.pt"))
+    if not found:
+        return None
+    last = int(found[-1].stem.split("_")[1])
+    return min(found, key=lambda p: abs(int(p.stem.split("_")[1]) - fraction * last))
+
+
+def evolved_body(checkpoint_path: Path):
+    """The body a checkpoint's actor designs with mean actions (seed 12345), as an RGB picture."""
+    from equievo import keys
+    from equievo.configs import Config
+    from equievo.evaluation import record_episode
+    from train import make_env, make_networks
+
+    checkpoint = load_checkpoint(checkpoint_path, required=("config", "actor"))
+    cfg = Config.from_dict(checkpoint["config"])
+    env = make_env(cfg, 1, 12345)
+    actor, _ = make_networks(cfg, env)
+    actor.load_state_dict(checkpoint["actor"])
+    actor.eval()
+    design_steps = (cfg.task.structure_steps + cfg.task.attribute_steps) if cfg.method.evolve else 0
+    _, last = record_episode(env, actor, max_steps=design_steps + 1, width=8, height=8, every=10**9)
+    picture = env.base_env.render_morphology(last[keys.MORPHOLOGY][0], width=320, height=240)
+    env.close()
+    return picture
+
+
+def plot_morphologies(exp: Experiment, args: dict[str, str], fractions=(0.25, 0.5, 0.75, 1.0)) -> Path:
+    """Figs. 10-11: one row per run, one column per training fraction, of the evolved body."""
+    import matplotlib.pyplot as plt
+
+    preset, seeds, variants = grid(exp, args)
+    runs = [(v, s) for v in variants for s in seeds if (exp.run_dir(v, s, preset, args["root"]) / "checkpoints").exists()]
+    if not runs:
+        raise SystemExit(f"experiments.py plot: no run of {exp.name} has checkpoints yet")
+    fig, axes = plt.subplots(len(runs), len(fractions), figsize=(3 * len(fractions), 2.4 * len(runs)), squeeze=False)
+    for row, (variant, seed) in enumerate(runs):
+        for col, fraction in enumerate(fractions):
+            ax = axes[row][col]
+            ax.axis("off")
+            path = checkpoint_at(exp.run_dir(variant, seed, preset, args["root"]), fraction)
+            if path is not None:
+                ax.imshow(evolved_body(path))
+                ax.set_title(f"{variant} s{seed} {path.stem}", fontsize=8)
+    fig.tight_layout()
+    out = Path(args["out"] or "docs/figures") / f"{exp.name}.png"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str]) -> object:
+    command, exp, args, overrides = parse(argv)
+    if command == "list":
+        return "\n".join(f"{e.name}: {e.figure}, {e.script} {e.task}, variants {', '.join(e.variants)}; "
+                         f"claim: {e.claim}" for e in EXPERIMENTS.values())
+    if command == "status":
+        return status_lines(exp, status(exp, args, overrides))
+    if command == "run":
+        return status_lines(exp, run(exp, args, overrides))
+    if command == "table":
+        return write_table(exp, args)[0]
+    if exp.metric == "morphology":
+        return plot_morphologies(exp, args)
+    return plot_curves(exp, args)
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    sys.path.insert(0, str(EXAMPLES))
+    print(main(sys.argv[1:]))

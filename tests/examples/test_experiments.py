@@ -1,0 +1,255 @@
+"""The experiment suite (``examples/experiments.py``, ``equievo/configs/experiments.py``):
+definitions, ``resume=auto`` and ``chunk=``, the Hydra sweep (basic and submitit_local
+launchers), status, tables and verdicts on synthetic runs, and the morphology pictures.
+
+The sweeps run the real script in a subprocess on the tiny preset, 5-step episodes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import experiments
+import train
+from equievo.configs import ConfigError, make_config, run_state
+from equievo.configs.build import auto_resume, check_same_run
+from equievo.configs.experiments import EXPERIMENTS, VARIANTS, Experiment, Summary, get_experiment, verdict
+from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["collector.num_threads=1", "collector.iterations=3", "task.max_control_steps=5"]
+FIG4 = EXPERIMENTS["fig4_ant_navigation"]
+
+
+def suite(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    done = subprocess.run([sys.executable, str(ROOT / "examples" / "experiments.py"), *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done
+
+
+# ---- definitions -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_every_variant_builds_the_config_its_overrides_say(name, tmp_path):
+    exp = EXPERIMENTS[name]
+    for variant in exp.variants:
+        explicit = make_config([*exp.overrides(variant, 1, "tiny", tmp_path)], exp.script)
+        swept = make_config([f"variant={variant}", f"task={exp.task}", "preset=tiny", "seed=1",
+                             f"logging.output_dir={tmp_path / 'tiny'}"], exp.script)
+        assert swept.to_dict() == explicit.to_dict()
+        assert swept.run_name == exp.run_name(variant, 1) == f"{exp.task}_{variant}_seed1"
+        assert exp.run_dir(variant, 1, "tiny", tmp_path) == tmp_path / "tiny" / swept.run_name
+
+
+def test_fig4_runs_are_train_py_default_runs():
+    for method in FIG4.variants:  # the lead's `train.py method=M seed=S` runs are fig4's
+        assert make_config([f"method={method}", "seed=2"]).run_name == FIG4.run_name(method, 2)
+    assert VARIANTS["equievo_dn"] == ("method=equievo", "method.frame=goal")
+
+
+def test_unknown_experiment_names_the_valid_ones():
+    with pytest.raises(ConfigError, match="unknown 'fig99'.*fig4_ant_navigation.*fig10_morphology"):
+        get_experiment("fig99")
+
+
+def test_a_bad_definition_is_refused():
+    with pytest.raises(ConfigError, match=r"x\.ordering: \['evo'\] are not variants"):
+        Experiment("x", "Fig. 0", "train", "ant_navigation", ("plain",), "", ("plain", "evo"), "eval_return")
+    with pytest.raises(ConfigError, match=r"x\.variants: unknown \['nope'\]"):
+        Experiment("x", "Fig. 0", "train", "ant_navigation", ("nope",), "", (), "eval_return")
+
+
+# ---- the verdict rule, on synthetic numbers -------------------------------------------------
+
+
+def _summaries(**values):
+    return {name: Summary.of(v) for name, v in values.items()}
+
+
+def test_verdict_reproduced_contradicted_and_inside_the_noise():
+    clear = _summaries(a=[10.0, 11.0, 12.0], b=[5.0, 6.0, 7.0], c=[0.0, 1.0, 2.0])  # stderr 0.577
+    assert verdict(clear, ("a", "b", "c"), 3)[0] == "reproduced"
+    assert verdict(clear, ("c", "b", "a"), 3)[0] == "contradicted"  # the same numbers against the reverse claim
+    assert verdict(clear, ("a", "c", "b"), 3)[0] == "contradicted"  # one pair reversed beyond the noise
+    noisy = _summaries(a=[10.0, 11.0, 12.0], b=[9.8, 10.8, 11.8])
+    outcome, reason = verdict(noisy, ("a", "b"), 3)
+    assert outcome == "not at this budget" and "inside the noise" in reason
+    assert verdict(noisy, ("b", "a"), 3)[0] == "not at this budget"  # reversed, but within the noise
+
+
+def test_verdict_threshold_is_the_larger_standard_error():
+    a, b = Summary(mean=1.0, std=0.0, n=4), Summary(mean=0.0, std=2.0, n=4)  # stderrs 0 and 1.0
+    assert verdict({"a": a, "b": b}, ("a", "b"), 4)[0] == "not at this budget"  # d = 1.0, not > 1.0
+    b = Summary(mean=-0.01, std=2.0, n=4)
+    assert verdict({"a": a, "b": b}, ("a", "b"), 4)[0] == "reproduced"
+    assert verdict({"a": a, "b": Summary(mean=2.01, std=2.0, n=4)}, ("a", "b"), 4)[0] == "contradicted"
+
+
+def test_verdict_with_runs_missing_is_not_at_this_budget():
+    clear = _summaries(a=[10.0, 11.0, 12.0], b=[0.0, 1.0])  # b has 2 of 3 seeds
+    outcome, reason = verdict(clear, ("a", "b"), 3)
+    assert outcome == "not at this budget" and "b (2/3)" in reason
+    assert verdict(_summaries(a=[1.0, 2.0, 3.0]), ("a", "b"), 3)[1].startswith("runs missing: b (0/3)")
+
+
+# ---- status and table on synthetic run directories ------------------------------------------
+
+
+def _fake_run(directory: Path, result: dict | None = None, iteration: int = 0) -> None:
+    directory.mkdir(parents=True)
+    if iteration:
+        save_checkpoint(directory / "checkpoints" / "last.pt", {"iteration": iteration, "frames": 64 * iteration})
+    if result is not None:
+        (directory / "eval.json").write_text(json.dumps({"iteration": 2, "frames": 128, **result}))
+
+
+def test_status_reports_done_partial_and_missing(tmp_path):
+    _fake_run(FIG4.run_dir("plain", 0, "tiny", tmp_path), {"return_mean": 1.0, "goals_mean": 0.0})
+    _fake_run(FIG4.run_dir("plain", 1, "tiny", tmp_path), iteration=1)
+    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny", "seeds": "0,1,2", "variants": "plain"}
+    rows = {r["seed"]: r for r in experiments.status(FIG4, args)}
+    assert [rows[s]["state"] for s in (0, 1, 2)] == ["done", "partial", "missing"]
+    assert (rows[0]["frames"], rows[1]["iteration"], rows[1]["frames"], rows[2]["frames"]) == (128, 1, 64, 0)
+    assert rows[2]["budget_frames"] == 128  # tiny: 2 iterations of 64 frames
+    text = experiments.status_lines(FIG4, list(rows.values()))
+    assert "1/3 runs done" in text and "| ant_navigation_plain_seed1 | partial | 1/2 | 64/128 |" in text
+
+
+def test_table_gives_mean_std_frames_claim_and_verdict(tmp_path):
+    means = {"equievo": 400.0, "evo": 300.0, "equi": 200.0, "plain": 100.0}
+    for variant, mean in means.items():
+        for seed in (0, 1, 2):
+            _fake_run(FIG4.run_dir(variant, seed, "tiny", tmp_path), {"return_mean": mean + seed, "goals_mean": 0.5})
+    out = tmp_path / "reports"
+    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny", "out": str(out)}
+    text, result = experiments.write_table(FIG4, args)
+    assert result["verdict"] == "reproduced" and result["claim"] == FIG4.claim
+    row = {r["variant"]: r for r in result["rows"]}["evo"]
+    assert row["return"]["mean"] == pytest.approx(301.0) and row["return"]["std"] == pytest.approx(1.0)
+    assert row["seeds_done"] == [0, 1, 2] and row["frames"] == [128]
+    assert "| evo | 3/3 | 128 | 301 ± 1 | 0.5 ± 0 |" in text and "Verdict: **reproduced**" in text
+    assert json.loads((out / "fig4_ant_navigation.json").read_text())["verdict"] == "reproduced"
+    (FIG4.run_dir("plain", 2, "tiny", tmp_path) / "eval.json").unlink()
+    assert experiments.table(FIG4, args)["verdict"] == "not at this budget"
+
+
+def test_sumo_table_reads_the_tournament_win_rates(tmp_path):
+    exp = EXPERIMENTS["fig5_ants_sumo"]
+    names = list(exp.variants)  # plain, equi, evo, equievo; a strength per player
+    strength = {"plain": 0, "equi": 2, "evo": 1, "equievo": 3}
+    for seed in (0, 1, 2):
+        for variant in names:
+            _fake_run(exp.run_dir(variant, seed, "tiny", tmp_path), {"win_rate": 0.5})
+        win = [[float(strength[a] > strength[b]) for b in names] for a in names]
+        lose = [[float(strength[a] < strength[b]) for b in names] for a in names]
+        out = experiments.tournament_dir(exp, "tiny", str(tmp_path), seed)
+        out.mkdir(parents=True)
+        (out / "tournament.json").write_text(json.dumps({"players": names, "win_rate": win, "lose_rate": lose}))
+        (out / "variants.json").write_text(json.dumps(names))
+    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny"}
+    result = experiments.table(exp, args)
+    rates = {r["variant"]: r["win_rate"]["mean"] for r in result["rows"]}
+    assert rates == {"plain": 0.0, "equi": pytest.approx(2 / 3), "evo": pytest.approx(1 / 3), "equievo": 1.0}
+    assert result["verdict"] == "reproduced"  # equievo > equi > evo, the same in every seed
+
+
+# ---- resume=auto ------------------------------------------------------------------------------
+
+
+def test_auto_resume_refuses_a_checkpoint_of_another_run():
+    a, b = make_config(["method=plain", "preset=tiny"]), make_config(["method=evo", "preset=tiny"])
+    with pytest.raises(ConfigError, match="method.evolve: .* holds another run, expected True"):
+        check_same_run(a, b, "x/last.pt")
+    check_same_run(a, make_config(["method=plain", "preset=tiny", "chunk=3", "logging.exp_name=y"]), "x")
+
+
+# ---- the real sweep: chunked == straight, skipping, fig10 pictures ----------------------------
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    """One EquiEvo run of 3 iterations: straight (chunk=0) and in chunks of 2 (two invocations)."""
+    cwd = tmp_path_factory.mktemp("cwd")
+    straight, chunked = tmp_path_factory.mktemp("straight"), tmp_path_factory.mktemp("chunked")
+    grid = ["fig4_ant_navigation", "variants=equievo", "seeds=0", "preset=tiny", *TINY]
+    suite("run", *grid, f"root={straight}", cwd=cwd)
+    first = suite("run", *grid, f"root={chunked}", "chunk=2", cwd=cwd)
+    run_dir = FIG4.run_dir("equievo", 0, "tiny", chunked)
+    after_first = (run_state(run_dir), load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"])
+    suite("run", *grid, f"root={chunked}", "chunk=2", cwd=cwd)
+    return {"cwd": cwd, "straight": straight, "chunked": chunked, "grid": grid, "after_first": after_first,
+            "first_stdout": first.stdout}
+
+
+def test_chunked_run_equals_the_straight_run(sweeps):
+    assert sweeps["after_first"] == ("partial", 2)  # stopped after 2 iterations, no evaluation yet
+    assert "| ant_navigation_equievo_seed0 | partial | 2/3 |" in sweeps["first_stdout"]
+    a = FIG4.run_dir("equievo", 0, "tiny", sweeps["straight"])
+    b = FIG4.run_dir("equievo", 0, "tiny", sweeps["chunked"])
+    ca, cb = load_checkpoint(a / "checkpoints" / "last.pt"), load_checkpoint(b / "checkpoints" / "last.pt")
+    assert ca["iteration"] == cb["iteration"] == 3 and ca["frames"] == cb["frames"]
+    for name in ("actor", "critic"):
+        for key, value in ca[name].items():
+            torch.testing.assert_close(cb[name][key], value, rtol=0, atol=0, msg=f"{name}.{key}")
+    assert json.loads((a / "eval.json").read_text()) == json.loads((b / "eval.json").read_text())
+    assert (sweeps["chunked"] / "tiny" / "multirun.yaml").exists()  # it went through Hydra's sweep
+
+
+def test_a_restarted_grid_skips_finished_runs(sweeps):
+    run_dir = FIG4.run_dir("equievo", 0, "tiny", sweeps["chunked"])
+    files = [run_dir / "eval.json", run_dir / "checkpoints" / "last.pt", run_dir / "scalars" / "time" / "frames.csv"]
+    before = [p.stat().st_mtime_ns for p in files]
+    done = suite("run", *sweeps["grid"], f"root={sweeps['chunked']}", "chunk=2", "rounds=3", cwd=sweeps["cwd"])
+    assert [p.stat().st_mtime_ns for p in files] == before
+    assert "1/1 runs done" in done.stdout
+    out = train.main([*FIG4.overrides("equievo", 0, "tiny", sweeps["chunked"]), *TINY, "resume=auto"])
+    assert out.get("skipped") and [p.stat().st_mtime_ns for p in files] == before
+
+
+def test_auto_resume_continues_a_run_started_by_hand(tmp_path, sweeps):
+    # as the lead's runs: `train.py method=M logging.output_dir=<root>/<preset>`, no exp_name
+    out = tmp_path / "tiny"
+    first = train.main(["method=equievo", "preset=tiny", f"logging.output_dir={out}", *TINY, "chunk=1"])
+    assert first["eval"] is None and run_state(first["run_dir"]) == "partial"
+    cfg, checkpoint = auto_resume(make_config([*FIG4.overrides("equievo", 0, "tiny", tmp_path), *TINY, "resume=auto"]))
+    assert checkpoint["iteration"] == 1 and cfg.resume.endswith("last.pt") and cfg.chunk == 0
+    result = train.main(cfg=cfg, checkpoint=checkpoint)
+    straight = FIG4.run_dir("equievo", 0, "tiny", sweeps["straight"])
+    assert result["eval"] == json.loads((straight / "eval.json").read_text())
+
+
+def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
+    exp = EXPERIMENTS["fig10_morphology"]
+    args = {**experiments.DEFAULTS, "root": str(sweeps["straight"]), "preset": "tiny", "seeds": "0",
+            "variants": "equievo", "out": str(tmp_path)}
+    path = experiments.plot_morphologies(exp, args)
+    assert path == tmp_path / "fig10_morphology.png" and path.stat().st_size > 5000
+    curve = experiments.plot_curves(FIG4, {**args, "variants": "equievo"})
+    assert curve.exists()
+
+
+# ---- the cluster path: Hydra's submitit launcher, locally -------------------------------------
+
+
+@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+                    reason="hydra-submitit-launcher is not installed (pip install -e '.[cluster]')")
+def test_submitit_local_launcher_runs_a_two_run_grid(tmp_path):
+    grid = ["fig4_ant_navigation", "variants=plain", "seeds=0,1", "preset=tiny", "collector.num_threads=1",
+            "collector.iterations=1", "task.max_control_steps=5", f"root={tmp_path}", "launcher=submitit_local", "hydra.launcher.timeout_min=10"]
+    done = suite("run", *grid, cwd=tmp_path)
+    assert "2/2 runs done" in done.stdout
+    for seed in (0, 1):
+        result = json.loads((FIG4.run_dir("plain", seed, "tiny", tmp_path) / "eval.json").read_text())
+        assert result["iteration"] == 1 and result["run"] == f"ant_navigation_plain_seed{seed}"
+    assert list((tmp_path / "tiny" / ".submitit").iterdir())  # the jobs ran through submitit
