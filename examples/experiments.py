@@ -104,7 +104,8 @@ def run_status(exp: Experiment, variant: str, seed: int, preset: str, root: str,
     """One run's state, iteration and frames (done: from ``eval.json``; partial: ``last.pt``)."""
     directory = exp.run_dir(variant, seed, preset, root)
     state = run_state(directory)
-    planned = make_config([*exp.overrides(variant, seed, preset, root), *overrides], exp.script).collector
+    run_overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]  # the launcher's, not the run's
+    planned = make_config([*exp.overrides(variant, seed, preset, root), *run_overrides], exp.script).collector
     row = {"run": directory.name, "variant": variant, "seed": seed, "state": state, "iteration": 0, "frames": 0,
            "iterations": planned.iterations, "budget_frames": planned.total_frames}
     if state == "done":

@@ -2,16 +2,14 @@
 definitions, ``resume=auto`` and ``chunk=``, the Hydra sweep (basic and submitit_local
 launchers), status, tables and verdicts on synthetic runs, and the morphology pictures.
 
-The sweeps run the real script in a subprocess on the tiny preset, 5-step episodes.
+The sweeps run the real training script (``--multirun``, in a subprocess, as
+``experiments.py run`` does) on the tiny preset with 5-step episodes.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -24,17 +22,8 @@ from equievo.configs.build import auto_resume, check_same_run
 from equievo.configs.experiments import EXPERIMENTS, VARIANTS, Experiment, Summary, get_experiment, verdict
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
 
-ROOT = Path(__file__).resolve().parents[2]
 TINY = ["collector.num_threads=1", "collector.iterations=3", "task.max_control_steps=5"]
 FIG4 = EXPERIMENTS["fig4_ant_navigation"]
-
-
-def suite(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    done = subprocess.run([sys.executable, str(ROOT / "examples" / "experiments.py"), *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return done
 
 
 # ---- definitions -------------------------------------------------------------------------
@@ -179,22 +168,26 @@ def test_auto_resume_refuses_a_checkpoint_of_another_run():
 
 @pytest.fixture(scope="module")
 def sweeps(tmp_path_factory):
-    """One EquiEvo run of 3 iterations: straight (chunk=0) and in chunks of 2 (two invocations)."""
-    cwd = tmp_path_factory.mktemp("cwd")
+    """One EquiEvo run of 3 iterations, each through the real sweep (``train.py --multirun``
+    in a subprocess): straight (chunk=0, beside a finished ``plain`` run that its job must
+    skip) and in chunks of 2 (two invocations)."""
     straight, chunked = tmp_path_factory.mktemp("straight"), tmp_path_factory.mktemp("chunked")
-    grid = ["fig4_ant_navigation", "variants=equievo", "seeds=0", "preset=tiny", *TINY]
-    suite("run", *grid, f"root={straight}", cwd=cwd)
-    first = suite("run", *grid, f"root={chunked}", "chunk=2", cwd=cwd)
+    finished = FIG4.run_dir("plain", 0, "tiny", straight)
+    _fake_run(finished, {"return_mean": -1.0, "goals_mean": 0.0})
+    grid = ["fig4_ant_navigation", "variants=plain,equievo", "seeds=0", "preset=tiny", *TINY]
+    experiments.main(["run", *grid, f"root={straight}"])
+    chunk = ["run", *grid, f"root={chunked}", "chunk=2", "variants=equievo"]
+    first = experiments.main(chunk)
     run_dir = FIG4.run_dir("equievo", 0, "tiny", chunked)
     after_first = (run_state(run_dir), load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"])
-    suite("run", *grid, f"root={chunked}", "chunk=2", cwd=cwd)
-    return {"cwd": cwd, "straight": straight, "chunked": chunked, "grid": grid, "after_first": after_first,
-            "first_stdout": first.stdout}
+    experiments.main(chunk)
+    return {"straight": straight, "chunked": chunked, "chunk": chunk, "after_first": after_first,
+            "first_status": first, "finished": finished}
 
 
 def test_chunked_run_equals_the_straight_run(sweeps):
     assert sweeps["after_first"] == ("partial", 2)  # stopped after 2 iterations, no evaluation yet
-    assert "| ant_navigation_equievo_seed0 | partial | 2/3 |" in sweeps["first_stdout"]
+    assert "| ant_navigation_equievo_seed0 | partial | 2/3 | 128/192 |" in sweeps["first_status"]
     a = FIG4.run_dir("equievo", 0, "tiny", sweeps["straight"])
     b = FIG4.run_dir("equievo", 0, "tiny", sweeps["chunked"])
     ca, cb = load_checkpoint(a / "checkpoints" / "last.pt"), load_checkpoint(b / "checkpoints" / "last.pt")
@@ -207,14 +200,16 @@ def test_chunked_run_equals_the_straight_run(sweeps):
 
 
 def test_a_restarted_grid_skips_finished_runs(sweeps):
+    # inside the sweep: the finished run's job skipped it (its fake result stands, no training)
+    assert json.loads((sweeps["finished"] / "eval.json").read_text())["return_mean"] == -1.0
+    assert not (sweeps["finished"] / "checkpoints").exists()
     run_dir = FIG4.run_dir("equievo", 0, "tiny", sweeps["chunked"])
     files = [run_dir / "eval.json", run_dir / "checkpoints" / "last.pt", run_dir / "scalars" / "time" / "frames.csv"]
     before = [p.stat().st_mtime_ns for p in files]
-    done = suite("run", *sweeps["grid"], f"root={sweeps['chunked']}", "chunk=2", "rounds=3", cwd=sweeps["cwd"])
-    assert [p.stat().st_mtime_ns for p in files] == before
-    assert "1/1 runs done" in done.stdout
+    assert "1/1 runs done" in experiments.main([*sweeps["chunk"], "rounds=3"])  # nothing left to launch
     out = train.main([*FIG4.overrides("equievo", 0, "tiny", sweeps["chunked"]), *TINY, "resume=auto"])
-    assert out.get("skipped") and [p.stat().st_mtime_ns for p in files] == before
+    assert out.get("skipped") and out["eval"]["iteration"] == 3
+    assert [p.stat().st_mtime_ns for p in files] == before
 
 
 def test_auto_resume_continues_a_run_started_by_hand(tmp_path, sweeps):
@@ -233,7 +228,7 @@ def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
     exp = EXPERIMENTS["fig10_morphology"]
     args = {**experiments.DEFAULTS, "root": str(sweeps["straight"]), "preset": "tiny", "seeds": "0",
             "variants": "equievo", "out": str(tmp_path)}
-    path = experiments.plot_morphologies(exp, args)
+    path = experiments.plot_morphologies(exp, args, fractions=(0.5, 1.0))
     assert path == tmp_path / "fig10_morphology.png" and path.stat().st_size > 5000
     curve = experiments.plot_curves(FIG4, {**args, "variants": "equievo"})
     assert curve.exists()
@@ -247,8 +242,7 @@ def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
 def test_submitit_local_launcher_runs_a_two_run_grid(tmp_path):
     grid = ["fig4_ant_navigation", "variants=plain", "seeds=0,1", "preset=tiny", "collector.num_threads=1",
             "collector.iterations=1", "task.max_control_steps=5", f"root={tmp_path}", "launcher=submitit_local", "hydra.launcher.timeout_min=10"]
-    done = suite("run", *grid, cwd=tmp_path)
-    assert "2/2 runs done" in done.stdout
+    assert "2/2 runs done" in experiments.main(["run", *grid])
     for seed in (0, 1):
         result = json.loads((FIG4.run_dir("plain", seed, "tiny", tmp_path) / "eval.json").read_text())
         assert result["iteration"] == 1 and result["run"] == f"ant_navigation_plain_seed{seed}"
