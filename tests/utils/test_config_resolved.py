@@ -17,7 +17,7 @@ EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json")
 _RUNS = sorted((Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt"))
 RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
-NEW_FIELDS = {(None, "resume"): "", ("ppo", "update_threads"): 2}
+NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2}
 
 
 def test_the_fixture_covers_every_combination():
