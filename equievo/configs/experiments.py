@@ -210,10 +210,12 @@ def verdict(summaries: Mapping[str, Summary], ordering: Sequence[str], seeds: in
     """
     if len(ordering) < 2:
         return "not at this budget", "no ordering is claimed"
-    short = [f"{v} ({summaries[v].n if v in summaries else 0}/{seeds})" for v in ordering
-             if v not in summaries or summaries[v].n < max(seeds, 2)]
+    counts = {v: summaries[v].n if v in summaries else 0 for v in ordering}
+    short = [f"{v} ({n}/{seeds})" for v, n in counts.items() if n < seeds]
     if short:
         return "not at this budget", f"runs missing: {', '.join(short)} seeds finished"
+    if min(counts.values()) < 2:
+        return "not at this budget", "fewer than 2 seeds per variant: no error bar"
     pairs = []
     for a, b in zip(ordering, ordering[1:]):
         d, s = summaries[a].mean - summaries[b].mean, max(summaries[a].stderr, summaries[b].stderr)

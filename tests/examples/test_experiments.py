@@ -90,6 +90,8 @@ def test_verdict_with_runs_missing_is_not_at_this_budget():
     outcome, reason = verdict(clear, ("a", "b"), 3)
     assert outcome == "not at this budget" and "b (2/3)" in reason
     assert verdict(_summaries(a=[1.0, 2.0, 3.0]), ("a", "b"), 3)[1].startswith("runs missing: b (0/3)")
+    assert verdict(_summaries(a=[2.0], b=[1.0]), ("a", "b"), 1) == (
+        "not at this budget", "fewer than 2 seeds per variant: no error bar")
 
 
 # ---- status and table on synthetic run directories ------------------------------------------
