@@ -30,11 +30,12 @@ VARIANTS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "equi": ("method=equi",),
     "evo": ("method=evo",),
     "equievo": ("method=equievo",),
-    "equievo_dn": ("method=equievo", "method.frame=goal"),
-    "equievo_hn": ("method=equievo", "method.frame=heading"),
+    "evo_dn": ("method=evo", "method.frame=goal"),
+    "evo_hn": ("method=evo", "method.frame=heading"),
     "equievo_actor": ("method=equievo", "method.equi_actor_only=true"),
     "equievo_critic": ("method=equievo", "method.equi_critic_only=true"),
     "equievo_jsmlp": ("method=equievo", "method.jsmlp=true"),
+    "evo_jsmlp": ("method=evo", "method.jsmlp=true"),
     "equievo_forward": ("method=equievo", "task.forward_reward_weight=5.0"),
     "evo_forward": ("method=evo", "task.forward_reward_weight=5.0"),
 })  # fmt: skip
@@ -123,10 +124,10 @@ EXPERIMENTS: Mapping[str, Experiment] = MappingProxyType({e.name: e for e in (
         "(EquiAnt > EvoAnt). Each method trains in self-play, then all play a cross-method tournament.",
         ("equievo", "equi", "evo"), "win_rate"),
     Experiment(
-        "fig7_frames", "Fig. 7", "train", "ant_navigation", ("equievo", "equievo_dn", "equievo_hn", "evo"),
-        "The learned LRF beats the hand-crafted frames; on Ant Navigation the goal-direction frame (DN) "
-        "beats the heading frame (HN). Evo (no frame) for reference.",
-        ("equievo", "equievo_dn", "equievo_hn"), "eval_return"),
+        "fig7_frames", "Fig. 7", "train", "ant_navigation", ("equievo", "evo_dn", "evo_hn", "evo"),
+        "The learned LRF beats the hand-crafted frames (Evo+DN: goal direction, Evo+HN: heading, the "
+        "vectors treated as scalars); on Ant Navigation DN beats HN. Evo (no frame) for reference.",
+        ("equievo", "evo_dn", "evo_hn"), "eval_return"),
     Experiment(
         "fig8_equi_parts", "Fig. 8", "train", "ant_navigation", ("equievo", "equievo_actor", "equievo_critic", "evo"),
         "EquiEvo drops when either network loses subequivariance, more so without the actor's: "
@@ -138,8 +139,9 @@ EXPERIMENTS: Mapping[str, Experiment] = MappingProxyType({e.name: e for e in (
         "for reference (another reward: not ordered).",
         ("equievo_forward", "evo_forward"), "eval_return"),
     Experiment(
-        "jsmlp", "App. E.3, Fig. 12", "train", "ant_navigation", ("equievo", "equievo_jsmlp"),
-        "Removing the joint-specific MLP helps: EquiEvo without JSMLP > with JSMLP.",
+        "jsmlp", "App. E.3, Fig. 12", "train", "ant_navigation", ("equievo", "equievo_jsmlp", "evo", "evo_jsmlp"),
+        "Removing the joint-specific MLP helps: EquiEvo without JSMLP > with JSMLP (and beats every "
+        "variant); Evo with and without JSMLP for reference.",
         ("equievo", "equievo_jsmlp"), "eval_return"),
     Experiment(
         "fig10_morphology", "Figs. 10-11", "train", "ant_navigation", ("evo", "equievo", "equievo_forward"),

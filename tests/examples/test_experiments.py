@@ -44,7 +44,7 @@ def test_every_variant_builds_the_config_its_overrides_say(name, tmp_path):
 def test_fig4_runs_are_train_py_default_runs():
     for method in FIG4.variants:  # the lead's `train.py method=M seed=S` runs are fig4's
         assert make_config([f"method={method}", "seed=2"]).run_name == FIG4.run_name(method, 2)
-    assert VARIANTS["equievo_dn"] == ("method=equievo", "method.frame=goal")
+    assert VARIANTS["evo_dn"] == ("method=evo", "method.frame=goal")
 
 
 def test_unknown_experiment_names_the_valid_ones():
