@@ -48,10 +48,35 @@ def set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
         td.set(key, value)
 
 
+def check_steps(owner: str, n_steps, allow_bool: bool = True) -> None:
+    """Raises ``ValueError`` naming ``<owner>.n_steps`` unless ``n_steps`` is an int >= 1 (a bool only if ``allow_bool``)."""
+    if not isinstance(n_steps, int) or (isinstance(n_steps, bool) and not allow_bool) or n_steps < 1:
+        raise ValueError(f"{owner}.n_steps: expected an int >= 1, got {n_steps!r}")
+
+
+def group_shape(container: TensorDictBase | Composite, key: NestedKey) -> torch.Size:
+    """The batch shape of the group that holds ``key`` in ``container`` (its own shape without one).
+
+    In TorchRL's multi-agent layout a per-agent key such as ``keys.AGENT_STAGE`` lives in
+    a group of batch ``[B, M]``; a single-agent key's group has the root batch ``[B]``.
+    """
+    group = container.get(key[:-1], None) if isinstance(key, tuple) and len(key) > 1 else None
+    return (group if group is not None else container).shape
+
+
 class _DesignStage(Transform):
-    """Shared counter logic of the design stages (see the module docstring)."""
+    """Shared counter logic of the design stages (see the module docstring).
+
+    The counter and the stage take the batch shape of the group that holds
+    ``counter_key`` (``group_shape``), so a stage works per element (``[B]``) or per
+    agent (``[B, M]`` under ``keys.AGENTS``); the rest-pose observation of a reset is
+    decided per scene (the design mask reduced to the root batch) and limited to the
+    scenes that one of ``reset_keys`` marks.
+    """
 
     stage: Stage
+    reset_keys: tuple[NestedKey, ...] = (keys.RESET,)
+    """The partial-reset masks read on reset, the first one present wins."""
 
     def __init__(
         self,
@@ -63,8 +88,7 @@ class _DesignStage(Transform):
         morphology_key: NestedKey,
         out_keys: list[NestedKey],
     ) -> None:
-        if not isinstance(n_steps, int) or n_steps < 1:
-            raise ValueError(f"{type(self).__name__}.n_steps: expected an int >= 1, got {n_steps!r}")
+        check_steps(type(self).__name__, n_steps)
         super().__init__(in_keys=[], out_keys=out_keys)
         self.n_steps = n_steps
         self.counter_key = counter_key
@@ -75,7 +99,8 @@ class _DesignStage(Transform):
 
     # --- hooks ----------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        counter = torch.full(tensordict_reset.batch_size, self.n_steps, dtype=torch.int64, device=tensordict_reset.device)
+        shape = group_shape(tensordict_reset, self.counter_key)
+        counter = torch.full(shape, self.n_steps, dtype=torch.int64, device=tensordict_reset.device)
         other = tensordict_reset.get(self.other_counter_key, None)
         other = torch.zeros_like(counter) if other is None else other
         stage = self._stage(counter, other)
@@ -99,9 +124,14 @@ class _DesignStage(Transform):
         # Only the stage an element starts in observes it, so a Compose of both stages
         # builds the rest-pose observation once per reset.
         design = stage == int(self.stage)
-        reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
-        if reset is not None:
-            design = design & reset.reshape(design.shape).to(design.device)
+        root_dims = tensordict_reset.batch_dims
+        if design.dim() > root_dims:
+            design = design.flatten(root_dims).any(-1)  # a scene designs when one of its agents does
+        for key in self.reset_keys if tensordict is not None else ():
+            reset = tensordict.get(key, None)
+            if reset is not None:
+                design = design & reset.reshape(*design.shape, -1).any(-1).to(design.device)
+                break
         if not bool(design.any()):
             return
         observation = base.observe(rest_pose=design).exclude(
@@ -138,7 +168,7 @@ class _DesignStage(Transform):
 
     # --- specs ----------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        batch = observation_spec.shape
+        batch = group_shape(observation_spec, self.counter_key)
         device = observation_spec.device
         observation_spec[self.counter_key] = Bounded(
             low=0, high=self.n_steps, shape=batch, dtype=torch.int64, device=device
@@ -368,11 +398,11 @@ class AttributeStage(_DesignStage):
         morphology_key: NestedKey = keys.MORPHOLOGY,
     ) -> None:
         if mode not in ("transform2act", "competevo"):
-            raise ValueError(f"AttributeStage.mode: expected 'transform2act' or 'competevo', got {mode!r}")
+            raise ValueError(f"{type(self).__name__}.mode: expected 'transform2act' or 'competevo', got {mode!r}")
         if mode == "competevo" and n_steps != 1:
-            raise ValueError(f"AttributeStage.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
+            raise ValueError(f"{type(self).__name__}.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
         if mode == "competevo" and edit_range:
-            raise ValueError("AttributeStage.edit_range: only mode 'transform2act' edits joint ranges")
+            raise ValueError(f"{type(self).__name__}.edit_range: only mode 'transform2act' edits joint ranges")
         self.mode = mode
         self.bounds = bounds if bounds is not None else AttributeBounds()
         self.edit_range = edit_range
@@ -429,4 +459,4 @@ class AttributeStage(_DesignStage):
         return action_spec
 
 
-__all__ = ["AttributeStage", "StructureStage", "set_owned"]
+__all__ = ["AttributeStage", "StructureStage", "check_steps", "group_shape", "set_owned"]

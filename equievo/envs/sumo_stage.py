@@ -1,16 +1,16 @@
 """``SumoAttributeStage``: the attribute design stage for multi-agent scenes (``keys.AGENTS``).
 
-Why not ``equievo.envs.design_stages.AttributeStage`` with remapped keys: it shapes its
-counter and stage like the env's batch (``[B]``) and writes them at the keys it is
-given, but in TorchRL's multi-agent layout the per-agent entries live in the
+It is ``equievo.envs.design_stages.AttributeStage`` with the per-agent keys of
+TorchRL's multi-agent layout as defaults: the per-agent entries live in the
 ``"agents"`` group of batch ``[B, M]``, and a single-agent actor run on ``td["agents"]``
-must read its stage there (``[B, M]``). The change ``stages.py`` would need: in
-``_DesignStage._reset`` and ``transform_observation_spec`` take the counter's shape
-from the group that holds ``counter_key`` (``tensordict_reset.get(counter_key[:-2])``'s
-batch size, and the spec's ``[B, M]``) instead of the root batch, and in
-``_observe_rest_pose`` reduce the ``[B, M]`` design mask to ``[B]`` with ``any(-1)``
-before comparing with ``"_reset"``. Everything else (the edit, ``select_elements``,
-the counter decrement) is already elementwise over any batch shape.
+reads its stage there. The design stages shape their counter and stage like the group
+that holds ``counter_key`` (``design_stages.group_shape``: ``[B, M]`` here), decide the
+rest-pose observation of a reset per scene (the ``[B, M]`` design mask reduced with
+``any(-1)``) and read TorchRL's per-group partial reset ``keys.AGENT_RESET`` beside
+``keys.RESET``; the edit, ``select_elements`` and the counter decrement are elementwise
+over any batch shape. Two things differ from ``AttributeStage``: the default mode is
+``"competevo"``, and ``n_steps`` must be a true int (``True`` is refused) and is checked
+before the mode.
 
 Mechanism (docs/design.md §3, per agent): on reset the counter of every agent is set
 to ``n_steps`` and its stage to ATTRIBUTE, and the task env's observation of the reset
@@ -30,22 +30,14 @@ attribute step;
 
 from __future__ import annotations
 
-import torch
-from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Binary, Bounded, Composite
-from torchrl.envs.transforms import Transform
 
 from equievo import keys
-from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds, AttributeMode
-from equievo.envs.morphology import NODE_MASK_KEY
-from equievo.episode import Stage, stage_from_counters
-from equievo.envs.design_stages import set_owned
-from equievo.envs.task_inputs import step_entry
+from equievo.envs.design_stages import AttributeStage, check_steps
 
 
-class SumoAttributeStage(Transform):
+class SumoAttributeStage(AttributeStage):
     """Per-agent attribute stage over the ``"agents"`` group (see the module docstring).
 
     Keys read: ``stage_key``, ``counter_key``, ``action_key``, ``morphology_key``,
@@ -77,7 +69,7 @@ class SumoAttributeStage(Transform):
         >>> env = TransformedEnv(AntsSumo(batch_size=[2]), SumoAttributeStage())  # doctest: +SKIP
     """
 
-    stage = Stage.ATTRIBUTE
+    reset_keys = (keys.RESET, keys.AGENT_RESET)
 
     def __init__(
         self,
@@ -93,112 +85,12 @@ class SumoAttributeStage(Transform):
         stage_key: NestedKey = keys.AGENT_STAGE,
         morphology_key: NestedKey = keys.AGENT_MORPHOLOGY,
     ) -> None:
-        if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
-            raise ValueError(f"SumoAttributeStage.n_steps: expected an int >= 1, got {n_steps!r}")
-        if mode not in ("transform2act", "competevo"):
-            raise ValueError(f"SumoAttributeStage.mode: expected 'transform2act' or 'competevo', got {mode!r}")
-        if mode == "competevo" and n_steps != 1:
-            raise ValueError(f"SumoAttributeStage.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
-        if mode == "competevo" and edit_range:
-            raise ValueError("SumoAttributeStage.edit_range: only mode 'transform2act' edits joint ranges")
-        super().__init__(in_keys=[], out_keys=[counter_key, stage_key, mask_key])
-        self.n_steps = n_steps
-        self.mode = mode
-        self.bounds = bounds if bounds is not None else AttributeBounds()
-        self.edit_range = edit_range
-        self.action_dim = design_ops.attribute_dim(mode, edit_range)
-        self.action_key = action_key
-        self.mask_key = mask_key
-        self.counter_key = counter_key
-        self.other_counter_key = other_counter_key
-        self.stage_key = stage_key
-        self.morphology_key = morphology_key
-
-    # --- hooks ----------------------------------------------------------------------
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        other = tensordict_reset.get(self.other_counter_key)
-        counter = torch.full_like(other, self.n_steps)
-        stage = stage_from_counters(other, counter)
-        base = getattr(self.parent, "base_env", self.parent)
-        design = (stage == int(self.stage)).any(-1)
-        if tensordict is not None:
-            for key in (keys.RESET, keys.AGENT_RESET):
-                value = tensordict.get(key, None)
-                if value is not None:
-                    design = design & value.reshape(design.shape[0], -1).any(-1).to(design.device)
-                    break
-        if base is not None and hasattr(base, "observe") and bool(design.any()):
-            observation = base.observe(rest_pose=design).exclude(self.counter_key, self.other_counter_key, self.stage_key)
-            tensordict_reset.update(observation.to(tensordict_reset.device))
-        set_owned(tensordict_reset, self.counter_key, counter)
-        set_owned(tensordict_reset, self.stage_key, stage)
-        set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
-        return tensordict_reset
-
-    def _mask(self, td: TensorDictBase) -> torch.Tensor:
-        return design_ops.attribute_mask(td.get(self.morphology_key), self.mode, self.bounds, self.edit_range)
-
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        stage = tensordict.get(self.stage_key, None)
-        if stage is None:
-            raise KeyError(f"SumoAttributeStage: input key {self.stage_key!r} (STAGE) missing; reset the env first")
-        active = stage == int(self.stage)
-        any_active = bool(active.any())
-        morphology = tensordict.get(self.morphology_key, None)
-        if morphology is None:
-            if any_active:
-                raise KeyError(f"SumoAttributeStage: input key {self.morphology_key!r} (MORPHOLOGY) missing")
-            return tensordict
-        # a present action is checked in every step, so a wrong shape is named before it is used
-        shape = (*morphology.get(NODE_MASK_KEY).shape, self.action_dim)
-        action = step_entry(tensordict, self.action_key, shape, required=any_active)
-        if any_active:
-            action = action.detach()
-            if self.mode == "competevo":
-                edited = design_ops.scale_attributes(morphology, action, self.bounds)
-            else:
-                edited = design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
-            counter = tensordict.get(self.counter_key)
-            set_owned(tensordict, self.morphology_key, design_ops.select_elements(active, edited, morphology))
-            set_owned(tensordict, self.counter_key, torch.where(active, (counter - 1).clamp_min(0), counter))
-        return tensordict
-
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        if next_tensordict.get(self.counter_key, None) is None:
-            set_owned(next_tensordict, self.counter_key, tensordict.get(self.counter_key))
-        set_owned(next_tensordict, self.mask_key, self._mask(next_tensordict))
-        return next_tensordict
-
-    # --- specs ----------------------------------------------------------------------
-    def _node_shape(self, spec: Composite) -> torch.Size:
-        key = (*self.morphology_key, NODE_MASK_KEY) if isinstance(self.morphology_key, tuple) else (
-            self.morphology_key, NODE_MASK_KEY
-        )
-        node_spec = spec.get(key, None)
-        if node_spec is None:
-            raise KeyError(f"SumoAttributeStage: the env's observation spec has no {key!r} (NODE_MASK)")
-        return node_spec.shape
-
-    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        node_shape = self._node_shape(observation_spec)
-        device = observation_spec.device
-        observation_spec[self.counter_key] = Bounded(
-            low=0, high=self.n_steps, shape=node_shape[:-1], dtype=torch.int64, device=device
-        )
-        observation_spec[self.mask_key] = Binary(
-            n=self.action_dim, shape=(*node_shape, self.action_dim), dtype=torch.bool, device=device
-        )
-        return observation_spec
-
-    def transform_action_spec(self, action_spec: Composite) -> Composite:
-        parent = self.parent
-        if parent is None:
-            raise RuntimeError("SumoAttributeStage needs a parent env to build its action spec")
-        node_shape = self._node_shape(parent.full_observation_spec)
-        action_spec[self.action_key] = Bounded(
-            low=-1.0, high=1.0, shape=(*node_shape, self.action_dim), dtype=torch.float32, device=action_spec.device
-        )
-        return action_spec
+        check_steps(type(self).__name__, n_steps, allow_bool=False)  # before the mode, unlike AttributeStage
+        super().__init__(
+            n_steps, mode, bounds, edit_range,
+            action_key=action_key, mask_key=mask_key, counter_key=counter_key,
+            other_counter_key=other_counter_key, stage_key=stage_key, morphology_key=morphology_key,
+        )  # fmt: skip
 
 
 __all__ = ["SumoAttributeStage"]
