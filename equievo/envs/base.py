@@ -38,7 +38,6 @@ and observation statics per design: ``equievo.envs.model_cache``.
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 from collections.abc import Sequence
 
@@ -47,12 +46,11 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite
-from torchrl.envs import EnvBase
 
 from equievo import keys
 from equievo.envs.builder import SceneOptions, compile_scene
 from equievo.envs.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
-from equievo.envs.morphology import JOINT_MASK_KEY, Morphology, MorphologyError, stack_morphologies
+from equievo.envs.morphology import JOINT_MASK_KEY, Morphology, stack_morphologies
 from equievo.envs.observation import (
     VECTOR_CHANNEL_NAMES,
     BodyState,
@@ -61,19 +59,25 @@ from equievo.envs.observation import (
 )
 from equievo.envs.physics import BatchedPhysics
 from equievo.envs.render import SceneRenderer
-from equievo.envs.task_inputs import check_positive, resolve_morphologies, select_rows, step_entry
+from equievo.envs.scene_env import BatchedSceneEnv, end_reasons, mask_control
+from equievo.envs.task_inputs import (
+    check_batch_size,
+    check_nonnegative,
+    check_positive,
+    resolve_morphologies,
+    select_rows,
+    step_entry,
+)
 from equievo.envs.task_specs import task_specs
 from equievo.envs.task_state import TaskState
 from equievo.envs.task_views import SceneViews
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
-logger = logging.getLogger(__name__)
-
 _MODEL_CACHE_SIZE = 256
 
 
-class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
+class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
     """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
 
     Args:
@@ -101,7 +105,6 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
     """
 
     reward_terms: tuple[str, ...] = ()
-    _has_frame_skip = True  # substeps run natively in C: no FrameSkipTransform
 
     def __init__(
         self,
@@ -124,9 +127,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         device: str | torch.device = "cpu",
         seed: int | None = None,
     ):
-        batch_size = torch.Size(batch_size)
-        if len(batch_size) != 1 or batch_size[0] < 1:
-            raise ValueError(f"argument 'batch_size': expected [B] with B >= 1, got {list(batch_size)}")
+        batch_size = check_batch_size(batch_size)
         check_positive("max_nodes", max_nodes, integer=True)
         check_positive("timestep", timestep)
         check_positive("frame_skip", frame_skip, integer=True)
@@ -141,8 +142,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
             ("start_height_noise", start_height_noise),
             ("start_lift", start_lift),
         ):
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
+            check_nonnegative(name, value)
         if num_threads is not None:
             check_positive("num_threads", num_threads, integer=True)
         super().__init__(device=device, batch_size=batch_size)
@@ -162,10 +162,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
             dataclasses.replace(options, timestep=float(timestep), integrator=integrator)
         )
         self._rng = torch.Generator()
-        if seed is None:
-            self._rng.seed()
-        else:
-            self._rng.manual_seed(int(seed))
+        self._set_seed(seed)
         self._initial_morphologies = resolve_morphologies(morphology, b)
         self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)
         self._model_cache = ModelCache(_MODEL_CACHE_SIZE, on_evict=self._forget_model)
@@ -186,9 +183,8 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         self._steps, self._goals_reached, self._end_reason = zeros.clone(), zeros.clone(), zeros.clone()
         self._target = torch.zeros(b, 3)
         self._gravity = torch.tensor([0.0, 0.0, -1.0]).expand(b, 3).clone()
-        for i, (model, index, mocap) in enumerate(self._initial_models):
-            self._physics.set_element(i, model, index)
-            self._goal_mocap[i] = mocap
+        for i, compiled in enumerate(self._initial_models):
+            self._install(i, compiled)
         self._physics.forward(range(b))
         self._make_spec()
 
@@ -223,6 +219,10 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         out = (height < self.height_bounds[0]) | (height > self.height_bounds[1])
         return out, torch.full_like(self._steps, int(EndReason.OUT_OF_BOUNDS))
 
+    def _default_camera(self, index: int) -> int:
+        """The agent's tracking camera."""
+        return self._physics.indices[index].camera_id
+
     def _target_position(self) -> torch.Tensor:
         """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
         return self._target
@@ -249,6 +249,15 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
     def _compile(self, morph: Morphology) -> CompiledAgent:
         model, scene = compile_scene([morph], self.scene_options, max_nodes=self.max_nodes)
         return model, scene[0], int(scene.goal_mocap_id)
+
+    def _install(self, i: int, compiled: CompiledAgent) -> None:
+        """Makes element ``i`` run the compiled scene ``compiled``."""
+        model, index, mocap = compiled
+        self._physics.set_element(i, model, index)
+        self._goal_mocap[i] = mocap
+
+    def _adopt_design(self, i: int, row: TensorDictBase) -> None:
+        self._install(i, self._compile_cached(Morphology.from_tensordict(row), content_key(row)))
 
     def _forget_model(self, model: mujoco.MjModel) -> None:
         if hasattr(self, "_physics"):
@@ -314,12 +323,6 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
             state = state.where(~design_rest, rest_pose_state(self._morph))
             valid = ~design_rest
         graph = graph_observation_from_statics(state, self._statics.get(self._morph), self._target_position(), valid)
-        b = self.batch_size
-        if terms is None:
-            zeros = torch.zeros(b[0], 1)
-            term_out = {name: zeros for name in self.reward_terms}
-        else:
-            term_out = {name: terms[name].unsqueeze(-1) for name in self.reward_terms}
         source = {
             leaf(keys.MORPHOLOGY): self._morph,
             leaf(keys.OBSERVATION): {
@@ -330,17 +333,13 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
                 leaf(keys.GOAL): graph[leaf(keys.GOAL)],
                 leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
             },
-            leaf(keys.DESIGN): {
-                leaf(keys.STAGE): self._stage.clone(),
-                leaf(keys.STRUCTURE_STEPS_LEFT): self._structure_left.clone(),
-                leaf(keys.ATTRIBUTE_STEPS_LEFT): self._attribute_left.clone(),
-            },
+            leaf(keys.DESIGN): self._design_entries(),
             leaf(keys.INFO): {
                 leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
                 leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
                 leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
             },
-            leaf(keys.REWARD_TERMS): term_out,
+            leaf(keys.REWARD_TERMS): self._term_entries(terms),
             leaf(keys.TASK): {leaf(k): v.reshape(self.state_spec[k].shape).clone() for k, v in self._task_state().items()},
         }
         if terms is not None:
@@ -352,16 +351,10 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
             source[keys.TERMINATED] = terminated.unsqueeze(-1)
             source[keys.TRUNCATED] = truncated.unsqueeze(-1)
         # All values are fresh CPU tensors of batch [B]: skip TensorDict's checks.
-        out = TensorDict._new_unsafe(source, batch_size=b, device=torch.device("cpu"))
+        out = TensorDict._new_unsafe(source, batch_size=self.batch_size, device=torch.device("cpu"))
         return out if self.device == torch.device("cpu") else out.to(self.device)
 
     # ------------------------------------------------------------------ EnvBase hooks
-    def _set_seed(self, seed: int | None) -> None:
-        if seed is None:
-            self._rng.seed()
-        else:
-            self._rng.manual_seed(int(seed))
-
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         b = self.batch_size[0]
         reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
@@ -370,9 +363,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         if ids:
             self._morph = select_rows(~mask, self._morph, self._initial_td)
             for i in ids:
-                model, index, mocap = self._initial_models[i]
-                self._physics.set_element(i, model, index)
-                self._goal_mocap[i] = mocap
+                self._install(i, self._initial_models[i])
             self._structure_left[mask] = 0
             self._attribute_left[mask] = 0
             state = self._start_control(ids)
@@ -381,7 +372,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
                 state = state.where(finite, state.zeros_like())
         else:
             state, _ = self._state()
-        design = self._stage != int(Stage.CONTROL)
+        design = self._design_scenes()
         return self._output(state, design if bool(design.any()) else None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -410,11 +401,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         self._structure_left.copy_(s_left)
         self._attribute_left.copy_(a_left)
 
-        masked = torch.where(self._morph[JOINT_MASK_KEY], action, 0.0)
-        finite_action = torch.isfinite(masked)
-        bad_action = control & ~finite_action.flatten(1).all(dim=1)
-        stepped = control & ~bad_action
-        ctrl = torch.where(finite_action, masked, 0.0).clamp_(-1.0, 1.0)
+        ctrl, bad_action, stepped = mask_control(action, self._morph[JOINT_MASK_KEY], control)
         if bool(stepped.any()):
             self._physics.set_control(ctrl.flatten(1).numpy())  # float32 -> float64 on assignment: exact
             self._physics.step(stepped.numpy())
@@ -431,13 +418,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         if compile_failed is not None:
             terminated = terminated | compile_failed
         truncated = stepped & ~terminated & (self._steps >= self.max_steps)
-        reason = torch.where(truncated, int(EndReason.TRUNCATED), 0)
-        reason = torch.where(task_end, task_reason, reason)
-        reason = torch.where(non_finite, int(EndReason.NON_FINITE_STATE), reason)
-        reason = torch.where(bad_action, int(EndReason.NON_FINITE_ACTION), reason)
-        if compile_failed is not None:
-            reason = torch.where(compile_failed, int(EndReason.COMPILE_FAILED), reason)
-        self._end_reason.copy_(reason)
+        self._end_reason.copy_(end_reasons(truncated, task_end, task_reason, non_finite, bad_action, compile_failed))
         stage = stage_from_counters(s_left, a_left)
         if compile_failed is not None:
             stage = torch.where(compile_failed, int(Stage.CONTROL), stage)
@@ -446,62 +427,11 @@ class MorphologyTaskEnv(SceneViews, TaskState, EnvBase):
         rest = design & ~starting if any_design else None
         return self._output(state, rest, terms, (terminated, truncated))
 
-    def _rebuild(self, ids: list[int]) -> torch.Tensor:
-        """Compiles the current morphology of elements ``ids`` and starts their control episode.
-
-        Returns:
-            ``[B]`` bool, elements whose morphology failed to compile.
-        """
-        failed = torch.zeros(self.batch_size[0], dtype=torch.bool)
-        started = []
-        for i in ids:
-            row = self._morph[i]
-            try:
-                morph = Morphology.from_tensordict(row)
-                model, index, mocap = self._compile_cached(morph, content_key(row))
-            except (MorphologyError, ValueError) as error:
-                logger.warning("element %d: morphology failed to compile, ending its episode: %s", i, error)
-                failed[i] = True
-                continue
-            self._physics.set_element(i, model, index)
-            self._goal_mocap[i] = mocap
-            started.append(i)
-        if started:
-            self._start_control(started)
-        return failed
-
     # ------------------------------------------------------------------ user helpers
-    def observe(self, rest_pose: torch.Tensor | None = None) -> TensorDict:
-        """The current observation of the whole batch, without stepping.
-
-        Args:
-            rest_pose: ``[B]`` bool, elements to observe in the rest pose of their
-                current morphology (design stages, no goal); ``None``: the stage each
-                element is in decides (design stages observe the rest pose).
-
-        Returns:
-            The observation entries (as at reset: reward terms 0, no reward or done).
-        """
-        if rest_pose is None:
-            rest_pose = self._stage != int(Stage.CONTROL)
-        rest_pose = rest_pose.reshape(self.batch_size[0]).cpu().bool()
-        return self._output(self._state()[0], rest_pose if bool(rest_pose.any()) else None)
-
     @property
     def vector_channel_names(self) -> tuple[str, ...]:
         """Name of each ``keys.NODE_VECTORS`` channel (``observation.VECTOR_LAYOUT``)."""
         return VECTOR_CHANNEL_NAMES
-
-    @property
-    def generator(self) -> torch.Generator:
-        """The env's own random generator (start states, goals); save ``get_state()`` to resume."""
-        return self._rng
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        """Closes the renderers and the physics thread pool."""
-        self._renderer.close()
-        self._physics.close()
-        super().close(raise_if_closed=raise_if_closed)
 
 
 __all__ = ["MorphologyTaskEnv"]

@@ -1,7 +1,8 @@
 """Checking and taking the inputs of a task env: constructor arguments and step entries.
 
 ``resolve_morphologies`` turns the ``morphology`` argument into one ``Morphology`` per
-batch element; ``check_positive`` checks a numeric argument; ``step_entry`` reads an
+batch element; ``check_batch_size``, ``check_positive`` and ``check_nonnegative`` check
+constructor arguments; ``step_entry`` reads an
 entry of a step's input TensorDict and refuses a missing key or a wrong shape with an
 error that names the key, the expected and the actual shape (a raw broadcast error, or
 ``None`` read as a tensor, would name neither); ``select_rows`` merges two flat
@@ -57,6 +58,20 @@ def check_positive(name: str, value, integer: bool = False) -> None:
         raise ValueError(f"argument {name!r}: expected a finite positive value, got {value!r}")
 
 
+def check_batch_size(batch_size: Sequence[int] | torch.Size) -> torch.Size:
+    """``batch_size`` as a ``torch.Size``; raises ``ValueError`` unless it is ``[B]`` with ``B >= 1``."""
+    batch_size = torch.Size(batch_size)
+    if len(batch_size) != 1 or batch_size[0] < 1:
+        raise ValueError(f"argument 'batch_size': expected [B] with B >= 1, got {list(batch_size)}")
+    return batch_size
+
+
+def check_nonnegative(name: str, value) -> None:
+    """Raises ``ValueError`` naming argument ``name`` unless ``value`` is finite and >= 0."""
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
+
+
 def step_entry(tensordict: TensorDictBase, key: NestedKey, shape: Sequence[int], required: bool = True):
     """The entry ``key`` of a step's input, checked against ``shape``.
 
@@ -99,4 +114,11 @@ def select_rows(keep: torch.Tensor, td: TensorDictBase, other: TensorDictBase) -
     return TensorDict._new_unsafe(out, batch_size=td.batch_size, device=td.device)
 
 
-__all__ = ["check_positive", "resolve_morphologies", "select_rows", "step_entry"]
+__all__ = [
+    "check_batch_size",
+    "check_nonnegative",
+    "check_positive",
+    "resolve_morphologies",
+    "select_rows",
+    "step_entry",
+]

@@ -1,8 +1,9 @@
 """Pictures and MJCF of a task env's bodies: the rendering and export glue of ``MorphologyTaskEnv``.
 
 ``SceneViews`` is a mixin of ``MorphologyTaskEnv`` (``equievo.envs.base``): it reads
-the env's physics, renderer, model cache and current morphology and adds the user
-methods ``render``, ``render_morphology``, ``morphology`` and ``morphology_to_mjcf``.
+the env's renderer, model cache and current morphology and adds the user methods
+``render_morphology``, ``morphology`` and ``morphology_to_mjcf`` (``render``, the picture
+of a running scene, is ``equievo.envs.scene_env.BatchedSceneEnv``'s).
 """
 
 from __future__ import annotations
@@ -58,29 +59,6 @@ class SceneViews:
     def morphology_to_mjcf(self, index: int = 0) -> str:
         """MJCF XML of element ``index``'s current (possibly evolved) morphology in the task scene."""
         return to_mjcf([self.morphology(index)], self.scene_options, max_nodes=self.max_nodes)
-
-    def render(
-        self,
-        index: int = 0,
-        width: int = 320,
-        height: int = 240,
-        camera: int | str | mujoco.MjvCamera | None = None,
-    ) -> np.ndarray:
-        """Renders element ``index`` offscreen (``MUJOCO_GL=egl``) to ``uint8 [height, width, 3]``.
-
-        Args:
-            index: batch element.
-            width: image width (at most ``scene_options.offscreen_size[0]``).
-            height: image height.
-            camera: camera id or name, an ``MjvCamera``, or ``None`` for the agent's
-                tracking camera.
-        """
-        if not 0 <= index < self.batch_size[0]:
-            raise ValueError(f"render argument 'index': expected 0 <= index < {self.batch_size[0]}, got {index}")
-        model, data = self._physics.models[index], self._physics.datas[index]
-        if camera is None:
-            camera = self._physics.indices[index].camera_id
-        return self._renderer.render(model, data, width=width, height=height, camera=camera)
 
 
 __all__ = ["SceneViews"]
