@@ -145,12 +145,11 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
             check_nonnegative(name, value)
         if num_threads is not None:
             check_positive("num_threads", num_threads, integer=True)
-        super().__init__(device=device, batch_size=batch_size)
+        super().__init__(
+            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
+            device=device, seed=seed,
+        )  # fmt: skip
         b = batch_size[0]
-        self.max_nodes = max_nodes
-        self.frame_skip = frame_skip
-        self.max_steps = max_steps
-        self.control_dt = timestep * frame_skip
         self.height_bounds = (low, high)
         self.start_noise = float(start_noise)
         self.start_xy_range = float(start_xy_range)
@@ -161,8 +160,6 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         self.scene_options = self._task_scene_options(
             dataclasses.replace(options, timestep=float(timestep), integrator=integrator)
         )
-        self._rng = torch.Generator()
-        self._set_seed(seed)
         self._initial_morphologies = resolve_morphologies(morphology, b)
         self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)
         self._model_cache = ModelCache(_MODEL_CACHE_SIZE, on_evict=self._forget_model)

@@ -5,7 +5,8 @@
 ``BatchedPhysics``, draw from a ``torch.Generator`` they own, rebuild the model of a
 scene whose design episode ends, observe without stepping and render a scene
 offscreen. This base holds those parts; ``mask_control`` and ``end_reasons`` are the
-shared pieces of their ``_step``. A subclass sets ``_physics``, ``_renderer``, ``_rng``,
+shared pieces of their ``_step``. The constructor keeps the common settings and creates the generator ``_rng``; a
+subclass checks its arguments first, then sets ``_physics``, ``_renderer``,
 ``_morph`` (``[B, ...]`` morphology TensorDict), ``_stage``, ``_structure_left`` and
 ``_attribute_left`` (``[B]``, or ``[B, M]`` per agent) and ``reward_terms``, and provides
 the hooks:
@@ -93,6 +94,36 @@ class BatchedSceneEnv(EnvBase):
     _has_frame_skip = True  # substeps run natively in C: no FrameSkipTransform
     _scene_name = "element"
     """How log messages name a batch entry."""
+
+    def __init__(
+        self,
+        batch_size: torch.Size,
+        *,
+        max_nodes: int,
+        timestep: float,
+        frame_skip: int,
+        max_steps: int,
+        device: str | torch.device,
+        seed: int | None,
+    ):
+        """Sets the settings every task keeps and the env's generator (arguments checked by the subclass).
+
+        Args:
+            batch_size: ``[B]``.
+            max_nodes: padded node count ``N`` (per agent).
+            timestep: physics timestep (s).
+            frame_skip: physics substeps per control step.
+            max_steps: control steps before the episode ends.
+            device: device of the output tensors (physics runs on the CPU).
+            seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
+        """
+        super().__init__(device=device, batch_size=batch_size)
+        self.max_nodes = max_nodes
+        self.frame_skip = frame_skip
+        self.max_steps = max_steps
+        self.control_dt = timestep * frame_skip
+        self._rng = torch.Generator()
+        self._set_seed(seed)
 
     # ------------------------------------------------------------------ hooks
     def _adopt_design(self, i: int, row: TensorDictBase) -> None:
