@@ -16,7 +16,8 @@ goal from the current root position. Reward terms, each also written under
   ``velocity`` the root's world velocity (paper Fig. 9 uses weight 5; default 0).
 
 Goals, horizontal distances and the heading velocity come from
-``equievo.envs.navigation``, shared with Humanoid Navigation.
+``equievo.envs.navigation``, the goal bookkeeping and the task state from
+``equievo.envs.navigation_task.NavigationTask``, both shared with Humanoid Navigation.
 
 An episode terminates when the state is non-finite or the torso height leaves
 ``height_bounds`` and is truncated after ``max_steps`` control steps.
@@ -24,32 +25,23 @@ An episode terminates when the state is non-finite or the torso height leaves
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 
 import torch
-from tensordict.utils import NestedKey
-from torchrl.data import TensorSpec, Unbounded
 
-from equievo import keys
-from equievo.envs.base import MorphologyTaskEnv
-from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
 from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
+from equievo.envs.navigation_task import NavigationTask
 from equievo.envs.observation import BodyState
 
 
-class AntNavigation(MorphologyTaskEnv):
+class AntNavigation(NavigationTask):
     """Batched Ant Navigation as a TorchRL ``EnvBase`` with ``batch_size=[B]``.
 
     Args:
         batch_size: ``[B]``.
         morphology: ``"ant"`` (default), another preset name, a ``Morphology`` or a list
             of ``B`` of them.
-        max_nodes: padded node count ``N``.
-        timestep: physics timestep (s).
-        frame_skip: physics substeps per control step.
-        max_steps: control steps before truncation.
         success_weight: reward for reaching a goal.
         distance_weight: weight of the distance-decrease rate.
         control_weight: weight of the squared-action cost.
@@ -62,11 +54,11 @@ class AntNavigation(MorphologyTaskEnv):
             with no noise on the joints: the body is not reset after design).
         start_noise: half-width of the uniform noise on hinge positions and velocities
             (Transform2Act: 0.1, with ``start_height=0.4, start_height_noise=0.1``).
-        num_threads: physics threads (``None``: all cores).
-        device: device of the output tensors.
-        seed: seed of the env's generator; ``None``: non-deterministic.
-        **kwargs: further ``MorphologyTaskEnv`` arguments (``start_xy_range``,
-            ``start_height_noise``, ``start_lift``, ``integrator``, ``scene_options``).
+        **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
+            ``max_nodes`` (``N``, 32), ``timestep`` (0.003 s), ``frame_skip`` (5),
+            ``max_steps`` (control steps before truncation, 1000), ``num_threads``,
+            ``device``, ``seed``, ``start_xy_range``, ``start_height_noise``,
+            ``start_lift``, ``integrator``, ``scene_options``.
 
     Example:
         >>> env = AntNavigation(batch_size=[2], seed=0)
@@ -82,10 +74,6 @@ class AntNavigation(MorphologyTaskEnv):
         batch_size: Sequence[int] | torch.Size = (1,),
         morphology: str | Morphology | Sequence[Morphology | str] = "ant",
         *,
-        max_nodes: int = 32,
-        timestep: float = 0.003,
-        frame_skip: int = 5,
-        max_steps: int = 1000,
         success_weight: float = 1000.0,
         distance_weight: float = 10.0,
         control_weight: float = 0.01,
@@ -96,47 +84,16 @@ class AntNavigation(MorphologyTaskEnv):
         height_bounds: tuple[float, float] = (0.28, 0.8),
         start_height: float = 0.75,
         start_noise: float = 0.0,
-        num_threads: int | None = None,
-        device: str | torch.device = "cpu",
-        seed: int | None = None,
         **kwargs,
     ):
-        self.weights = reward_weights(
+        weights = reward_weights(
             success_weight=success_weight, distance_weight=distance_weight, control_weight=control_weight,
             survive_weight=survive_weight, forward_weight=forward_weight,
         )  # fmt: skip
-        self.goals = GoalProcess(goal_distance, goal_radius)
-        batch = torch.Size(batch_size)
-        b = batch[0] if len(batch) == 1 else 1
-        self._prev_distance = torch.zeros(b)
         super().__init__(
-            batch_size,
-            morphology,
-            max_nodes=max_nodes,
-            timestep=timestep,
-            frame_skip=frame_skip,
-            max_steps=max_steps,
-            height_bounds=height_bounds,
-            start_height=start_height,
-            start_noise=start_noise,
-            num_threads=num_threads,
-            device=device,
-            seed=seed,
-            **kwargs,
-        )
-
-    @property
-    def goal_distance(self) -> tuple[float, float]:
-        """``(low, high)`` horizontal distance of a new goal from the root (``self.goals``)."""
-        return self.goals.goal_distance
-
-    @property
-    def goal_radius(self) -> float:
-        """Horizontal distance under which a goal counts as reached (``self.goals``)."""
-        return self.goals.goal_radius
-
-    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
-        return dataclasses.replace(options, goal_marker=True)
+            batch_size, morphology, weights=weights, goals=GoalProcess(goal_distance, goal_radius),
+            height_bounds=height_bounds, start_height=start_height, start_noise=start_noise, **kwargs,
+        )  # fmt: skip
 
     def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:
         """Draws new goals for elements ``ids`` around their root positions ``root [k, 3]``."""
@@ -158,39 +115,22 @@ class AntNavigation(MorphologyTaskEnv):
             root = torch.as_tensor(data.qpos[adr : adr + 2])
             self._prev_distance[i] = float(horizontal_distance(self._target[i], root))
 
-    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
-        """The target and ``keys.TARGET_DISTANCE``, the distance the next step's progress starts from."""
-        return {**super()._task_state_specs(), keys.TARGET_DISTANCE: Unbounded(shape=(self.batch_size[0], 1))}
-
-    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
-        return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
-
-    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
-        self._draw_goals(ids, state.position[ids, 0])
-
-    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _navigation_terms(
+        self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor, distance: torch.Tensor, reached: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         w = self.weights
-        root = state.position[:, 0]
-        distance = horizontal_distance(self._target, root)
         progress = (self._prev_distance - distance) / self.control_dt
         if w["forward"] != 0.0:
             forward = heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0]) * w["forward"]
         else:
             forward = torch.zeros_like(distance)
-        reached = stepped & self.goals.reached(distance)
-        terms = {
+        return {
             "success": reached.float() * w["success"],
             "distance": progress * w["distance"],
             "control": -w["control"] * action.square().flatten(1).sum(dim=1),
             "survive": torch.full_like(distance, w["survive"]),
             "forward": forward,
         }
-        self._prev_distance = torch.where(stepped, distance, self._prev_distance)
-        if bool(reached.any()):
-            ids = reached.nonzero().squeeze(-1)
-            self._goals_reached[ids] += 1
-            self._draw_goals(ids, root[ids])
-        return terms
 
 
 __all__ = ["AntNavigation"]

@@ -42,14 +42,11 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 import torch
-from tensordict.utils import NestedKey
-from torchrl.data import TensorSpec, Unbounded
 
-from equievo import keys
-from equievo.envs.base import MorphologyTaskEnv
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
 from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
+from equievo.envs.navigation_task import NavigationTask
 from equievo.envs.observation import BodyState
 
 HUMANOID_DENSITY = 1000.0
@@ -71,17 +68,13 @@ def contact_cost(cfrc_ext: torch.Tensor, weight: float, cap: float) -> torch.Ten
     return (weight * cfrc_ext.square().sum(dim=(-1, -2))).clamp_max(cap)
 
 
-class HumanoidNavigation(MorphologyTaskEnv):
+class HumanoidNavigation(NavigationTask):
     """Batched Humanoid Navigation as a TorchRL ``EnvBase`` with ``batch_size=[B]``.
 
     Args:
         batch_size: ``[B]``.
         morphology: ``"humanoid"`` (default), another preset name, a ``Morphology`` or a
-            list of ``B`` of them.
-        max_nodes: padded node count ``N`` (the humanoid has 18 nodes).
-        timestep: physics timestep (s; SPEC §7: 0.003).
-        frame_skip: physics substeps per control step (SPEC §7: 5).
-        max_steps: control steps before truncation.
+            list of ``B`` of them (the humanoid has 18 nodes).
         success_weight: reward for reaching a goal.
         forward_weight: weight of ``heading . velocity``.
         distance_weight: weight of the distance-decrease rate.
@@ -94,15 +87,15 @@ class HumanoidNavigation(MorphologyTaskEnv):
         height_bounds: ``(low, high)`` root height outside which the episode terminates.
         start_noise: half-width of the uniform noise on hinge positions and velocities
             (gymnasium's Humanoid: 0.01).
-        start_lift: height added to the rest height (feet on the floor) at the start.
         density: limb density (kg/m^3); wins over ``scene_options.density``.
         scene_options: further scene settings (``timestep``, ``integrator`` and
             ``density`` above win).
-        num_threads: physics threads (``None``: all cores).
-        device: device of the output tensors.
-        seed: seed of the env's generator; ``None``: non-deterministic.
-        **kwargs: further ``MorphologyTaskEnv`` arguments (``start_xy_range``,
-            ``integrator``).
+        **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
+            ``max_nodes`` (``N``, 32), ``timestep`` (SPEC §7: 0.003 s), ``frame_skip``
+            (SPEC §7: 5), ``max_steps`` (control steps before truncation, 1000),
+            ``start_lift`` (height added to the rest height, feet on the floor, at the
+            start: 0.02), ``num_threads``, ``device``, ``seed``, ``start_xy_range``,
+            ``integrator``.
 
     Example:
         >>> env = HumanoidNavigation(batch_size=[2], seed=0)
@@ -118,10 +111,6 @@ class HumanoidNavigation(MorphologyTaskEnv):
         batch_size: Sequence[int] | torch.Size = (1,),
         morphology: str | Morphology | Sequence[Morphology | str] = "humanoid",
         *,
-        max_nodes: int = 32,
-        timestep: float = 0.003,
-        frame_skip: int = 5,
-        max_steps: int = 1000,
         success_weight: float = 1000.0,
         forward_weight: float = 1.25,
         distance_weight: float = 1.0,
@@ -133,63 +122,31 @@ class HumanoidNavigation(MorphologyTaskEnv):
         goal_radius: float = 0.5,
         height_bounds: tuple[float, float] = (1.0, 2.0),
         start_noise: float = 0.01,
-        start_lift: float = 0.02,
         density: float = HUMANOID_DENSITY,
         scene_options: SceneOptions | None = None,
-        num_threads: int | None = None,
-        device: str | torch.device = "cpu",
-        seed: int | None = None,
         **kwargs,
     ):
-        self.weights = reward_weights(
+        weights = reward_weights(
             success_weight=success_weight, forward_weight=forward_weight, distance_weight=distance_weight,
             control_weight=control_weight, contact_weight=contact_weight, survive_weight=survive_weight,
         )  # fmt: skip
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
         self.contact_cost_max = float(contact_cost_max)
-        self.goals = GoalProcess(goal_distance, goal_radius)
+        goals = GoalProcess(goal_distance, goal_radius)
         options = scene_options if scene_options is not None else SceneOptions()
         options = dataclasses.replace(options, density=float(density))  # SceneOptions checks the value
-        batch = torch.Size(batch_size)
-        self._prev_distance = torch.zeros(batch[0] if len(batch) == 1 else 1)
         super().__init__(
-            batch_size,
-            morphology,
-            max_nodes=max_nodes,
-            timestep=timestep,
-            frame_skip=frame_skip,
-            max_steps=max_steps,
-            height_bounds=height_bounds,
-            start_noise=start_noise,
-            start_lift=start_lift,
-            scene_options=options,
-            num_threads=num_threads,
-            device=device,
-            seed=seed,
-            **kwargs,
-        )
+            batch_size, morphology, weights=weights, goals=goals, height_bounds=height_bounds,
+            start_noise=start_noise, scene_options=options, **kwargs,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ hooks
-    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
-        return dataclasses.replace(options, goal_marker=True)
-
-    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
-        """The target and ``keys.TARGET_DISTANCE``, the distance the next step's progress starts from."""
-        return {**super()._task_state_specs(), keys.TARGET_DISTANCE: Unbounded(shape=(self.batch_size[0], 1))}
-
-    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
-        return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
-
-    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
-        self._draw_goals(ids, state.position[ids, 0])
-
-    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _navigation_terms(
+        self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor, distance: torch.Tensor, reached: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         w = self.weights
-        root = state.position[:, 0]
-        distance = horizontal_distance(self._target, root)
-        reached = stepped & self.goals.reached(distance)
-        terms = {
+        return {
             "success": reached.float() * w["success"],
             "forward": w["forward"] * heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0]),
             "distance": w["distance"] * (self._prev_distance - distance) / self.control_dt,
@@ -197,12 +154,6 @@ class HumanoidNavigation(MorphologyTaskEnv):
             "contact": self._contact_term(stepped),
             "survive": torch.full_like(distance, w["survive"]),
         }
-        self._prev_distance = torch.where(stepped, distance, self._prev_distance)
-        if bool(reached.any()):
-            ids = reached.nonzero().squeeze(-1)
-            self._goals_reached[ids] += 1
-            self._draw_goals(ids, root[ids])
-        return terms
 
     def _on_target_changed(self, ids: Sequence[int]) -> None:
         """Moves the goal markers and restarts the distance measure of elements ``ids``.
