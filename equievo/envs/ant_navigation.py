@@ -116,7 +116,12 @@ class AntNavigation(NavigationTask):
             self._prev_distance[i] = float(horizontal_distance(self._target[i], root))
 
     def _navigation_terms(
-        self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor, distance: torch.Tensor, reached: torch.Tensor
+        self,
+        state: BodyState,
+        action: torch.Tensor,
+        stepped: torch.Tensor,
+        distance: torch.Tensor,
+        reached: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         w = self.weights
         progress = (self._prev_distance - distance) / self.control_dt

@@ -1,4 +1,4 @@
-"""``MorphologyTaskEnv``: the batched TorchRL base of every 3DS-MB task.
+"""``MorphologyTaskEnv``: the batched TorchRL base of every single-agent 3DS-MB task.
 
 B independent MuJoCo scenes, one agent each, stepped together in C
 (``equievo.envs.physics``). The morphology is data in the TensorDict
@@ -31,8 +31,11 @@ Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs
 counters are in the observation and the state spec and are read back from each step's
 input, so an env stepped from a TensorDict continues from what that TensorDict says.
 The physics state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's
-MuJoCo envs. Rendering and MJCF export: ``equievo.envs.task_views``; compiled models
-and observation statics per design: ``equievo.envs.model_cache``.
+MuJoCo envs. The generator, design rebuilds, ``observe``, ``render`` and the masked
+control and end reasons of a step are ``equievo.envs.scene_env.BatchedSceneEnv``'s
+(shared with Ants Sumo); pictures of a morphology and MJCF export:
+``equievo.envs.task_views``; compiled models and observation statics per design:
+``equievo.envs.model_cache``.
 """
 
 from __future__ import annotations
@@ -135,14 +138,10 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         low, high = (float(v) for v in height_bounds)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
-        for name, value in (
-            ("start_noise", start_noise),
-            ("start_xy_range", start_xy_range),
-            ("start_height", start_height),
-            ("start_height_noise", start_height_noise),
-            ("start_lift", start_lift),
-        ):
-            check_nonnegative(name, value)
+        check_nonnegative(
+            start_noise=start_noise, start_xy_range=start_xy_range, start_height=start_height,
+            start_height_noise=start_height_noise, start_lift=start_lift,
+        )  # fmt: skip
         if num_threads is not None:
             check_positive("num_threads", num_threads, integer=True)
         super().__init__(

@@ -49,7 +49,13 @@ def set_owned(td: TensorDictBase, key: NestedKey, value) -> None:
 
 
 def check_steps(owner: str, n_steps, allow_bool: bool = True) -> None:
-    """Raises ``ValueError`` naming ``<owner>.n_steps`` unless ``n_steps`` is an int >= 1 (a bool only if ``allow_bool``)."""
+    """Raises ``ValueError`` naming ``<owner>.n_steps`` unless ``n_steps`` is an int >= 1.
+
+    Args:
+        owner: the stage's class name.
+        n_steps: the value to check.
+        allow_bool: accept ``True`` as 1 (``AttributeStage`` and ``StructureStage`` do).
+    """
     if not isinstance(n_steps, int) or (isinstance(n_steps, bool) and not allow_bool) or n_steps < 1:
         raise ValueError(f"{owner}.n_steps: expected an int >= 1, got {n_steps!r}")
 
@@ -400,7 +406,8 @@ class AttributeStage(_DesignStage):
         if mode not in ("transform2act", "competevo"):
             raise ValueError(f"{type(self).__name__}.mode: expected 'transform2act' or 'competevo', got {mode!r}")
         if mode == "competevo" and n_steps != 1:
-            raise ValueError(f"{type(self).__name__}.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
+            name = type(self).__name__
+            raise ValueError(f"{name}.n_steps: mode 'competevo' scales once, expected 1, got {n_steps!r}")
         if mode == "competevo" and edit_range:
             raise ValueError(f"{type(self).__name__}.edit_range: only mode 'transform2act' edits joint ranges")
         self.mode = mode

@@ -143,7 +143,12 @@ class HumanoidNavigation(NavigationTask):
 
     # ------------------------------------------------------------------ hooks
     def _navigation_terms(
-        self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor, distance: torch.Tensor, reached: torch.Tensor
+        self,
+        state: BodyState,
+        action: torch.Tensor,
+        stepped: torch.Tensor,
+        distance: torch.Tensor,
+        reached: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         w = self.weights
         return {

@@ -76,7 +76,12 @@ class NavigationTask(MorphologyTaskEnv):
 
     # ------------------------------------------------------------------ hooks
     def _navigation_terms(
-        self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor, distance: torch.Tensor, reached: torch.Tensor
+        self,
+        state: BodyState,
+        action: torch.Tensor,
+        stepped: torch.Tensor,
+        distance: torch.Tensor,
+        reached: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         """The task's reward terms ``{name: [B]}`` (see the module docstring)."""
         raise NotImplementedError

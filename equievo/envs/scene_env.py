@@ -165,7 +165,8 @@ class BatchedSceneEnv(EnvBase):
             try:
                 self._adopt_design(i, self._morph[i])
             except (MorphologyError, ValueError) as error:
-                logger.warning("%s %d: morphology failed to compile, ending its episode: %s", self._scene_name, i, error)
+                name = self._scene_name
+                logger.warning("%s %d: morphology failed to compile, ending its episode: %s", name, i, error)
                 failed[i] = True
                 continue
             started.append(i)

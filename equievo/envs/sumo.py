@@ -172,8 +172,7 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
             )
         if friction_cone not in _CONES:
             raise ValueError(f"argument 'friction_cone': expected one of {sorted(_CONES)}, got {friction_cone!r}")
-        for name, value in (("start_noise", start_noise), ("start_lift", start_lift), ("fall_height", fall_height)):
-            check_nonnegative(name, value)
+        check_nonnegative(start_noise=start_noise, start_lift=start_lift, fall_height=fall_height)
         super().__init__(
             batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
             device=device, seed=seed,

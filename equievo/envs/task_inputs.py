@@ -66,10 +66,11 @@ def check_batch_size(batch_size: Sequence[int] | torch.Size) -> torch.Size:
     return batch_size
 
 
-def check_nonnegative(name: str, value) -> None:
-    """Raises ``ValueError`` naming argument ``name`` unless ``value`` is finite and >= 0."""
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
+def check_nonnegative(**values) -> None:
+    """Raises ``ValueError`` naming the first argument ``name=value`` whose value is not finite and >= 0."""
+    for name, value in values.items():
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"argument {name!r}: expected a finite value >= 0, got {value!r}")
 
 
 def step_entry(tensordict: TensorDictBase, key: NestedKey, shape: Sequence[int], required: bool = True):

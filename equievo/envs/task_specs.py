@@ -93,10 +93,8 @@ def control_specs(shape: Sequence[int], n: int) -> dict[str, Composite]:
     f32, shape = torch.float32, tuple(shape)
     action = Composite({keys.ACTION: Bounded(low=-1.0, high=1.0, shape=(*shape, n, 3), dtype=f32)}, shape=shape)
     reward = Composite({keys.REWARD: Unbounded(shape=(*shape, 1), dtype=f32)}, shape=shape)
-    done = Composite(
-        {key: Categorical(n=2, shape=(*shape, 1), dtype=torch.bool) for key in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)},
-        shape=shape,
-    )
+    flags = (keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+    done = Composite({key: Categorical(n=2, shape=(*shape, 1), dtype=torch.bool) for key in flags}, shape=shape)
     return {"action": action, "reward": reward, "done": done}
 
 
