@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+from torch import Tensor
 
 from equievo.envs.morphology import Morphology
 from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
@@ -116,13 +117,8 @@ class AntNavigation(NavigationTask):
             self._prev_distance[i] = float(horizontal_distance(self._target[i], root))
 
     def _navigation_terms(
-        self,
-        state: BodyState,
-        action: torch.Tensor,
-        stepped: torch.Tensor,
-        distance: torch.Tensor,
-        reached: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
+        self, state: BodyState, action: Tensor, stepped: Tensor, distance: Tensor, reached: Tensor
+    ) -> dict[str, Tensor]:
         w = self.weights
         progress = (self._prev_distance - distance) / self.control_dt
         if w["forward"] != 0.0:

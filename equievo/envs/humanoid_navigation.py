@@ -42,6 +42,7 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 import torch
+from torch import Tensor
 
 from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
@@ -143,13 +144,8 @@ class HumanoidNavigation(NavigationTask):
 
     # ------------------------------------------------------------------ hooks
     def _navigation_terms(
-        self,
-        state: BodyState,
-        action: torch.Tensor,
-        stepped: torch.Tensor,
-        distance: torch.Tensor,
-        reached: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
+        self, state: BodyState, action: Tensor, stepped: Tensor, distance: Tensor, reached: Tensor
+    ) -> dict[str, Tensor]:
         w = self.weights
         return {
             "success": reached.float() * w["success"],

@@ -27,6 +27,7 @@ import dataclasses
 from collections.abc import Sequence
 
 import torch
+from torch import Tensor
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec, Unbounded
 
@@ -76,13 +77,8 @@ class NavigationTask(MorphologyTaskEnv):
 
     # ------------------------------------------------------------------ hooks
     def _navigation_terms(
-        self,
-        state: BodyState,
-        action: torch.Tensor,
-        stepped: torch.Tensor,
-        distance: torch.Tensor,
-        reached: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
+        self, state: BodyState, action: Tensor, stepped: Tensor, distance: Tensor, reached: Tensor
+    ) -> dict[str, Tensor]:
         """The task's reward terms ``{name: [B]}`` (see the module docstring)."""
         raise NotImplementedError
 
