@@ -76,9 +76,12 @@ def evaluate_policy(
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     td = env.reset()
     limit = _step_limit(td, env, max_steps)
+    env_device = td.device if td.device is not None else torch.device("cpu")  # physics: the CPU
+    params = next(iter(policy.parameters()), None) if isinstance(policy, torch.nn.Module) else None
+    device = params.device if params is not None else env_device  # the policy may run on a GPU
     with set_exploration_type(mode):
         for _ in range(limit):
-            td = env.step(policy(td))
+            td = env.step(policy(td.to(device)).to(env_device))
             nxt = td[keys.NEXT]
             live = ~finished
             returns[live] += nxt[keys.REWARD].squeeze(-1)[live].double()

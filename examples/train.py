@@ -33,10 +33,11 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig
-from torchrl.collectors import Collector
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import TransformedEnv
 from tqdm import tqdm
 
+from equievo import collectors
+from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import (
     TWO_PLAYER_TASKS,
     Config,
@@ -46,8 +47,6 @@ from equievo.configs import (
     read_run,
     register_configs,
 )
-from equievo.envs import AntNavigation, HumanoidNavigation, AttributeStage, StructureStage
-from equievo.envs.design_ops import AttributeBounds, HipTemplate
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
@@ -58,57 +57,10 @@ from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train")
 
-#: Task registry name -> environment class. Humanoid Navigation and Ants Sumo join here.
-TASK_ENVS = {"ant_navigation": AntNavigation, "humanoid_navigation": HumanoidNavigation}
-
-
 def make_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
-    """The task env, with the design stages in front of it when the method evolves."""
-    t = cfg.task
-    if t.name not in TASK_ENVS:
-        raise ValueError(f"task.name: no environment for {t.name!r}; choose one of {sorted(TASK_ENVS)}.")
-    start = t.start_state()
-    base = TASK_ENVS[t.name](
-        batch_size=[num_envs],
-        morphology=t.initial_morphology if cfg.method.evolve else t.fixed_morphology,
-        max_nodes=t.max_nodes,
-        timestep=t.timestep,
-        frame_skip=t.frame_skip,
-        max_steps=t.max_control_steps,
-        success_weight=t.success_reward,
-        distance_weight=t.distance_weight,
-        control_weight=t.ctrl_cost_weight,
-        survive_weight=t.survive_reward,
-        forward_weight=t.forward_reward_weight,
-        goal_distance=tuple(t.goal_distance),
-        goal_radius=t.goal_radius,
-        height_bounds=tuple(t.healthy_z),
-        start_height=start["start_height"],
-        start_height_noise=start["start_height_noise"],
-        start_noise=start["init_noise"],
-        num_threads=cfg.collector.num_threads,
-        seed=seed,
-        **task_env_options(cfg),
-    )
-    stages = []
-    if cfg.method.evolve and t.structure_steps > 0:
-        hip = HipTemplate(hinges=t.hip_hinges)
-        stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
-    if cfg.method.evolve and t.attribute_steps > 0:
-        bounds = AttributeBounds(
-            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-            size_scale=t.size_scale, gear_scale=t.gear_scale,
-        )
-        stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
-    return TransformedEnv(base, Compose(*stages))
-
-
-def task_env_options(cfg: Config) -> dict:
-    """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
-    t = cfg.task
-    if t.name == "humanoid_navigation":
-        return {"contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max}
-    return {}
+    """The task env, with the design stages in front of it when the method evolves
+    (:func:`equievo.collectors.make_task_env`, which Ray workers call too)."""
+    return make_task_env(cfg, num_envs, seed)
 
 
 def lrf_options(cfg: Config) -> dict:
@@ -158,7 +110,8 @@ def make_networks(
         **lrf_options(cfg),
         **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
     )
-    return actor, critic
+    device = resolve_device(cfg.device)
+    return actor.to(device), critic.to(device)
 
 
 def configure_torch(cfg: Config) -> None:
@@ -186,18 +139,12 @@ def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torc
     return loss_module, advantage, optimizers
 
 
-def make_collector(cfg: Config, env, actor, iterations: int) -> Collector:
-    """One batch of ``[num_envs, T]`` per iteration, every env restarted at each batch."""
-    c = cfg.collector
-    return Collector(
-        env,
-        actor,
-        frames_per_batch=c.frames_per_batch,
-        total_frames=c.frames_per_batch * iterations,
-        reset_at_each_iter=True,
-        auto_register_policy_transforms=False,
-        device=c.device,
-    )
+def make_collector(cfg: Config, env, actor, iterations: int):
+    """One batch of ``[num_envs, T]`` per iteration, every env restarted at each batch:
+    ``collector.kind=local`` steps ``env`` here, ``ray`` steps ``collector.workers``
+    remote copies of it (:mod:`equievo.collectors`); the policy runs on ``device``, the
+    env on the CPU."""
+    return collectors.make_collector(cfg, env, actor, iterations, resolve_device(cfg.device))
 
 
 def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, float], int, int]:

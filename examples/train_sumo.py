@@ -43,7 +43,7 @@ from omegaconf import DictConfig
 from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
-from equievo.configs import Config, MethodConfig, finished_run, read_hydra_run, read_run, register_configs
+from equievo.configs import Config, ConfigError, MethodConfig, finished_run, read_hydra_run, read_run, register_configs
 from equievo.envs import design_ops
 from equievo.envs.design_ops import AttributeBounds
 from equievo.envs.sumo import AntsSumo
@@ -112,9 +112,12 @@ def make_pool(cfg: Config) -> OpponentPool:
 
 
 def check_task(cfg: Config) -> Config:
-    """Refuses a config of another task than Ants Sumo (``task.name``)."""
+    """Refuses a config of another task than Ants Sumo (``task.name``) or of a Ray collector
+    (``collector.kind``: the opponents and the dense weight are set on the local env)."""
     if cfg.task.name != TASK:
         raise ValueError(f"task.name: train_sumo trains {TASK!r}, got {cfg.task.name!r}")
+    if cfg.collector.kind != "local":  # the dense weight and the opponents are set on this process's env
+        raise ConfigError(f"collector.kind: Ants Sumo collects locally, expected 'local', got {cfg.collector.kind!r}.")
     return cfg
 
 

@@ -123,6 +123,9 @@ def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Co
 #: what those checkpoints ran with: a saved config that lacks one gets this value, so a
 #: run resumes (or evaluates) with the networks it was trained with.
 LEGACY_VALUES = MappingProxyType({("network", "parity"): "paper"})
+#: Fields that older checkpoints hold and the schema no longer has: dropped when read
+#: (``collector.device``, which the top-level ``device`` replaced).
+LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")})
 
 #: Top-level checkpoint keys each primary config's training script writes and resumes from.
 CHECKPOINT_KEYS = MappingProxyType(
@@ -135,8 +138,12 @@ CHECKPOINT_KEYS = MappingProxyType(
 
 
 def with_legacy_values(saved: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy of a saved config dict with :data:`LEGACY_VALUES` filled in where absent."""
+    """A copy of a saved config dict with :data:`LEGACY_VALUES` filled in where absent and
+    the :data:`LEGACY_REMOVED` fields dropped."""
     data = {k: dict(v) if isinstance(v, Mapping) else v for k, v in saved.items()}
+    for section, field in LEGACY_REMOVED:
+        if isinstance(data.get(section), dict):
+            data[section].pop(field, None)
     for (section, field), value in LEGACY_VALUES.items():
         if isinstance(data.get(section), dict) and field not in data[section]:
             data[section][field] = value

@@ -148,25 +148,39 @@ class CollectorConfig:
         num_envs: scenes stepped together (the env batch size ``B``).
         frames_per_batch: transitions per iteration (a multiple of ``num_envs``).
         iterations: collect-and-update iterations.
-        device: torch device of the networks and the collector.
-        num_threads: physics threads (MuJoCo steps the batch from a thread pool).
+        num_threads: physics threads (MuJoCo steps the batch from a thread pool; per
+            worker with ``kind=ray``).
         torch_threads: torch intra-op threads. 1 by default: the networks' tensors are
             small, and on a 2-core machine with other load, 2 torch threads were
             measured up to 45x slower per policy step than 1 (thread barriers).
+        kind: ``local`` (one collector in this process) or ``ray`` (TorchRL's
+            ``RayCollector``, ``pip install equievo[ray]``; :mod:`equievo.collectors`).
+        workers: remote collectors with ``kind=ray``, each stepping
+            ``num_envs / workers`` scenes (``num_envs`` must be a multiple of it).
+        ray_address: the Ray cluster to attach to (``ray.init(address=...)``, e.g.
+            ``auto`` or ``ray://<head>:10001``); empty: attach to the Ray this process
+            already runs, else start a local one.
+        worker_cpus: CPUs Ray reserves for each worker.
     """
 
     num_envs: int = setting(50, ge=1)
     frames_per_batch: int = setting(50_000, ge=1)
     iterations: int = setting(500, ge=1)
-    device: str = "cpu"
     num_threads: int = setting(2, ge=1)
     torch_threads: int = setting(1, ge=1)
+    kind: str = setting("local", choices=("local", "ray"))
+    workers: int = setting(2, ge=1)
+    ray_address: str = ""
+    worker_cpus: float = setting(1.0, gt=0)
 
     def __post_init__(self) -> None:
         check_section(self, "collector")
         if self.frames_per_batch % self.num_envs:
             raise ConfigError(f"collector.frames_per_batch: expected a positive multiple of collector.num_envs "
                               f"({self.num_envs}), got {self.frames_per_batch}.")
+        if self.kind == "ray" and self.num_envs % self.workers:
+            raise ConfigError(f"collector.num_envs: collector.kind='ray' splits the envs over collector.workers "
+                              f"({self.workers}), expected a multiple of it, got {self.num_envs}.")
 
     @property
     def frames_per_env(self) -> int:
@@ -243,6 +257,10 @@ class Config:
         preset: the preset the run started from (``preset=<name>`` selects the group,
             :data:`equievo.configs.groups.PRESETS`).
         seed: the run's seed.
+        device: torch device of the networks, the loss and the update (GAE and PPO):
+            ``cpu``, ``cuda``, ``cuda:<index>`` or ``auto`` (``cuda`` when available).
+            The env (MuJoCo) always steps on the CPU; the collector runs the policy on
+            this device and stores the batch there (:func:`equievo.collectors.resolve_device`).
         resume: the checkpoint this run continues from (``resume=<path>``): its saved
             config is used, and the other ``key=value`` overrides apply on top; empty
             for a fresh run. ``resume=auto`` decides from the run directory
@@ -265,6 +283,7 @@ class Config:
 
     preset: str = setting("quick", choices=PRESET_NAMES)
     seed: int = setting(0, ge=0)
+    device: str = "cpu"
     resume: str = ""
     chunk: int = setting(0, ge=0)
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)

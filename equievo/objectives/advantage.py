@@ -116,6 +116,7 @@ def make_advantage_module(
     gae = GAE(
         gamma=torch.tensor(float(gamma)),
         lmbda=torch.tensor(float(lmbda)),
+        device=next(iter(critic.parameters()), torch.empty(0)).device,  # GAE's constants beside the critic
         value_network=FlatBatchModule(critic, critic_chunk_size),
         average_gae=False,
         deactivate_vmap=True,

@@ -158,7 +158,7 @@ class EpisodeStatistics:
         goals = None
         if (keys.NEXT, *_as_tuple(self.goals_key)) in batch.keys(True):
             goals_at_end = self._next(batch, self.goals_key).float() * done
-            goals, _ = _segment_sums(goals_at_end, done, torch.zeros(self.num_envs))
+            goals, _ = _segment_sums(goals_at_end, done, torch.zeros(self.num_envs, device=done.device))
         if returns.numel():
             metrics["train/episode_return"] = _mean(returns)
             metrics["train/episode_return_std"] = (
@@ -178,7 +178,7 @@ class EpisodeStatistics:
     ) -> dict[str, float]:
         """Design statistics of the bodies whose control stage starts in the batch."""
         previous = torch.cat(
-            [self._in_control[:, None], (in_control & ~done)[:, :-1]], dim=1
+            [self._in_control.to(in_control.device)[:, None], (in_control & ~done)[:, :-1]], dim=1
         )
         entering = in_control & ~previous
         self._in_control = (in_control & ~done)[:, -1].clone()

@@ -272,10 +272,45 @@ COLLECTOR = {
     "num_envs": ("4", lambda cfg, env, col: env.batch_size[0], 4),
     "frames_per_batch": ("96", lambda cfg, env, col: col.requested_frames_per_batch, 96),
     "iterations": ("5", lambda cfg, env, col: col.total_frames, 5 * 64),
-    "device": ("meta", lambda cfg, env, col: cfg.collector.device, "meta"),
     "num_threads": ("2", lambda cfg, env, col: env.base_env._physics.num_threads, 2),
     "torch_threads": ("2", None, 2),
 }
+# the Ray fields: read from the RayTaskCollector's arguments (spied: no Ray started here);
+# tests/test_ray_collector.py runs them on a local Ray cluster
+RAY_FIELDS = {
+    "kind": ("ray", lambda seen: seen["class"], "RayTaskCollector"),
+    "workers": ("1", lambda seen: len(seen["args"][0]), 1),
+    "ray_address": ("auto", lambda seen: seen["kwargs"]["ray_init_config"]["address"], "auto"),
+    "worker_cpus": ("0.5", lambda seen: seen["kwargs"]["remote_configs"]["num_cpus"], 0.5),
+}
+COLLECTOR.update({name: (text, None, expected) for name, (text, _, expected) in RAY_FIELDS.items()})
+
+
+def _ray_collector_arguments(monkeypatch, overrides):
+    from equievo import collectors
+
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen.update(args=args, kwargs=kwargs, **{"class": "RayTaskCollector"})
+
+    monkeypatch.setattr(collectors, "RayTaskCollector", spy)
+    monkeypatch.setattr(collectors, "Collector", lambda *args, **kwargs: seen.update({"class": "Collector"}))
+    monkeypatch.setitem(__import__("sys").modules, "ray", __import__("types").ModuleType("ray"))
+    cfg = make_config(BASE + ["collector.kind=ray", "collector.workers=2"] + overrides)
+    train.make_collector(cfg, None, torch.nn.Linear(1, 1), 1)
+    return seen
+
+
+@pytest.mark.parametrize("field", sorted(RAY_FIELDS))
+def test_ray_field_reaches_the_ray_collector(monkeypatch, field):
+    text, get, expected = RAY_FIELDS[field]
+    if field == "kind":
+        seen = _ray_collector_arguments(monkeypatch, ["collector.kind=local"])
+        assert seen["class"] == "Collector"
+    else:
+        assert get(_ray_collector_arguments(monkeypatch, [])) != expected
+    assert get(_ray_collector_arguments(monkeypatch, [f"collector.{field}={text}"])) == expected
 
 
 @pytest.mark.parametrize("field", sorted(COLLECTOR))
@@ -291,23 +326,8 @@ def test_collector_field_reaches_what_it_configures(field):
         finally:
             torch.set_num_threads(before)
         return
-    if field == "device":
-        # CPU-only machines: check the collector is built with the configured device
-        cfg = make_config(BASE)
-        seen = {}
-        original = train.Collector
-
-        def spy(*args, **kwargs):
-            seen.update(kwargs)
-            return None
-
-        train.Collector = spy
-        try:
-            train.make_collector(make_config(BASE + ["collector.device=meta"]), None, None, 1)
-        finally:
-            train.Collector = original
-        assert seen["device"] == "meta" and cfg.collector.device == "cpu"
-        return
+    if field in RAY_FIELDS:
+        return  # test_ray_field_reaches_the_ray_collector
     assert get(*_collector_objects([])) != expected
     assert get(*_collector_objects([f"collector.{field}={text}"])) == expected
 

@@ -1,0 +1,326 @@
+"""Collection for a training run: the task env factory, the device, the local or Ray collector.
+
+``collector.kind`` picks the collector:
+
+- ``local``: one TorchRL :class:`~torchrl.collectors.Collector` stepping one batched env of
+  ``collector.num_envs`` scenes in this process.
+- ``ray``: TorchRL's :class:`~torchrl.collectors.distributed.RayCollector` in sync mode,
+  ``collector.workers`` remote collectors, each stepping ``num_envs / workers`` scenes for
+  ``frames_per_batch / workers`` frames. Every batch is merged back into the local
+  layout ``[num_envs, T]`` (worker ``w`` holds scenes ``w * B_w ... (w + 1) * B_w - 1``),
+  so the training loop is the same for both kinds.
+
+Workers build their env from :class:`TaskEnvFactory`, a picklable ``(cfg, num_envs,
+seed)`` record that calls :func:`make_task_env` (this module, so the library, not the
+examples directory, is what a worker imports: a worker needs ``equievo`` installed,
+``pip install equievo[ray]`` on every node, or shipped with Ray's
+``runtime_env={"py_modules": [equievo]}``). Each worker's env gets its own seed
+(:func:`worker_seeds`).
+
+Physics stays on the CPU. The networks, the loss and the update run on the top-level
+``device`` (:func:`resolve_device`); the local collector runs the policy there and stores
+the batch there (``policy_device`` / ``storing_device``, ``env_device="cpu"``). Ray
+workers run a CPU copy of the policy (they ask Ray for CPUs only); the batch is moved to
+``device`` on arrival and :meth:`RayTaskCollector.update_policy_weights_` copies the
+trained weights into that copy before TorchRL pushes them to the workers.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import logging
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.collectors.distributed import RayCollector
+from torchrl.envs import Compose, TransformedEnv
+
+from equievo.configs import Config, ConfigError
+from equievo.envs import AntNavigation, AttributeStage, HumanoidNavigation, StructureStage
+from equievo.envs.design_ops import AttributeBounds, HipTemplate
+
+log = logging.getLogger(__name__)
+
+#: Task registry name -> environment class of the single-agent tasks.
+TASK_ENVS = {"ant_navigation": AntNavigation, "humanoid_navigation": HumanoidNavigation}
+#: Where the env steps: MuJoCo runs on the CPU whatever ``device`` the networks use.
+ENV_DEVICE = torch.device("cpu")
+#: The message of a missing ``ray`` with ``collector.kind=ray``.
+RAY_MISSING = "collector.kind='ray' needs the ray package: pip install equievo[ray]"
+#: TorchRL's trajectory ids in a collected batch (TorchRL's key, not one of equievo's).
+TRAJ_IDS = ("collector", "traj_ids")
+
+
+def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
+    """The task env, with the design stages in front of it when the method evolves.
+
+    Args:
+        cfg: the run's config (``task.*``, ``method.evolve``, ``collector.num_threads``).
+        num_envs: scenes stepped together (the env's batch size).
+        seed: the env's seed.
+
+    Raises:
+        ValueError: naming ``task.name`` when it has no single-agent env here.
+    """
+    t = cfg.task
+    if t.name not in TASK_ENVS:
+        raise ValueError(f"task.name: no environment for {t.name!r}; choose one of {sorted(TASK_ENVS)}.")
+    start = t.start_state()
+    base = TASK_ENVS[t.name](
+        batch_size=[num_envs],
+        morphology=t.initial_morphology if cfg.method.evolve else t.fixed_morphology,
+        max_nodes=t.max_nodes,
+        timestep=t.timestep,
+        frame_skip=t.frame_skip,
+        max_steps=t.max_control_steps,
+        success_weight=t.success_reward,
+        distance_weight=t.distance_weight,
+        control_weight=t.ctrl_cost_weight,
+        survive_weight=t.survive_reward,
+        forward_weight=t.forward_reward_weight,
+        goal_distance=tuple(t.goal_distance),
+        goal_radius=t.goal_radius,
+        height_bounds=tuple(t.healthy_z),
+        start_height=start["start_height"],
+        start_height_noise=start["start_height_noise"],
+        start_noise=start["init_noise"],
+        num_threads=cfg.collector.num_threads,
+        seed=seed,
+        **task_env_options(cfg),
+    )
+    stages = []
+    if cfg.method.evolve and t.structure_steps > 0:
+        hip = HipTemplate(hinges=t.hip_hinges)
+        stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
+    if cfg.method.evolve and t.attribute_steps > 0:
+        bounds = AttributeBounds(
+            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
+            size_scale=t.size_scale, gear_scale=t.gear_scale,
+        )
+        stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
+    return TransformedEnv(base, Compose(*stages))
+
+
+def task_env_options(cfg: Config) -> dict:
+    """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
+    t = cfg.task
+    if t.name == "humanoid_navigation":
+        return {"contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max}
+    return {}
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskEnvFactory:
+    """A picklable env constructor for remote workers: ``make_task_env(cfg, num_envs, seed)``.
+
+    Attributes:
+        cfg: the run's config.
+        num_envs: scenes of this worker's env.
+        seed: this worker's env seed.
+    """
+
+    cfg: Config
+    num_envs: int
+    seed: int
+
+    def __call__(self) -> TransformedEnv:
+        return make_task_env(self.cfg, self.num_envs, self.seed)
+
+
+def worker_seeds(seed: int, workers: int) -> list[int]:
+    """Distinct env seeds of ``workers`` remote workers, spawned from the run's ``seed``
+    (NumPy's ``SeedSequence``: independent streams, the same for the same ``seed``)."""
+    return [int(child.generate_state(1, np.uint64)[0] >> np.uint64(1)) for child in np.random.SeedSequence(seed).spawn(workers)]
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device of the networks, the loss and the update from the ``device`` field.
+
+    Args:
+        name: ``cpu``, ``cuda`` or ``cuda:<index>``, or ``auto`` (``cuda`` when CUDA is
+            available, else ``cpu``).
+
+    Raises:
+        ConfigError: naming ``device`` when the name is not a device or CUDA is asked for
+            and not available.
+    """
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError) as error:
+        raise ConfigError(f"device: expected 'cpu', 'auto', 'cuda' or 'cuda:<index>', got {name!r}.") from error
+    if device.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if device.index is not None and device.index >= count or count == 0:
+            raise ConfigError(f"device: {name!r} asked for, but this machine has {count} CUDA devices; "
+                              f"use device=cpu or device=auto.")
+    elif device.type != "cpu":
+        raise ConfigError(f"device: expected 'cpu', 'auto', 'cuda' or 'cuda:<index>', got {name!r}.")
+    return device
+
+
+def make_collector(cfg: Config, env, policy, iterations: int, device: torch.device | str = "cpu"):
+    """The collector of ``collector.kind``: one batch ``[num_envs, T]`` per iteration, every
+    env restarted at each batch, ``iterations`` batches.
+
+    Args:
+        cfg: the run's config (``collector.*``).
+        env: the local env (``kind=local``; Ray workers build their own from ``cfg``).
+        policy: the actor, on ``device``.
+        iterations: batches to collect.
+        device: where the policy runs and the batch is stored (the env stays on the CPU).
+
+    Returns:
+        A TorchRL ``Collector`` or a :class:`RayTaskCollector`.
+    """
+    c = cfg.collector
+    if c.kind == "ray":
+        return make_ray_collector(cfg, policy, iterations, device)
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=c.frames_per_batch,
+        total_frames=c.frames_per_batch * iterations,
+        reset_at_each_iter=True,
+        auto_register_policy_transforms=False,
+        env_device=ENV_DEVICE,
+        policy_device=device,
+        storing_device=device,
+    )
+
+
+def ray_init_config(cfg: Config) -> dict[str, Any]:
+    """``ray.init`` arguments: attach to ``collector.ray_address`` or start a local Ray.
+
+    Workers' output stays in Ray's session logs (``log_to_driver=False``: Ray would
+    prefix every forwarded line with the remote collector's whole multi-line repr); their
+    exceptions still reach this process.
+    """
+    return {
+        "address": cfg.collector.ray_address or None,
+        "include_dashboard": False,
+        "ignore_reinit_error": True,
+        "log_to_driver": False,
+        "configure_logging": False,
+    }
+
+
+def make_ray_collector(cfg: Config, policy, iterations: int, device: torch.device | str = "cpu") -> RayTaskCollector:
+    """A sync :class:`RayTaskCollector` of ``collector.workers`` remote collectors.
+
+    Attaches to a running Ray (``ray.init`` already called, e.g. by a test) or to
+    ``collector.ray_address``, else starts a local one, which the collector's ``shutdown``
+    stops again.
+
+    Raises:
+        ImportError: naming ``pip install equievo[ray]`` when ray is not installed.
+    """
+    try:
+        import ray  # noqa: F401  (optional: the ray extra)
+    except ImportError as error:
+        raise ImportError(RAY_MISSING) from error
+    c = cfg.collector
+    per_worker = c.num_envs // c.workers
+    factories = [TaskEnvFactory(cfg, per_worker, s) for s in worker_seeds(cfg.seed, c.workers)]
+    return RayTaskCollector(
+        factories,
+        policy,
+        frames_per_batch=c.frames_per_batch,
+        total_frames=c.frames_per_batch * iterations,
+        reset_at_each_iter=True,
+        device=device,
+        ray_init_config=ray_init_config(cfg),
+        remote_configs={"num_cpus": c.worker_cpus},
+    )
+
+
+def merge_workers(batch: TensorDictBase) -> TensorDictBase:
+    """``[W, B_w, T]`` (one slice per worker) -> ``[W * B_w, T]``, the local layout.
+
+    Trajectory ids restart at 0 in each worker; they are offset so that they stay
+    distinct across workers, as the local collector's are across its envs.
+    """
+    if batch.batch_dims != 3:
+        raise ValueError(f"RayTaskCollector: expected a batch [workers, envs, T], got {tuple(batch.batch_size)}.")
+    workers, envs, steps = batch.batch_size
+    traj = batch.get(TRAJ_IDS, None)
+    if traj is not None:
+        span = traj.flatten(1).max(dim=1).values + 1
+        offset = torch.cumsum(span, 0) - span
+        batch.set(TRAJ_IDS, traj + offset.view(workers, 1, 1))
+    return batch.reshape(workers * envs, steps)
+
+
+class RayTaskCollector(RayCollector):
+    """TorchRL's sync ``RayCollector`` over task-env workers, yielding the local layout.
+
+    Each batch is merged from ``[workers, B_w, T]`` into ``[workers * B_w, T]``
+    (:func:`merge_workers`) and moved to ``device``. The workers run a CPU copy of the
+    policy; :meth:`update_policy_weights_` copies the trained policy's parameters and
+    buffers (normalisers included) into it, then TorchRL sends them to every worker.
+
+    Args:
+        create_env_fn: one picklable env constructor per worker (:class:`TaskEnvFactory`).
+        policy: the trained policy (any device).
+        frames_per_batch: frames of one merged batch (a multiple of the worker count).
+        total_frames: frames over the whole run.
+        reset_at_each_iter: restart every env at each batch.
+        device: where the merged batch is stored.
+        ray_init_config: ``ray.init`` arguments when Ray is not running yet.
+        remote_configs: Ray resources of each worker (``{"num_cpus": ...}``).
+    """
+
+    def __init__(
+        self,
+        create_env_fn: list,
+        policy: torch.nn.Module,
+        *,
+        frames_per_batch: int,
+        total_frames: int,
+        reset_at_each_iter: bool = True,
+        device: torch.device | str = "cpu",
+        ray_init_config: Mapping[str, Any] | None = None,
+        remote_configs: Mapping[str, Any] | None = None,
+    ) -> None:
+        self._trained_policy = policy
+        self._storing = torch.device(device)
+        super().__init__(
+            create_env_fn,
+            _policy_copy(policy),
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            reset_at_each_iter=reset_at_each_iter,
+            env_device=ENV_DEVICE,
+            policy_device=ENV_DEVICE,
+            storing_device=ENV_DEVICE,
+            collector_class=Collector,
+            collector_kwargs={"auto_register_policy_transforms": False},
+            sync=True,
+            postproc=self._merge,
+            ray_init_config=dict(ray_init_config or {}),
+            remote_configs=dict(remote_configs or {}),
+        )
+        self.update_policy_weights_()  # the workers start from the trained policy's weights
+
+    def _merge(self, batch: TensorDictBase) -> TensorDictBase:
+        return merge_workers(batch).to(self._storing)
+
+    def update_policy_weights_(self, *args, **kwargs) -> None:
+        """Copies the trained policy into the workers' CPU copy, then pushes it to every
+        worker (TorchRL's Ray weight sync); arguments as TorchRL's."""
+        if not args and not kwargs:
+            TensorDict.from_module(self.policy).data.update_(TensorDict.from_module(self._trained_policy).data)
+        super().update_policy_weights_(*args, **kwargs)
+
+
+def _policy_copy(policy: torch.nn.Module) -> torch.nn.Module:
+    """A CPU copy of ``policy`` for the workers (the trained one may live on a GPU)."""
+    mirror = copy.deepcopy(policy).to(ENV_DEVICE)
+    mirror.requires_grad_(False)
+    return mirror
