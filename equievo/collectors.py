@@ -15,7 +15,8 @@ seed)`` record that calls :func:`make_task_env` (this module, so the library, no
 examples directory, is what a worker imports: a worker needs ``equievo`` installed,
 ``pip install equievo[ray]`` on every node, or shipped with Ray's
 ``runtime_env={"py_modules": [equievo]}``). Each worker's env gets its own seed
-(:func:`worker_seeds`).
+(:func:`worker_seeds`), which also seeds the worker's torch generator (the policy's
+sampling there).
 
 Physics stays on the CPU. The networks, the loss and the update run on the top-level
 ``device`` (:func:`resolve_device`); the local collector runs the policy there and stores
@@ -122,13 +123,18 @@ class TaskEnvFactory:
         cfg: the run's config.
         num_envs: scenes of this worker's env.
         seed: this worker's env seed.
+        seed_process: also seed the calling process's torch generator with ``seed`` (a
+            Ray worker's own process: its policy samples from that generator).
     """
 
     cfg: Config
     num_envs: int
     seed: int
+    seed_process: bool = False
 
     def __call__(self) -> TransformedEnv:
+        if self.seed_process:
+            torch.manual_seed(self.seed)
         return make_task_env(self.cfg, self.num_envs, self.seed)
 
 
@@ -227,7 +233,7 @@ def make_ray_collector(cfg: Config, policy, iterations: int, device: torch.devic
         raise ImportError(RAY_MISSING) from error
     c = cfg.collector
     per_worker = c.num_envs // c.workers
-    factories = [TaskEnvFactory(cfg, per_worker, s) for s in worker_seeds(cfg.seed, c.workers)]
+    factories = [TaskEnvFactory(cfg, per_worker, s, seed_process=True) for s in worker_seeds(cfg.seed, c.workers)]
     return RayTaskCollector(
         factories,
         policy,
