@@ -196,7 +196,8 @@ def plot(results: dict, path: Path) -> None:
         ax.set_title(f"{mode} policy")
         ax.set_ylabel("frames / s")
         ax.margins(y=0.15)
-    fig.suptitle("Collection on this 2-core machine: local vs Ray workers (same batch)")
+    title = "Collection on this 2-core machine: local vs Ray workers (same batch)"
+    fig.suptitle(title + (f"\n{results['note']}" if results.get("note") else ""))
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

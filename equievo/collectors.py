@@ -234,6 +234,8 @@ def make_ray_collector(cfg: Config, policy, iterations: int, device: torch.devic
     c = cfg.collector
     per_worker = c.num_envs // c.workers
     factories = [TaskEnvFactory(cfg, per_worker, s, seed_process=True) for s in worker_seeds(cfg.seed, c.workers)]
+    log.info("Ray collector: %d workers x %d envs x %d steps, %s CPUs each, address %r", c.workers, per_worker,
+             c.frames_per_env, c.worker_cpus, c.ray_address or "local")
     return RayTaskCollector(
         factories,
         policy,
