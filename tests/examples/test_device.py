@@ -77,3 +77,20 @@ def test_old_checkpoint_config_with_collector_device_reads():
     del saved["device"]
     cfg = config_from_dict(saved)
     assert cfg.device == "cpu" and not hasattr(cfg.collector, "device")
+
+
+def test_device_check_script_runs_on_the_cpu():
+    """benchmarks/device_check.py's own checks, on the CPU (on a GPU the lead runs it with cuda)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "device_check.py"
+    spec = importlib.util.spec_from_file_location("device_check", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    seen = module.main(["--device", "cpu", "--method", "plain"])
+    assert seen["batches"] == 2 and seen["losses"] > 0
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit) as exit_info:
+            module.main(["--device", "cuda"])
+        assert exit_info.value.code == 2
