@@ -17,7 +17,18 @@ EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json")
 _RUNS = sorted((Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt"))
 RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
-NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2}
+NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
+              ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
+              ("collector", "worker_cpus"): 1.0}
+#: Fields the fixture has and the schema dropped since (read back without them).
+REMOVED_FIELDS = {("collector", "device")}
+
+
+def _without_removed(config: dict) -> dict:
+    config = {k: dict(v) if isinstance(v, dict) else v for k, v in config.items()}
+    for section, field in REMOVED_FIELDS:
+        config[section].pop(field, None)
+    return config
 
 
 def test_the_fixture_covers_every_combination():
@@ -32,7 +43,7 @@ def test_resolved_config_equals_the_old_one(combination):
     data = cfg.to_dict()
     for (section, field), default in NEW_FIELDS.items():
         assert (data[section] if section else data).pop(field) == default, f"{section}.{field}"
-    assert data == expected["config"]
+    assert data == _without_removed(expected["config"])
     assert cfg.task.structure_rules() == expected["structure_rules"]
     assert cfg.task.start_state() == expected["start_state"]
     assert cfg.run_name == expected["run_name"]
@@ -59,7 +70,7 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     for section, field in NEW_FIELDS:  # written before these fields: the defaults
         (data[section] if section else data).pop(field)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
-    assert data == checkpoint["config"]
+    assert data == _without_removed(checkpoint["config"])
 
 
 def test_resuming_a_checkpoint_of_the_running_experiments_takes_field_overrides():
