@@ -28,10 +28,12 @@ trained weights into that copy before TorchRL pushes them to the workers.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
+import datetime
 import logging
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -55,6 +57,11 @@ ENV_DEVICE = torch.device("cpu")
 RAY_MISSING = "collector.kind='ray' needs the ray package: pip install equievo[ray]"
 #: TorchRL's trajectory ids in a collected batch (TorchRL's key, not one of equievo's).
 TRAJ_IDS = ("collector", "traj_ids")
+#: How long the driver waits for the workers to join the weight-sync process group.
+#: TorchRL 0.14.1 waits 60 s (``torchrl.weight_update._ray._DIST_TIMEOUT``, no argument),
+#: less than a worker's start-up on a loaded 2-core machine (imports alone 25 s each,
+#: measured); CI failed on it with ``DistStoreError: wait timeout after 60000ms``.
+WEIGHT_SYNC_TIMEOUT = datetime.timedelta(minutes=10)
 
 
 def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
@@ -298,6 +305,13 @@ class RayTaskCollector(RayCollector):
     ) -> None:
         self._trained_policy = policy
         self._storing = torch.device(device)
+        with _weight_sync_timeout(WEIGHT_SYNC_TIMEOUT):
+            self._start(create_env_fn, policy, frames_per_batch, total_frames, reset_at_each_iter,
+                        ray_init_config, remote_configs)
+
+    def _start(self, create_env_fn, policy, frames_per_batch, total_frames, reset_at_each_iter,
+               ray_init_config, remote_configs) -> None:
+        """TorchRL's construction (workers, weight-sync group), then the first weight push."""
         super().__init__(
             create_env_fn,
             _policy_copy(policy),
@@ -324,7 +338,26 @@ class RayTaskCollector(RayCollector):
         worker (TorchRL's Ray weight sync); arguments as TorchRL's."""
         if not args and not kwargs:
             TensorDict.from_module(self.policy).data.update_(TensorDict.from_module(self._trained_policy).data)
-        super().update_policy_weights_(*args, **kwargs)
+        with _weight_sync_timeout(WEIGHT_SYNC_TIMEOUT):  # in case TorchRL joins the workers lazily
+            super().update_policy_weights_(*args, **kwargs)
+
+
+@contextlib.contextmanager
+def _weight_sync_timeout(timeout: datetime.timedelta) -> Iterator[None]:
+    """Raises TorchRL's Ray weight-sync timeout for the block (restored after it).
+
+    The driver creates the weight-sync store and process group inside the block, with
+    this timeout, so every later push keeps it; the workers' own waits are on keys the
+    driver has already written by the time they look.
+    """
+    from torchrl.weight_update import _ray as torchrl_ray_sync  # private: no public setting in 0.14.1
+
+    previous = torchrl_ray_sync._DIST_TIMEOUT
+    torchrl_ray_sync._DIST_TIMEOUT = max(previous, timeout)
+    try:
+        yield
+    finally:
+        torchrl_ray_sync._DIST_TIMEOUT = previous
 
 
 def _policy_copy(policy: torch.nn.Module) -> torch.nn.Module:

@@ -77,3 +77,15 @@ def test_each_worker_gets_its_share_and_its_seed(monkeypatch):
     assert [f.num_envs for f in factories] == [2, 2] and all(f.seed_process for f in factories)
     assert seen["kwargs"]["frames_per_batch"] == 64 and seen["kwargs"]["total_frames"] == 5 * 64
     assert seen["kwargs"]["ray_init_config"]["address"] is None  # empty ray_address: local Ray
+
+
+def test_weight_sync_timeout_is_raised_for_the_block_and_restored():
+    from torchrl.weight_update import _ray as torchrl_ray_sync
+
+    from equievo.collectors import WEIGHT_SYNC_TIMEOUT, _weight_sync_timeout
+
+    before = torchrl_ray_sync._DIST_TIMEOUT
+    assert before < WEIGHT_SYNC_TIMEOUT  # TorchRL's 60 s: the reason for the patch
+    with _weight_sync_timeout(WEIGHT_SYNC_TIMEOUT):
+        assert torchrl_ray_sync._DIST_TIMEOUT == WEIGHT_SYNC_TIMEOUT
+    assert torchrl_ray_sync._DIST_TIMEOUT == before
