@@ -100,10 +100,12 @@ def test_plot_draws_the_curves(tiny_run, tmp_path):
     import plot
 
     out, _ = tiny_run
-    png = plot.main([f"root={out}", "metric=train/reward_per_step", f"out={tmp_path / 'curves.png'}"])
-    assert png.exists() and png.stat().st_size > 5000
-    groups = plot.collect(out, "train/reward_per_step")
-    assert list(groups) == ["ant_navigation/equievo"] and len(groups["ant_navigation/equievo"][0][1]) == 4
+    png, pdf = plot.main([f"root={out}", "metric=train/reward_per_step", f"out={tmp_path / 'curves.png'}"])
+    assert png.exists() and png.stat().st_size > 5000 and pdf.read_bytes()[:4] == b"%PDF"
+    wall = plot.main([f"root={out}", "metric=train/reward_per_step", "x=wall", "smooth=2", f"out={tmp_path / 'w'}"])
+    assert wall[0] == tmp_path / "w.png" and wall[0].exists()
+    with pytest.raises(SystemExit, match="x: expected one of"):
+        plot.main([f"root={out}", "x=seconds"])
 
 
 def test_summarize_tables_the_runs(tiny_run):
@@ -112,20 +114,20 @@ def test_summarize_tables_the_runs(tiny_run):
     out, result = tiny_run
     text = summarize.main([f"root={out}", "every=2", "metrics=train/reward_per_step,design/node_count"])
     lines = text.splitlines()
-    assert lines[0] == "### ant_navigation/equievo (1 seeds)"
-    assert lines[2] == "| iteration | frames | train/reward_per_step | design/node_count |"
-    assert [line.split(" | ")[0] for line in lines[4:7]] == ["| 1", "| 2", "| 4"]
+    assert lines[2] == "### Ant Navigation: EquiEvo (1 seed: [0])"
+    assert lines[4] == "| iteration | frames | train/reward_per_step | design/node_count |"
+    assert [line.split(" | ")[0] for line in lines[6:9]] == ["| 1", "| 2", "| 4"]
     logged = plot_series(out, "train/reward_per_step")
-    assert lines[6].startswith(f"| 4 | 256 | {logged[4]:.1f} ± 0.0 |")
+    assert lines[8].startswith(f"| 4 | 256 | {logged[4]:.1f} |")  # one seed: the mean, no spread
     assert f"return per seed [{round(result['eval']['return_mean'], 1)}]" in text
     with pytest.raises(SystemExit, match="every"):
         summarize.main([f"root={out}", "every=0"])
 
 
 def plot_series(out, metric):
-    import plot
+    from equievo.analysis import read_series
 
-    return plot.read_series(out / "ant_navigation_equievo_seed0" / "scalars" / f"{metric}.csv")
+    return read_series(out / "ant_navigation_equievo_seed0" / "scalars" / f"{metric}.csv")
 
 
 @pytest.mark.parametrize("method", ["plain", "equievo"])
@@ -146,11 +148,15 @@ def test_summarize_reads_sumo_match_series(tmp_path):
     for seed, (win, lose, draw) in enumerate([(0.5, 0.25, 0.25), (0.0, 1.0, 0.0)]):
         run = tmp_path / f"sumo_seed{seed}"
         (run / "scalars" / "train").mkdir(parents=True)
+        (run / "scalars" / "time").mkdir(parents=True)
         (run / "config.json").write_text(json.dumps(
-            {"task": {"name": "ants_sumo"}, "method": {"name": "equievo", "frame": "learned"}}))
+            {"seed": seed, "task": {"name": "ants_sumo"}, "method": {"name": "equievo", "frame": "learned"},
+             "selfplay": {"opponent_method": "plain"}}))
         (run / "scalars" / "train" / "side0_return.csv").write_text("1,10.0\n2,20.0\n")
+        (run / "scalars" / "time" / "frames.csv").write_text("1,64\n2,128\n")
         (run / "eval.json").write_text(json.dumps({"episodes": 4, "win_rate": win, "lose_rate": lose,
                                                    "draw_rate": draw, "methods": ["equievo", "plain"]}))
     text = summarize.main([f"root={tmp_path}", "every=1", "metrics=train/side0_return"])
+    assert "### Ants Sumo: EquiEvo vs Plain (2 seeds: [0, 1])" in text
     assert "final match series (2 seeds, 4 matches each, side 0 equievo vs side 1 plain)" in text
-    assert "win rate per seed [0.5, 0.0], mean 0.25" in text and "lose rate per seed [0.25, 1.0]" in text
+    assert "win rate per seed [0.5, 0.0], mean 0.25 ± 0.35" in text and "lose rate per seed [0.25, 1.0]" in text
