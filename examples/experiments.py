@@ -8,17 +8,24 @@ Run it as::
     python examples/experiments.py run fig7_frames preset=standard seeds=0,1 chunk=5
     python examples/experiments.py run fig4_ant_navigation launcher=submitit_slurm hydra.launcher.partition=cpu
     python examples/experiments.py table fig4_ant_navigation               # markdown + json, with a verdict
-    python examples/experiments.py plot fig4_ant_navigation out=docs/figures
+    python examples/experiments.py plot fig4_ant_navigation x=wall smooth=3  # into <root>/quick/reports/figures
+    python examples/experiments.py report all store=docs/runs/experiments_quick out=docs/figures
+    python examples/experiments.py --help                                  # every key, with its help
 
 Commands: ``list``; ``status <exp>`` (done / partial / missing per run, with frames);
 ``run <exp>``; ``table <exp>``; ``plot <exp>`` (training curves; for
-``fig10_morphology`` pictures of the evolved bodies over training). Arguments
-(``key=value``):
+``fig10_morphology`` pictures of the evolved bodies over training); ``report <exp>|all``
+(tables, curves and ``claims.md``, every claim with its measured result and verdict,
+from the runs there are). Tables give mean ± sample std (``ddof=1``) over seeds; curves
+are drawn with ``equievo.analysis`` (the grouping and axis of ``plot.py``). Arguments
+(``key=value``; ``--help`` lists them):
     preset: the preset of the runs. Default: the experiment's (``quick``).
     seeds: comma-separated seeds. Default: the experiment's (``0,1,2``).
     variants: comma-separated subset of the experiment's variants. Default: all.
     root: the run store. Default ``outputs/experiments``; runs are
         ``<root>/<preset>/<task>_<variant>_seed<k>``, shared between experiments.
+    store: the directory of the runs themselves, instead of ``<root>/<preset>``
+        (e.g. ``docs/runs/experiments_quick``).
     chunk: ``run`` trains at most this many iterations per run and invocation (0: to
         the end); run again to continue. Default 0.
     rounds: ``run`` repeats the sweep up to this many times while runs are unfinished
@@ -27,8 +34,10 @@ Commands: ``list``; ``status <exp>`` (done / partial / missing per run, with fra
         ``submitit_local`` or ``submitit_slurm`` (``pip install equievo[cluster]``).
     episodes: matches per pair in the Ants Sumo tournament (``fig5_ants_sumo``). Default 10.
     metric: the curve ``plot`` draws. Default ``train/episode_return``.
-    out: where ``table`` and ``plot`` write. Default ``<root>/<preset>/reports`` (table),
-        ``docs/figures`` (plot).
+    x: the curve's axis, ``frames``, ``wall`` (training wall-clock time) or ``iteration``.
+    smooth: trailing moving average over this many iterations (0: off). Default 0.
+    out: where ``table`` and ``plot`` write. Default ``<store>/reports`` (table),
+        ``<store>/reports/figures`` (plot and report: PNG and PDF).
 Any other ``key=value`` with a dot (``collector.num_threads=1``,
 ``hydra.launcher.timeout_min=600``) goes to the training script as a Hydra override.
 
@@ -51,27 +60,54 @@ from pathlib import Path
 
 import numpy as np
 
-import plot as curves  # examples/plot.py
+from equievo.analysis import AGGREGATE, Run, RunGroup, group_runs
+from equievo.analysis.figures import output_paths, plot_groups
+from equievo.analysis.names import method_label
+from equievo.analysis.runs import AXES
 from equievo.configs import make_config, run_state
 from equievo.configs.experiments import DEFAULT_ROOT, EXPERIMENTS, Experiment, Summary, get_experiment, verdict
 from equievo.utils.checkpoint import load_checkpoint
+from equievo.utils.cli import help_text, wants_help
 
 log = logging.getLogger("equievo.experiments")
 
 EXAMPLES = Path(__file__).resolve().parent
-COMMANDS = ("list", "status", "run", "table", "plot")
-DEFAULTS = {"preset": "", "seeds": "", "variants": "", "root": DEFAULT_ROOT, "chunk": "0", "rounds": "1",
-            "launcher": "basic", "episodes": "10", "metric": "train/episode_return", "out": ""}
-USAGE = f"usage: experiments.py {{{'|'.join(COMMANDS)}}} [experiment] [key=value ...]; keys {sorted(DEFAULTS)}"
+COMMANDS = ("list", "status", "run", "table", "plot", "report")
+#: key -> (default, one-line help); ``--help`` lists them.
+ARGUMENTS = {
+    "preset": ("", "preset of the runs (default: the experiment's, quick)"),
+    "seeds": ("", "comma-separated seeds (default: the experiment's, 0,1,2)"),
+    "variants": ("", "comma-separated subset of the experiment's variants (default: all)"),
+    "root": (DEFAULT_ROOT, "the run store; runs are <root>/<preset>/<task>_<variant>_seed<k>"),
+    "store": ("", "the directory holding the runs themselves, instead of <root>/<preset> (e.g. docs/runs/...)"),
+    "chunk": ("0", "run: at most this many iterations per run and invocation (0: to the end)"),
+    "rounds": ("1", "run: repeat the sweep up to this many times while runs are unfinished"),
+    "launcher": ("basic", "run: Hydra's launcher, basic, submitit_local or submitit_slurm"),
+    "episodes": ("10", "run: matches per pair in the Ants Sumo tournament (fig5_ants_sumo)"),
+    "metric": ("train/episode_return", "plot: the logged curve to draw"),
+    "x": ("frames", f"plot: x axis, one of {list(AXES)} (wall: training wall-clock time)"),
+    "smooth": ("0", "plot: trailing moving average over this many iterations (0: off)"),
+    "out": ("", "table: directory (default <store>/reports); plot: figure directory (default <store>/reports/figures)"),
+}
+DEFAULTS = {k: d for k, (d, _) in ARGUMENTS.items()}
+USAGE = (f"usage: experiments.py {{{'|'.join(COMMANDS)}}} [experiment] [key=value ...]  "
+         f"(report: an experiment or all; experiments: {', '.join(EXPERIMENTS)})")
 
 
 def parse(argv: list[str]) -> tuple[str, Experiment | None, dict[str, str], list[str]]:
-    """``(command, experiment, arguments, overrides for the training script)``."""
+    """``(command, experiment, arguments, overrides for the training script)``; ``report all``
+    gives no experiment."""
+    if wants_help(argv):
+        print(help_text(USAGE, ARGUMENTS, "Any other key=value with a dot goes to the training script as a Hydra "
+                                          "override (collector.num_threads=1, hydra.launcher.timeout_min=600)."))
+        raise SystemExit(0)
     if not argv or argv[0] not in COMMANDS:
         raise SystemExit(USAGE)
     command, rest = argv[0], argv[1:]
     exp = None
-    if command != "list":
+    if command == "report" and rest and rest[0] == "all":
+        rest = rest[1:]
+    elif command != "list":
         if not rest or "=" in rest[0]:
             raise SystemExit(f"experiments.py {command}: name an experiment, one of {list(EXPERIMENTS)}")
         exp, rest = get_experiment(rest[0]), rest[1:]
@@ -97,12 +133,23 @@ def grid(exp: Experiment, args: dict[str, str]) -> tuple[str, list[int], list[st
     return args["preset"] or exp.preset, seeds, variants
 
 
+def store_dir(exp: Experiment, args: dict[str, str]) -> Path:
+    """The directory holding the runs: ``store=``, else ``<root>/<preset>``."""
+    return Path(args["store"]) if args["store"] else Path(args["root"]) / (args["preset"] or exp.preset)
+
+
+def run_dir(exp: Experiment, args: dict[str, str], variant: str, seed: int) -> Path:
+    """``<store>/<task>_<variant>_seed<k>``."""
+    return store_dir(exp, args) / exp.run_name(variant, seed)
+
+
 # ---- status --------------------------------------------------------------------------
 
 
-def run_status(exp: Experiment, variant: str, seed: int, preset: str, root: str, overrides=()) -> dict:
+def run_status(exp: Experiment, variant: str, seed: int, args: dict[str, str], overrides=()) -> dict:
     """One run's state, iteration and frames (done: from ``eval.json``; partial: ``last.pt``)."""
-    directory = exp.run_dir(variant, seed, preset, root)
+    preset, root = args["preset"] or exp.preset, args["root"]
+    directory = run_dir(exp, args, variant, seed)
     state = run_state(directory)
     run_overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]  # the launcher's, not the run's
     planned = make_config([*exp.overrides(variant, seed, preset, root), *run_overrides], exp.script).collector
@@ -119,7 +166,7 @@ def run_status(exp: Experiment, variant: str, seed: int, preset: str, root: str,
 
 def status(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
     preset, seeds, variants = grid(exp, args)
-    return [run_status(exp, v, s, preset, args["root"], overrides) for v in variants for s in seeds]
+    return [run_status(exp, v, s, args, overrides) for v in variants for s in seeds]
 
 
 def status_lines(exp: Experiment, rows: list[dict]) -> str:
@@ -138,7 +185,7 @@ def sweep_command(exp: Experiment, args: dict[str, str], overrides=()) -> list[s
     preset, seeds, variants = grid(exp, args)
     command = [sys.executable, str(EXAMPLES / f"{exp.script}.py"), "--multirun",
                f"variant={','.join(variants)}", f"seed={','.join(map(str, seeds))}", f"task={exp.task}",
-               f"preset={preset}", f"logging.output_dir={Path(args['root']) / preset}", "resume=auto",
+               f"preset={preset}", f"logging.output_dir={store_dir(exp, args)}", "resume=auto",
                f"chunk={int(args['chunk'])}"]  # fmt: skip
     if args["launcher"] != "basic":
         command.append(f"hydra/launcher={args['launcher']}")
@@ -159,8 +206,9 @@ def run(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
     return status(exp, args, overrides)
 
 
-def tournament_dir(exp: Experiment, preset: str, root: str, seed: int) -> Path:
-    return Path(root) / preset / "reports" / exp.name / f"tournament_seed{seed}"
+def tournament_dir(exp: Experiment, args: dict[str, str], seed: int) -> Path:
+    """``<store>/reports/<experiment>/tournament_seed<k>``."""
+    return store_dir(exp, args) / "reports" / exp.name / f"tournament_seed{seed}"
 
 
 def tournaments(exp: Experiment, args: dict[str, str], overrides=()) -> None:
@@ -169,8 +217,8 @@ def tournaments(exp: Experiment, args: dict[str, str], overrides=()) -> None:
 
     preset, seeds, variants = grid(exp, args)
     for seed in seeds:
-        out = tournament_dir(exp, preset, args["root"], seed)
-        dirs = [exp.run_dir(v, seed, preset, args["root"]) for v in variants]
+        out = tournament_dir(exp, args, seed)
+        dirs = [run_dir(exp, args, v, seed) for v in variants]
         if (out / "tournament.json").exists() or any(run_state(d) != "done" for d in dirs):
             continue
         checkpoints = ",".join(str(d / "checkpoints" / "last.pt") for d in dirs)
@@ -195,13 +243,13 @@ def measurements(exp: Experiment, args: dict[str, str]) -> dict[str, dict[str, l
     values: dict[str, dict[str, list[float]]] = {v: {"seeds": []} for v in variants}
     for variant in variants:
         for seed in seeds:
-            directory = exp.run_dir(variant, seed, preset, args["root"])
+            directory = run_dir(exp, args, variant, seed)
             if run_state(directory) != "done":
                 continue
             result = json.loads((directory / "eval.json").read_text())
             if exp.metric == "win_rate":
-                path = tournament_dir(exp, preset, args["root"], seed) / "tournament.json"
-                names = tournament_dir(exp, preset, args["root"], seed) / "variants.json"
+                path = tournament_dir(exp, args, seed) / "tournament.json"
+                names = tournament_dir(exp, args, seed) / "variants.json"
                 if not path.exists() or variant not in json.loads(names.read_text()):
                     continue
                 index = json.loads(names.read_text()).index(variant)
@@ -214,21 +262,47 @@ def measurements(exp: Experiment, args: dict[str, str]) -> dict[str, dict[str, l
     return values
 
 
+def variant_groups(exp: Experiment, args: dict[str, str]) -> dict[str, RunGroup]:
+    """Variant -> the group of its runs (``equievo.analysis.grouping``, the grouping of
+    ``plot.py`` and ``summarize.py``), for the variants with a run holding ``config.json``.
+
+    Raises:
+        SystemExit: if a variant's runs are not one group (e.g. runs of two presets or
+            other overrides under the variant's names), naming the groups.
+    """
+    _, seeds, variants = grid(exp, args)
+    found = {v: [Run.read(d) for s in seeds if ((d := run_dir(exp, args, v, s)) / "config.json").exists()]
+             for v in variants}
+    groups = group_runs([r for runs in found.values() for r in runs])
+    result = {}
+    for variant, runs in found.items():
+        mine = [g for g in groups if any(r.path in {m.path for m in g.runs} for r in runs)]
+        if len(mine) > 1:
+            raise SystemExit(f"experiments.py: the runs of variant {variant!r} are {len(mine)} different "
+                             f"configurations, expected one: {[(g.label, [str(r.path) for r in g.runs]) for g in mine]}")
+        if mine:
+            result[variant] = mine[0]
+    return result
+
+
 def table(exp: Experiment, args: dict[str, str]) -> dict:
-    """Per variant: mean and std over seeds, frames, seeds done; the claim and the verdict."""
+    """Per variant: mean and sample std over seeds, frames, seeds done; the claim and the verdict."""
     preset, seeds, _ = grid(exp, args)
     values = measurements(exp, args)
+    labels = {v: g.label for v, g in variant_groups(exp, args).items()}
     key = "win_rate" if exp.metric == "win_rate" else "return"
     rows, summaries = [], {}
     for variant, found in values.items():
         summary = Summary.of(found.get(key, []))
         summaries[variant] = summary
-        rows.append({"variant": variant, "seeds_done": found["seeds"], "frames": sorted(set(found.get("frames", []))),
+        rows.append({"variant": variant, "label": labels.get(variant, variant), "seeds_done": found["seeds"],
+                     "frames": sorted(set(found.get("frames", []))),
                      **{name: {"mean": Summary.of(v).mean, "std": Summary.of(v).std, "values": v}
                         for name, v in found.items() if name not in ("seeds", "frames")}})
     outcome, reason = verdict(summaries, exp.ordering, len(seeds)) if exp.ordering else ("not at this budget", "pictures")
     return {"experiment": exp.name, "figure": exp.figure, "preset": preset, "task": exp.task, "metric": key,
-            "claim": exp.claim, "ordering": list(exp.ordering), "verdict": outcome, "reason": reason, "rows": rows}
+            "claim": exp.claim, "ordering": list(exp.ordering), "verdict": outcome, "reason": reason, "rows": rows,
+            "aggregate": AGGREGATE}
 
 
 def markdown(result: dict, seeds: int) -> str:
@@ -240,13 +314,13 @@ def markdown(result: dict, seeds: int) -> str:
             f"{row[name]['mean']:.4g}"
     names = ["win_rate"] if result["metric"] == "win_rate" else ["return", "goals"]
     lines = [f"### {result['experiment']} ({result['figure']}, {result['task']}, preset {result['preset']})", "",
-             "| variant | seeds done | frames per run | " + " | ".join(f"{n} (mean ± std)" for n in names) + " |",
-             "|---" * (3 + len(names)) + "|"]
+             "| variant | method | seeds done | frames per run | " + " | ".join(f"{n} (mean ± std)" for n in names)
+             + " |", "|---" * (4 + len(names)) + "|"]
     for row in result["rows"]:
         frames = ", ".join(f"{f:,}" for f in row["frames"]) or "-"
-        lines.append(f"| {row['variant']} | {len(row['seeds_done'])}/{seeds} | {frames} | "
+        lines.append(f"| {row['variant']} | {row.get('label', row['variant'])} | {len(row['seeds_done'])}/{seeds} | {frames} | "
                      + " | ".join(cell(row, n) for n in names) + " |")
-    lines += ["", f"Claim: {result['claim']}", f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
+    lines += ["", f"± : {AGGREGATE}.", "", f"Claim: {result['claim']}", f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
               f"Verdict: **{result['verdict']}** ({result['reason']})", ""]
     return "\n".join(lines)
 
@@ -255,7 +329,7 @@ def write_table(exp: Experiment, args: dict[str, str]) -> tuple[str, dict]:
     result = table(exp, args)
     preset, seeds, _ = grid(exp, args)
     text = markdown(result, len(seeds))
-    out = Path(args["out"]) if args["out"] else Path(args["root"]) / preset / "reports"
+    out = Path(args["out"]) if args["out"] else store_dir(exp, args) / "reports"
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{exp.name}.md").write_text(text)
     (out / f"{exp.name}.json").write_text(json.dumps(result, indent=2))
@@ -265,18 +339,24 @@ def write_table(exp: Experiment, args: dict[str, str]) -> tuple[str, dict]:
 # ---- plot ----------------------------------------------------------------------------
 
 
+def figure_dir(exp: Experiment, args: dict[str, str]) -> Path:
+    """``out=``, else ``<store>/reports/figures`` (next to the runs)."""
+    return Path(args["out"]) if args["out"] else store_dir(exp, args) / "reports" / "figures"
+
+
 def plot_curves(exp: Experiment, args: dict[str, str]) -> Path:
-    """Mean +- std over seeds of ``metric`` per variant, against frames."""
-    preset, seeds, variants = grid(exp, args)
-    groups = {}
-    for variant in variants:
-        found = [c for s in seeds if (c := curves.run_curve(exp.run_dir(variant, s, preset, args["root"]), args["metric"]))]
-        if found:
-            groups[variant] = found
-    if not groups:
-        raise SystemExit(f"experiments.py plot: no run of {exp.name} logged {args['metric']!r} yet")
-    out = Path(args["out"] or "docs/figures") / f"{exp.name}_{args['metric'].replace('/', '_')}.png"
-    return curves.plot(groups, args["metric"], out, title=f"{exp.name} ({exp.figure}, preset {preset})")
+    """Mean and sample std over seeds of ``metric`` per variant (``equievo.analysis.figures``),
+    on the ``x=`` axis; writes ``<exp>_<metric>.png`` and ``.pdf``; returns the PNG."""
+    preset, _, _ = grid(exp, args)
+    groups = list(variant_groups(exp, args).values())
+    if args["x"] not in AXES:
+        raise SystemExit(f"experiments.py: x: expected one of {list(AXES)}, got {args['x']!r}")
+    out = figure_dir(exp, args) / f"{exp.name}_{args['metric'].replace('/', '_')}.png"
+    try:
+        return plot_groups(groups, args["metric"], out, axis=args["x"], window=int(args["smooth"]),
+                           title=f"{exp.name} ({exp.figure}, preset {preset})")[0]
+    except ValueError as error:
+        raise SystemExit(f"experiments.py plot: no run of {exp.name} logged {args['metric']!r} yet ({error})") from None
 
 
 def checkpoint_at(directory: Path, fraction: float) -> Path | None:
@@ -313,7 +393,7 @@ def plot_morphologies(exp: Experiment, args: dict[str, str], fractions=(0.25, 0.
     import matplotlib.pyplot as plt
 
     preset, seeds, variants = grid(exp, args)
-    runs = [(v, s) for v in variants for s in seeds if (exp.run_dir(v, s, preset, args["root"]) / "checkpoints").exists()]
+    runs = [(v, s) for v in variants for s in seeds if (run_dir(exp, args, v, s) / "checkpoints").exists()]
     if not runs:
         raise SystemExit(f"experiments.py plot: no run of {exp.name} has checkpoints yet")
     fig, axes = plt.subplots(len(runs), len(fractions), figsize=(3 * len(fractions), 2.4 * len(runs)), squeeze=False)
@@ -321,20 +401,77 @@ def plot_morphologies(exp: Experiment, args: dict[str, str], fractions=(0.25, 0.
         for col, fraction in enumerate(fractions):
             ax = axes[row][col]
             ax.axis("off")
-            path = checkpoint_at(exp.run_dir(variant, seed, preset, args["root"]), fraction)
+            path = checkpoint_at(run_dir(exp, args, variant, seed), fraction)
             if path is not None:
                 ax.imshow(evolved_body(path))
                 ax.set_title(f"{variant} s{seed} {path.stem}", fontsize=8)
     fig.tight_layout()
-    out = Path(args["out"] or "docs/figures") / f"{exp.name}.png"
+    out, *others = output_paths(figure_dir(exp, args) / f"{exp.name}.png")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    for path in (out, *others):
+        fig.savefig(path, dpi=150)
     plt.close(fig)
     return out
 
 
+# ---- report ------------------------------------------------------------------------
+
+
+def claims_markdown(results: list[dict], skipped: dict[str, str]) -> str:
+    """One row per experiment: the paper's claim, the measured means and the verdict."""
+    lines = ["# The paper's claims at this budget", "",
+             f"Final deterministic evaluation (sumo: tournament win rate), {AGGREGATE}. Written by "
+             "`python examples/experiments.py report all`; per-experiment tables in `<experiment>.md`.", "",
+             "| experiment | paper | claim | result | verdict |", "|---|---|---|---|---|"]
+    for r in results:
+        cells = []
+        for row in r["rows"]:
+            found = row.get(r["metric"])
+            if found is None:
+                continue
+            spread = f" ± {found['std']:.3g}" if len(found["values"]) > 1 else ""
+            cells.append(f"{row.get('label', row['variant'])} {found['mean']:.4g}{spread} (n={len(found['values'])})")
+        frames = sorted({f for row in r["rows"] for f in row["frames"]})
+        budget = f"; {', '.join(f'{f:,}' for f in frames)} frames per run" if frames else ""
+        lines.append(f"| `{r['experiment']}` | {r['figure']} | {r['claim']} | {'; '.join(cells) or '-'}{budget} | "
+                     f"**{r['verdict']}** ({r['reason']}) |")
+    lines += [f"| `{name}` | {get_experiment(name).figure} | {get_experiment(name).claim} | - | {why} |"
+              for name, why in skipped.items()]
+    return "\n".join(lines) + "\n"
+
+
+def report(exp: Experiment | None, args: dict[str, str]) -> str:
+    """Tables, curves (and Fig. 10's pictures) of one experiment or of all, from the runs
+    there are, and ``claims.md``: every claim, measured mean ± sample std, verdict."""
+    experiments = [exp] if exp is not None else list(EXPERIMENTS.values())
+    results, skipped, written = [], {}, []
+    for e in experiments:
+        e_args = {**args, "out": ""}
+        if e.metric == "morphology":
+            _, seeds, variants = grid(e, e_args)
+            if not any((run_dir(e, e_args, v, s) / "checkpoints").exists() for v in variants for s in seeds):
+                skipped[e.name] = f"not redrawn: no checkpoints under {store_dir(e, e_args)}"
+                continue
+            written.append(plot_morphologies(e, {**e_args, "out": args["out"]}))
+            continue
+        if not variant_groups(e, e_args):
+            skipped[e.name] = f"not run: no run under {store_dir(e, e_args)}"
+            continue
+        text, result = write_table(e, e_args)
+        results.append(result)
+        written.append(store_dir(e, e_args) / "reports" / f"{e.name}.md")
+        written.append(plot_curves(e, {**e_args, "out": args["out"]}))
+    store = store_dir(experiments[0], args)
+    (store / "reports").mkdir(parents=True, exist_ok=True)
+    claims = store / "reports" / "claims.md"
+    claims.write_text(claims_markdown(results, skipped))
+    return "\n".join([*map(str, written), str(claims), *(f"{n}: {why}" for n, why in skipped.items())])
+
+
 def main(argv: list[str]) -> object:
     command, exp, args, overrides = parse(argv)
+    if command == "report":
+        return report(exp, args)
     if command == "list":
         return "\n".join(f"{e.name}: {e.figure}, {e.script} {e.task}, variants {', '.join(e.variants)}; "
                          f"claim: {e.claim}" for e in EXPERIMENTS.values())

@@ -129,7 +129,8 @@ def test_table_gives_mean_std_frames_claim_and_verdict(tmp_path):
     row = {r["variant"]: r for r in result["rows"]}["evo"]
     assert row["return"]["mean"] == pytest.approx(301.0) and row["return"]["std"] == pytest.approx(1.0)
     assert row["seeds_done"] == [0, 1, 2] and row["frames"] == [128]
-    assert "| evo | 3/3 | 128 | 301 ± 1 | 0.5 ± 0 |" in text and "Verdict: **reproduced**" in text
+    assert "| evo | evo | 3/3 | 128 | 301 ± 1 | 0.5 ± 0 |" in text and "Verdict: **reproduced**" in text
+    assert "± : mean ± sample standard deviation over seeds (ddof=1)." in text
     assert json.loads((out / "fig4_ant_navigation.json").read_text())["verdict"] == "reproduced"
     (FIG4.run_dir("plain", 2, "tiny", tmp_path) / "eval.json").unlink()
     assert experiments.table(FIG4, args)["verdict"] == "not at this budget"
@@ -144,7 +145,7 @@ def test_sumo_table_reads_the_tournament_win_rates(tmp_path):
             _fake_run(exp.run_dir(variant, seed, "tiny", tmp_path), {"win_rate": 0.5})
         win = [[float(strength[a] > strength[b]) for b in names] for a in names]
         lose = [[float(strength[a] < strength[b]) for b in names] for a in names]
-        out = experiments.tournament_dir(exp, "tiny", str(tmp_path), seed)
+        out = experiments.tournament_dir(exp, {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny"}, seed)
         out.mkdir(parents=True)
         (out / "tournament.json").write_text(json.dumps({"players": names, "win_rate": win, "lose_rate": lose}))
         (out / "variants.json").write_text(json.dumps(names))
@@ -249,3 +250,51 @@ def test_submitit_local_launcher_runs_a_two_run_grid(tmp_path):
         result = json.loads((FIG4.run_dir("plain", seed, "tiny", tmp_path) / "eval.json").read_text())
         assert result["iteration"] == 1 and result["run"] == f"ant_navigation_plain_seed{seed}"
     assert list((tmp_path / "tiny" / ".submitit").iterdir())  # the jobs ran through submitit
+
+
+# ---- report, store=, grouping shared with plot.py, --help -------------------------------------
+
+
+def _store_run(store: Path, exp, variant: str, seed: int, preset: str, value: float) -> None:
+    """A finished run with config.json, curves and eval.json, as train.py writes them."""
+    from equievo.configs.experiments import VARIANTS
+
+    cfg = make_config([f"task={exp.task}", f"preset={preset}", f"seed={seed}", *VARIANTS[variant]])
+    run = store / exp.run_name(variant, seed)
+    for name, rows in (("train/episode_return", [value, value + 1]), ("time/frames", [64, 128]),
+                       ("time/collect_s", [1.0, 1.0]), ("time/update_s", [1.0, 1.0])):
+        (run / "scalars" / name).parent.mkdir(parents=True, exist_ok=True)
+        (run / "scalars" / f"{name}.csv").write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(rows)))
+    (run / "config.json").write_text(json.dumps(cfg.to_dict()))
+    (run / "eval.json").write_text(json.dumps({"iteration": 2, "frames": 128, "return_mean": value,
+                                               "goals_mean": 0.0, "episodes": 1}))
+
+
+def test_report_writes_tables_curves_and_the_claims_next_to_the_store(tmp_path):
+    store = tmp_path / "store"
+    for variant, value in {"equievo": 40.0, "evo": 30.0, "equi": 20.0, "plain": 10.0}.items():
+        for seed in (0, 1):
+            _store_run(store, FIG4, variant, seed, "tiny", value + seed)
+    text = experiments.main(["report", "fig4_ant_navigation", f"store={store}", "seeds=0,1", "preset=tiny"])
+    figure = store / "reports" / "figures" / "fig4_ant_navigation_train_episode_return"
+    assert figure.with_suffix(".png").exists() and figure.with_suffix(".pdf").exists()
+    claims = (store / "reports" / "claims.md").read_text()
+    assert "EquiEvo 40.5 ± 0.707 (n=2)" in claims and "**reproduced**" in claims and str(store) in text
+    table = (store / "reports" / "fig4_ant_navigation.md").read_text()
+    assert "| equievo | EquiEvo | 2/2 | 128 | 40.5 ± 0.707 |" in table
+
+
+def test_a_variant_whose_runs_are_two_configurations_is_refused(tmp_path):
+    store = tmp_path / "store"
+    _store_run(store, FIG4, "plain", 0, "tiny", 1.0)
+    _store_run(store, FIG4, "plain", 1, "quick", 2.0)  # another preset under the same variant name
+    with pytest.raises(SystemExit, match="2 different configurations"):
+        experiments.main(["plot", "fig4_ant_navigation", f"store={store}", "seeds=0,1", "variants=plain"])
+
+
+def test_help_lists_every_key(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        experiments.main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert all(f"  {key}=" in out for key in experiments.ARGUMENTS) and "report" in out
