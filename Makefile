@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test train bench clean
+.PHONY: install test train bench figures clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,10 @@ bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/policy_throughput.py
 	$(PY) benchmarks/train_throughput.py
+
+# Every figure of docs/results.md, and the suite's tables and claims.md, from the logs in docs/runs/.
+figures: $(STAMP)
+	$(PY) examples/figures.py root=docs/runs out=docs/figures
 
 clean:
 	rm -rf $(VENV) outputs
