@@ -18,6 +18,8 @@ from equievo.configs.task import TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
 METHOD_NAMES: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
 PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
 FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
+#: ``logging.backend`` names (``csv`` is always written).
+LOGGER_BACKENDS: tuple[str, ...] = ("csv", "wandb", "tensorboard")
 
 
 @dataclasses.dataclass
@@ -226,26 +228,41 @@ class LoggingConfig:
     """Where results go and how often.
 
     Attributes:
-        backend: ``csv`` (no account needed) or ``wandb``.
+        backend: the loggers, one name or a list (``logging.backend=[csv,wandb]``) of
+            :data:`LOGGER_BACKENDS`: ``csv`` is always written (the project's tools read
+            it) and implied; ``wandb`` and ``tensorboard`` (TorchRL's loggers) are added
+            beside it. Stored as a tuple, ``csv`` first.
         output_dir: root directory of runs (logs, checkpoints, videos).
         exp_name: run name; empty means ``<task>_<method>_seed<seed>``.
         wandb_project: wandb project name.
         wandb_offline: keep wandb offline (sync later with ``wandb sync``).
+        wandb_group: wandb run group (empty: none), e.g. one per experiment.
+        wandb_tags: wandb run tags.
+        wandb_entity: wandb entity (user or team; empty: the account's default).
         checkpoint_every: iterations between checkpoints (one is always written at the end).
         progress_bar: show a tqdm progress bar.
         eval_episodes: deterministic evaluation episodes at the end.
     """
 
-    backend: str = setting("csv", choices=("csv", "wandb"))
+    backend: Any = ("csv",)  # a name or a list of names: Hydra takes both (normalised below)
     output_dir: str = "outputs"
     exp_name: str = ""
     wandb_project: str = "equievo"
     wandb_offline: bool = True
+    wandb_group: str = ""
+    wandb_tags: tuple[str, ...] = ()
+    wandb_entity: str = ""
     checkpoint_every: int = setting(10, ge=1)
     progress_bar: bool = True
     eval_episodes: int = setting(5, ge=1)
 
     def __post_init__(self) -> None:
+        names = [self.backend] if isinstance(self.backend, str) else list(self.backend)
+        unknown = [n for n in names if n not in LOGGER_BACKENDS]
+        if unknown or not all(isinstance(n, str) for n in names):
+            raise ConfigError(f"logging.backend: expected one of {list(LOGGER_BACKENDS)} or a list of them, "
+                              f"got {self.backend!r}.")
+        self.backend = ("csv", *dict.fromkeys(n for n in names if n != "csv"))
         check_section(self, "logging")
 
 

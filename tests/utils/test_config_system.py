@@ -57,7 +57,7 @@ def test_typed_overrides():
     assert cfg.method.jsmlp is True and cfg.ppo.clip_value is None
     assert cfg.network.value_mlp == (128, 64) and cfg.task.forward_reward_weight == 5.0
     assert isinstance(cfg.task.forward_reward_weight, float)
-    assert cfg.collector.frames_per_batch == 8000 and cfg.logging.backend == "wandb"
+    assert cfg.collector.frames_per_batch == 8000 and cfg.logging.backend == ("csv", "wandb")
     assert cfg.task.goal_distance == (2.5, 3.0)
     assert make_config(["ppo.clip_value=0.3"]).ppo.clip_value == 0.3
     assert make_config(["method.jsmlp=yes"]).method.jsmlp is True  # OmegaConf's bool words
@@ -140,13 +140,24 @@ def test_errors_name_key_and_choices(args, pattern):
         ("selfplay.delta=1.0", r"selfplay.delta: expected a number >= 0 and < 1"),
         ("network.value_hidden=[64,0]", r"network.value_hidden: expected a number >= 1, got 0"),
         ("logging.checkpoint_every=0", r"logging.checkpoint_every"),
-        ("logging.backend=tensorboard", r"logging.backend: expected one of \['csv', 'wandb'\]"),
+        ("logging.backend=mlflow", r"logging.backend: expected one of \['csv', 'wandb', 'tensorboard'\]"),
+        ("logging.backend=[csv,mlflow]", r"logging.backend: expected one of .* got \['csv', 'mlflow'\]"),
         ("seed=-1", r"seed: expected a number >= 0"),
     ],
 )
 def test_out_of_range_values_are_refused_when_the_config_is_built(arg, pattern):
     with pytest.raises(ConfigError, match=pattern):
         make_config([arg])
+
+
+def test_logging_backends_are_a_list_with_csv_implied():
+    assert make_config([]).logging.backend == ("csv",)
+    assert make_config(["logging.backend=[wandb,tensorboard,wandb]"]).logging.backend == ("csv", "wandb", "tensorboard")
+    cfg = make_config(["logging.wandb_group=fig4", "logging.wandb_tags=[quick,ant]", "logging.wandb_entity=lab"])
+    assert (cfg.logging.wandb_group, cfg.logging.wandb_tags, cfg.logging.wandb_entity) == ("fig4", ("quick", "ant"), "lab")
+    old = make_config([]).to_dict()
+    old["logging"]["backend"] = "wandb"  # a config.json / checkpoint written before the list
+    assert Config.from_dict(old).logging.backend == ("csv", "wandb")
 
 
 def test_dict_round_trip_and_safety():
