@@ -181,7 +181,8 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
         env.base_env.generator.set_state(checkpoint["env_rng"])
     logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
                          project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
-                         config=cfg.to_dict())
+                         config=cfg.to_dict(), group=cfg.logging.wandb_group, tags=cfg.logging.wandb_tags,
+                         entity=cfg.logging.wandb_entity)
     bar = tqdm(total=iterations, disable=not cfg.logging.progress_bar, desc=cfg.run_name, unit="it")
     drawn = [0, 0]
 

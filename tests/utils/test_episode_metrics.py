@@ -143,7 +143,7 @@ def test_csv_logger(tmp_path):
     assert json.loads((tmp_path / "run1" / "config.json").read_text()) == {"ppo": {"epochs": 3}, "seed": 1}
     assert "ppo.epochs: 3" in (tmp_path / "run1" / "texts" / "hparams0.txt").read_text()
     with pytest.raises(ValueError, match="backend"):
-        make_logger("tensorboard", "x", tmp_path)
+        make_logger("mlflow", "x", tmp_path)
 
 
 @pytest.mark.slow
@@ -153,6 +153,6 @@ def test_wandb_logger_offline(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_SILENT", "true")
     sink = make_logger("wandb", "run2", tmp_path, config={"ppo": {"epochs": 3}})
     log_metrics(sink, {"train/episode_return": 1.0}, step=1)
-    sink.experiment.finish()
+    sink.shutdown()
     runs = list((tmp_path / "run2" / "wandb").glob("offline-run-*"))
     assert len(runs) == 1
