@@ -34,21 +34,30 @@ from equievo.envs import Morphology
 from equievo.evaluation import evaluate_policy, record_episode, save_video
 from equievo.utils.checkpoint import load_checkpoint
 from equievo.configs import Config
+from equievo.utils.cli import help_text, parse_key_values, wants_help
 from train import make_env, make_networks
 
 log = logging.getLogger("equievo.evaluate")
 
-DEFAULTS = {"checkpoint": "", "episodes": "10", "seed": "12345", "video": "true", "out": ""}
+#: key -> (default, one-line help); ``--help`` lists them.
+ARGUMENTS = {
+    "checkpoint": ("", "the checkpoint written by train.py (required; a train_sumo.py one plays its two sides)"),
+    "episodes": ("10", "deterministic (mean-action) evaluation episodes"),
+    "seed": ("12345", "seed of the evaluation envs"),
+    "video": ("true", "also film one episode (design stages, then control)"),
+    "out": ("", "output directory (default <run dir>/eval, next to the checkpoints)"),
+}
+DEFAULTS = {k: d for k, (d, _) in ARGUMENTS.items()}
+USAGE = "usage: evaluate.py checkpoint=<path> [key=value ...]"
 
 
 def parse(argv: list[str]) -> dict[str, str]:
-    """``key=value`` arguments over :data:`DEFAULTS`; unknown keys are an error."""
-    args = dict(DEFAULTS)
-    for item in argv:
-        key, sep, value = item.partition("=")
-        if not sep or key not in DEFAULTS:
-            raise SystemExit(f"evaluate.py: unknown argument {item!r}; expected key=value with key in {sorted(DEFAULTS)}")
-        args[key] = value
+    """``key=value`` arguments over :data:`DEFAULTS`; unknown keys are an error; ``--help``
+    prints every key and exits."""
+    if wants_help(argv):
+        print(help_text(USAGE, ARGUMENTS, __doc__))
+        raise SystemExit(0)
+    args = parse_key_values(argv, ARGUMENTS, "evaluate.py")
     if not args["checkpoint"]:
         raise SystemExit("evaluate.py: checkpoint=<path> is required")
     return args

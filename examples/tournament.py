@@ -30,6 +30,7 @@ from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
 from equievo.configs import METHODS, Config, MethodConfig
+from equievo.utils.cli import help_text, parse_key_values, wants_help
 from train_sumo import make_env, make_side_networks
 
 log = logging.getLogger("equievo.tournament")
@@ -49,14 +50,23 @@ def build_actor(config: dict, method: str, side: int):
     return actor, chosen.evolve
 
 
+#: key -> (default, one-line help); ``--help`` lists them.
+ARGUMENTS = {
+    "checkpoints": ("", "comma-separated train_sumo.py checkpoints (required); path:1 plays that run's side 1"),
+    "episodes": ("10", "matches per ordered pair (mean actions; the row player is agent 0)"),
+    "out": ("outputs/tournament", "output directory (tournament.json, .md, .png, match video)"),
+    "video": ("false", "film the first two players' first match (needs a MuJoCo GL backend)"),
+    "seed": ("12345", "seed of the arena"),
+    "envs": ("0", "arenas stepped at once per pair (0: min(episodes, 16))"),
+}
+
+
 def parse_args(argv: list[str]) -> dict:
-    """``key=value`` arguments with their defaults."""
-    args = {"checkpoints": "", "episodes": "10", "out": "outputs/tournament", "video": "false", "seed": "12345", "envs": "0"}
-    for item in argv:
-        key, sep, value = item.partition("=")
-        if not sep or key not in args:
-            raise SystemExit(f"unknown argument {item!r}; {USAGE}")
-        args[key] = value
+    """``key=value`` arguments with their defaults; ``--help`` prints every key and exits."""
+    if wants_help(argv):
+        print(help_text(USAGE, ARGUMENTS, __doc__))
+        raise SystemExit(0)
+    args = parse_key_values(argv, ARGUMENTS, "tournament.py")
     if not args["checkpoints"]:
         raise SystemExit(USAGE)
     return args
