@@ -19,7 +19,10 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
-              ("collector", "worker_cpus"): 1.0}
+              ("collector", "worker_cpus"): 1.0, ("logging", "wandb_group"): "", ("logging", "wandb_tags"): [],
+              ("logging", "wandb_entity"): ""}
+#: Fields whose stored form changed since: (section, field) -> the old value's new form.
+CHANGED_FIELDS = {("logging", "backend"): lambda old: [old] if isinstance(old, str) else old}
 #: Fields the fixture has and the schema dropped since (read back without them).
 REMOVED_FIELDS = {("collector", "device")}
 
@@ -28,6 +31,8 @@ def _without_removed(config: dict) -> dict:
     config = {k: dict(v) if isinstance(v, dict) else v for k, v in config.items()}
     for section, field in REMOVED_FIELDS:
         config[section].pop(field, None)
+    for (section, field), convert in CHANGED_FIELDS.items():
+        config[section][field] = convert(config[section][field])
     return config
 
 
