@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-input torch==2.13.0
-	$(PY) -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt -e ".[test,cluster,ray]"
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt -e ".[test,cluster,ray,tensorboard]"
 	touch $(STAMP)
 
 install: $(STAMP)
