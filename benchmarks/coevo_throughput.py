@@ -37,9 +37,9 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
-from equievo.envs.ant_navigation import AntNavigation
+from equievo.envs.tasks.navigation.ant import AntNavigation
 from equievo.episode import Stage
-from equievo.envs.design_stages import AttributeStage, StructureStage
+from equievo.envs.stages.design import AttributeStage, StructureStage
 
 logger = logging.getLogger("coevo_throughput")
 

@@ -29,7 +29,7 @@ from equievo import keys
 from torchrl.envs import Compose, TransformedEnv
 
 from equievo.envs import AntNavigation, AttributeStage, StructureStage
-from equievo.envs.physics import BatchedPhysics
+from equievo.envs.scene.physics import BatchedPhysics
 
 
 def _actions(steps: int, batch: int, max_nodes: int, seed: int = 0) -> torch.Tensor:

@@ -28,7 +28,7 @@ from equievo.modules import make_actor, make_critic
 from equievo.testing import random_graph_batch
 
 logger = logging.getLogger("policy_throughput")
-S, C, A = 26, 8, 5  # the AntNavigation layout (equievo.envs.observation)
+S, C, A = 26, 8, 5  # the AntNavigation layout (equievo.envs.morphology.observation)
 CASES = {
     "plain": dict(method="plain"),
     "evo+goal": dict(method="evo", frame="goal"),

@@ -30,8 +30,8 @@ import numpy as np
 import torch
 
 from equievo import keys
-from equievo.envs.physics import BatchedPhysics
-from equievo.envs.sumo import NUM_AGENTS, AntsSumo, pair_index
+from equievo.envs.scene.physics import BatchedPhysics
+from equievo.envs.tasks.sumo.env import NUM_AGENTS, AntsSumo, pair_index
 
 
 def _actions(steps: int, b: int, n: int, seed: int = 0) -> torch.Tensor:

@@ -45,7 +45,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from equievo.configs import Config, ConfigError
 from equievo.envs import AntNavigation, AttributeStage, HumanoidNavigation, StructureStage
-from equievo.envs.design_ops import AttributeBounds, HipTemplate
+from equievo.envs.morphology.design_ops import AttributeBounds, HipTemplate
 
 log = logging.getLogger(__name__)
 

@@ -27,7 +27,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.envs.sumo_outcome import Outcome
+from equievo.envs.tasks.sumo.outcome import Outcome
 
 logger = logging.getLogger(__name__)
 

@@ -41,7 +41,7 @@ from torch import nn
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.envs.sumo_outcome import Outcome
+from equievo.envs.tasks.sumo.outcome import Outcome
 
 NUM_SIDES = 2
 

@@ -44,11 +44,11 @@ from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
 from equievo.configs import Config, ConfigError, MethodConfig, finished_run, read_hydra_run, read_run, register_configs
-from equievo.envs import design_ops
-from equievo.envs.design_ops import AttributeBounds
-from equievo.envs.sumo import AntsSumo
-from equievo.envs.sumo_outcome import SumoRewardWeights, competevo_dense_weight
-from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.envs.morphology import design_ops
+from equievo.envs.morphology.design_ops import AttributeBounds
+from equievo.envs.tasks.sumo.env import AntsSumo
+from equievo.envs.tasks.sumo.outcome import SumoRewardWeights, competevo_dense_weight
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.matches import play_matches
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics

@@ -37,8 +37,8 @@ def test_envs_package_init_is_lazy():
     code = (
         "import sys\n"
         "from equievo.envs import Morphology\n"
-        "assert 'equievo.envs.physics' not in sys.modules\n"
-        "assert 'equievo.envs.sumo' not in sys.modules\n"
+        "assert 'equievo.envs.scene.physics' not in sys.modules\n"
+        "assert 'equievo.envs.tasks.sumo.env' not in sys.modules\n"
         "import equievo.envs as envs\n"
         "assert set(envs.__all__) <= set(dir(envs))\n"
         "for name in envs.__all__: getattr(envs, name)\n"

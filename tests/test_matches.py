@@ -8,9 +8,9 @@ from torchrl.envs import Compose, Transform, TransformedEnv
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.envs.sumo import AntsSumo
-from equievo.envs.sumo_stage import SumoAttributeStage
-from equievo.envs.sumo_outcome import Outcome
+from equievo.envs.tasks.sumo.env import AntsSumo
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.envs.tasks.sumo.outcome import Outcome
 from equievo.matches import AgentPolicies, match_step_limit, play_matches, record_match
 from equievo.modules import make_actor
 

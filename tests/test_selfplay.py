@@ -12,9 +12,9 @@ from torchrl.envs import TransformedEnv
 
 from equievo import keys
 from equievo.episode import Stage
-from equievo.envs.sumo import AntsSumo
-from equievo.envs.sumo_outcome import Outcome
-from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.envs.tasks.sumo.env import AntsSumo
+from equievo.envs.tasks.sumo.outcome import Outcome
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.modules import make_actor
 from equievo.selfplay import OpponentPool, SelfPlayPolicy, control_only, learner_rows, side_batch, side_metrics
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint

@@ -159,7 +159,7 @@ class TaskConfig:
 
     def structure_rules(self) -> dict[str, int]:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
-        from equievo.envs.presets import START_STRUCTURE_RULES
+        from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 
         rules = START_STRUCTURE_RULES.get(self.initial_morphology, {"root_max_children": 4, "min_remove_depth": 1})
         out = {"max_depth": self.max_depth, "max_children": self.max_children}

@@ -132,7 +132,7 @@ def make_pseudo_channels(
     """The ``PseudoChannels`` of a parity treatment, or ``None`` when there are none.
 
     ``"physical"`` takes the parities given, else the graph observation's
-    (``equievo.envs.observation.channel_parity``: its layout, task extras true). A
+    (``equievo.envs.morphology.observation.channel_parity``: its layout, task extras true). A
     graph narrower than that layout (a synthetic test graph) with no parities given
     has no known pseudo channels: every channel is taken as true (logged).
 
@@ -152,7 +152,7 @@ def make_pseudo_channels(
     if parity == "paper":
         return None
     if scalar_parity is None or vector_parity is None:
-        from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS, channel_parity
+        from equievo.envs.morphology.observation import NUM_SCALARS, NUM_VECTORS, channel_parity
 
         if num_scalars >= NUM_SCALARS and num_vectors >= NUM_VECTORS:
             default_s, default_v = channel_parity(num_scalars, num_vectors)

@@ -67,7 +67,7 @@ class PseudoChannels(nn.Module):
 
     Args:
         scalar_parity: per ``keys.NODE_SCALARS`` column ``+1`` (scalar) or ``-1``
-            (pseudoscalar), e.g. ``equievo.envs.observation.channel_parity()[0]``.
+            (pseudoscalar), e.g. ``equievo.envs.morphology.observation.channel_parity()[0]``.
         vector_parity: per ``keys.NODE_VECTORS`` channel ``+1`` (vector) or ``-1``
             (pseudovector).
 

@@ -33,8 +33,8 @@ from equievo.envs import (
     compile_scene,
     to_mjcf,
 )
-from equievo.envs.design_ops import attribute_dim
-from equievo.envs.export import to_dm_control
+from equievo.envs.morphology.design_ops import attribute_dim
+from equievo.envs.scene.export import to_dm_control
 from equievo.episode import EndReason, Stage
 
 N = 20

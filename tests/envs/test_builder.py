@@ -8,15 +8,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from equievo.envs.builder import (
+from equievo.envs.scene.builder import (
     SceneOptions,
     build_scene,
     compile_scene,
     kinematic_rest_height,
     to_mjcf,
 )
-from equievo.envs.morphology import Hinge, Morphology, MorphologyError, Node
-from equievo.envs.presets import PRESETS, preset
+from equievo.envs.morphology.tree import Hinge, Morphology, MorphologyError, Node
+from equievo.envs.morphology.presets import PRESETS, preset
 
 HUMANOID = SceneOptions(density=1000.0)
 

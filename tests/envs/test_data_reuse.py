@@ -10,8 +10,8 @@ from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
 from equievo.envs import AntNavigation, AttributeStage, StructureStage, preset
-from equievo.envs.builder import SceneOptions, compile_scene
-from equievo.envs.physics import BatchedPhysics
+from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.scene.physics import BatchedPhysics
 
 N = 32
 # Everything a step reads or an episode accumulates, beside the state itself.

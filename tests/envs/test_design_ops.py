@@ -1,4 +1,4 @@
-"""Tests of the batched morphology edits in equievo.envs.design_ops."""
+"""Tests of the batched morphology edits in equievo.envs.morphology.design_ops."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from equievo.envs import design_ops as D
-from equievo.envs.morphology import (
+from equievo.envs.morphology import design_ops as D
+from equievo.envs.morphology.tree import (
     BONE_KEY,
     DEPTH_KEY,
     GEAR_KEY,

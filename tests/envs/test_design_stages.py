@@ -1,4 +1,4 @@
-"""Tests of StructureStage and AttributeStage (equievo.envs.design_stages).
+"""Tests of StructureStage and AttributeStage (equievo.envs.stages.design).
 
 ``equievo.testing.StageContractEnv`` is a physics-free task env that follows
 docs/design.md §3 to the letter (no physics for design elements, model compiled at the
@@ -18,12 +18,12 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from equievo import keys
-from equievo.envs import design_ops as D
-from equievo.envs.builder import to_mjcf
-from equievo.envs.morphology import Morphology, stack_morphologies
-from equievo.envs.presets import preset
+from equievo.envs.morphology import design_ops as D
+from equievo.envs.scene.builder import to_mjcf
+from equievo.envs.morphology.tree import Morphology, stack_morphologies
+from equievo.envs.morphology.presets import preset
 from equievo.episode import Stage
-from equievo.envs.design_stages import AttributeStage, StructureStage
+from equievo.envs.stages.design import AttributeStage, StructureStage
 from equievo.testing import StageContractEnv
 
 N = 12
@@ -184,7 +184,7 @@ def test_contract_env_is_public_and_checked():
 
 
 def _ant_env(variant: str, batch: int = 3, **kwargs):
-    from equievo.envs.ant_navigation import AntNavigation
+    from equievo.envs.tasks.navigation.ant import AntNavigation
 
     morphology = "ant" if variant == "attribute" else "atomic"
     base = AntNavigation(batch_size=[batch], morphology=morphology, max_nodes=N, seed=0, num_threads=1, **kwargs)
@@ -251,7 +251,7 @@ def test_ant_navigation_collector_through_stages():
 
 
 def test_ant_navigation_compile_failure_ends_episode(monkeypatch):
-    from equievo.envs.morphology import MorphologyError
+    from equievo.envs.morphology.tree import MorphologyError
 
     base, env = _ant_env("attribute")
     real = base._compile_cached
@@ -276,7 +276,7 @@ def test_ant_navigation_compile_failure_ends_episode(monkeypatch):
 
 @pytest.mark.parametrize("variant", ["both", "attribute"])
 def test_first_design_observation_is_the_rest_pose(variant):
-    from equievo.envs.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
+    from equievo.envs.morphology.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
 
     base, env = _ant_env(variant, batch=3)
     for td in (env.reset(), env.reset(TensorDict({"_reset": torch.tensor([True, False, True])}, [3]))):

@@ -22,12 +22,12 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from equievo import keys
-from equievo.envs import design_ops as D
-from equievo.envs.builder import compile_scene
-from equievo.envs.morphology import Morphology, depth_from_parent, stack_morphologies
-from equievo.envs.presets import preset
+from equievo.envs.morphology import design_ops as D
+from equievo.envs.scene.builder import compile_scene
+from equievo.envs.morphology.tree import Morphology, depth_from_parent, stack_morphologies
+from equievo.envs.morphology.presets import preset
 from equievo.episode import Stage, stage_from_counters
-from equievo.envs.design_stages import AttributeStage, StructureStage
+from equievo.envs.stages.design import AttributeStage, StructureStage
 
 EPISODES = 2000
 N = 12
@@ -120,7 +120,7 @@ def test_random_episodes_through_ant_navigation():
     from torchrl.collectors import Collector
     from torchrl.envs import TransformedEnv
 
-    from equievo.envs.ant_navigation import AntNavigation
+    from equievo.envs.tasks.navigation.ant import AntNavigation
 
     batch, episode = 16, 5 + 1 + 3
     base = AntNavigation(batch_size=[batch], morphology="atomic", max_nodes=N, max_steps=3, seed=0, num_threads=1)
@@ -147,8 +147,8 @@ def _design_to_control(start: str, count: int, seed: int, **attribute_options):
     """Random structure (uniform over valid choices) and attribute (uniform in [-1, 1])
     actions for ``count`` bodies from ``start``; returns the env after the attribute step
     and the TensorDict of the first control step's input."""
-    from equievo.envs.ant_navigation import AntNavigation
-    from equievo.envs.presets import START_STRUCTURE_RULES
+    from equievo.envs.tasks.navigation.ant import AntNavigation
+    from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 
     gen = torch.Generator().manual_seed(seed)
     base = AntNavigation(batch_size=[count], morphology=start, max_nodes=N, seed=seed, num_threads=2)

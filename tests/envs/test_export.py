@@ -5,8 +5,8 @@ import pytest
 from dm_control import mjcf
 
 from equievo.envs import preset
-from equievo.envs.export import to_dm_control
-from equievo.envs.morphology import Hinge, Node
+from equievo.envs.scene.export import to_dm_control
+from equievo.envs.morphology.tree import Hinge, Node
 
 
 def _arena_with(model, pos):

@@ -16,8 +16,8 @@ from tensordict import TensorDictBase
 
 from equievo import keys
 from equievo.envs import AntNavigation, preset
-from equievo.envs.builder import SceneOptions, compile_scene
-from equievo.envs.morphology import (
+from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.morphology.tree import (
     BONE_KEY,
     DEPTH_KEY,
     GEAR_KEY,
@@ -28,14 +28,14 @@ from equievo.envs.morphology import (
     RADIUS_KEY,
     stack_morphologies,
 )
-from equievo.envs.observation import (
+from equievo.envs.morphology.observation import (
     BodyState,
     graph_observation,
     graph_observation_from_statics,
     morphology_statics,
     rest_pose_state,
 )
-from equievo.envs.physics import BatchedPhysics
+from equievo.envs.scene.physics import BatchedPhysics
 
 N = 32
 NAMES = ["ant", "humanoid", "atomic", "ant"]

@@ -14,9 +14,9 @@ from torchrl.envs.utils import check_env_specs
 from equievo import keys
 from equievo.envs import AttributeStage, HumanoidNavigation, preset
 from equievo.episode import EndReason, Stage
-from equievo.envs.builder import kinematic_rest_height
-from equievo.envs.humanoid_navigation import contact_cost
-from equievo.envs.navigation import GoalProcess
+from equievo.envs.scene.builder import kinematic_rest_height
+from equievo.envs.tasks.navigation.humanoid import contact_cost
+from equievo.envs.tasks.navigation.goals import GoalProcess
 
 N = 32
 

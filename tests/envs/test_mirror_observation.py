@@ -1,7 +1,7 @@
 """How the graph observation transforms under a physical mirror (docs/design.md "Reflections").
 
 Every claim is checked on real MuJoCo states: a body and its mirror image
-(``equievo.envs.mirror``) are compiled by equievo's builder, the mirrored state is set,
+(``equievo.testing.mirror``) are compiled by equievo's builder, the mirrored state is set,
 and the observations equievo computes are compared channel by channel, in float64.
 """
 
@@ -16,7 +16,7 @@ import torch
 
 from equievo import keys
 from equievo.envs import compile_scene, preset
-from equievo.envs.mirror import (
+from equievo.testing.mirror import (
     BODY_MIRROR,
     mirror_morphology,
     mirror_state,
@@ -24,8 +24,8 @@ from equievo.envs.mirror import (
     scene_observation,
     vertical_mirror,
 )
-from equievo.envs.morphology import Hinge, Morphology, Node
-from equievo.envs.observation import (
+from equievo.envs.morphology.tree import Hinge, Morphology, Node
+from equievo.envs.morphology.observation import (
     NUM_SCALARS,
     NUM_VECTORS,
     PSEUDOSCALAR_INDICES,

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from equievo import keys
-from equievo.envs.morphology import (
+from equievo.envs.morphology.tree import (
     MAX_HINGES,
     MORPHOLOGY_LEAVES,
     Hinge,
@@ -20,7 +20,7 @@ from equievo.envs.morphology import (
     depth_from_parent,
     stack_morphologies,
 )
-from equievo.envs.presets import PRESETS, preset
+from equievo.envs.morphology.presets import PRESETS, preset
 
 
 def _random_morphology(rng: random.Random, max_nodes: int = 12) -> Morphology:
@@ -360,8 +360,8 @@ def test_unknown_preset_lists_valid_names():
 
 
 def test_module_level_tables_are_read_only():
-    from equievo.envs import sumo
-    from equievo.envs.presets import START_STRUCTURE_RULES
+    from equievo.envs.tasks.sumo import env as sumo
+    from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 
     tables = [START_STRUCTURE_RULES, *START_STRUCTURE_RULES.values(), sumo._CONES]
     for table in tables:

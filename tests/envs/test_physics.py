@@ -1,4 +1,4 @@
-"""Batched physics stepping and the state gather (equievo.envs.physics, observation)."""
+"""Batched physics stepping and the state gather (equievo.envs.scene.physics, observation)."""
 
 
 import mujoco
@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from equievo.envs.builder import SceneOptions, compile_scene
-from equievo.envs.morphology import stack_morphologies
-from equievo.envs.observation import graph_observation, rest_pose_state
-from equievo.envs.physics import BatchedPhysics
-from equievo.envs.presets import preset
+from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.morphology.tree import stack_morphologies
+from equievo.envs.morphology.observation import graph_observation, rest_pose_state
+from equievo.envs.scene.physics import BatchedPhysics
+from equievo.envs.morphology.presets import preset
 
 
 def _physics(names, num_threads=2, frame_skip=3):

@@ -7,10 +7,10 @@ from torchrl.data import Composite, Unbounded
 
 from equievo import keys
 from equievo.envs import AntNavigation, AntsSumo, AttributeStage, HumanoidNavigation, SumoAttributeStage
-from equievo.envs.design_stages import group_shape
-from equievo.envs.navigation_task import NavigationTask
-from equievo.envs.scene_env import BatchedSceneEnv, end_reasons, mask_control
-from equievo.envs.task_inputs import check_nonnegative
+from equievo.envs.stages.design import group_shape
+from equievo.envs.tasks.navigation.task import NavigationTask
+from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
+from equievo.envs.inputs import check_nonnegative
 from equievo.episode import EndReason
 
 

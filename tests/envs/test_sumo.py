@@ -14,9 +14,9 @@ from torchrl.envs.utils import check_env_specs
 from equievo import keys
 from equievo.envs import SceneOptions, compile_scene, preset
 from equievo.episode import EndReason, Stage
-from equievo.envs.sumo import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS, AntsSumo, set_arena_radius, start_layout
-from equievo.envs.sumo_outcome import Outcome, SumoRewardWeights
-from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.envs.tasks.sumo.env import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS, AntsSumo, set_arena_radius, start_layout
+from equievo.envs.tasks.sumo.outcome import Outcome, SumoRewardWeights
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.matches import AgentPolicies
 from equievo.modules import make_actor, make_critic
 from equievo.objectives.advantage import make_advantage_module
@@ -472,7 +472,7 @@ def test_trim_padding_gives_the_same_rollout_bit_for_bit():
 
 
 def test_attribute_stage_scale_amplitudes_come_from_the_bounds():
-    from equievo.envs.design_ops import AttributeBounds
+    from equievo.envs.morphology.design_ops import AttributeBounds
 
     env = TransformedEnv(_env(1), SumoAttributeStage(bounds=AttributeBounds(size_scale=0.3, gear_scale=0.3)))
     td = env.reset()

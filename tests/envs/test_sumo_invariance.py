@@ -17,7 +17,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
-from equievo.envs.sumo import AntsSumo
+from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.matches import AgentPolicies
 from equievo.modules import make_actor, make_critic
 from equievo.testing import apply_og3, default_atol, max_abs_difference, random_og3_element, rotation_z

@@ -6,7 +6,7 @@ import math
 import pytest
 import torch
 
-from equievo.envs.sumo_outcome import (
+from equievo.envs.tasks.sumo.outcome import (
     Outcome,
     SumoRewardWeights,
     combine_terms,

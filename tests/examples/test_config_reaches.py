@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from equievo.envs import AttributeStage, StructureStage
-from equievo.envs.sumo_stage import SumoAttributeStage
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.configs import CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, TaskConfig, make_config
 
 import train  # noqa: E402  (examples/, see conftest.py)

@@ -1,7 +1,7 @@
 """A physically mirrored scene gets the mirrored action and the same value (docs/design.md "Reflections").
 
 The scenes are real MuJoCo states: a body and its mirror image built by equievo's
-builder (``equievo.envs.mirror``), observed by equievo's own observation code in
+builder (``equievo.testing.mirror``), observed by equievo's own observation code in
 float64. With ``parity="physical"`` (the default) the control means, actions and
 values agree to 1e-5 (in practice ~1e-15); the paper's formal treatment
 (``parity="paper"``) fails the same check: the negative control.
@@ -17,9 +17,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
 from equievo.envs import compile_scene, preset
-from equievo.envs.mirror import mirror_state, mirrored_observations, scene_observation, vertical_mirror
-from equievo.envs.morphology import Hinge, Morphology, Node
-from equievo.envs.observation import NUM_SCALARS, NUM_VECTORS
+from equievo.testing.mirror import mirror_state, mirrored_observations, scene_observation, vertical_mirror
+from equievo.envs.morphology.tree import Hinge, Morphology, Node
+from equievo.envs.morphology.observation import NUM_SCALARS, NUM_VECTORS
 from equievo.modules import make_actor, make_critic
 from equievo.testing import apply_og3, max_abs_difference, random_og3_element
 

@@ -9,7 +9,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
 from equievo.envs import AntNavigation
-from equievo.envs.design_stages import AttributeStage, StructureStage
+from equievo.envs.stages.design import AttributeStage, StructureStage
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.utils import EpisodeStatistics

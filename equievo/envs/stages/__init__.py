@@ -1,0 +1,1 @@
+"""The design stages: TorchRL transforms that edit the body before control starts."""

@@ -1,0 +1,1 @@
+"""Navigation tasks: the goal process, the navigation task base, Ant and Humanoid Navigation."""

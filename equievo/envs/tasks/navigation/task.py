@@ -1,0 +1,117 @@
+"""``NavigationTask``: the goal-reaching part shared by Ant and Humanoid Navigation (SPEC §7).
+
+Both tasks put a goal marker in the scene, draw a goal around the root at every control
+start (``navigation.GoalProcess``), pay for reaching it and then draw the next one from
+the current root, and measure progress as the decrease of the horizontal distance to
+the goal. The distance the next step's progress starts from is task state
+(``keys.TARGET_DISTANCE``, carried in the TensorDict beside ``keys.TARGET``).
+
+A task subclass checks its arguments, hands ``weights`` (``navigation.reward_weights``)
+and ``goals`` to the constructor, and provides:
+
+* ``_navigation_terms(state, action, stepped, distance, reached)``: its reward terms,
+  given the new horizontal distance ``[B]`` and the ``[B]`` mask of goals reached (the
+  previous distance is still ``_prev_distance``);
+* ``_draw_goals(ids, root)``: draws new goals for elements ``ids`` around ``root [k, 3]``
+  and restarts their distance measure;
+* ``_on_target_changed(ids)`` (``TaskState``'s hook): restarts the distance measure after
+  ``set_state`` or a carried target moved a body or a goal.
+
+How the two tasks measure a restarted distance differs (Ant in float64 from the root in
+``qpos``, Humanoid in float32 from the gathered root), so those two hooks stay theirs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+from tensordict.utils import NestedKey
+from torchrl.data import TensorSpec, Unbounded
+
+from equievo import keys
+from equievo.envs.tasks.task_env import MorphologyTaskEnv
+from equievo.envs.scene.builder import SceneOptions
+from equievo.envs.morphology.tree import Morphology
+from equievo.envs.tasks.navigation.goals import GoalProcess, horizontal_distance
+from equievo.envs.morphology.observation import BodyState
+
+
+class NavigationTask(MorphologyTaskEnv):
+    """Goal navigation on ``MorphologyTaskEnv`` (base class; see the module docstring).
+
+    Args:
+        batch_size: ``[B]``.
+        morphology: a preset name, a ``Morphology`` or a list of ``B`` of them.
+        weights: the checked reward weights ``{term: weight}``.
+        goals: where goals appear and when they count as reached.
+        **kwargs: further ``MorphologyTaskEnv`` arguments.
+    """
+
+    def __init__(
+        self,
+        batch_size: Sequence[int] | torch.Size,
+        morphology: str | Morphology | Sequence[Morphology | str],
+        *,
+        weights: dict[str, float],
+        goals: GoalProcess,
+        **kwargs,
+    ):
+        self.weights = weights
+        self.goals = goals
+        batch = torch.Size(batch_size)
+        self._prev_distance = torch.zeros(batch[0] if len(batch) == 1 else 1)
+        super().__init__(batch_size, morphology, **kwargs)
+
+    @property
+    def goal_distance(self) -> tuple[float, float]:
+        """``(low, high)`` horizontal distance of a new goal from the root (``self.goals``)."""
+        return self.goals.goal_distance
+
+    @property
+    def goal_radius(self) -> float:
+        """Horizontal distance under which a goal counts as reached (``self.goals``)."""
+        return self.goals.goal_radius
+
+    # ------------------------------------------------------------------ hooks
+    def _navigation_terms(
+        self, state: BodyState, action: Tensor, stepped: Tensor, distance: Tensor, reached: Tensor
+    ) -> dict[str, Tensor]:
+        """The task's reward terms ``{name: [B]}`` (see the module docstring)."""
+        raise NotImplementedError
+
+    def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:
+        """Draws new goals for elements ``ids`` around their root positions ``root [k, 3]``."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ MorphologyTaskEnv hooks
+    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
+        return dataclasses.replace(options, goal_marker=True)
+
+    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """The target and ``keys.TARGET_DISTANCE``, the distance the next step's progress starts from."""
+        return {**super()._task_state_specs(), keys.TARGET_DISTANCE: Unbounded(shape=(self.batch_size[0], 1))}
+
+    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
+        return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
+
+    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
+        self._draw_goals(ids, state.position[ids, 0])
+
+    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The task's terms; then the distance measure advances and reached goals are counted and redrawn."""
+        root = state.position[:, 0]
+        distance = horizontal_distance(self._target, root)
+        reached = stepped & self.goals.reached(distance)
+        terms = self._navigation_terms(state, action, stepped, distance, reached)
+        self._prev_distance = torch.where(stepped, distance, self._prev_distance)
+        if bool(reached.any()):
+            ids = reached.nonzero().squeeze(-1)
+            self._goals_reached[ids] += 1
+            self._draw_goals(ids, root[ids])
+        return terms
+
+
+__all__ = ["NavigationTask"]

@@ -1,0 +1,1 @@
+"""Ants Sumo: the two-agent env, its arena, outcome, observation and specs."""

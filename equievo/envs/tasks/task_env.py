@@ -1,0 +1,433 @@
+"""``MorphologyTaskEnv``: the batched TorchRL base of every single-agent 3DS-MB task.
+
+B independent MuJoCo scenes, one agent each, stepped together in C
+(``equievo.envs.scene.physics``). The morphology is data in the TensorDict
+(``keys.MORPHOLOGY``, part of the observation spec); the MuJoCo models and datas are
+runtime state that mirrors it. Design stages (docs/design.md §3) are handled here:
+elements whose input ``STAGE`` is not CONTROL run no physics and observe their edited
+morphology in its rest pose; when their counters reach 0 their control episode starts
+in the same step, on a model compiled from the input morphology.
+
+A task subclass sets ``reward_terms`` and overrides the hooks:
+
+* ``_task_scene_options(options)``: task objects in the scene (goal marker, arena).
+* ``_sample_start(ids)``: start root position, yaw and hinge noise (default:
+  ``U(-start_xy_range, start_xy_range)`` xy, uniform yaw, ``U(-start_noise, start_noise)``
+  on hinge positions and velocities, root height ``start_height`` plus
+  ``U(-start_height_noise, start_height_noise)``). ``_start_control`` then raises the
+  root to at least ``max(rest height, height_bounds[0]) + start_lift``, so no body starts
+  in the floor or below its own lower termination bound.
+* ``_reset_task(ids, state)``: task state at the start of a control episode (goal).
+* ``_task_rewards(state, action, stepped)``: reward terms ``{name: [B]}``.
+* ``_task_termination(state)``: terminated mask and ``EndReason`` (default: torso height
+  outside ``height_bounds``).
+* ``_target_position()``: ``[B, 3]`` world target read into the observation.
+* ``_task_state_specs()`` / ``_task_state()``: the per-episode task state under
+  ``keys.TASK`` (default: ``keys.TARGET``, the world goal) as specs and as the env's
+  ``[B, ...]`` copies.
+
+Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs
+(``equievo.envs.tasks.task_state``): the task state under ``keys.TASK`` and the episode
+counters are in the observation and the state spec and are read back from each step's
+input, so an env stepped from a TensorDict continues from what that TensorDict says.
+The physics state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's
+MuJoCo envs. The generator, design rebuilds, ``observe``, ``render`` and the masked
+control and end reasons of a step are ``equievo.envs.tasks.scene_env.BatchedSceneEnv``'s
+(shared with Ants Sumo); pictures of a morphology and MJCF export:
+``equievo.envs.tasks.task_views``; compiled models and observation statics per design:
+``equievo.envs.scene.model_cache``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Composite
+
+from equievo import keys
+from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.scene.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
+from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
+from equievo.envs.morphology.observation import (
+    VECTOR_CHANNEL_NAMES,
+    BodyState,
+    graph_observation_from_statics,
+    rest_pose_state,
+)
+from equievo.envs.scene.physics import BatchedPhysics
+from equievo.envs.scene.render import SceneRenderer
+from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
+from equievo.envs.inputs import (
+    check_batch_size,
+    check_nonnegative,
+    check_positive,
+    resolve_morphologies,
+    select_rows,
+    step_entry,
+)
+from equievo.envs.tasks.specs import task_specs
+from equievo.envs.tasks.task_state import TaskState
+from equievo.envs.tasks.task_views import SceneViews
+from equievo.episode import EndReason, Stage, stage_from_counters
+from equievo.keys import leaf
+
+_MODEL_CACHE_SIZE = 256
+
+
+class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
+    """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
+
+    Args:
+        batch_size: ``[B]``, the number of independent scenes.
+        morphology: a preset name, a ``Morphology``, or a list of ``B`` of them: each
+            element's initial morphology, restored on every reset.
+        max_nodes: padded node count ``N``.
+        timestep: physics timestep (s).
+        frame_skip: physics substeps per control step.
+        max_steps: control steps before truncation.
+        height_bounds: ``(low, high)`` root height outside which an episode terminates.
+        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        start_xy_range: half-width of the uniform start position in x and y.
+        start_height: root height at the start of control (m, absolute; 0.75 is the
+            paper's code's registered start position; Transform2Act uses 0.4).
+        start_height_noise: half-width of the uniform noise on ``start_height``
+            (Transform2Act: 0.1).
+        start_lift: least clearance of the start above both the body's rest height
+            (its lowest point on the floor) and the lower height bound.
+        integrator: MuJoCo integrator (``SceneOptions.integrator``).
+        scene_options: further scene settings; ``timestep`` and ``integrator`` above win.
+        num_threads: physics threads (``None``: all cores).
+        device: device of the output tensors (physics runs on the CPU).
+        seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
+    """
+
+    reward_terms: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        batch_size: Sequence[int] | torch.Size = (1,),
+        morphology: str | Morphology | Sequence[Morphology | str] = "ant",
+        *,
+        max_nodes: int = 32,
+        timestep: float = 0.003,
+        frame_skip: int = 5,
+        max_steps: int = 1000,
+        height_bounds: tuple[float, float] = (0.28, 0.8),
+        start_noise: float = 0.1,
+        start_xy_range: float = 1.0,
+        start_height: float = 0.75,
+        start_height_noise: float = 0.0,
+        start_lift: float = 0.02,
+        integrator: str = "RK4",
+        scene_options: SceneOptions | None = None,
+        num_threads: int | None = None,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ):
+        batch_size = check_batch_size(batch_size)
+        check_positive("max_nodes", max_nodes, integer=True)
+        check_positive("timestep", timestep)
+        check_positive("frame_skip", frame_skip, integer=True)
+        check_positive("max_steps", max_steps, integer=True)
+        low, high = (float(v) for v in height_bounds)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
+        check_nonnegative(
+            start_noise=start_noise, start_xy_range=start_xy_range, start_height=start_height,
+            start_height_noise=start_height_noise, start_lift=start_lift,
+        )  # fmt: skip
+        if num_threads is not None:
+            check_positive("num_threads", num_threads, integer=True)
+        super().__init__(
+            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
+            device=device, seed=seed,
+        )  # fmt: skip
+        b = batch_size[0]
+        self.height_bounds = (low, high)
+        self.start_noise = float(start_noise)
+        self.start_xy_range = float(start_xy_range)
+        self.start_height = float(start_height)
+        self.start_height_noise = float(start_height_noise)
+        self.start_lift = float(start_lift)
+        options = scene_options if scene_options is not None else SceneOptions()
+        self.scene_options = self._task_scene_options(
+            dataclasses.replace(options, timestep=float(timestep), integrator=integrator)
+        )
+        self._initial_morphologies = resolve_morphologies(morphology, b)
+        self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)
+        self._model_cache = ModelCache(_MODEL_CACHE_SIZE, on_evict=self._forget_model)
+        self._initial_models = []
+        pinned: dict[int, CompiledAgent] = {}
+        for i, morph in enumerate(self._initial_morphologies):
+            if id(morph) not in pinned:
+                pinned[id(morph)] = self._compile_cached(morph, content_key(self._initial_td[i]))
+            self._initial_models.append(pinned[id(morph)])
+        self._physics = BatchedPhysics(b, max_nodes, frame_skip, num_threads)
+        self._renderer = SceneRenderer()
+        self._goal_mocap = np.full(b, -1, dtype=np.int64)
+        self._morph = self._initial_td.clone()
+        self._statics = StaticsCache()
+        zeros = torch.zeros(b, dtype=torch.int64)
+        self._stage = torch.full((b,), int(Stage.CONTROL), dtype=torch.int64)
+        self._structure_left, self._attribute_left = zeros.clone(), zeros.clone()
+        self._steps, self._goals_reached, self._end_reason = zeros.clone(), zeros.clone(), zeros.clone()
+        self._target = torch.zeros(b, 3)
+        self._gravity = torch.tensor([0.0, 0.0, -1.0]).expand(b, 3).clone()
+        for i, compiled in enumerate(self._initial_models):
+            self._install(i, compiled)
+        self._physics.forward(range(b))
+        self._make_spec()
+
+    # ------------------------------------------------------------------ hooks
+    def _task_scene_options(self, options: SceneOptions) -> SceneOptions:
+        """Adds the task's objects to the scene options (default: unchanged)."""
+        return options
+
+    def _sample_start(self, count: int) -> dict[str, torch.Tensor]:
+        """Draws ``count`` start states: ``xy [k, 2]``, root height ``z [k]``, ``yaw [k]``, hinge
+        ``qpos``/``qvel`` noise ``[k, N, 3]`` (``z`` is raised later to the body's floor)."""
+        g, n = self._rng, self.max_nodes
+        return {
+            "xy": (torch.rand(count, 2, generator=g, dtype=torch.float64) * 2 - 1) * self.start_xy_range,
+            "z": self.start_height
+            + (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * self.start_height_noise,
+            "yaw": (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * math.pi,
+            "qpos": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
+            "qvel": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
+        }
+
+    def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
+        """Sets the task state (goal ...) of elements ``ids`` whose control episode starts."""
+
+    def _task_rewards(self, state: BodyState, action: torch.Tensor, stepped: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Reward terms ``{name: [B]}`` for the elements that ``stepped`` (others are zeroed)."""
+        raise NotImplementedError
+
+    def _task_termination(self, state: BodyState) -> tuple[torch.Tensor, torch.Tensor]:
+        """``[B]`` terminated mask and ``[B]`` ``EndReason``: torso height outside ``height_bounds``."""
+        height = state.position[:, 0, 2]
+        out = (height < self.height_bounds[0]) | (height > self.height_bounds[1])
+        return out, torch.full_like(self._steps, int(EndReason.OUT_OF_BOUNDS))
+
+    def _default_camera(self, index: int) -> int:
+        """The agent's tracking camera."""
+        return self._physics.indices[index].camera_id
+
+    def _target_position(self) -> torch.Tensor:
+        """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
+        return self._target
+
+    # ------------------------------------------------------------------ specs
+    def _make_spec(self) -> None:
+        specs = task_specs(self.batch_size[0], self.max_nodes, self.reward_terms)
+        observation = specs["observation"]
+        for key, spec in self._task_state_specs().items():
+            observation[key] = spec
+        self.observation_spec = observation
+        self.state_spec = Composite(
+            {key: observation[key].clone() for key in self._carried_state()}, shape=observation.shape
+        )
+        self.action_spec = specs["action"]
+        self.reward_spec = specs["reward"]
+        self.done_spec = specs["done"]
+
+    # ------------------------------------------------------------------ models
+    def _compile_cached(self, morph: Morphology, key: bytes) -> CompiledAgent:
+        """The compiled task scene of ``morph`` (``key``: its ``content_key``), from the cache."""
+        return self._model_cache.get(key, lambda: self._compile(morph))
+
+    def _compile(self, morph: Morphology) -> CompiledAgent:
+        model, scene = compile_scene([morph], self.scene_options, max_nodes=self.max_nodes)
+        return model, scene[0], int(scene.goal_mocap_id)
+
+    def _install(self, i: int, compiled: CompiledAgent) -> None:
+        """Makes element ``i`` run the compiled scene ``compiled``."""
+        model, index, mocap = compiled
+        self._physics.set_element(i, model, index)
+        self._goal_mocap[i] = mocap
+
+    def _adopt_design(self, i: int, row: TensorDictBase) -> None:
+        self._install(i, self._compile_cached(Morphology.from_tensordict(row), content_key(row)))
+
+    def _forget_model(self, model: mujoco.MjModel) -> None:
+        if hasattr(self, "_physics"):
+            self._physics.forget(model)
+
+    def _start_control(self, ids: list[int]) -> BodyState:
+        """Draws start states for elements ``ids`` (models already set) and resets their episode.
+
+        The root starts at the drawn height, raised where needed to ``start_lift`` above
+        both the body's rest height and the lower height bound.
+        """
+        draw = self._sample_start(len(ids))
+        xy, z, yaw = draw["xy"].numpy(), draw["z"].numpy(), draw["yaw"].numpy()
+        qnoise, vnoise = draw["qpos"].numpy(), draw["qvel"].numpy()
+        floor = self.height_bounds[0]
+        for j, i in enumerate(ids):
+            data, index = self._physics.datas[i], self._physics.indices[i]
+            adr = index.root_qpos_adr
+            height = max(float(z[j]), max(index.rest_height, floor) + self.start_lift)
+            data.qpos[adr : adr + 3] = (xy[j, 0], xy[j, 1], height)
+            data.qpos[adr + 3 : adr + 7] = (math.cos(yaw[j] / 2), 0.0, 0.0, math.sin(yaw[j] / 2))
+            valid = index.qpos_adr >= 0
+            data.qpos[index.qpos_adr[valid]] += qnoise[j][valid]
+            data.qvel[index.dof_adr[valid]] += vnoise[j][valid]
+        self._physics.forward(ids)
+        idx = torch.as_tensor(ids, dtype=torch.int64)
+        self._stage[idx] = int(Stage.CONTROL)
+        self._steps[idx] = 0
+        self._goals_reached[idx] = 0
+        self._end_reason[idx] = int(EndReason.RUNNING)
+        state = self._physics.body_state()
+        self._reset_task(idx, state)
+        return state
+
+    # ------------------------------------------------------------------ observation
+    def _state(self) -> tuple[BodyState, torch.Tensor]:
+        """The gathered physics state (non-finite elements zeroed) and its ``[B]`` finite mask."""
+        state = self._physics.body_state()
+        finite = self._physics.finite()
+        if bool(finite.all()):
+            return state, finite
+        return state.where(finite, state.zeros_like()), finite
+
+    def _output(
+        self,
+        state: BodyState,
+        design_rest: torch.Tensor | None,
+        terms: dict[str, torch.Tensor] | None = None,
+        done: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> TensorDict:
+        """Builds the output TensorDict of every element in one go.
+
+        Args:
+            state: the (finite) physics state.
+            design_rest: ``[B]`` bool, elements observed in their rest pose (design
+                stages); ``None``: none.
+            terms: reward terms ``{name: [B]}``; ``None`` at reset (terms written as 0,
+                no reward entry).
+            done: ``(terminated, truncated)`` ``[B]`` masks; ``None`` at reset.
+        """
+        valid = None
+        if design_rest is not None:
+            state = state.where(~design_rest, rest_pose_state(self._morph))
+            valid = ~design_rest
+        graph = graph_observation_from_statics(state, self._statics.get(self._morph), self._target_position(), valid)
+        source = {
+            leaf(keys.MORPHOLOGY): self._morph,
+            leaf(keys.OBSERVATION): {
+                leaf(keys.NODE_SCALARS): graph[leaf(keys.NODE_SCALARS)],
+                leaf(keys.NODE_VECTORS): graph[leaf(keys.NODE_VECTORS)],
+                leaf(keys.NODE_POSITIONS): graph[leaf(keys.NODE_POSITIONS)],
+                leaf(keys.GRAVITY): self._gravity,
+                leaf(keys.GOAL): graph[leaf(keys.GOAL)],
+                leaf(keys.ACTUATOR_MASK): self._morph[JOINT_MASK_KEY],
+            },
+            leaf(keys.DESIGN): self._design_entries(),
+            leaf(keys.INFO): {
+                leaf(keys.GOALS_REACHED): self._goals_reached.unsqueeze(-1).clone(),
+                leaf(keys.CONTROL_STEPS): self._steps.unsqueeze(-1).clone(),
+                leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
+            },
+            leaf(keys.REWARD_TERMS): self._term_entries(terms),
+            leaf(keys.TASK): {leaf(k): v.reshape(self.state_spec[k].shape).clone() for k, v in self._task_state().items()},
+        }
+        if terms is not None:
+            total = torch.stack([terms[name] for name in self.reward_terms], dim=-1).sum(-1, keepdim=True)
+            source[keys.REWARD] = total
+        if done is not None:
+            terminated, truncated = done
+            source[keys.DONE] = (terminated | truncated).unsqueeze(-1)
+            source[keys.TERMINATED] = terminated.unsqueeze(-1)
+            source[keys.TRUNCATED] = truncated.unsqueeze(-1)
+        # All values are fresh CPU tensors of batch [B]: skip TensorDict's checks.
+        out = TensorDict._new_unsafe(source, batch_size=self.batch_size, device=torch.device("cpu"))
+        return out if self.device == torch.device("cpu") else out.to(self.device)
+
+    # ------------------------------------------------------------------ EnvBase hooks
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        b = self.batch_size[0]
+        reset = tensordict.get(keys.RESET, None) if tensordict is not None else None
+        mask = torch.ones(b, dtype=torch.bool) if reset is None else reset.reshape(b).cpu().bool()
+        ids = mask.nonzero().squeeze(-1).tolist()
+        if ids:
+            self._morph = select_rows(~mask, self._morph, self._initial_td)
+            for i in ids:
+                self._install(i, self._initial_models[i])
+            self._structure_left[mask] = 0
+            self._attribute_left[mask] = 0
+            state = self._start_control(ids)
+            finite = self._physics.finite()
+            if not bool(finite.all()):
+                state = state.where(finite, state.zeros_like())
+        else:
+            state, _ = self._state()
+        design = self._design_scenes()
+        return self._output(state, design if bool(design.any()) else None)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        b = self.batch_size[0]
+        action = step_entry(tensordict, keys.ACTION, (b, self.max_nodes, 3)).detach().cpu()
+        self._load_carried_state(tensordict)
+        stage_in = tensordict.get(keys.STAGE, None)
+        stage_in = self._stage if stage_in is None else stage_in.reshape(b).cpu()
+        s_left = tensordict.get(keys.STRUCTURE_STEPS_LEFT, None)
+        a_left = tensordict.get(keys.ATTRIBUTE_STEPS_LEFT, None)
+        s_left = self._structure_left if s_left is None else s_left.reshape(b).cpu()
+        a_left = self._attribute_left if a_left is None else a_left.reshape(b).cpu()
+        control = stage_in == int(Stage.CONTROL)
+        design = ~control
+        any_design = bool(design.any())
+        starting = design & (s_left == 0) & (a_left == 0)
+        compile_failed = None
+        if any_design:
+            morph_in = tensordict.get(keys.MORPHOLOGY).detach().cpu()
+            self._morph = select_rows(control, self._morph, morph_in)
+            if bool(starting.any()):
+                compile_failed = self._rebuild(starting.nonzero().squeeze(-1).tolist())
+                if not bool(compile_failed.any()):
+                    compile_failed = None
+        # In place: the env is an nn.Module, whose attribute assignment is slow.
+        self._structure_left.copy_(s_left)
+        self._attribute_left.copy_(a_left)
+
+        ctrl, bad_action, stepped = mask_control(action, self._morph[JOINT_MASK_KEY], control)
+        if bool(stepped.any()):
+            self._physics.set_control(ctrl.flatten(1).numpy())  # float32 -> float64 on assignment: exact
+            self._physics.step(stepped.numpy())
+        self._steps.add_(stepped)
+
+        state, finite = self._state()
+        stepped_finite = stepped & finite
+        terms = self._task_rewards(state, ctrl, stepped_finite)
+        terms = {name: torch.where(stepped_finite, value, 0.0) for name, value in terms.items()}
+        out_of_task, task_reason = self._task_termination(state)
+        non_finite = stepped & ~finite
+        task_end = stepped_finite & out_of_task
+        terminated = non_finite | task_end | bad_action
+        if compile_failed is not None:
+            terminated = terminated | compile_failed
+        truncated = stepped & ~terminated & (self._steps >= self.max_steps)
+        self._end_reason.copy_(end_reasons(truncated, task_end, task_reason, non_finite, bad_action, compile_failed))
+        stage = stage_from_counters(s_left, a_left)
+        if compile_failed is not None:
+            stage = torch.where(compile_failed, int(Stage.CONTROL), stage)
+        self._stage.copy_(stage)
+
+        rest = design & ~starting if any_design else None
+        return self._output(state, rest, terms, (terminated, truncated))
+
+    # ------------------------------------------------------------------ user helpers
+    @property
+    def vector_channel_names(self) -> tuple[str, ...]:
+        """Name of each ``keys.NODE_VECTORS`` channel (``observation.VECTOR_LAYOUT``)."""
+        return VECTOR_CHANNEL_NAMES
+
+
+__all__ = ["MorphologyTaskEnv"]
