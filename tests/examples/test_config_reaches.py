@@ -67,7 +67,7 @@ TASK = {
     "forward_reward_weight": ("5", lambda e: _base(e).weights["forward"], 5.0),
     "healthy_z": ("[0.2,0.9]", lambda e: _base(e).height_bounds, (0.2, 0.9)),
     # the start fields: read from 4096 start states the built env draws (mean root height,
-    # half the height range, largest hinge noise); tests/envs/test_control_start.py checks
+    # half the height range, largest hinge noise); tests/envs/tasks/test_control_start.py checks
     # that a reset puts such draws into MjData
     "start": ("transform2act", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.4),
     "start_height": ("0.6", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.6),

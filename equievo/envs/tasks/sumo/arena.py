@@ -81,7 +81,7 @@ def set_arena_radius(model: mujoco.MjModel, scene: SceneIndex, radius: float) ->
 
     Writes ``geom_size``, ``geom_rbound``, ``geom_aabb`` and the arena's leaf of the
     world body's ``bvh_aabb``; the other fields of a compiled model do not depend on
-    the radius of a world geom (``tests/envs/test_sumo.py`` compares every array).
+    the radius of a world geom (``tests/envs/tasks/sumo/test_sumo.py`` compares every array).
 
     Args:
         model: the scene's model (owned by one element: it is edited in place).

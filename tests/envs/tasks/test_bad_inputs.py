@@ -238,7 +238,7 @@ def test_malformed_body_is_refused_the_same_way(target):
 def test_table_rows_name_existing_tests():
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     rows = [
         line for line in (root / "docs" / "bad_inputs.md").read_text().splitlines()
         if line.startswith("| ") and not line.startswith("| Bad input") and not line.startswith("| ---")

@@ -324,7 +324,7 @@ def test_benchmark_script_quick():
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "humanoid_env_throughput.py"
+    path = Path(__file__).resolve().parents[4] / "benchmarks" / "humanoid_env_throughput.py"
     spec = importlib.util.spec_from_file_location("humanoid_env_throughput", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
