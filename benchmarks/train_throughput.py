@@ -41,7 +41,7 @@ import env_throughput  # noqa: E402
 import train  # noqa: E402
 
 from equievo.objectives import ppo_update  # noqa: E402
-from equievo.utils.config import make_config  # noqa: E402
+from equievo.configs import make_config  # noqa: E402
 
 METHODS = ("plain", "equi", "evo", "equievo")
 

@@ -44,13 +44,15 @@ from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import Compose, TransformedEnv
 
 from equievo.configs import Config, ConfigError
-from equievo.envs import AntNavigation, AttributeStage, HumanoidNavigation, StructureStage
 from equievo.envs.morphology.design_ops import AttributeBounds, HipTemplate
+from equievo.envs.registry import environment_class, get_environment
+from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.envs.tasks.sumo.env import AntsSumo
+from equievo.envs.tasks.sumo.outcome import SumoRewardWeights
 
 log = logging.getLogger(__name__)
 
-#: Task registry name -> environment class of the single-agent tasks.
-TASK_ENVS = {"ant_navigation": AntNavigation, "humanoid_navigation": HumanoidNavigation}
 #: Where the env steps: MuJoCo runs on the CPU whatever ``device`` the networks use.
 ENV_DEVICE = torch.device("cpu")
 #: The message of a missing ``ray`` with ``collector.kind=ray``.
@@ -64,54 +66,84 @@ TRAJ_IDS = ("collector", "traj_ids")
 WEIGHT_SYNC_TIMEOUT = datetime.timedelta(minutes=10)
 
 
-def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
-    """The task env, with the design stages in front of it when the method evolves.
+def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) -> TransformedEnv:
+    """The task env of ``task.name`` (:mod:`equievo.envs.registry`), with the design stages
+    in front of it when the method evolves.
 
     Args:
         cfg: the run's config (``task.*``, ``method.evolve``, ``collector.num_threads``).
         num_envs: scenes stepped together (the env's batch size).
         seed: the env's seed.
+        evolve: whether the design stages run (default ``method.evolve``; Ants Sumo passes
+            whether either side evolves).
 
     Raises:
-        ValueError: naming ``task.name`` when it has no single-agent env here.
+        ValueError: naming ``task.name`` when no environment of that name is registered.
     """
     t = cfg.task
-    if t.name not in TASK_ENVS:
-        raise ValueError(f"task.name: no environment for {t.name!r}; choose one of {sorted(TASK_ENVS)}.")
-    start = t.start_state()
-    base = TASK_ENVS[t.name](
-        batch_size=[num_envs],
-        morphology=t.initial_morphology if cfg.method.evolve else t.fixed_morphology,
-        max_nodes=t.max_nodes,
-        timestep=t.timestep,
-        frame_skip=t.frame_skip,
-        max_steps=t.max_control_steps,
-        success_weight=t.success_reward,
-        distance_weight=t.distance_weight,
-        control_weight=t.ctrl_cost_weight,
-        survive_weight=t.survive_reward,
-        forward_weight=t.forward_reward_weight,
-        goal_distance=tuple(t.goal_distance),
-        goal_radius=t.goal_radius,
-        height_bounds=tuple(t.healthy_z),
-        start_height=start["start_height"],
-        start_height_noise=start["start_height_noise"],
-        start_noise=start["init_noise"],
-        num_threads=cfg.collector.num_threads,
-        seed=seed,
-        **task_env_options(cfg),
-    )
+    evolve = cfg.method.evolve if evolve is None else evolve
+    env_class = environment_class(t.name)
+    base = get_environment(t.name, **task_env_kwargs(cfg, num_envs, seed, evolve))
+    bounds = AttributeBounds(
+        bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
+        size_scale=t.size_scale, gear_scale=t.gear_scale,
+    )  # fmt: skip
     stages = []
-    if cfg.method.evolve and t.structure_steps > 0:
+    if env_class is AntsSumo:
+        if evolve and t.attribute_steps > 0:
+            stages.append(SumoAttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
+        return TransformedEnv(base, Compose(*stages))
+    if evolve and t.structure_steps > 0:
         hip = HipTemplate(hinges=t.hip_hinges)
         stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
-    if cfg.method.evolve and t.attribute_steps > 0:
-        bounds = AttributeBounds(
-            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-            size_scale=t.size_scale, gear_scale=t.gear_scale,
-        )
+    if evolve and t.attribute_steps > 0:
         stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
     return TransformedEnv(base, Compose(*stages))
+
+
+def task_env_kwargs(cfg: Config, num_envs: int, seed: int, evolve: bool) -> dict[str, Any]:
+    """The constructor arguments of ``task.name``'s env from ``task.*``."""
+    t = cfg.task
+    start = t.start_state()
+    common = {
+        "batch_size": [num_envs],
+        "morphology": t.initial_morphology if evolve else t.fixed_morphology,
+        "max_nodes": t.max_nodes,
+        "timestep": t.timestep,
+        "frame_skip": t.frame_skip,
+        "max_steps": t.max_control_steps,
+    }
+    if environment_class(t.name) is AntsSumo:
+        weights = SumoRewardWeights(
+            win_reward=t.win_reward, lose_penalty=t.lose_penalty, draw_penalty=t.draw_penalty,
+            control_weight=t.ctrl_cost_weight, push_weight=t.push_weight, move_weight=t.move_weight,
+            survive_weight=t.survive_reward,
+        )  # fmt: skip
+        return {
+            **common,
+            "arena_radius": tuple(t.arena_radius),
+            "weights": weights,
+            "start_noise": start["init_noise"],
+            "num_threads": cfg.collector.num_threads,
+            "seed": seed,
+        }
+    return {
+        **common,
+        "success_weight": t.success_reward,
+        "distance_weight": t.distance_weight,
+        "control_weight": t.ctrl_cost_weight,
+        "survive_weight": t.survive_reward,
+        "forward_weight": t.forward_reward_weight,
+        "goal_distance": tuple(t.goal_distance),
+        "goal_radius": t.goal_radius,
+        "height_bounds": tuple(t.healthy_z),
+        "start_height": start["start_height"],
+        "start_height_noise": start["start_height_noise"],
+        "start_noise": start["init_noise"],
+        "num_threads": cfg.collector.num_threads,
+        "seed": seed,
+        **task_env_options(cfg),
+    }
 
 
 def task_env_options(cfg: Config) -> dict:

@@ -27,6 +27,7 @@ from torch import nn
 
 from equievo import keys
 from equievo.matches import play_matches
+from equievo.utils.checkpoint import load_checkpoint
 
 logger = logging.getLogger(__name__)
 
@@ -97,8 +98,6 @@ def load_player(spec: str, build: Callable[[dict, str, int], tuple[nn.Module, bo
     Raises:
         KeyError: the checkpoint is not a two-sided sumo checkpoint (no ``"actors"``).
     """
-    from equievo.utils.checkpoint import load_checkpoint
-
     path, side = parse_player(spec)
     ckpt = load_checkpoint(path)
     if "actors" not in ckpt:

@@ -33,8 +33,9 @@ from equievo import keys
 from equievo.envs import Morphology
 from equievo.evaluation import evaluate_policy, record_episode, save_video
 from equievo.utils.checkpoint import load_checkpoint
-from equievo.configs import Config
-from train import make_env, make_networks
+from equievo.configs import config_from_dict
+from tournament import main as tournament
+from utils_train import make_env, make_networks
 
 log = logging.getLogger("equievo.evaluate")
 
@@ -58,12 +59,10 @@ def main(argv: list[str]) -> dict:
     args = parse(argv)
     ckpt_path = Path(args["checkpoint"])
     checkpoint = load_checkpoint(ckpt_path, required=("config", "iteration"))
-    cfg = Config.from_dict(checkpoint["config"])
+    cfg = config_from_dict(checkpoint["config"])
     out = Path(args["out"]) if args["out"] else ckpt_path.parent.parent / "eval"
     out.mkdir(parents=True, exist_ok=True)
     if "actors" in checkpoint:  # a train_sumo.py checkpoint: its two sides play (examples/tournament.py)
-        from tournament import main as tournament
-
         return tournament([f"checkpoints={ckpt_path},{ckpt_path}:1", f"episodes={args['episodes']}",
                            f"seed={args['seed']}", f"video={args['video']}", f"out={out}"])
 

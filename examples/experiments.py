@@ -291,12 +291,12 @@ def checkpoint_at(directory: Path, fraction: float) -> Path | None:
 def evolved_body(checkpoint_path: Path):
     """The body a checkpoint's actor designs with mean actions (seed 12345), as an RGB picture."""
     from equievo import keys
-    from equievo.configs import Config
+    from equievo.configs import config_from_dict
     from equievo.evaluation import record_episode
-    from train import make_env, make_networks
+    from utils_train import make_env, make_networks
 
     checkpoint = load_checkpoint(checkpoint_path, required=("config", "actor"))
-    cfg = Config.from_dict(checkpoint["config"])
+    cfg = config_from_dict(checkpoint["config"])
     env = make_env(cfg, 1, 12345)
     actor, _ = make_networks(cfg, env)
     actor.load_state_dict(checkpoint["actor"])

@@ -29,8 +29,8 @@ import torch
 from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
-from equievo.configs import METHODS, Config, MethodConfig
-from train_sumo import make_env, make_side_networks
+from equievo.configs import METHODS, MethodConfig, config_from_dict
+from utils_train import make_env, make_side_networks
 
 log = logging.getLogger("equievo.tournament")
 
@@ -39,7 +39,7 @@ USAGE = "usage: tournament.py checkpoints=a.pt,b.pt[:1],... [episodes=N] [out=DI
 
 def build_actor(config: dict, method: str, side: int):
     """A fresh actor of ``method`` with the checkpoint's network sizes (weights loaded by the caller)."""
-    cfg = Config.from_dict(config)
+    cfg = config_from_dict(config)
     chosen = cfg.method if side == 0 else cfg.selfplay.side_methods(cfg.method)[1]
     if chosen.name != method:
         chosen = MethodConfig(**METHODS[method])
@@ -67,7 +67,7 @@ def main(argv: list[str]) -> dict:
     specs = [s for s in args["checkpoints"].split(",") if s]
     episodes, seed = int(args["episodes"]), int(args["seed"])
     players = [load_player(spec, build_actor) for spec in specs]
-    cfg = Config.from_dict(players[0].config)
+    cfg = config_from_dict(players[0].config)
     torch.set_num_threads(cfg.collector.torch_threads)  # as in training: small tensors, 1 thread is fastest
     num_envs = int(args["envs"]) or min(episodes, 16)
 

@@ -40,15 +40,10 @@ from pathlib import Path
 import hydra
 import torch
 from omegaconf import DictConfig
-from torchrl.envs import Compose, TransformedEnv
 from tqdm import tqdm
 
-from equievo.configs import Config, ConfigError, MethodConfig, finished_run, read_hydra_run, read_run, register_configs
-from equievo.envs.morphology import design_ops
-from equievo.envs.morphology.design_ops import AttributeBounds
-from equievo.envs.tasks.sumo.env import AntsSumo
-from equievo.envs.tasks.sumo.outcome import SumoRewardWeights, competevo_dense_weight
-from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.configs import Config, ConfigError, finished_run, read_hydra_run, read_run, register_configs
+from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
@@ -56,48 +51,11 @@ from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_st
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.threads import intra_op_threads
-from train import configure_torch, make_collector, make_networks, make_objective, optimise
+from utils_train import configure_torch, make_collector, make_env, make_objective, make_side_networks, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 
 TASK = "ants_sumo"
-
-
-def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool) -> TransformedEnv:
-    """``AntsSumo`` from ``task.*``, with ``SumoAttributeStage`` in front when ``evolve``."""
-    t = cfg.task
-    weights = SumoRewardWeights(
-        win_reward=t.win_reward, lose_penalty=t.lose_penalty, draw_penalty=t.draw_penalty,
-        control_weight=t.ctrl_cost_weight, push_weight=t.push_weight, move_weight=t.move_weight,
-        survive_weight=t.survive_reward,
-    )  # fmt: skip
-    base = AntsSumo(
-        batch_size=[num_envs],
-        morphology=t.initial_morphology if evolve else t.fixed_morphology,
-        max_nodes=t.max_nodes,
-        timestep=t.timestep,
-        frame_skip=t.frame_skip,
-        max_steps=t.max_control_steps,
-        arena_radius=tuple(t.arena_radius),
-        weights=weights,
-        start_noise=t.start_state()["init_noise"],
-        num_threads=cfg.collector.num_threads,
-        seed=seed,
-    )
-    stages = []
-    if evolve and t.attribute_steps > 0:
-        bounds = AttributeBounds(
-            bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-            size_scale=t.size_scale, gear_scale=t.gear_scale,
-        )  # fmt: skip
-        stages.append(SumoAttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
-    return TransformedEnv(base, Compose(*stages))
-
-
-def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn.Module, torch.nn.Module]:
-    """One side's actor and critic (single-agent modules; they run on ``td["agents"][:, k]``)."""
-    dims = dict(env.base_env.graph_dims(), attribute_dim=design_ops.attribute_dim(cfg.task.attribute_mode))
-    return make_networks(cfg, method=method, dims=dims)
 
 
 def dense_weight(cfg: Config, iteration: int) -> float | None:

@@ -27,7 +27,7 @@ from equievo.configs.build import (
     to_config,
 )
 from equievo.configs.fields import ConfigError
-from equievo.configs.groups import METHODS, PRESETS, TASKS, register_configs
+from equievo.configs.groups import PRESETS, TASKS, register_configs
 from equievo.configs.schema import (
     CollectorConfig,
     Config,
@@ -37,6 +37,7 @@ from equievo.configs.schema import (
     PPOConfig,
     SelfPlayConfig,
 )
+from equievo.methods import METHODS
 from equievo.configs.task import (
     ATTRIBUTE_ONLY_TASKS,
     CONTACT_TASKS,

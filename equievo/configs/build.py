@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 from hydra import compose, initialize
 from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import OverrideType
 from hydra.errors import HydraException
@@ -31,6 +32,7 @@ from omegaconf.errors import OmegaConfBaseException
 from equievo.configs.fields import ConfigError
 from equievo.configs.groups import register_configs
 from equievo.configs.schema import Config
+from equievo.utils.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -244,8 +246,6 @@ def read_run(argv: Sequence[str], config_name: str = "train") -> tuple[Config, d
     Returns:
         ``(config, checkpoint)``; the checkpoint is ``None`` for a fresh run.
     """
-    from equievo.utils.checkpoint import load_checkpoint
-
     resume, rest = split_resume(argv)
     if not resume:
         return make_config(rest, config_name), None
@@ -257,8 +257,6 @@ def read_run(argv: Sequence[str], config_name: str = "train") -> tuple[Config, d
 
 def read_hydra_run(node: DictConfig, config_name: str = "train") -> tuple[Config, dict | None]:
     """:func:`read_run` inside ``@hydra.main``: ``node`` is Hydra's composed config."""
-    from hydra.core.hydra_config import HydraConfig
-
     overrides = list(HydraConfig.get().overrides.task)
     check_group_fields(overrides)
     if not node.get("resume"):
@@ -342,8 +340,6 @@ def auto_resume(cfg: Config, config_name: str = "train") -> tuple[Config, dict |
     Raises:
         ConfigError: if the checkpoint holds another run.
     """
-    from equievo.utils.checkpoint import load_checkpoint
-
     directory = run_directory(cfg)
     state = run_state(directory)
     if state == "done":

@@ -32,8 +32,9 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
-from equievo.configs.schema import METHOD_NAMES, PRESET_NAMES, Config
+from equievo.configs.schema import PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
+from equievo.methods import METHOD_NAMES, METHODS
 
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
 SCHEMA = "equievo_schema"
@@ -88,14 +89,6 @@ TASKS: Mapping[str, Callable[[], TaskConfig]] = MappingProxyType({
     "ant_navigation": _ant_navigation,
     "humanoid_navigation": _humanoid_navigation,
     "ants_sumo": _ants_sumo,
-})
-
-#: Method name -> the method fields it sets (the ablation switches stay user-settable).
-METHODS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
-    "plain": MappingProxyType({"name": "plain", "evolve": False, "frame": "none"}),
-    "equi": MappingProxyType({"name": "equi", "evolve": False, "frame": "learned"}),
-    "evo": MappingProxyType({"name": "evo", "evolve": True, "frame": "none"}),
-    "equievo": MappingProxyType({"name": "equievo", "evolve": True, "frame": "learned"}),
 })
 
 _TINY_WIDTHS = (8, 8)

@@ -14,10 +14,9 @@ from typing import Any
 
 from equievo.configs.fields import ConfigError, check_section, setting
 from equievo.configs.task import TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
+from equievo.methods import FRAMES, METHOD_NAMES, METHODS
 
-METHOD_NAMES: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
 PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
-FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
 
 
 @dataclasses.dataclass
@@ -214,8 +213,6 @@ class SelfPlayConfig:
 
     def side_methods(self, method: MethodConfig) -> tuple[MethodConfig, MethodConfig]:
         """The method configs of side 0 (``method``) and side 1."""
-        from equievo.configs.groups import METHODS
-
         if not self.opponent_method:
             return method, dataclasses.replace(method)
         return method, MethodConfig(**METHODS[self.opponent_method])
@@ -329,11 +326,3 @@ class Config:
             return value
 
         return plain(dataclasses.asdict(self))
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Config:
-        """Reads a dict written by :meth:`to_dict` (also the layout of checkpoints written
-        before the Hydra configs); see :func:`equievo.configs.config_from_dict`."""
-        from equievo.configs.build import config_from_dict
-
-        return config_from_dict(data)

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 
 from equievo.configs.fields import ConfigError, check_section, setting
+from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 
 #: The task registry's names (``task=<name>``; the group options in ``equievo.configs.groups``).
 TASK_NAMES: tuple[str, ...] = ("ant_navigation", "humanoid_navigation", "ants_sumo")
@@ -159,8 +160,6 @@ class TaskConfig:
 
     def structure_rules(self) -> dict[str, int]:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
-        from equievo.envs.morphology.presets import START_STRUCTURE_RULES
-
         rules = START_STRUCTURE_RULES.get(self.initial_morphology, {"root_max_children": 4, "min_remove_depth": 1})
         out = {"max_depth": self.max_depth, "max_children": self.max_children}
         for name in ("root_max_children", "min_remove_depth"):

@@ -10,7 +10,7 @@ from __future__ import annotations
 import importlib
 from types import MappingProxyType
 
-# public name -> module (under equievo.envs) that defines it
+# public name -> module that defines it (under equievo.envs unless it starts with "equievo.")
 _EXPORTS = MappingProxyType(
     {
         "AgentIndex": "scene.builder",
@@ -24,22 +24,26 @@ _EXPORTS = MappingProxyType(
         "Morphology": "morphology.tree",
         "MorphologyError": "morphology.tree",
         "MorphologyTaskEnv": "tasks.task_env",
-        "NUM_SCALARS": "morphology.observation",
-        "NUM_VECTORS": "morphology.observation",
+        "NUM_SCALARS": "equievo.channels",
+        "NUM_VECTORS": "equievo.channels",
         "Node": "morphology.tree",
         "Outcome": "tasks.sumo.outcome",
         "PRESETS": "morphology.presets",
-        "SCALAR_LAYOUT": "morphology.observation",
+        "SCALAR_LAYOUT": "equievo.channels",
         "SceneIndex": "scene.builder",
         "SceneOptions": "scene.builder",
         "SceneRenderer": "scene.render",
         "StructureStage": "stages.design",
         "SumoAttributeStage": "stages.sumo_attribute",
-        "VECTOR_LAYOUT": "morphology.observation",
+        "VECTOR_LAYOUT": "equievo.channels",
         "build_scene": "scene.builder",
         "compile_scene": "scene.builder",
+        "environment_class": "registry",
+        "environment_names": "registry",
+        "get_environment": "registry",
         "graph_observation": "morphology.observation",
         "preset": "morphology.presets",
+        "register_environment": "registry",
         "rest_pose_state": "morphology.observation",
         "stack_morphologies": "morphology.tree",
         "to_mjcf": "scene.builder",
@@ -53,7 +57,7 @@ def __getattr__(name: str):
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'equievo.envs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"equievo.envs.{module}"), name)
+    value = getattr(importlib.import_module(module if module.startswith("equievo.") else f"equievo.envs.{module}"), name)
     globals()[name] = value
     return value
 

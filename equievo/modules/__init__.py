@@ -2,7 +2,7 @@
 
 from equievo.modules.actor import CoEvolutionActor, StageActions, StageHeads
 from equievo.modules.critic import CoEvolutionCritic
-from equievo.modules.factories import FRAMES, METHODS, graph_dims, make_actor, make_critic, make_frame
+from equievo.modules.factories import FRAMES, METHOD_NAMES, graph_dims, make_actor, make_critic, make_frame
 from equievo.modules.frames import (
     GoalFrame,
     HeadingFrame,
@@ -29,7 +29,7 @@ __all__ = [
     "IdentityFrame",
     "JSMLP",
     "LocalReferenceFrame",
-    "METHODS",
+    "METHOD_NAMES",
     "MaskedNodeCategorical",
     "MaskedNormal",
     "SubequivariantFunction",

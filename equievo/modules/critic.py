@@ -17,7 +17,8 @@ from torch import nn
 
 from equievo import keys
 from equievo.modules.graph_conv import GraphConvNet
-from equievo.modules.inputs import NUM_STAGES, PseudoChannels, node_features, packed_node_features, read_graph
+from equievo.modules.inputs import NUM_STAGES, node_features, packed_node_features, read_graph
+from equievo.modules.pseudo import PseudoChannels
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.packed import PackedGraph
 from equievo.modules.subequivariant import make_mlp

@@ -26,19 +26,17 @@ import torch
 from torch import nn
 
 from equievo import keys
+from equievo.channels import NUM_SCALARS, NUM_VECTORS, channel_parity
+from equievo.methods import FRAMES, METHOD_NAMES, Frame, Method
 from equievo.modules.actor import CoEvolutionActor
 from equievo.modules.critic import CoEvolutionCritic
 from equievo.modules.frames import GoalFrame, HeadingFrame, IdentityFrame, LocalReferenceFrame
-from equievo.modules.inputs import PseudoChannels
 from equievo.modules.normalizer import GraphObsNormalizer
+from equievo.modules.pseudo import PseudoChannels
 
 logger = logging.getLogger(__name__)
 
-Method = Literal["plain", "equi", "evo", "equievo"]
-Frame = Literal["learned", "goal", "heading", "none"]
 Parity = Literal["physical", "paper"]
-METHODS: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
-FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
 PARITIES: tuple[str, ...] = ("physical", "paper")
 #: Vector channel used as ``v`` by the hand-crafted frames (linear velocity, docs/design.md §2).
 VELOCITY_CHANNEL = 1
@@ -90,7 +88,7 @@ def resolve_frame(method: str, frame: str | None, equivariant: bool | None, role
     """Maps (method, frame, equi switch) to a frame name; see the module docstring.
 
     Args:
-        method: one of ``METHODS``.
+        method: one of ``METHOD_NAMES``.
         frame: explicit frame or ``None``.
         equivariant: the ``equi_actor`` / ``equi_critic`` switch or ``None``.
         role: ``"actor"`` or ``"critic"`` (for error messages).
@@ -98,7 +96,7 @@ def resolve_frame(method: str, frame: str | None, equivariant: bool | None, role
     Returns:
         One of ``FRAMES``.
     """
-    _check_choice("method", method, METHODS)
+    _check_choice("method", method, METHOD_NAMES)
     if frame is not None:
         _check_choice("frame", frame, FRAMES)
     equi = equivariant if equivariant is not None else method in ("equi", "equievo")
@@ -132,7 +130,7 @@ def make_pseudo_channels(
     """The ``PseudoChannels`` of a parity treatment, or ``None`` when there are none.
 
     ``"physical"`` takes the parities given, else the graph observation's
-    (``equievo.envs.morphology.observation.channel_parity``: its layout, task extras true). A
+    (``equievo.channels.channel_parity``: its layout, task extras true). A
     graph narrower than that layout (a synthetic test graph) with no parities given
     has no known pseudo channels: every channel is taken as true (logged).
 
@@ -152,8 +150,6 @@ def make_pseudo_channels(
     if parity == "paper":
         return None
     if scalar_parity is None or vector_parity is None:
-        from equievo.envs.morphology.observation import NUM_SCALARS, NUM_VECTORS, channel_parity
-
         if num_scalars >= NUM_SCALARS and num_vectors >= NUM_VECTORS:
             default_s, default_v = channel_parity(num_scalars, num_vectors)
         else:

@@ -32,16 +32,12 @@ and the fallbacks), so ``O -> R O`` for the physical mirror too, and
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import nn
 
 from equievo.modules.message_passing import SubequivariantGNN
 from equievo.modules.packed import PackedGraph
-
-if TYPE_CHECKING:
-    from equievo.modules.inputs import PseudoChannels
+from equievo.modules.pseudo import PseudoChannels
 
 
 def canonicalize(frame: torch.Tensor, vectors: torch.Tensor) -> torch.Tensor:

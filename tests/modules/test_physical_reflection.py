@@ -19,7 +19,7 @@ from equievo import keys
 from equievo.envs import compile_scene, preset
 from equievo.testing.mirror import mirror_state, mirrored_observations, scene_observation, vertical_mirror
 from equievo.envs.morphology.tree import Hinge, Morphology, Node
-from equievo.envs.morphology.observation import NUM_SCALARS, NUM_VECTORS
+from equievo.channels import NUM_SCALARS, NUM_VECTORS
 from equievo.modules import make_actor, make_critic
 from equievo.testing import apply_og3, max_abs_difference, random_og3_element
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from equievo.configs import METHODS, PRESETS, TASKS, Config, make_config
+from equievo.configs import METHODS, PRESETS, TASKS, config_from_dict, make_config
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
 # a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
@@ -50,7 +50,7 @@ def test_resolved_config_equals_the_old_one(combination):
     assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (expected["frames_per_env"], expected["total_frames"])
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
     assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
-    assert Config.from_dict(expected["config"]) == cfg  # an old-layout dict reads back to the same object
+    assert config_from_dict(expected["config"]) == cfg  # an old-layout dict reads back to the same object
 
 
 def test_a_checkpoint_of_the_running_experiments_loads():
@@ -62,7 +62,7 @@ def test_a_checkpoint_of_the_running_experiments_loads():
         pytest.skip("docs/runs checkpoint not in this checkout")
     checkpoint = load_checkpoint(path)
     assert "resume" not in checkpoint["config"]
-    cfg = Config.from_dict(checkpoint["config"])
+    cfg = config_from_dict(checkpoint["config"])
     assert (cfg.preset, cfg.task.name, cfg.method.name, cfg.run_name) == (
         "standard", "ant_navigation", "equievo", RUN.name)
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
@@ -83,7 +83,7 @@ def test_resuming_a_checkpoint_of_the_running_experiments_takes_field_overrides(
     saved = load_checkpoint(path)["config"]
     cfg = resume_config(saved, ["collector.iterations=60", "logging.progress_bar=true"], str(path))
     assert (cfg.collector.iterations, cfg.logging.progress_bar, cfg.resume) == (60, True, str(path))
-    assert cfg.ppo == Config.from_dict(saved).ppo and cfg.run_name == RUN.name
+    assert cfg.ppo == config_from_dict(saved).ppo and cfg.run_name == RUN.name
     with pytest.raises(ConfigError, match="collector.iterations: expected a number >= 1"):
         resume_config(saved, ["collector.iterations=0"])
 
@@ -103,7 +103,7 @@ def test_a_checkpoint_of_the_running_experiments_loads_into_its_networks():
     if not path.exists():
         pytest.skip("docs/runs checkpoint not in this checkout")
     checkpoint = load_checkpoint(path)
-    cfg = Config.from_dict(checkpoint["config"])
+    cfg = config_from_dict(checkpoint["config"])
     assert cfg.network.parity == "paper"
     env = train.make_env(cfg, 2, 0)
     actor, critic = train.make_networks(cfg, env)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from equievo.configs import Config, ConfigError, make_config
+from equievo.configs import ConfigError, config_from_dict, make_config
 
 
 def test_ants_sumo_defaults_follow_the_spec():
@@ -35,7 +35,7 @@ def test_opponent_method_alias_sets_side_one():
     same = make_config(["task=ants_sumo", "preset=tiny", "method=evo"])
     assert [m.name for m in same.selfplay.side_methods(same.method)] == ["evo", "evo"]
     assert same.run_name == "ants_sumo_evo_seed0"
-    assert Config.from_dict(cfg.to_dict()).selfplay.opponent_method == "plain"
+    assert config_from_dict(cfg.to_dict()).selfplay.opponent_method == "plain"
 
 
 @pytest.mark.parametrize(
@@ -59,7 +59,7 @@ def test_sumo_errors_name_the_field(args, pattern):
 def test_old_checkpoint_configs_without_selfplay_still_load():
     data = make_config(["preset=tiny"]).to_dict()
     del data["selfplay"], data["resume"]
-    assert Config.from_dict(data).selfplay.delta == 0.5
+    assert config_from_dict(data).selfplay.delta == 0.5
 
 
 def test_paper_and_standard_presets_keep_the_sumo_episode_length():

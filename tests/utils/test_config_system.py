@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from equievo.configs import METHODS, PRESETS, TASKS, Config, ConfigError, make_config
+from equievo.configs import METHODS, PRESETS, TASKS, ConfigError, config_from_dict, make_config
 from equievo.utils.checkpoint import check_weights_only_safe
 
 
@@ -154,20 +154,20 @@ def test_dict_round_trip_and_safety():
     data = cfg.to_dict()
     check_weights_only_safe(data)
     assert json.loads(json.dumps(data)) == data
-    back = Config.from_dict(json.loads(json.dumps(data)))
+    back = config_from_dict(json.loads(json.dumps(data)))
     assert back == cfg
     assert back.network.value_mlp == (16,)
     data["ppo"]["epochs"] = "three"
     with pytest.raises(ConfigError, match=r"(?s)Integer.*full_key: ppo.epochs"):
-        Config.from_dict(data)
+        config_from_dict(data)
     data["ppo"]["epochs"] = 3
     data["ppo"]["epoch"] = 3
     with pytest.raises(ConfigError, match=r"(?s)Key 'epoch' not in 'PPOConfig'"):
-        Config.from_dict(data)
+        config_from_dict(data)
     data["ppo"].pop("epoch")
     data["task"]["goal_radius"] = math.nan
     with pytest.raises(ConfigError, match="task.goal_radius"):
-        Config.from_dict(data)
+        config_from_dict(data)
 
 
 def test_run_name_and_registries():

@@ -17,7 +17,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 
 from equievo import keys
-from equievo.envs.morphology.observation import NUM_SCALARS, NUM_VECTORS
+from equievo.channels import NUM_SCALARS, NUM_VECTORS
 from equievo.episode import Stage
 from equievo.keys import leaf
 

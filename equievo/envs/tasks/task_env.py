@@ -54,12 +54,8 @@ from equievo import keys
 from equievo.envs.scene.builder import SceneOptions, compile_scene
 from equievo.envs.scene.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
 from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
-from equievo.envs.morphology.observation import (
-    VECTOR_CHANNEL_NAMES,
-    BodyState,
-    graph_observation_from_statics,
-    rest_pose_state,
-)
+from equievo.envs.morphology.observation import BodyState, graph_observation_from_statics, rest_pose_state
+from equievo.channels import VECTOR_CHANNEL_NAMES
 from equievo.envs.scene.physics import BatchedPhysics
 from equievo.envs.scene.render import SceneRenderer
 from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
@@ -426,7 +422,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
     # ------------------------------------------------------------------ user helpers
     @property
     def vector_channel_names(self) -> tuple[str, ...]:
-        """Name of each ``keys.NODE_VECTORS`` channel (``observation.VECTOR_LAYOUT``)."""
+        """Name of each ``keys.NODE_VECTORS`` channel (``equievo.channels.VECTOR_LAYOUT``)."""
         return VECTOR_CHANNEL_NAMES
 
 

@@ -25,14 +25,7 @@ from equievo.testing.mirror import (
     vertical_mirror,
 )
 from equievo.envs.morphology.tree import Hinge, Morphology, Node
-from equievo.envs.morphology.observation import (
-    NUM_SCALARS,
-    NUM_VECTORS,
-    PSEUDOSCALAR_INDICES,
-    SCALAR_LAYOUT,
-    VECTOR_LAYOUT,
-    channel_parity,
-)
+from equievo.channels import NUM_SCALARS, NUM_VECTORS, PSEUDOSCALAR_INDICES, SCALAR_LAYOUT, VECTOR_LAYOUT, channel_parity
 
 N = 12
 FOUR_LEG_SWAP = np.array([0, 4, 3, 2, 1])  # fl <-> fr, bl <-> br (y -> -y)

@@ -276,7 +276,7 @@ def test_ant_navigation_compile_failure_ends_episode(monkeypatch):
 
 @pytest.mark.parametrize("variant", ["both", "attribute"])
 def test_first_design_observation_is_the_rest_pose(variant):
-    from equievo.envs.morphology.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
+    from equievo.channels import SCALAR_LAYOUT, VECTOR_LAYOUT
 
     base, env = _ant_env(variant, batch=3)
     for td in (env.reset(), env.reset(TensorDict({"_reset": torch.tensor([True, False, True])}, [3]))):

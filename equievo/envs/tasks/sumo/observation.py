@@ -23,14 +23,8 @@ from tensordict import TensorDictBase
 
 from equievo import keys
 from equievo.envs.morphology.tree import JOINT_MASK_KEY, NODE_MASK_KEY
-from equievo.envs.morphology.observation import (
-    NUM_SCALARS,
-    NUM_VECTORS,
-    VECTOR_CHANNEL_NAMES,
-    BodyState,
-    graph_observation,
-    rest_pose_state,
-)
+from equievo.envs.morphology.observation import BodyState, graph_observation, rest_pose_state
+from equievo.channels import NUM_SCALARS, NUM_VECTORS, VECTOR_CHANNEL_NAMES
 from equievo.envs.tasks.sumo.arena import NUM_AGENTS
 from equievo.keys import leaf
 

@@ -12,7 +12,7 @@ from torchrl.envs.utils import check_env_specs
 from equievo import keys
 from equievo.envs import AntNavigation, Morphology, MorphologyError, preset
 from equievo.episode import EndReason, Stage
-from equievo.envs.morphology.observation import SCALAR_LAYOUT, VECTOR_LAYOUT
+from equievo.channels import SCALAR_LAYOUT, VECTOR_LAYOUT
 
 
 def _env(b=2, **kwargs):
@@ -344,7 +344,7 @@ def test_benchmark_script_quick():
 def test_heading_channel_is_the_root_x_axis_in_world():
     import mujoco
 
-    from equievo.envs.morphology.observation import VECTOR_CHANNEL_NAMES
+    from equievo.channels import VECTOR_CHANNEL_NAMES
 
     env = AntNavigation(batch_size=[2], seed=3, num_threads=1)
     td = env.reset()
