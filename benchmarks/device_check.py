@@ -26,6 +26,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 import train  # noqa: E402
+import utils_train  # noqa: E402
 
 from equievo.collectors import ENV_DEVICE  # noqa: E402
 from equievo.utils.checkpoint import load_checkpoint  # noqa: E402
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"device_check: CUDA is not available here, nothing to check for --device {args.device}")
         raise SystemExit(2)
     seen = {"losses": 0, "batches": 0, "envs": 0}
-    make_networks, make_collector, ppo_update = train.make_networks, train.make_collector, train.ppo_update
+    make_networks, make_collector, ppo_update = train.make_networks, train.make_collector, utils_train.ppo_update
 
     def on_device(tensors, what):
         wrong = {t.device for t in tensors if t.device.type != device.type}
@@ -78,14 +79,14 @@ def main(argv: list[str] | None = None) -> dict:
         seen["losses"] += 1
         return loss_td, applied
 
-    train.make_networks, train.make_collector, train.ppo_update = networks, collector, update
+    train.make_networks, train.make_collector, utils_train.ppo_update = networks, collector, update
     try:
         with tempfile.TemporaryDirectory() as out:
             result = train.main(["preset=tiny", f"method={args.method}", f"device={args.device}",
                                  "collector.iterations=2", f"logging.output_dir={out}"])
             ckpt = load_checkpoint(Path(result["run_dir"]) / "checkpoints" / "last.pt")
     finally:
-        train.make_networks, train.make_collector, train.ppo_update = make_networks, make_collector, ppo_update
+        train.make_networks, train.make_collector, utils_train.ppo_update = make_networks, make_collector, ppo_update
     assert seen["batches"] == 2 and seen["losses"] > 0 and seen["envs"] == 1, seen
     assert all(t.device.type == "cpu" for t in ckpt["actor"].values()), "checkpoint: expected to load on the CPU"
     assert result["eval"]["episodes"] >= 1

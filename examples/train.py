@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -177,5 +178,9 @@ def cli(node: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    # a launcher's jobs (submitit) unpickle this script's functions, which refer to the sibling
+    # modules (utils_train, train_sumo): put examples/ on their import path
+    paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")]
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, paths))
     register_configs()
     cli()

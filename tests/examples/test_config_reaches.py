@@ -18,6 +18,7 @@ from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.configs import CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, TaskConfig, make_config
 
 import train  # noqa: E402  (examples/, see conftest.py)
+import utils_train  # noqa: E402
 import train_sumo  # noqa: E402
 
 BASE = ["preset=tiny", "collector.num_threads=1"]
@@ -30,7 +31,7 @@ def _stage(env, cls):
 
 def _env(overrides):
     cfg = make_config(BASE + overrides)
-    return train.make_env(cfg, cfg.collector.num_envs, 0)
+    return utils_train.make_env(cfg, cfg.collector.num_envs, 0)
 
 
 def _base(env):
@@ -103,7 +104,7 @@ UNTESTABLE = {"name"}  # the task registry itself: tested in tests/utils
 
 def _sumo_env(overrides):
     cfg = make_config(BASE + ["task=ants_sumo"] + overrides)
-    return train_sumo.make_env(cfg, cfg.collector.num_envs, 0, evolve=True)
+    return utils_train.make_env(cfg, cfg.collector.num_envs, 0, evolve=True)
 
 
 @pytest.mark.parametrize("field", sorted(SUMO_TASK))
@@ -179,9 +180,9 @@ def test_contact_term_refused_where_the_task_has_none():
 
 def _objective(overrides):
     cfg = make_config(BASE + overrides)
-    env = train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, critic = train.make_networks(cfg, env)
-    return train.make_objective(cfg, actor, critic)
+    env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, critic = utils_train.make_networks(cfg, env)
+    return utils_train.make_objective(cfg, actor, critic)
 
 
 PPO = {
@@ -216,9 +217,9 @@ def _update_calls(monkeypatch, overrides):
         calls.append((batch.numel(), max_grad_norm))
         return {}, True
 
-    monkeypatch.setattr(train, "ppo_update", record)
+    monkeypatch.setattr(utils_train, "ppo_update", record)
     flat = torch.zeros(cfg.collector.frames_per_batch)
-    train.optimise(cfg, None, None, flat)
+    utils_train.optimise(cfg, None, None, flat)
     return calls
 
 
@@ -236,9 +237,9 @@ def test_update_field_reaches_the_loop(monkeypatch, field):
 
 def _collector_objects(overrides):
     cfg = make_config(BASE + overrides)
-    env = train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, _ = train.make_networks(cfg, env)
-    collector = train.make_collector(cfg, env, actor, cfg.collector.iterations)
+    env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, _ = utils_train.make_networks(cfg, env)
+    collector = utils_train.make_collector(cfg, env, actor, cfg.collector.iterations)
     return cfg, env, collector
 
 
@@ -298,7 +299,7 @@ def _ray_collector_arguments(monkeypatch, overrides):
     monkeypatch.setattr(collectors, "Collector", lambda *args, **kwargs: seen.update({"class": "Collector"}))
     monkeypatch.setitem(__import__("sys").modules, "ray", __import__("types").ModuleType("ray"))
     cfg = make_config(BASE + ["collector.kind=ray", "collector.workers=2"] + overrides)
-    train.make_collector(cfg, None, torch.nn.Linear(1, 1), 1)
+    utils_train.make_collector(cfg, None, torch.nn.Linear(1, 1), 1)
     return seen
 
 
@@ -319,9 +320,9 @@ def test_collector_field_reaches_what_it_configures(field):
     if field == "torch_threads":
         before = torch.get_num_threads()
         try:
-            train.configure_torch(make_config(BASE + [f"collector.torch_threads={text}"]))
+            utils_train.configure_torch(make_config(BASE + [f"collector.torch_threads={text}"]))
             assert torch.get_num_threads() == expected
-            train.configure_torch(make_config(BASE))
+            utils_train.configure_torch(make_config(BASE))
             assert torch.get_num_threads() == 1
         finally:
             torch.set_num_threads(before)
@@ -334,11 +335,11 @@ def test_collector_field_reaches_what_it_configures(field):
 
 def test_attribute_log_std_reaches_the_actor():
     cfg = make_config(BASE + ["network.attribute_log_std=-1.5", "network.control_log_std=0.3"])
-    env = train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, _ = train.make_networks(cfg, env)
+    env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+    actor, _ = utils_train.make_networks(cfg, env)
     torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, -1.5))
     torch.testing.assert_close(actor.control_log_std.detach(), torch.full_like(actor.control_log_std, 0.3))
-    default, _ = train.make_networks(make_config(BASE), env)
+    default, _ = utils_train.make_networks(make_config(BASE), env)
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
@@ -347,8 +348,8 @@ def test_lrf_fields_reach_both_frame_networks(role):
     """network.vector_channels / scalar_channels (their length: the layer count) build the LRFs."""
     def lrf(overrides):
         cfg = make_config(BASE + ["method=equievo"] + overrides)
-        env = train.make_env(cfg, cfg.collector.num_envs, 0)
-        gnn = train.make_networks(cfg, env)[role].frame.gnn
+        env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+        gnn = utils_train.make_networks(cfg, env)[role].frame.gnn
         return len(gnn.layers), gnn.layers[0].vector_channels, gnn.layers[0].scalar_channels
 
     assert lrf([]) != (3, 5, 9)
@@ -382,8 +383,8 @@ def test_parity_reaches_both_networks(method):
     observation's pseudo channels; 'paper' gives none."""
     def pseudo(overrides):
         cfg = make_config(BASE + method + overrides)
-        env = train.make_env(cfg, cfg.collector.num_envs, 0)
-        actor, critic = train.make_networks(cfg, env)
+        env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+        actor, critic = utils_train.make_networks(cfg, env)
         return [m.pseudo is not None for m in (actor, actor.frame, critic, critic.frame)]
 
     assert pseudo([]) == [True, True, True, True]
@@ -398,8 +399,8 @@ def test_network_field_reaches_the_modules(field):
 
     def built(overrides):
         cfg = make_config(BASE + overrides)
-        env = train.make_env(cfg, cfg.collector.num_envs, 0)
-        return get(*train.make_networks(cfg, env))
+        env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
+        return get(*utils_train.make_networks(cfg, env))
 
     assert built([]) != pytest.approx(expected)
     assert built([f"network.{field}={text}"]) == pytest.approx(expected)

@@ -13,7 +13,7 @@ from equievo import collectors
 from equievo.collectors import resolve_device
 from equievo.configs import ConfigError, config_from_dict, make_config
 
-import train  # noqa: E402  (examples/, see conftest.py)
+import utils_train  # noqa: E402  (examples/, see conftest.py)
 
 BASE = ["preset=tiny", "collector.num_threads=1"]
 
@@ -32,7 +32,7 @@ def test_cuda_without_cuda_names_the_field(name):
         resolve_device(name)
     cfg = make_config(BASE + [f"device={name}"])
     with pytest.raises(ConfigError, match="^device:"):
-        train.make_networks(cfg, train.make_env(cfg, 2, 0))
+        utils_train.make_networks(cfg, utils_train.make_env(cfg, 2, 0))
 
 
 @pytest.mark.parametrize("name", ["gpu", "meta", "cuda:x"])
@@ -47,15 +47,15 @@ def test_device_reaches_the_networks_and_the_collector(monkeypatch):
     seen = {}
     monkeypatch.setattr(collectors, "Collector", lambda *args, **kwargs: seen.update(kwargs))
     cfg = make_config(BASE)
-    env = train.make_env(cfg, 2, 0)
-    actor, critic = train.make_networks(cfg, env)
-    train.make_collector(cfg, env, actor, 1)
+    env = utils_train.make_env(cfg, 2, 0)
+    actor, critic = utils_train.make_networks(cfg, env)
+    utils_train.make_collector(cfg, env, actor, 1)
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"cpu"}
     assert seen["policy_device"] == seen["storing_device"] == torch.device("cpu")
 
-    monkeypatch.setattr(train, "resolve_device", lambda name: torch.device("meta"))
-    actor, critic = train.make_networks(cfg, env)
-    train.make_collector(cfg, env, actor, 1)
+    monkeypatch.setattr(utils_train, "resolve_device", lambda name: torch.device("meta"))
+    actor, critic = utils_train.make_networks(cfg, env)
+    utils_train.make_collector(cfg, env, actor, 1)
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"meta"}
     assert {b.device.type for b in actor.buffers()} == {"meta"}
     assert seen["policy_device"] == seen["storing_device"] == torch.device("meta")
@@ -64,9 +64,9 @@ def test_device_reaches_the_networks_and_the_collector(monkeypatch):
 
 def test_gae_constants_follow_the_critic():
     cfg = make_config(BASE)
-    env = train.make_env(cfg, 2, 0)
-    actor, critic = train.make_networks(cfg, env)
-    _, advantage, _ = train.make_objective(cfg, actor, critic.to("meta"))
+    env = utils_train.make_env(cfg, 2, 0)
+    actor, critic = utils_train.make_networks(cfg, env)
+    _, advantage, _ = utils_train.make_objective(cfg, actor, critic.to("meta"))
     assert advantage.gamma.device.type == "meta" and advantage.lmbda.device.type == "meta"
 
 

@@ -21,6 +21,7 @@ from equievo.configs import make_config
 from equievo.episode import Stage
 
 import train  # noqa: E402  (examples/, see conftest.py)
+import utils_train  # noqa: E402
 
 ray = pytest.importorskip("ray")
 
@@ -80,9 +81,9 @@ def ray_run(ray_cluster, tmp_path_factory):
 
 def _local_batch():
     cfg = make_config(RUN)
-    env = train.make_env(cfg, cfg.collector.num_envs, cfg.seed)
-    actor, _ = train.make_networks(cfg, env)
-    collector = train.make_collector(cfg, env, actor, 1)
+    env = utils_train.make_env(cfg, cfg.collector.num_envs, cfg.seed)
+    actor, _ = utils_train.make_networks(cfg, env)
+    collector = utils_train.make_collector(cfg, env, actor, 1)
     batch = next(iter(collector))
     collector.shutdown()
     return batch

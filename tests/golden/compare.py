@@ -9,7 +9,14 @@ from pathlib import Path
 import torch
 
 
+#: Entries that differ between two runs of the same code: the global Python and numpy RNG
+#: states a checkpoint saves, which no script seeds (they start from OS entropy).
+UNSEEDED = ("/rng/python", "/rng/numpy")
+
+
 def same(a, b, path: str, diffs: list[str]) -> None:
+    if any(part in path for part in UNSEEDED):
+        return
     if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
         ok = (
             isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype
@@ -41,7 +48,7 @@ def main(a: str, b: str) -> int:
             continue
         same(torch.load(a / name, weights_only=False), torch.load(b / name, weights_only=False), name, diffs)
     same(json.loads((a / "report.json").read_text()), json.loads((b / "report.json").read_text()), "report", diffs)
-    print(f"{len(names)} tensor files compared; {len(diffs)} differences")
+    print(f"{len(names)} tensor files compared (skipping {UNSEEDED}); {len(diffs)} differences")
     for line in diffs:
         print("  " + line)
     return 1 if diffs else 0

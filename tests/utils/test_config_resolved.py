@@ -95,7 +95,7 @@ def test_a_checkpoint_of_the_running_experiments_loads_into_its_networks():
     examples = str(Path(__file__).resolve().parents[2] / "examples")
     if examples not in sys.path:
         sys.path.insert(0, examples)
-    import train
+    import utils_train
 
     from equievo.utils.checkpoint import load_checkpoint
 
@@ -105,13 +105,13 @@ def test_a_checkpoint_of_the_running_experiments_loads_into_its_networks():
     checkpoint = load_checkpoint(path)
     cfg = config_from_dict(checkpoint["config"])
     assert cfg.network.parity == "paper"
-    env = train.make_env(cfg, 2, 0)
-    actor, critic = train.make_networks(cfg, env)
+    env = utils_train.make_env(cfg, 2, 0)
+    actor, critic = utils_train.make_networks(cfg, env)
     actor.load_state_dict(checkpoint["actor"])
     critic.load_state_dict(checkpoint["critic"])
     # negative control: the default (physical) networks read fewer frame inputs and refuse them
     cfg.network.parity = "physical"
-    physical_actor, _ = train.make_networks(cfg, env)
+    physical_actor, _ = utils_train.make_networks(cfg, env)
     with pytest.raises(RuntimeError, match="size mismatch"):
         physical_actor.load_state_dict(checkpoint["actor"])
     env.close()
