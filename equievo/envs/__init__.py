@@ -10,39 +10,43 @@ from __future__ import annotations
 import importlib
 from types import MappingProxyType
 
-# public name -> module (under equievo.envs) that defines it
+# public name -> module that defines it (under equievo.envs unless it starts with "equievo.")
 _EXPORTS = MappingProxyType(
     {
-        "AgentIndex": "builder",
-        "AntNavigation": "ant_navigation",
-        "AntsSumo": "sumo",
-        "AttributeStage": "design_stages",
-        "BatchedPhysics": "physics",
-        "BodyState": "observation",
-        "Hinge": "morphology",
-        "HumanoidNavigation": "humanoid_navigation",
-        "Morphology": "morphology",
-        "MorphologyError": "morphology",
-        "MorphologyTaskEnv": "base",
-        "NUM_SCALARS": "observation",
-        "NUM_VECTORS": "observation",
-        "Node": "morphology",
-        "Outcome": "sumo_outcome",
-        "PRESETS": "presets",
-        "SCALAR_LAYOUT": "observation",
-        "SceneIndex": "builder",
-        "SceneOptions": "builder",
-        "SceneRenderer": "render",
-        "StructureStage": "design_stages",
-        "SumoAttributeStage": "sumo_stage",
-        "VECTOR_LAYOUT": "observation",
-        "build_scene": "builder",
-        "compile_scene": "builder",
-        "graph_observation": "observation",
-        "preset": "presets",
-        "rest_pose_state": "observation",
-        "stack_morphologies": "morphology",
-        "to_mjcf": "builder",
+        "AgentIndex": "scene.builder",
+        "AntNavigation": "tasks.navigation.ant",
+        "AntsSumo": "tasks.sumo.env",
+        "AttributeStage": "stages.design",
+        "BatchedPhysics": "scene.physics",
+        "BodyState": "morphology.observation",
+        "Hinge": "morphology.tree",
+        "HumanoidNavigation": "tasks.navigation.humanoid",
+        "Morphology": "morphology.tree",
+        "MorphologyError": "morphology.tree",
+        "MorphologyTaskEnv": "tasks.task_env",
+        "NUM_SCALARS": "equievo.channels",
+        "NUM_VECTORS": "equievo.channels",
+        "Node": "morphology.tree",
+        "Outcome": "tasks.sumo.outcome",
+        "PRESETS": "morphology.presets",
+        "SCALAR_LAYOUT": "equievo.channels",
+        "SceneIndex": "scene.builder",
+        "SceneOptions": "scene.builder",
+        "SceneRenderer": "scene.render",
+        "StructureStage": "stages.design",
+        "SumoAttributeStage": "stages.sumo_attribute",
+        "VECTOR_LAYOUT": "equievo.channels",
+        "build_scene": "scene.builder",
+        "compile_scene": "scene.builder",
+        "environment_class": "registry",
+        "environment_names": "registry",
+        "get_environment": "registry",
+        "graph_observation": "morphology.observation",
+        "preset": "morphology.presets",
+        "register_environment": "registry",
+        "rest_pose_state": "morphology.observation",
+        "stack_morphologies": "morphology.tree",
+        "to_mjcf": "scene.builder",
     }
 )
 
@@ -53,7 +57,7 @@ def __getattr__(name: str):
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'equievo.envs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"equievo.envs.{module}"), name)
+    value = getattr(importlib.import_module(module if module.startswith("equievo.") else f"equievo.envs.{module}"), name)
     globals()[name] = value
     return value
 
