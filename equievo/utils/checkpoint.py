@@ -22,6 +22,7 @@ import logging
 import os
 import pickle
 import random
+import re
 import tempfile
 import zipfile
 from collections.abc import Iterable, Mapping
@@ -152,13 +153,30 @@ def verify_checkpoint_file(path: str | os.PathLike) -> None:
         )
 
 
+#: How torch's weights_only unpickler names the global it refused: ``Unsupported global:
+#: GLOBAL mod.name was not an allowed global`` (a class or function not allowlisted) or
+#: ``unsupported GLOBAL mod.name whose module mod is blocked`` (``os``, ``posix``, ...).
+_REFUSED_GLOBAL = re.compile(r"GLOBAL\s+([\w.]+)")
+#: Lines of torch's message that carry its advice (retry with ``weights_only=False``,
+#: allowlist the global), never repeated in equievo's messages.
+_ADVICE = ("weights_only", "Re-running", "add_safe_globals", "safe_globals", "trusted source",
+           "trust the source", "two options", "documentation of torch.load")
+
+
 def _unsafe_reason(err: Exception) -> str:
-    """The line of a weights_only refusal that names what was refused, without torch's advice."""
-    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    """What a weights_only refusal refused (the global's name), without torch's advice."""
+    text = str(err)
+    match = _REFUSED_GLOBAL.search(text)
+    if match is not None:
+        name = match.group(1)
+        module = name.rsplit(".", 1)[0]
+        blocked = f"module {module} is blocked" in text
+        return f"refused global {name!r}" + (f", whose module {module!r} torch blocks" if blocked else "")
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
     for line in lines:
-        if "WeightsUnpickler error" in line or "Unsupported global" in line:
+        if not any(word in line for word in _ADVICE):
             return line
-    return lines[0] if lines else type(err).__name__
+    return f"{type(err).__name__} from the weights_only unpickler"
 
 
 def load_checkpoint(

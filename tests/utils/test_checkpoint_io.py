@@ -186,3 +186,26 @@ def test_committed_run_checkpoint_verifies():
     path = paths[0]
     state = ckpt.load_checkpoint(path, required=("actor", "critic", "optimizers", "config"))
     assert state["iteration"] >= 1
+
+
+class _RunsOsSystem:
+    """Pickles to a call of ``os.system`` (a global whose module torch blocks)."""
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, ("true",))
+
+
+def test_blocked_module_refusal_names_the_global_without_torch_advice(tmp_path):
+    import os
+
+    torch.save({"obj": _RunsOsSystem()}, tmp_path / "evil.pt")
+    with pytest.raises(ckpt.CheckpointError) as info:
+        ckpt.load_checkpoint(tmp_path / "evil.pt")
+    message = str(info.value)
+    assert f"{os.system.__module__}.system" in message and "unsafe" in message  # posix.system
+    assert "blocks" in message
+    for advice in ("weights_only=False", "weights_only` set to `False", "will likely succeed", "trusted source"):
+        assert advice not in message, advice
+    assert info.value.__cause__ is None and info.value.__suppress_context__
