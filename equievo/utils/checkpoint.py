@@ -3,9 +3,11 @@
 A checkpoint is a plain nested dict of tensors and primitives (model and optimiser
 ``state_dict``\\ s, normaliser state, RNG states, iteration, frames and the config as
 ``Config.to_dict()``), so it loads with ``torch.load(weights_only=True)``: loading
-executes no code from the file. Writing goes to a temporary file in the same
-directory, is flushed to disk and then renamed over the target, so an interrupted
-write leaves the previous checkpoint intact.
+executes no code from the file. The state is serialised in memory, then
+written to a temporary file in the same directory, flushed to disk and renamed over the
+target (:func:`equievo.utils.atomic.atomic_write_bytes`), so an interrupted write (a
+kill, a full disk: :class:`~equievo.utils.atomic.DiskFullError`) leaves the previous
+checkpoint intact.
 
 Loading verifies the file before it unpickles anything: an empty file, a truncated
 file (no zip central directory), a damaged record (``torch.save`` writes an
@@ -18,12 +20,12 @@ never with the advice to retry with ``weights_only=False``.
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import pickle
 import random
 import re
-import tempfile
 import zipfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -31,6 +33,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from equievo.utils.atomic import atomic_write_bytes
 
 logger = logging.getLogger(__name__)
 
@@ -88,31 +92,14 @@ def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> Path:
 
     Raises:
         TypeError: if ``state`` holds something a weights_only load would refuse.
+        DiskFullError: if the disk is full; the previous file at ``path`` is intact and
+            no temporary file is left.
     """
     path = Path(path)
     check_weights_only_safe(state)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(dict(state), f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename itself durable; not all platforms allow fsync on a directory
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except OSError:
-        pass
+    buffer = io.BytesIO()
+    torch.save(dict(state), buffer)
+    atomic_write_bytes(path, buffer.getbuffer(), what="checkpoint")
     logger.info("saved checkpoint %s", path)
     return path
 
