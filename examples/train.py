@@ -50,9 +50,11 @@ from equievo.configs import (
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
+from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
+from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train")
@@ -182,6 +184,12 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     if (done := finished_run(cfg)) is not None:  # resume=auto on a finished run
         return {"metrics": {}, "eval": done, "run_dir": str(run_dir), "skipped": True}
+    with open_run(cfg, checkpoint):  # one run per directory, one writer, metadata.json
+        return train_run(cfg, checkpoint, run_dir)
+
+
+def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
+    """:func:`main`'s training, inside the run directory it holds."""
     c = cfg.collector
     configure_torch(cfg)
     ckpt_dir = run_dir / "checkpoints"
@@ -226,6 +234,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
             "iteration": iteration,
             "frames": frames,
             "config": cfg.to_dict(),
+            LOG_SIZES_KEY: log_sizes(run_dir),
         }
 
     # ---- the loop --------------------------------------------------------------------
@@ -272,7 +281,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     eval_env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)
     result = evaluate_policy(eval_env, actor)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
     eval_env.close()
     env.close()

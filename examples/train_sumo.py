@@ -52,9 +52,11 @@ from equievo.envs.sumo_stage import SumoAttributeStage
 from equievo.matches import play_matches
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
+from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
+from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 from train import configure_torch, make_collector, make_networks, make_objective, optimise
 
@@ -136,6 +138,12 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     if (done := finished_run(cfg)) is not None:  # resume=auto on a finished run
         return {"metrics": {}, "eval": done, "run_dir": str(run_dir), "skipped": True}
+    with open_run(cfg, checkpoint):  # one run per directory, one writer, metadata.json
+        return train_run(cfg, checkpoint, run_dir)
+
+
+def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
+    """:func:`main`'s training of both sides, inside the run directory it holds."""
     c = cfg.collector
     configure_torch(cfg)
     methods = cfg.selfplay.side_methods(cfg.method)
@@ -205,6 +213,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
             "iteration": iteration,
             "frames": frames,
             "config": cfg.to_dict(),
+            LOG_SIZES_KEY: log_sizes(run_dir),
         }
 
     # ---- the loop --------------------------------------------------------------------
@@ -261,7 +270,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     result = play_matches(eval_env, fixed_design(actors[0], methods[0].evolve or not evolve),
                           fixed_design(actors[1], methods[1].evolve or not evolve), cfg.logging.eval_episodes)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name, methods=[m.name for m in methods])
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/side0_{k}": result[k] for k in ("win_rate", "lose_rate", "draw_rate")}, c.iterations)
     eval_env.close()
     env.close()
