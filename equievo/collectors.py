@@ -272,6 +272,22 @@ def merge_workers(batch: TensorDictBase) -> TensorDictBase:
     return batch.reshape(workers * envs, steps)
 
 
+class CollectorWorkerError(RuntimeError):
+    """A collector worker that died mid-collection (the batch is lost)."""
+
+
+def dead_worker_message(workers: list, error: BaseException) -> str:
+    """Names the dead worker of ``workers`` (Ray actor handles) that ``error`` (a Ray
+    ``RayActorError``) reports, by index, actor id and Ray's reason."""
+    actor_id = getattr(error, "actor_id", None)
+    ids = [handle._actor_id.hex() for handle in workers]
+    index = ids.index(actor_id) if actor_id in ids else None
+    which = f"worker {index} of {len(workers)}" if index is not None else f"a worker of {len(workers)}"
+    reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return (f"Ray collector {which} (actor {actor_id}) died during collection: {reason} The batch is lost and "
+            "no worker replaces it: the run stops here; continue it from its last checkpoint with resume=auto.")
+
+
 class RayTaskCollector(RayCollector):
     """TorchRL's sync ``RayCollector`` over task-env workers, yielding the local layout.
 
@@ -332,6 +348,17 @@ class RayTaskCollector(RayCollector):
 
     def _merge(self, batch: TensorDictBase) -> TensorDictBase:
         return merge_workers(batch).to(self._storing)
+
+    def iterator(self) -> Iterator[TensorDictBase]:
+        """TorchRL's batches; a worker that dies (``RayActorError``) stops the collection with
+        a :class:`CollectorWorkerError` naming it (no replacement worker: the batch is lost,
+        and the run continues from its last checkpoint with ``resume=auto``)."""
+        from ray.exceptions import RayActorError  # optional dependency (the ray extra)
+
+        try:
+            yield from super().iterator()
+        except RayActorError as error:
+            raise CollectorWorkerError(dead_worker_message(self.remote_collectors, error)) from error
 
     def update_policy_weights_(self, *args, **kwargs) -> None:
         """Copies the trained policy into the workers' CPU copy, then pushes it to every
