@@ -161,8 +161,10 @@ def body_state_of(
 ) -> BodyState:
     """One agent's ``BodyState`` ``[1, max_nodes]`` read from ``data`` (run ``mj_forward`` first).
 
-    Velocities are ``mj_objectVelocity`` of each body in world orientation (at the
-    body origin); hinge entries are zero where a node has fewer hinges; padding zero.
+    Velocities are ``mj_objectVelocity`` of each body frame in world orientation
+    (``mjOBJ_XBODY``: at the body origin, as the env's observation; ``mjOBJ_BODY`` would
+    measure at the centre of mass); hinge entries are zero where a node has fewer hinges;
+    padding zero.
 
     Args:
         model: the compiled scene.
@@ -186,7 +188,7 @@ def body_state_of(
         body = int(agent.body_id[i])
         position[i] = data.xpos[body]
         rotation[i] = data.xmat[body].reshape(3, 3)
-        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
+        mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_XBODY, body, velocity, 0)  # at the origin
         angular[i], linear[i] = velocity[:3], velocity[3:]
         for k in range(h):
             if agent.qpos_adr[i, k] >= 0:

@@ -18,6 +18,7 @@ from equievo import keys
 from equievo.envs import compile_scene, preset
 from equievo.envs.mirror import (
     BODY_MIRROR,
+    body_state_of,
     mirror_morphology,
     mirror_state,
     mirrored_observations,
@@ -241,3 +242,30 @@ def test_humanoid_preset_mixes_both_conventions():
         expected = {(0.0, 1.0, 0.0): 1, (1.0, 0.0, 0.0): -1}.get(tuple(axis))
         assert kinds.get(key) == expected, key
     assert axis_of[("thigh_l", 1)] == (0.0, 0.0, 1.0) and ("thigh_l", 1) not in kinds
+
+
+@pytest.mark.parametrize("body", ["four_leg", "evolved"])
+def test_body_state_linear_velocity_is_that_of_the_body_origin(body):
+    # The env's channel (observation.py): the velocity of each body's origin (xpos), not of
+    # its centre of mass; checked against a central difference of the origins' positions.
+    morphology = BODIES[body]()
+    model, index = compile_scene([morphology], max_nodes=N)
+    qpos, qvel, _ = random_state(morphology, seed=5)
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = qpos, qvel
+    mujoco.mj_forward(model, data)
+    state = body_state_of(model, data, index[0], N)
+    ids, h, moved = index[0].body_id[: morphology.num_nodes], 1e-6, []
+    for sign in (1.0, -1.0):
+        other = mujoco.MjData(model)
+        other.qpos[:] = qpos
+        mujoco.mj_integratePos(model, other.qpos, qvel, sign * h)
+        mujoco.mj_kinematics(model, other)
+        moved.append(other.xpos[ids].copy())
+    origin_velocity = (moved[0] - moved[1]) / (2 * h)
+    got = state.linear_velocity[0, : morphology.num_nodes].numpy()
+    np.testing.assert_allclose(got, origin_velocity, rtol=0, atol=1e-6)
+    # negative control: the centre of mass of a limb moves at another velocity
+    com_velocity = np.zeros(6)
+    mujoco.mj_objectVelocity(model, data, mujoco.mjtObj.mjOBJ_BODY, int(ids[1]), com_velocity, 0)
+    assert np.abs(com_velocity[3:] - origin_velocity[1]).max() > 1e-2
