@@ -24,10 +24,12 @@ How the two tasks measure a restarted distance differs (Ant in float64 from the 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec, Unbounded
 
@@ -37,6 +39,11 @@ from equievo.envs.builder import SceneOptions
 from equievo.envs.morphology import Morphology
 from equievo.envs.navigation import GoalProcess, horizontal_distance
 from equievo.envs.observation import BodyState
+from equievo.episode import Stage
+
+#: Metres by which a carried ``keys.TARGET_DISTANCE`` may differ from the distance of the
+#: body's root to the carried target (float32 rounding is ~1e-6 m at 10 m).
+TARGET_DISTANCE_ATOL = 1e-4
 
 
 class NavigationTask(MorphologyTaskEnv):
@@ -96,6 +103,42 @@ class NavigationTask(MorphologyTaskEnv):
 
     def _task_state(self) -> dict[NestedKey, torch.Tensor]:
         return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the carried state back, then refuses a distance that is not the one from
+        the body to the target the step uses (:meth:`_check_target_distance`)."""
+        super()._load_carried_state(tensordict)
+        self._check_target_distance(tensordict)
+
+    def _check_target_distance(self, tensordict: TensorDictBase) -> None:
+        """Refuses a carried ``keys.TARGET_DISTANCE`` that is not the horizontal distance from
+        the body's root (in the physics now) to the carried ``keys.TARGET``.
+
+        The next step's progress is that distance minus the new one, so a goal edited
+        without its distance, or a TensorDict observed before ``set_state`` moved the
+        body, would pay for a jump the body never made (docs/design.md §4). Checked for
+        the elements in the control stage with a finite root; tolerance
+        :data:`TARGET_DISTANCE_ATOL` (float32 rounding of the carried value is far below it).
+
+        Raises:
+            ValueError: naming the key, the element, the carried and the true distance.
+        """
+        b = self.batch_size[0]
+        stage = tensordict.get(keys.STAGE, None)
+        stage = self._stage if stage is None else stage.reshape(b).cpu()
+        for i in (stage == int(Stage.CONTROL)).nonzero().squeeze(-1).tolist():
+            data, index = self._physics.datas[i], self._physics.indices[i]
+            adr = index.root_qpos_adr
+            root = torch.as_tensor(data.qpos[adr : adr + 2])
+            true = float(horizontal_distance(self._target[i].double(), root))
+            carried = float(self._prev_distance[i])
+            if math.isfinite(true) and not abs(carried - true) <= TARGET_DISTANCE_ATOL:
+                raise ValueError(
+                    f"{keys.TARGET_DISTANCE}: element {i} carries {carried:.6g}, but its root is {true:.6g} from "
+                    f"its {keys.TARGET} {self._target[i].tolist()}: the pair does not match the body (a goal edited "
+                    "without its distance, or a TensorDict observed before set_state). Step with the TensorDict "
+                    "set_state returned, or set both entries (the distance horizontal, root to target)."
+                )
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])

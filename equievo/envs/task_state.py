@@ -73,8 +73,8 @@ class TaskState:
         The task state that depends on the body and the target (the navigation tasks'
         ``keys.TARGET_DISTANCE``) is recomputed, so the next step's reward measures
         progress from this state. The returned observation carries it: step with that
-        TensorDict (a TensorDict observed before this call still steps from its own
-        target and distance).
+        TensorDict (a TensorDict observed before this call carries a distance from the
+        old body state, which the navigation tasks refuse with a ``ValueError``).
 
         Args:
             index: batch element.

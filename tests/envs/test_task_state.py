@@ -63,6 +63,9 @@ def test_goal_reached_follows_the_tensordict_goal(cls):
     goal[0, :2] = _root(edited)[0, :2]  # element 0's goal moved onto its root
     goal[0, 2] = 0.0
     edited.set(keys.TARGET, goal)
+    distance = edited[keys.TARGET_DISTANCE].clone()
+    distance[0] = 0.0  # the distance set with the goal (a goal alone is refused, see below)
+    edited.set(keys.TARGET_DISTANCE, distance)
     out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
     success = edited_env.weights["success"]
     assert out[keys.REWARD_TERMS, "success"][:, 0].tolist() == [success, 0.0]
@@ -81,16 +84,16 @@ def test_distance_reward_follows_the_tensordict_goal_and_distance(cls):
     goal[:, 0] += 10.0  # 10 m away along +x, for both elements
     goal[:, 2] = 0.0
     edited.set(keys.TARGET, goal)
-    edited.set(keys.TARGET_DISTANCE, torch.full((2, 1), 10.5))  # as if the root had come 0.5 m closer
+    edited.set(keys.TARGET_DISTANCE, torch.full((2, 1), 10.0))  # the new goal's distance, set with it
     out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
     torch.testing.assert_close(out[keys.TARGET], goal)  # not reached: kept
     distance = out[keys.GOAL][:, :2].norm(dim=-1)
-    expected = edited_env.weights["distance"] * (10.5 - distance) / edited_env.control_dt
+    expected = edited_env.weights["distance"] * (10.0 - distance) / edited_env.control_dt
     got = out[keys.REWARD_TERMS, "distance"][:, 0]
     torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-3)
     torch.testing.assert_close(out[keys.TARGET_DISTANCE][:, 0], distance, rtol=0, atol=1e-5)
-    # negative control: the twin measured progress to its own goal, which differs
-    assert (got - ref[keys.REWARD_TERMS, "distance"][:, 0]).abs().min() > 1e-2
+    # negative control: the twin measured its distance to its own goal, which differs
+    assert (out[keys.TARGET_DISTANCE][:, 0] - ref[keys.TARGET_DISTANCE][:, 0]).abs().min() > 1.0
 
 
 @pytest.mark.parametrize("cls", NAVIGATION)
@@ -104,16 +107,39 @@ def test_truncation_follows_the_tensordict_step_count(cls):
     assert ref[keys.TRUNCATED][:, 0].tolist() == [False, False]  # negative control
 
 
-def test_set_state_observation_carries_the_new_target_and_older_tensordicts_keep_theirs():
-    env = _env(AntNavigation, b=1)
+@pytest.mark.parametrize("cls", NAVIGATION)
+def test_a_goal_edited_without_its_distance_is_refused(cls):
+    (edited_env, twin_env), (edited, twin) = _twins(cls)
+    goal = edited[keys.TARGET].clone()
+    goal[1, 0] += 5.0  # element 1's goal moved 5 m, its distance left as it was
+    edited.set(keys.TARGET, goal)
+    with pytest.raises(ValueError, match=r"\('task', 'target_distance'\): element 1 carries .* from its \('task', 'target'\)"):
+        edited_env.step(edited)
+    # positive control: the distance set with the goal steps, with the true progress
+    root = _root(twin)[1, :2]
+    edited.set(keys.TARGET_DISTANCE, (goal[:, :2] - _root(twin)[:, :2]).norm(dim=-1, keepdim=True))
+    out = edited_env.step(edited)["next"]
+    moved = (out[keys.TARGET][1, :2] - out[keys.GOAL][1, :2] - root).norm()
+    progress = edited_env.weights["distance"] * float(edited[keys.TARGET_DISTANCE][1, 0] - out[keys.GOAL][1, :2].norm())
+    assert abs(float(out[keys.REWARD_TERMS, "distance"][1, 0]) * edited_env.control_dt - progress) < 1e-4
+    assert float(moved) < 0.5  # one control step moves the root centimetres, not metres
+
+
+@pytest.mark.parametrize("cls", NAVIGATION)
+def test_a_tensordict_observed_before_set_state_is_refused(cls):
+    env = _env(cls, b=1)
     before = env.reset()
     td = env.set_state(0, (0.0, 0.0, 0.75), (1.0, 0.0, 0.0, 0.0), target=(2.0, 0.0, 0.0))
     assert td[keys.TARGET][0].tolist() == [2.0, 0.0, 0.0]
     assert td[keys.TARGET_DISTANCE][0, 0].item() == pytest.approx(2.0, abs=1e-6)
-    # stepping a TensorDict observed before set_state goes by that TensorDict's goal
     before.set(keys.ACTION, torch.zeros(1, N, 3))
-    out = env.step(before)["next"]
-    torch.testing.assert_close(out[keys.TARGET], before[keys.TARGET])
+    with pytest.raises(ValueError, match=r"target_distance.*observed before set_state"):
+        env.step(before)
+    # the TensorDict set_state returned steps, paying the step's own progress (centimetres)
+    td.set(keys.ACTION, torch.zeros(1, N, 3))
+    out = env.step(td)["next"]
+    torch.testing.assert_close(out[keys.TARGET], td[keys.TARGET])
+    assert abs(float(out[keys.REWARD_TERMS, "distance"][0, 0])) * env.control_dt < 0.1 * env.weights["distance"]
     env.close()
 
 
@@ -142,6 +168,9 @@ def test_parallel_env_workers_follow_the_parent_tensordict():
         goal[0, 0, :2] = _root(td)[0, 0, :2]  # worker 0's goal moved onto its root
         goal[0, 0, 2] = 0.0
         td.set(keys.TARGET, goal)
+        distance = td[keys.TARGET_DISTANCE].clone()
+        distance[0, 0] = 0.0  # set with the goal
+        td.set(keys.TARGET_DISTANCE, distance)
         out = env.step(td)["next"]
         assert out[keys.GOALS_REACHED].flatten().tolist() == [1, 0]  # worker 1: negative control
     finally:
