@@ -249,6 +249,7 @@ def test_contact_term_is_invariant_to_rotating_the_scene():
         mujoco.mju_mulQuat(data.qpos[3:7], np.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)]), qpos[3:7])
         data.qvel[:3] = r @ qvel[:3]  # free-joint linear velocity is world-frame; angular is body-frame
     env._physics.forward([0, 1])
+    env._on_target_changed([0, 1])  # the bodies moved: restart the distance measure (as set_state does)
     td = env.observe()
     out, _ = _step(env, td, _actions(1, 1, seed=4, scale=0.3)[0].expand(2, N, 3))
     contact = out["next", keys.REWARD_TERMS, "contact"][:, 0]
