@@ -101,7 +101,10 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         start_lift: least clearance of the start above both the body's rest height
             (its lowest point on the floor) and the lower height bound.
         integrator: MuJoCo integrator (``SceneOptions.integrator``).
-        scene_options: further scene settings; ``timestep`` and ``integrator`` above win.
+        friction_cone: MuJoCo's friction cone (``SceneOptions.friction_cone``):
+            ``"pyramidal"`` (MuJoCo's default, the paper's code) or ``"elliptic"``.
+        scene_options: further scene settings; ``timestep``, ``integrator`` and
+            ``friction_cone`` above win.
         num_threads: physics threads (``None``: all cores).
         device: device of the output tensors (physics runs on the CPU).
         seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
@@ -125,6 +128,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         start_height_noise: float = 0.0,
         start_lift: float = 0.02,
         integrator: str = "RK4",
+        friction_cone: str = "pyramidal",
         scene_options: SceneOptions | None = None,
         num_threads: int | None = None,
         device: str | torch.device = "cpu",
@@ -157,7 +161,7 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         self.start_lift = float(start_lift)
         options = scene_options if scene_options is not None else SceneOptions()
         self.scene_options = self._task_scene_options(
-            dataclasses.replace(options, timestep=float(timestep), integrator=integrator)
+            dataclasses.replace(options, timestep=float(timestep), integrator=integrator, friction_cone=friction_cone)
         )
         self._initial_morphologies = resolve_morphologies(morphology, b)
         self._initial_td = stack_morphologies(self._initial_morphologies, max_nodes)

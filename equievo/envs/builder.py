@@ -41,6 +41,8 @@ _INTEGRATORS = {
     "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
     "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST,
 }
+#: MuJoCo's friction cones by the name ``SceneOptions.friction_cone`` takes.
+FRICTION_CONES = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
 _MAX_AGENTS = 30
 _FLOOR_BIT = 1
 GOAL_BODY = "goal"
@@ -56,6 +58,9 @@ class SceneOptions:
     Attributes:
         timestep: physics timestep in seconds (SPEC §7: 0.003, the paper's code).
         integrator: MuJoCo integrator.
+        friction_cone: MuJoCo's friction cone, ``"pyramidal"`` (its default, the paper's
+            code) or ``"elliptic"`` (physics exactly invariant under rotations about the
+            vertical and mirror images; docs/design.md §"Friction cone").
         gravity: gravity vector.
         floor_size: half side of the square floor plane (m).
         floor_texture: draw a checker texture on the floor (rendering only).
@@ -78,6 +83,7 @@ class SceneOptions:
 
     timestep: float = 0.003
     integrator: Literal["RK4", "Euler", "implicit", "implicitfast"] = "RK4"
+    friction_cone: Literal["pyramidal", "elliptic"] = "pyramidal"
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
     floor_size: float = 50.0
     floor_texture: bool = True
@@ -100,6 +106,9 @@ class SceneOptions:
             raise ValueError(
                 f"SceneOptions field 'integrator': expected one of {sorted(_INTEGRATORS)}, got {self.integrator!r}"
             )
+        if self.friction_cone not in FRICTION_CONES:
+            raise ValueError(f"SceneOptions field 'friction_cone': expected one of {sorted(FRICTION_CONES)}, "
+                             f"got {self.friction_cone!r}")
         for name in ("timestep", "floor_size", "density", "goal_size", "arena_height"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -197,6 +206,7 @@ def _add_world(spec: mujoco.MjSpec, options: SceneOptions) -> None:
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_TRUE
     spec.option.timestep = options.timestep
     spec.option.integrator = _INTEGRATORS[options.integrator]
+    spec.option.cone = FRICTION_CONES[options.friction_cone]
     spec.option.gravity = list(options.gravity)
     spec.visual.global_.offwidth, spec.visual.global_.offheight = options.offscreen_size
     world = spec.worldbody
