@@ -85,6 +85,7 @@ def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
         max_nodes=t.max_nodes,
         timestep=t.timestep,
         frame_skip=t.frame_skip,
+        friction_cone=t.friction_cone,
         max_steps=t.max_control_steps,
         success_weight=t.success_reward,
         distance_weight=t.distance_weight,

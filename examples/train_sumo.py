@@ -79,6 +79,7 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool) -> Transformed
         max_nodes=t.max_nodes,
         timestep=t.timestep,
         frame_skip=t.frame_skip,
+        friction_cone=t.friction_cone,
         max_steps=t.max_control_steps,
         arena_radius=tuple(t.arena_radius),
         weights=weights,

@@ -41,6 +41,9 @@ class TaskConfig:
         max_control_steps: control steps per episode (1000 for navigation).
         timestep: physics timestep in seconds.
         frame_skip: physics steps per control step.
+        friction_cone: MuJoCo's friction cone: ``pyramidal`` (MuJoCo's default, the
+            paper's code) or ``elliptic`` (the physics exactly symmetric under rotations
+            about the vertical and mirror images; docs/design.md).
         structure_steps: structure-transform steps per episode (0: attributes only).
         attribute_steps: attribute-transform steps per episode.
         max_depth: most bodies on a root-to-leaf path, root included (structure
@@ -105,6 +108,7 @@ class TaskConfig:
     max_control_steps: int = setting(1000, ge=1)
     timestep: float = setting(0.003, gt=0)
     frame_skip: int = setting(5, ge=1)
+    friction_cone: str = setting("pyramidal", choices=("pyramidal", "elliptic"))
     structure_steps: int = setting(5, ge=0)
     attribute_steps: int = setting(1, ge=0)
     max_depth: int = setting(4, ge=1)

@@ -43,6 +43,7 @@ TASK = {
     "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
     "timestep": ("0.004", lambda e: _base(e).scene_options.timestep, 0.004),
     "frame_skip": ("3", lambda e: _base(e).frame_skip, 3),
+    "friction_cone": ("elliptic", lambda e: _base(e).scene_options.friction_cone, "elliptic"),
     "structure_steps": ("2", lambda e: _stage(e, StructureStage).n_steps, 2),
     "attribute_steps": ("2", lambda e: _stage(e, AttributeStage).n_steps, 2),
     "max_depth": ("3", lambda e: _stage(e, StructureStage).limits.max_depth, 3),
@@ -94,6 +95,7 @@ SUMO_TASK = {
     "survive_reward": ("3", lambda e: _base(e).weights.survive_weight, 3.0),
     "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
     "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
+    "friction_cone": ("elliptic", lambda e: _base(e).friction_cone, "elliptic"),
     "size_scale": ("0.2", lambda e: _stage(e, SumoAttributeStage).bounds.size_scale, 0.2),
     "gear_scale": ("0.1", lambda e: _stage(e, SumoAttributeStage).bounds.gear_scale, 0.1),
 }
