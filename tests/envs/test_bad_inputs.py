@@ -239,10 +239,9 @@ def test_table_rows_name_existing_tests():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    rows = [
-        line for line in (root / "docs" / "bad_inputs.md").read_text().splitlines()
-        if line.startswith("| ") and not line.startswith("| Bad input") and not line.startswith("| ---")
-    ]
+    lines = (root / "docs" / "bad_inputs.md").read_text().splitlines()
+    headers = {line for line, below in zip(lines, lines[1:]) if below.startswith("| ---")}  # any table's
+    rows = [line for line in lines if line.startswith("| ") and line not in headers and not line.startswith("| ---")]
     assert len(rows) >= 20
     for row in rows:
         found = re.findall(r"`(tests/[\w/]+\.py)::(\w+)`", row.rsplit("|", 2)[-2])
