@@ -11,10 +11,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 KILLS = 20
 
 
+@pytest.mark.slow  # 21 forked attempts and a reference run: ~1.5-3.5 min on the shared 2-core machine
 def test_twenty_kills_resume_to_the_uninterrupted_run_bitwise(tmp_path):
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "fault_soak.py"), f"kills={KILLS}", "iterations=8",
