@@ -85,14 +85,25 @@ def _spawn(argv: list[str], log_path: Path, delay: float) -> int:
     return pid
 
 
+#: Exit codes of children reaped by :func:`_alive` (a reaped child cannot be waited for again).
+_REAPED: dict[int, int] = {}
+
+
 def _wait(pid: int) -> int:
+    if pid in _REAPED:
+        return _REAPED.pop(pid)
     _, status = os.waitpid(pid, 0)
     return os.waitstatus_to_exitcode(status)
 
 
 def _alive(pid: int) -> bool:
-    done, _ = os.waitpid(pid, os.WNOHANG)
-    return done == 0
+    if pid in _REAPED:
+        return False
+    done, status = os.waitpid(pid, os.WNOHANG)
+    if done == 0:
+        return True
+    _REAPED[pid] = os.waitstatus_to_exitcode(status)
+    return False
 
 
 def check_checkpoints(run_dir: Path) -> tuple[int, list[str]]:

@@ -281,8 +281,8 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     eval_env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)
     result = evaluate_policy(eval_env, actor)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
-    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))  # last: the run is done
     eval_env.close()
     env.close()
     log.info("evaluation: %s", result)

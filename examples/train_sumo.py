@@ -271,8 +271,8 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     result = play_matches(eval_env, fixed_design(actors[0], methods[0].evolve or not evolve),
                           fixed_design(actors[1], methods[1].evolve or not evolve), cfg.logging.eval_episodes)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name, methods=[m.name for m in methods])
-    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/side0_{k}": result[k] for k in ("win_rate", "lose_rate", "draw_rate")}, c.iterations)
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))  # last: the run is done
     eval_env.close()
     env.close()
     log.info("side 0 (%s) vs side 1 (%s): win %.2f lose %.2f draw %.2f", methods[0].name, methods[1].name,
