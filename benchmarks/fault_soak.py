@@ -13,7 +13,7 @@ until ``kills`` kills were sent; then it runs to its end. After every kill each 
 ``checkpoints/`` must load (``load_checkpoint``: CRC-checked, weights_only) and no
 temporary file may stand as ``last.pt``; at the end the killed run's final checkpoint
 (actor, critic, optimisers, iteration, frames) must equal the reference's bitwise, its
-loss and training CSV logs byte for byte, and its evaluation the reference's.
+loss, training and evaluation CSV logs byte for byte, and its evaluation the reference's.
 
 Run it as::
 
@@ -143,7 +143,7 @@ def compare_runs(reference: Path, killed: Path) -> list[str]:
         diffs += _equal(ref[key], got[key], key)
     for csv in sorted((reference / "scalars").rglob("*.csv")):
         rel = csv.relative_to(reference)
-        if rel.parts[1] in ("loss", "train"):
+        if rel.parts[1] in ("loss", "train", "eval") and not any(t in rel.name for t in TIMING_KEYS):
             other = killed / rel
             if not other.is_file() or other.read_bytes() != csv.read_bytes():
                 diffs.append(str(rel))
