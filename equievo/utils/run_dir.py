@@ -44,6 +44,7 @@ from equievo.configs import Config, config_from_dict, run_directory
 from equievo.configs.build import INVOCATION_FIELDS
 from equievo.utils.atomic import (
     DISK_FULL_ERRNOS,
+    TMP_SUFFIX,
     DiskFullError,
     atomic_write_bytes,
     atomic_write_text,
@@ -103,11 +104,17 @@ def differing_fields(held: Mapping[str, Any], wanted: Mapping[str, Any]) -> dict
     return out
 
 
+def _is_temporary(path: Path) -> bool:
+    """A temporary file of an interrupted atomic write (``.<name>.<random>.tmp``)."""
+    return path.name.startswith(".") and path.name.endswith(TMP_SUFFIX)
+
+
 def held_run(directory: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
     """The config of the run ``directory`` holds, and the file it was read from.
 
     Returns:
-        ``None`` when the directory holds no run (missing, empty, or only its lock file).
+        ``None`` when the directory holds no run (missing, empty, or only its lock file
+        and temporaries of interrupted writes, e.g. a run killed while writing its metadata).
 
     Raises:
         MixedRunError: if it holds run files but no readable config.
@@ -115,7 +122,7 @@ def held_run(directory: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
     directory = Path(directory)
     if not directory.is_dir():
         return None
-    contents = [p for p in directory.iterdir() if p.name != LOCK_NAME]
+    contents = [p for p in directory.iterdir() if p.name != LOCK_NAME and not _is_temporary(p)]
     if not contents:
         return None
     metadata = directory / METADATA

@@ -145,3 +145,12 @@ def test_logs_are_cut_back_to_the_checkpoint(tmp_path):
     csv.write_text("1,0.5\n2,0.25\n3,0.125\n4,0.1")
     rd.rewind_logs(tmp_path, {"iteration": 2})
     assert csv.read_text() == "1,0.5\n2,0.25\n"
+
+
+def test_a_run_killed_while_writing_its_metadata_holds_no_run(tmp_path):
+    (tmp_path / LOCK_NAME).write_text('{"pid": 1}')
+    (tmp_path / ".metadata.json.k3j2.tmp").write_text('{"run": "half')  # the interrupted write
+    assert rd.held_run(tmp_path) is None
+    (tmp_path / "stray.txt").write_text("x")  # anything else is a run's file
+    with pytest.raises(rd.MixedRunError, match=r"holds files \['stray.txt'\] but no readable config"):
+        rd.held_run(tmp_path)
