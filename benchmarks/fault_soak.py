@@ -216,7 +216,8 @@ def soak(out: Path, kills: int = 20, iterations: int = 12, seed: int = 0, delay:
             if code != 0:
                 summary["problems"].append(f"attempt {attempt}: exit {code}, see {log_path}")
                 break
-        if "took over the lock" in log_path.read_text(errors="replace"):
+        # an attempt killed right after the fork has no log
+        if log_path.is_file() and "took over the lock" in log_path.read_text(errors="replace"):
             summary["lock_takeovers"] += 1
         _, problems = check_checkpoints(run_dir) if run_dir.is_dir() else (0, [])
         summary["unreadable_checkpoints"] += len(problems)
