@@ -106,6 +106,13 @@ def _alive(pid: int) -> bool:
     return False
 
 
+def _tail(path: Path, lines: int = 6) -> str:
+    """The last lines of an attempt's log (why it failed), for the summary."""
+    if not path.is_file():
+        return "(no log)"
+    return " | ".join(path.read_text(errors="replace").strip().splitlines()[-lines:])
+
+
 def check_checkpoints(run_dir: Path) -> tuple[int, list[str]]:
     """``(readable checkpoints, problems)``: every ``*.pt`` must load; a temporary file
     may exist (a killed write), never under a checkpoint's name."""
@@ -209,12 +216,12 @@ def soak(out: Path, kills: int = 20, iterations: int = 12, seed: int = 0, delay:
                 summary["kills_in_write" if in_write else "kills_random"] += 1
                 summary["temporaries_left_by_kills"] += len(list((run_dir / "checkpoints").glob(f".*{TMP_SUFFIX}")))
             elif code not in (0, -signal.SIGKILL):
-                summary["problems"].append(f"attempt {attempt}: exit {code}, see {log_path}")
+                summary["problems"].append(f"attempt {attempt}: exit {code}: {_tail(log_path)}")
                 break
         else:
             code = _wait(pid)
             if code != 0:
-                summary["problems"].append(f"attempt {attempt}: exit {code}, see {log_path}")
+                summary["problems"].append(f"attempt {attempt}: exit {code}: {_tail(log_path)}")
                 break
         # an attempt killed right after the fork has no log
         if log_path.is_file() and "took over the lock" in log_path.read_text(errors="replace"):

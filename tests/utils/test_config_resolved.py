@@ -19,7 +19,7 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
-              ("collector", "worker_cpus"): 1.0}
+              ("collector", "worker_cpus"): 1.0, ("task", "friction_cone"): "pyramidal"}
 #: Fields the fixture has and the schema dropped since (read back without them).
 REMOVED_FIELDS = {("collector", "device")}
 
