@@ -4,7 +4,8 @@ One process imports the training script once, then ``fork``\\ s each attempt (so
 costs no interpreter start): first an uninterrupted reference run, then the same run in
 another directory, each attempt started with ``resume=auto`` and ``SIGKILL``\\ ed
 
-- at a random moment (uniform over a span of the run's start-up and first iterations), or
+- at a random moment (uniform over an attempt's start-up and first three iterations, as
+  timed on the reference run), or
 - inside a checkpoint write: every atomic write sleeps halfway through its temporary file
   (``EQUIEVO_TEST_WRITE_DELAY``), and the kill is sent when one appears in
   ``checkpoints/``,
@@ -174,17 +175,22 @@ def soak(out: Path, kills: int = 20, iterations: int = 12, seed: int = 0, delay:
     logs = out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
 
-    t_ref = time.perf_counter()
+    t_ref, wall_ref = time.perf_counter(), time.time()
     code = _wait(_spawn([*argv, f"logging.output_dir={ref_out}"], logs / "reference.log", 0.0))
     reference_s = time.perf_counter() - t_ref
     if code != 0:
         raise RuntimeError(f"the reference run failed (exit {code}); see {logs / 'reference.log'}")
-    # A random kill lands in the start-up or the first iterations of an attempt.
-    span = max(0.5, 0.3 * reference_s)
+    # A random kill lands in an attempt's start-up or its first three iterations (measured on
+    # the reference: the time to its first checkpoint, then per iteration).
+    first = (ref_dir / "checkpoints" / "iter_0001.pt").stat().st_mtime - wall_ref
+    final = (ref_dir / "checkpoints" / f"iter_{iterations:04d}.pt").stat().st_mtime - wall_ref
+    per_iteration = (final - first) / max(iterations - 1, 1)
+    span = max(0.5, first + 3 * per_iteration)
 
     summary = {"kills_tried": 0, "kills_landed": 0, "kills_in_write": 0, "kills_random": 0,
                "attempts": 0, "resumed": 0, "unreadable_checkpoints": 0, "problems": [],
-               "lock_takeovers": 0, "temporaries_left_by_kills": 0, "reference_s": round(reference_s, 2)}
+               "lock_takeovers": 0, "temporaries_left_by_kills": 0, "reference_s": round(reference_s, 2),
+               "kill_span_s": round(span, 2)}
     max_attempts = max_attempts or 4 * kills + 10
     finished = False
     while summary["attempts"] < max_attempts:

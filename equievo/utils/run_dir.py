@@ -11,8 +11,9 @@ is refused with a :class:`~equievo.utils.run_lock.RunLockedError` naming the fir
    since a second start would mix both runs' rows and checkpoints. ``resume=auto`` or
    ``resume=<checkpoint>`` continues a run instead (``resume=auto`` has checked the
    checkpoint's config itself, :func:`equievo.configs.build.check_same_run`). A directory
-   of the same config that never wrote a checkpoint (a run killed during its first
-   iteration) is restarted: there is nothing to continue.
+   of the same config without ``checkpoints/last.pt`` (a run killed before its first
+   ``last.pt``, possibly after its first ``iter_*.pt``) is restarted: there is nothing
+   to continue, and the restart rewrites the same files.
 2. **Logs match the checkpoint.** Rows logged after the checkpoint a run resumes (a run
    killed between a log row and the next checkpoint, a row cut by a full disk) are cut
    off: every checkpoint records its CSV logs' sizes (:func:`log_sizes`), and the CSV
@@ -149,16 +150,16 @@ def held_run(directory: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
 
 
 def held_state(directory: Path) -> str | None:
-    """``"finished"``, ``"at iteration N"`` (its last checkpoint) or ``None`` (no checkpoint)."""
+    """``"finished ..."``, ``"at iteration N ..."`` (its ``last.pt``) or ``None`` (nothing to
+    continue: no ``last.pt``, e.g. killed between its first ``iter_*.pt`` and ``last.pt``)."""
     if (directory / "eval.json").is_file():
         return "finished (eval.json)"
-    checkpoints = sorted((directory / "checkpoints").glob("*.pt"))
-    if not checkpoints:
-        return None
     last = directory / "checkpoints" / "last.pt"
+    if not last.is_file():
+        return None
     with contextlib.suppress(CheckpointError, OSError, KeyError):
         return f"at iteration {load_checkpoint(last)['iteration']} (checkpoints/last.pt)"
-    return f"with checkpoints {[p.name for p in checkpoints]}"
+    return "with an unreadable checkpoints/last.pt"
 
 
 def check_one_run(directory: str | os.PathLike, cfg: Config, checkpoint: Mapping[str, Any] | None) -> None:
@@ -187,7 +188,7 @@ def check_one_run(directory: str | os.PathLike, cfg: Config, checkpoint: Mapping
             f"run directory {str(directory)!r} already holds this run, {state}; starting it again would mix two "
             "runs' logs and checkpoints. Pass resume=auto to continue it (a finished run is skipped), "
             "resume=<checkpoint> to continue from another checkpoint, or delete the directory.")
-    logger.warning("%s: the same run without a checkpoint (stopped in its first iteration): restarting it",
+    logger.warning("%s: the same run without checkpoints/last.pt (stopped before its first): restarting it",
                    directory)
 
 

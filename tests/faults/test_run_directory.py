@@ -154,3 +154,14 @@ def test_a_run_killed_while_writing_its_metadata_holds_no_run(tmp_path):
     (tmp_path / "stray.txt").write_text("x")  # anything else is a run's file
     with pytest.raises(rd.MixedRunError, match=r"holds files \['stray.txt'\] but no readable config"):
         rd.held_run(tmp_path)
+
+
+def test_a_run_killed_between_its_first_iteration_checkpoint_and_last_pt_restarts(tmp_path):
+    argv = [*PLAIN, f"logging.output_dir={tmp_path}", "collector.iterations=2"]
+    train.main([*argv, "chunk=1"])
+    run = tmp_path / make_config(argv).run_name
+    (run / "checkpoints" / "last.pt").unlink()  # as if killed after iter_0001.pt, before last.pt
+    result = train.main([*argv, "resume=auto"])
+    assert result["eval"]["iteration"] == 2
+    rows = (run / "scalars" / "loss" / "loss_objective.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows] == ["1", "2"]  # the first start's rows cut, not doubled
