@@ -24,9 +24,9 @@ How the two tasks measure a restarted distance differs (Ant in float64 from the 
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 from tensordict import TensorDictBase
@@ -126,19 +126,23 @@ class NavigationTask(MorphologyTaskEnv):
         b = self.batch_size[0]
         stage = tensordict.get(keys.STAGE, None)
         stage = self._stage if stage is None else stage.reshape(b).cpu()
-        for i in (stage == int(Stage.CONTROL)).nonzero().squeeze(-1).tolist():
-            data, index = self._physics.datas[i], self._physics.indices[i]
-            adr = index.root_qpos_adr
-            root = torch.as_tensor(data.qpos[adr : adr + 2])
-            true = float(horizontal_distance(self._target[i].double(), root))
-            carried = float(self._prev_distance[i])
-            if math.isfinite(true) and not abs(carried - true) <= TARGET_DISTANCE_ATOL:
-                raise ValueError(
-                    f"{keys.TARGET_DISTANCE}: element {i} carries {carried:.6g}, but its root is {true:.6g} from "
-                    f"its {keys.TARGET} {self._target[i].tolist()}: the pair does not match the body (a goal edited "
-                    "without its distance, or a TensorDict observed before set_state). Step with the TensorDict "
-                    "set_state returned, or set both entries (the distance horizontal, root to target)."
-                )
+        ids = (stage == int(Stage.CONTROL)).nonzero().squeeze(-1).tolist()
+        if not ids:
+            return
+        datas, indices = self._physics.datas, self._physics.indices
+        roots = np.array([datas[i].qpos[indices[i].root_qpos_adr : indices[i].root_qpos_adr + 2] for i in ids])
+        true = np.linalg.norm(self._target[ids, :2].double().numpy() - roots, axis=-1)
+        carried = self._prev_distance[ids].double().numpy()
+        bad = np.isfinite(true) & ~(np.abs(carried - true) <= TARGET_DISTANCE_ATOL)
+        if bad.any():
+            k = int(bad.nonzero()[0][0])
+            i = ids[k]
+            raise ValueError(
+                f"{keys.TARGET_DISTANCE}: element {i} carries {carried[k]:.6g}, but its root is {true[k]:.6g} from "
+                f"its {keys.TARGET} {self._target[i].tolist()}: the pair does not match the body (a goal edited "
+                "without its distance, or a TensorDict observed before set_state). Step with the TensorDict "
+                "set_state returned, or set both entries (the distance horizontal, root to target)."
+            )
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])
