@@ -45,9 +45,11 @@ from equievo.configs import (
     register_configs,
 )
 from equievo.evaluation import evaluate_policy
+from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
+from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 from train_sumo import main as train_sumo_main
 from utils_train import configure_torch, make_collector, make_env, make_networks, make_objective, optimise
@@ -71,6 +73,12 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     run_dir = Path(cfg.logging.output_dir) / cfg.run_name
     if (done := finished_run(cfg)) is not None:  # resume=auto on a finished run
         return {"metrics": {}, "eval": done, "run_dir": str(run_dir), "skipped": True}
+    with open_run(cfg, checkpoint):  # one run per directory, one writer, metadata.json
+        return train_run(cfg, checkpoint, run_dir)
+
+
+def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
+    """:func:`main`'s training, inside the run directory it holds."""
     c = cfg.collector
     configure_torch(cfg)
     ckpt_dir = run_dir / "checkpoints"
@@ -116,6 +124,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
             "iteration": iteration,
             "frames": frames,
             "config": cfg.to_dict(),
+            LOG_SIZES_KEY: log_sizes(run_dir),
         }
 
     # ---- the loop --------------------------------------------------------------------
@@ -162,8 +171,8 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     eval_env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)
     result = evaluate_policy(eval_env, actor)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
-    (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
+    atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))  # last: the run is done
     eval_env.close()
     env.close()
     log.info("evaluation: %s", result)

@@ -26,8 +26,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
+from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import TensorSpec, Unbounded
 
@@ -37,6 +39,11 @@ from equievo.envs.scene.builder import SceneOptions
 from equievo.envs.morphology.tree import Morphology
 from equievo.envs.tasks.navigation.goals import GoalProcess, horizontal_distance
 from equievo.envs.morphology.observation import BodyState
+from equievo.episode import Stage
+
+#: Metres by which a carried ``keys.TARGET_DISTANCE`` may differ from the distance of the
+#: body's root to the carried target (float32 rounding is ~1e-6 m at 10 m).
+TARGET_DISTANCE_ATOL = 1e-4
 
 
 class NavigationTask(MorphologyTaskEnv):
@@ -96,6 +103,46 @@ class NavigationTask(MorphologyTaskEnv):
 
     def _task_state(self) -> dict[NestedKey, torch.Tensor]:
         return {**super()._task_state(), keys.TARGET_DISTANCE: self._prev_distance}
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the carried state back, then refuses a distance that is not the one from
+        the body to the target the step uses (:meth:`_check_target_distance`)."""
+        super()._load_carried_state(tensordict)
+        self._check_target_distance(tensordict)
+
+    def _check_target_distance(self, tensordict: TensorDictBase) -> None:
+        """Refuses a carried ``keys.TARGET_DISTANCE`` that is not the horizontal distance from
+        the body's root (in the physics now) to the carried ``keys.TARGET``.
+
+        The next step's progress is that distance minus the new one, so a goal edited
+        without its distance, or a TensorDict observed before ``set_state`` moved the
+        body, would pay for a jump the body never made (docs/design.md §4). Checked for
+        the elements in the control stage with a finite root; tolerance
+        :data:`TARGET_DISTANCE_ATOL` (float32 rounding of the carried value is far below it).
+
+        Raises:
+            ValueError: naming the key, the element, the carried and the true distance.
+        """
+        b = self.batch_size[0]
+        stage = tensordict.get(keys.STAGE, None)
+        stage = self._stage if stage is None else stage.reshape(b).cpu()
+        ids = (stage == int(Stage.CONTROL)).nonzero().squeeze(-1).tolist()
+        if not ids:
+            return
+        datas, indices = self._physics.datas, self._physics.indices
+        roots = np.array([datas[i].qpos[indices[i].root_qpos_adr : indices[i].root_qpos_adr + 2] for i in ids])
+        true = np.linalg.norm(self._target[ids, :2].double().numpy() - roots, axis=-1)
+        carried = self._prev_distance[ids].double().numpy()
+        bad = np.isfinite(true) & ~(np.abs(carried - true) <= TARGET_DISTANCE_ATOL)
+        if bad.any():
+            k = int(bad.nonzero()[0][0])
+            i = ids[k]
+            raise ValueError(
+                f"{keys.TARGET_DISTANCE}: element {i} carries {carried[k]:.6g}, but its root is {true[k]:.6g} from "
+                f"its {keys.TARGET} {self._target[i].tolist()}: the pair does not match the body (a goal edited "
+                "without its distance, or a TensorDict observed before set_state). Step with the TensorDict "
+                "set_state returned, or set both entries (the distance horizontal, root to target)."
+            )
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
         self._draw_goals(ids, state.position[ids, 0])
