@@ -1,0 +1,166 @@
+"""FLOPs and the fraction of the machine's GEMM peak of a PPO step and a policy call.
+
+Usage::
+
+    python benchmarks/roofline.py                   # B=64 envs x T=32 steps, minibatch 2048, equievo and plain
+    python benchmarks/roofline.py --quick           # smoke size
+
+For each method it collects one real batch with the method's own policy (built as
+``examples/train.py`` builds it: Ant Navigation, with the design stages for equievo, a
+fixed body for plain), runs GAE, then on one minibatch of ``--minibatch`` samples of it
+
+- counts the FLOPs (``torch.utils.flop_counter.FlopCounterMode``) of one PPO step:
+  the real ``CoEvolutionPPOLoss`` forward and the backward of the summed losses (no
+  optimiser step), and of one policy call on the ``B`` observations of one collected
+  time step (``torch.inference_mode``, as the collector calls it);
+- times both (median wall time of ``--repeats`` calls) on each thread count of
+  ``--threads``;
+- measures, in the same process and at the same thread count, the fp32 peak of a
+  ``2048 x 2048`` GEMM (``torch.mm``, median of ``--gemm-repeats``),
+
+and prints the achieved GFLOP/s and its fraction of that peak. Figures from a shared
+machine are noisy: compare the fractions of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from train_throughput import Pipeline  # noqa: E402
+
+
+def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
+    """Median wall time of ``repeats`` calls of ``fn`` after ``warmup`` calls."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def gemm_peak(size: int, repeats: int) -> float:
+    """fp32 ``size x size`` GEMM throughput in GFLOP/s at the current thread count."""
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.randn(size, size, generator=gen), torch.randn(size, size, generator=gen)
+    out = torch.empty(size, size)
+    seconds = median_seconds(lambda: torch.mm(a, b, out=out), repeats, warmup=2)
+    return 2.0 * size**3 / seconds / 1e9
+
+
+def count_flops(fn) -> tuple[float, dict[str, float]]:
+    """FLOPs of one call of ``fn`` and their split by operator (both in GFLOP)."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    by_op: dict[str, float] = defaultdict(float)
+    for op, flops in counter.get_flop_counts().get("Global", {}).items():
+        by_op[str(op).split(".")[-1]] += flops / 1e9
+    return counter.get_total_flops() / 1e9, dict(by_op)
+
+
+def build(method: str, args: argparse.Namespace):
+    """Collects a batch with ``method``'s policy; returns ``(pipeline, minibatch, observation)``."""
+    pipe = Pipeline(method, args.batch, args.steps, args.minibatch, args.max_steps, args.physics_threads)
+    try:
+        batch, _ = pipe.collect(1)
+        pipe.advantage(batch, 1)
+    finally:
+        pipe.close()
+    flat = batch.reshape(-1)
+    gen = torch.Generator().manual_seed(0)
+    minibatch = flat[torch.randperm(flat.numel(), generator=gen)[: args.minibatch]]
+    observation = batch[:, -1].exclude("next").clone()
+    return pipe, minibatch, observation
+
+
+def measure(method: str, args: argparse.Namespace) -> dict[str, float]:
+    """FLOPs, times and the GEMM peak for one method; returns a flat dict of figures."""
+    pipe, minibatch, observation = build(method, args)
+    loss, actor = pipe.loss, pipe.actor
+
+    def step():
+        out = loss(minibatch)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        for p in loss.parameters():
+            p.grad = None
+
+    def policy():
+        with torch.inference_mode():
+            actor(observation.clone(False))
+
+    res: dict[str, float] = {"samples": float(minibatch.numel()), "policy_batch": float(observation.numel())}
+    step()  # any lazy set-up (compilation) before counting
+    res["step_gflop"], split = count_flops(step)
+    res.update({f"step_gflop_{op}": v for op, v in split.items()})
+    res["policy_gflop"], _ = count_flops(policy)
+    for t in args.threads:
+        torch.set_num_threads(t)
+        res[f"peak@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
+        res[f"step_s@{t}"] = median_seconds(step, args.repeats)
+        res[f"policy_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
+        res[f"peak_after@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
+    return res
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--batch", type=int, default=64, help="envs (B), also the policy call's batch")
+    parser.add_argument("--steps", type=int, default=32, help="time steps collected per env (T)")
+    parser.add_argument("--max-steps", type=int, default=200, help="control steps per episode")
+    parser.add_argument("--minibatch", type=int, default=2048)
+    parser.add_argument("--repeats", type=int, default=5, help="timed PPO steps per thread count")
+    parser.add_argument("--policy-repeats", type=int, default=30)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts timed")
+    parser.add_argument("--physics-threads", type=int, default=2)
+    parser.add_argument("--gemm-size", type=int, default=2048)
+    parser.add_argument("--gemm-repeats", type=int, default=10)
+    parser.add_argument("--methods", nargs="+", default=["equievo", "plain"], choices=["plain", "equievo"])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.batch, args.steps, args.max_steps, args.minibatch = 4, 8, 10, 16
+        args.repeats, args.policy_repeats, args.gemm_size, args.gemm_repeats = 1, 2, 256, 2
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
+    """Runs the measurements and prints the table; returns ``{method: figures}``."""
+    args = parse_args(argv)
+    threads_before = torch.get_num_threads()
+    try:
+        results = {m: measure(m, args) for m in args.methods}
+    finally:
+        torch.set_num_threads(threads_before)
+    print(f"B={args.batch}, T={args.steps}, minibatch {args.minibatch}; medians of {args.repeats} PPO steps, "
+          f"{args.policy_repeats} policy calls; sgemm {args.gemm_size}^2 measured before and after each")
+    for m, r in results.items():
+        ops = ", ".join(f"{k[len('step_gflop_'):]} {v:.2f}" for k, v in sorted(r.items())
+                        if k.startswith("step_gflop_"))
+        print(f"\n{m}: PPO step {r['step_gflop']:.2f} GFLOP ({ops}); policy call (B={r['policy_batch']:.0f}) "
+              f"{r['policy_gflop'] * 1e3:.1f} MFLOP")
+        print(f"{'threads':>7s} {'sgemm GFLOP/s':>14s} {'step ms':>9s} {'GFLOP/s':>8s} {'of peak':>8s}"
+              f" {'policy ms':>10s} {'GFLOP/s':>8s} {'of peak':>8s}")
+        for t in args.threads:
+            peak = max(r[f"peak@{t}"], r[f"peak_after@{t}"])
+            step_rate = r["step_gflop"] / r[f"step_s@{t}"]
+            pol_rate = r["policy_gflop"] / r[f"policy_s@{t}"]
+            r[f"step_fraction@{t}"], r[f"policy_fraction@{t}"] = step_rate / peak, pol_rate / peak
+            print(f"{t:7d} {peak:14.1f} {r[f'step_s@{t}'] * 1e3:9.1f} {step_rate:8.1f} {step_rate / peak:8.1%}"
+                  f" {r[f'policy_s@{t}'] * 1e3:10.2f} {pol_rate:8.1f} {pol_rate / peak:8.1%}")
+    return results
+
+
+if __name__ == "__main__":
+    main()
