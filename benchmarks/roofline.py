@@ -15,8 +15,14 @@ fixed body for plain), runs GAE, then on one minibatch of ``--minibatch`` sample
   time step (``torch.inference_mode``, as the collector calls it);
 - times both (median wall time of ``--repeats`` calls) on each thread count of
   ``--threads``;
+- times the same step and call with the C kernels of ``equievo.modules.native`` off
+  (the plain torch ops), for the speed-up within one run;
 - measures, in the same process and at the same thread count, the fp32 peak of a
   ``2048 x 2048`` GEMM (``torch.mm``, median of ``--gemm-repeats``),
+
+FLOPs are counted with the C kernels of ``equievo.modules.native`` switched off (the
+same arithmetic as torch ops, which the counter sees); times are taken with them on
+(``--no-native``: off, the plain torch path).
 
 and prints the achieved GFLOP/s and its fraction of that peak. Figures from a shared
 machine are noisy: compare the fractions of one run.
@@ -37,6 +43,8 @@ from torch.utils.flop_counter import FlopCounterMode
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from train_throughput import Pipeline  # noqa: E402
+
+from equievo.modules import native  # noqa: E402
 
 
 def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
@@ -72,6 +80,7 @@ def count_flops(fn) -> tuple[float, dict[str, float]]:
 
 def build(method: str, args: argparse.Namespace):
     """Collects a batch with ``method``'s policy; returns ``(pipeline, minibatch, observation)``."""
+    torch.manual_seed(args.seed)
     pipe = Pipeline(method, args.batch, args.steps, args.minibatch, args.max_steps, args.physics_threads)
     try:
         batch, _ = pipe.collect(1)
@@ -101,15 +110,20 @@ def measure(method: str, args: argparse.Namespace) -> dict[str, float]:
             actor(observation.clone(False))
 
     res: dict[str, float] = {"samples": float(minibatch.numel()), "policy_batch": float(observation.numel())}
-    step()  # any lazy set-up (compilation) before counting
-    res["step_gflop"], split = count_flops(step)
+    step()  # any lazy set-up (the C kernels' build) before counting
+    with native.disabled():  # the same arithmetic as plain torch ops, which the counter sees
+        res["step_gflop"], split = count_flops(step)
+        res["policy_gflop"], _ = count_flops(policy)
     res.update({f"step_gflop_{op}": v for op, v in split.items()})
-    res["policy_gflop"], _ = count_flops(policy)
     for t in args.threads:
         torch.set_num_threads(t)
         res[f"peak@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
         res[f"step_s@{t}"] = median_seconds(step, args.repeats)
         res[f"policy_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
+        if native.library() is not None:  # the same step on the plain torch ops, in the same run
+            with native.disabled():
+                res[f"step_plain_ops_s@{t}"] = median_seconds(step, args.repeats)
+                res[f"policy_plain_ops_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
         res[f"peak_after@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
     return res
 
@@ -127,6 +141,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--gemm-size", type=int, default=2048)
     parser.add_argument("--gemm-repeats", type=int, default=10)
     parser.add_argument("--methods", nargs="+", default=["equievo", "plain"], choices=["plain", "equievo"])
+    parser.add_argument("--seed", type=int, default=0, help="torch seed of the collection")
+    parser.add_argument("--no-native", action="store_true", help="time the plain torch ops (no C kernels)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     args = parser.parse_args(argv)
     if args.quick:
@@ -139,11 +155,14 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     """Runs the measurements and prints the table; returns ``{method: figures}``."""
     args = parse_args(argv)
     threads_before = torch.get_num_threads()
+    native.set_enabled(not args.no_native)
     try:
         results = {m: measure(m, args) for m in args.methods}
     finally:
         torch.set_num_threads(threads_before)
-    print(f"B={args.batch}, T={args.steps}, minibatch {args.minibatch}; medians of {args.repeats} PPO steps, "
+        native.set_enabled(True)
+    kernels = "C kernels " + ("on" if native.library() is not None else "off (plain torch ops)")
+    print(f"{kernels}; B={args.batch}, T={args.steps}, minibatch {args.minibatch}; medians of {args.repeats} PPO steps, "
           f"{args.policy_repeats} policy calls; sgemm {args.gemm_size}^2 measured before and after each")
     for m, r in results.items():
         ops = ", ".join(f"{k[len('step_gflop_'):]} {v:.2f}" for k, v in sorted(r.items())
@@ -159,6 +178,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             r[f"step_fraction@{t}"], r[f"policy_fraction@{t}"] = step_rate / peak, pol_rate / peak
             print(f"{t:7d} {peak:14.1f} {r[f'step_s@{t}'] * 1e3:9.1f} {step_rate:8.1f} {step_rate / peak:8.1%}"
                   f" {r[f'policy_s@{t}'] * 1e3:10.2f} {pol_rate:8.1f} {pol_rate / peak:8.1%}")
+        for t in args.threads:
+            if f"step_plain_ops_s@{t}" in r:
+                print(f"{t:7d} threads, same run without the C kernels: step {r[f'step_plain_ops_s@{t}'] * 1e3:.1f} ms "
+                      f"({r[f'step_plain_ops_s@{t}'] / r[f'step_s@{t}']:.2f}x the time), policy "
+                      f"{r[f'policy_plain_ops_s@{t}'] * 1e3:.2f} ms ({r[f'policy_plain_ops_s@{t}'] / r[f'policy_s@{t}']:.2f}x)")
     return results
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from equievo.modules import native
+
 
 def make_mlp(
     in_features: int,
@@ -81,17 +83,30 @@ class _GramTriangle(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, basis, triu, sym_index, diag_scale):
+        k = basis.shape[-1]
+        fused = native.gram_slog(basis.reshape(-1, 3, k), ctx.needs_input_grad[0]) if basis.shape[-2] == 3 else None
+        if fused is not None:  # the C kernel: triangle, signed log and slope in one pass
+            out, slope = fused
+            if ctx.needs_input_grad[0]:
+                ctx.save_for_backward(basis, slope, sym_index, diag_scale)
+            return out.reshape(*basis.shape[:-2], out.shape[-1])
         gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, triu)
         a = gram.abs()
-        if ctx.needs_input_grad[0]:  # d/dx of signed_log1p, the diagonal counted twice
-            ctx.save_for_backward(basis, diag_scale / (1.0 + a), sym_index)
+        if ctx.needs_input_grad[0]:  # d/dx of signed_log1p (the diagonal's factor 2 is applied below)
+            ctx.save_for_backward(basis, 1.0 / (1.0 + a), sym_index, diag_scale)
         return torch.log1p(a).copysign(gram)
 
     @staticmethod
     def backward(ctx, grad):
-        basis, slope, sym_index = ctx.saved_tensors
-        sym = (grad * slope).index_select(-1, sym_index)
-        return basis @ sym.unflatten(-1, (basis.shape[-1], basis.shape[-1])), None, None, None
+        basis, slope, sym_index, diag_scale = ctx.saved_tensors
+        k = basis.shape[-1]
+        out = native.gram_slog_backward(
+            basis.reshape(-1, 3, k), grad.reshape(-1, grad.shape[-1]), slope.reshape(-1, slope.shape[-1])
+        )
+        if out is not None:
+            return out.reshape(basis.shape), None, None, None
+        sym = (grad * slope * diag_scale).index_select(-1, sym_index)
+        return basis @ sym.unflatten(-1, (k, k)), None, None, None
 
 
 def gram_triangle(basis: torch.Tensor, width: int | None = None) -> torch.Tensor:
@@ -218,8 +233,12 @@ class SubequivariantFunction(nn.Module):
     def _gram(self, basis: torch.Tensor) -> torch.Tensor:
         if basis.requires_grad and torch.is_grad_enabled():
             return _GramTriangle.apply(basis, self._triu, self._sym_index, self._diag_scale)
+        k = basis.shape[-1]
+        fused = native.gram_slog(basis.reshape(-1, 3, k), False) if basis.shape[-2] == 3 else None
+        if fused is not None:  # no graph to build (inference): the C kernel
+            return fused[0].reshape(*basis.shape[:-2], fused[0].shape[-1])
         gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, self._triu)
-        return torch.log1p(gram.abs()).copysign(gram)  # no graph to build (inference)
+        return torch.log1p(gram.abs()).copysign(gram)
 
     def scalar_weight(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The first MLP layer's columns and bias acting on the scalars ``h``.

@@ -1,0 +1,281 @@
+"""Small C kernels for the per-edge products of Eq. 2 (optional, with a torch fallback).
+
+The subequivariant function multiplies, for every edge, a ``3 x k`` basis by itself
+(the Gram triangle) and by a ``k x m`` coefficient matrix. With ``k = m = 16`` and a
+contraction over 3 rows these are thousands of tiny matrices per call, where the
+batched GEMM of the BLAS spends most of its time outside arithmetic (measured: 3-8x
+slower than a plain loop that keeps each edge in registers, issue 17). This module
+compiles such loops once with the system C compiler (``cc``/``gcc``, ``-O3
+-march=native``, no torch headers: about a second), caches the library under
+``$XDG_CACHE_HOME/equievo`` (default ``~/.cache/equievo``, written atomically) and calls
+it through ``ctypes`` (which releases the GIL, so a call is split over
+``torch.get_num_threads()`` Python threads when the batch is large).
+
+The kernels hold no autograd: ``equievo.modules.subequivariant`` wraps them in
+autograd functions whose backward calls the matching backward kernel. Every entry
+point returns ``None`` when the kernels are unavailable (no compiler, a failed build,
+``set_enabled(False)``, the environment variable ``EQUIEVO_NATIVE=0``) or do not apply
+(not a CPU tensor, a dtype other than float32/float64, ``k > 64``); callers then run the
+plain torch ops, which compute the same numbers (tested in float64, values and
+gradients). A missing compiler is logged once.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import torch
+
+logger = logging.getLogger(__name__)
+
+#: Largest basis width the kernels accept (their stack buffer is ``KMAX x KMAX``).
+KMAX = 64
+#: Rows below which a call is not split over threads.
+SPLIT_MIN_ROWS = 4096
+
+_SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+#define KMAX 64
+#define DEFINE(T, S, ABS, LOG1P, COPYSIGN)                                                  \
+/* g = sum_c b[e, c, i_t] b[e, c, j_t] over the upper triangle (i <= j, row-major);       \
+   out = sign(g) log(1 + |g|); slope (if not NULL) = 1 / (1 + |g|) */                      \
+void gram_slog_##S(const T* restrict b, T* restrict out, T* restrict slope, int64_t n, int64_t k) { \
+  int64_t nt = k * (k + 1) / 2;                                                            \
+  for (int64_t e = 0; e < n; ++e) {                                                        \
+    const T* b0 = b + e * 3 * k; const T* b1 = b0 + k; const T* b2 = b1 + k;               \
+    T* o = out + e * nt;                                                                   \
+    for (int64_t i = 0; i < k; ++i) {                                                      \
+      T x0 = b0[i], x1 = b1[i], x2 = b2[i];                                                \
+      _Pragma("omp simd")                                                                  \
+      for (int64_t j = i; j < k; ++j) o[j - i] = x0 * b0[j] + x1 * b1[j] + x2 * b2[j];     \
+      o += k - i;                                                                          \
+    }                                                                                      \
+    o = out + e * nt;                                                                      \
+    if (slope) {                                                                           \
+      T* sl = slope + e * nt;                                                              \
+      _Pragma("omp simd")                                                                  \
+      for (int64_t t = 0; t < nt; ++t) {                                                   \
+        T a = ABS(o[t]); sl[t] = (T)1 / ((T)1 + a); o[t] = COPYSIGN(LOG1P(a), o[t]);       \
+      }                                                                                    \
+    } else {                                                                               \
+      _Pragma("omp simd")                                                                  \
+      for (int64_t t = 0; t < nt; ++t) o[t] = COPYSIGN(LOG1P(ABS(o[t])), o[t]);            \
+    }                                                                                      \
+  }                                                                                        \
+}                                                                                          \
+/* out[e] = b[e] (D + D^T), D upper triangular holding grad * slope (diagonal twice) */    \
+void gram_slog_backward_##S(const T* restrict b, const T* restrict grad, const T* restrict slope, \
+                            T* restrict out, int64_t n, int64_t k) {                       \
+  int64_t nt = k * (k + 1) / 2;                                                            \
+  T s[KMAX * KMAX];                                                                        \
+  T d[KMAX * (KMAX + 1) / 2];                                                              \
+  for (int64_t e = 0; e < n; ++e) {                                                        \
+    const T* ge = grad + e * nt; const T* se = slope + e * nt;                             \
+    _Pragma("omp simd")                                                                    \
+    for (int64_t t = 0; t < nt; ++t) d[t] = ge[t] * se[t];                                 \
+    const T* de = d;                                                                       \
+    for (int64_t i = 0; i < k; ++i) {                                                      \
+      s[i * k + i] = de[0] + de[0];                                                        \
+      for (int64_t j = i + 1; j < k; ++j) { s[i * k + j] = de[j - i]; s[j * k + i] = de[j - i]; } \
+      de += k - i;                                                                         \
+    }                                                                                      \
+    for (int64_t c = 0; c < 3; ++c) {                                                      \
+      const T* bc = b + (e * 3 + c) * k; T* oc = out + (e * 3 + c) * k;                    \
+      for (int64_t j = 0; j < k; ++j) oc[j] = 0;                                           \
+      for (int64_t i = 0; i < k; ++i) {                                                    \
+        T x = bc[i]; const T* si = s + i * k;                                              \
+        _Pragma("omp simd")                                                                \
+        for (int64_t j = 0; j < k; ++j) oc[j] += x * si[j];                                \
+      }                                                                                    \
+    }                                                                                      \
+  }                                                                                        \
+}
+DEFINE(float, f32, fabsf, log1pf, copysignf)
+DEFINE(double, f64, fabs, log1p, copysign)
+"""
+
+#: ``-ffast-math`` lets gcc call glibc's vector ``log1p`` (libmvec, glibc >= 2.35) in the simd loops.
+_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-shared", "-fPIC", "-std=c99")
+_LIBS = ("-lmvec", "-lm")
+_lock = threading.Lock()
+_state: dict[str, object] = {"library": None, "tried": False, "enabled": os.environ.get("EQUIEVO_NATIVE", "1") != "0"}
+_pool: ThreadPoolExecutor | None = None
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "equievo"
+
+
+def _cpu_key() -> str:
+    try:
+        flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags")), "")
+    except OSError:
+        flags = ""
+    return flags
+
+
+def _build() -> ctypes.CDLL | None:
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        logger.warning("equievo.modules.native: no C compiler (cc/gcc) found; the per-edge products of Eq. 2 "
+                       "run as plain torch ops (same numbers, slower)")
+        return None
+    digest = hashlib.sha256("\n".join((_SOURCE, " ".join(_FLAGS), compiler, _cpu_key())).encode()).hexdigest()[:16]
+    path = _cache_dir() / f"equievo_native_{digest}.so"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+            source, target = Path(tmp) / "kernels.c", Path(tmp) / "kernels.so"
+            source.write_text(_SOURCE)
+            result = subprocess.run([compiler, *_FLAGS, str(source), "-o", str(target), *_LIBS], capture_output=True,
+                                    text=True, check=False)
+            if result.returncode != 0:
+                logger.warning("equievo.modules.native: building the C kernels with %s failed (exit %d): %s; "
+                               "using plain torch ops", compiler, result.returncode, result.stderr.strip()[-500:])
+                return None
+            os.replace(target, path)
+        logger.info("equievo.modules.native: built %s", path)
+    lib = ctypes.CDLL(str(path))
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    for suffix in ("f32", "f64"):
+        getattr(lib, f"gram_slog_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64]
+        getattr(lib, f"gram_slog_backward_{suffix}").argtypes = [ptr, ptr, ptr, ptr, i64, i64]
+    return lib
+
+
+def library() -> ctypes.CDLL | None:
+    """The compiled kernels (built on first use), or ``None`` when disabled or unavailable."""
+    if not _state["enabled"]:
+        return None
+    if not _state["tried"]:
+        with _lock:
+            if not _state["tried"]:
+                try:
+                    _state["library"] = _build()
+                except OSError as error:  # unwritable cache, a library that does not load
+                    logger.warning("equievo.modules.native: C kernels unavailable (%s); using plain torch ops", error)
+                    _state["library"] = None
+                _state["tried"] = True
+    return _state["library"]  # type: ignore[return-value]
+
+
+def set_enabled(enabled: bool) -> None:
+    """Turns the C kernels on or off for this process (off: the plain torch ops)."""
+    _state["enabled"] = bool(enabled)
+
+
+def is_enabled() -> bool:
+    """Whether the C kernels are switched on (they may still be unavailable)."""
+    return bool(_state["enabled"])
+
+
+@contextlib.contextmanager
+def disabled():
+    """Context in which every caller runs the plain torch ops (e.g. to count their FLOPs)."""
+    before = _state["enabled"]
+    _state["enabled"] = False
+    try:
+        yield
+    finally:
+        _state["enabled"] = before
+
+
+def _usable(*tensors: torch.Tensor) -> ctypes.CDLL | None:
+    first = tensors[0]
+    if first.dtype not in (torch.float32, torch.float64) or first.device.type != "cpu":
+        return None
+    if any(t.dtype != first.dtype or t.device != first.device for t in tensors):
+        return None
+    return library()
+
+
+def _run(fn, n: int, pointers: list[tuple[int, int]], *sizes: int) -> None:
+    """Calls ``fn(*pointers, rows, *sizes)``, split by rows over torch's thread count.
+
+    ``pointers`` holds ``(address, bytes per row)`` of each array (0 for a NULL array).
+    """
+    global _pool
+    threads = torch.get_num_threads()
+    if threads <= 1 or n < SPLIT_MIN_ROWS:
+        fn(*(addr or None for addr, _ in pointers), n, *sizes)
+        return
+    if _pool is None or _pool._max_workers < threads:  # noqa: SLF001 (a pool sized for the thread count)
+        _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="equievo-native")
+    bounds = [n * t // threads for t in range(threads + 1)]
+    futures = [
+        _pool.submit(fn, *((addr + lo * row if addr else None) for addr, row in pointers), hi - lo, *sizes)
+        for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo
+    ]  # fmt: skip
+    for future in futures:
+        future.result()
+
+
+def _suffix(t: torch.Tensor) -> str:
+    return "f32" if t.dtype == torch.float32 else "f64"
+
+
+def gram_slog(basis: torch.Tensor, with_slope: bool) -> tuple[torch.Tensor, torch.Tensor | None] | None:
+    """``signed_log1p`` of the upper triangle of ``basis^T basis`` and its slope.
+
+    Args:
+        basis: ``[E, 3, k]``.
+        with_slope: also return ``1 / (1 + |gram|)`` (for the backward pass).
+
+    Returns:
+        ``(sign(g) log(1 + |g|) [E, k (k + 1) / 2], slope or None)`` with ``g`` the
+        triangle in row-major order; ``None``: not applicable (use the torch ops).
+    """
+    k = basis.shape[-1]
+    if basis.ndim != 3 or basis.shape[1] != 3 or k > KMAX:
+        return None
+    lib = _usable(basis)
+    if lib is None:
+        return None
+    basis = basis.contiguous()
+    n, nt = basis.shape[0], k * (k + 1) // 2
+    out = basis.new_empty(n, nt)
+    slope = basis.new_empty(n, nt) if with_slope else None
+    item = basis.element_size()
+    _run(getattr(lib, f"gram_slog_{_suffix(basis)}"), n, [
+        (basis.data_ptr(), 3 * k * item), (out.data_ptr(), nt * item),
+        (slope.data_ptr() if slope is not None else 0, nt * item),
+    ], k)  # fmt: skip
+    return out, slope
+
+
+def gram_slog_backward(basis: torch.Tensor, grad: torch.Tensor, slope: torch.Tensor) -> torch.Tensor | None:
+    """Gradient of ``gram_slog`` w.r.t. ``basis``: ``basis (D + D^T)``, ``D`` the upper-triangular ``grad * slope``.
+
+    Args:
+        basis: ``[E, 3, k]``. grad: ``[E, k (k + 1) / 2]``. slope: as ``gram_slog`` returned it.
+
+    Returns:
+        ``[E, 3, k]``, or ``None``: not applicable.
+    """
+    k = basis.shape[-1]
+    nt = k * (k + 1) // 2
+    if basis.ndim != 3 or basis.shape[1] != 3 or k > KMAX or grad.shape != (basis.shape[0], nt):
+        return None
+    lib = _usable(basis, grad, slope)
+    if lib is None:
+        return None
+    basis, grad, slope = basis.contiguous(), grad.contiguous(), slope.contiguous()
+    out = torch.empty_like(basis)
+    item = basis.element_size()
+    _run(getattr(lib, f"gram_slog_backward_{_suffix(basis)}"), basis.shape[0], [
+        (basis.data_ptr(), 3 * k * item), (grad.data_ptr(), nt * item), (slope.data_ptr(), nt * item),
+        (out.data_ptr(), 3 * k * item),
+    ], k)  # fmt: skip
+    return out
