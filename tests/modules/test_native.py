@@ -1,0 +1,133 @@
+"""The C kernels of ``equievo.modules.native`` compute what the plain torch ops compute.
+
+Float64 (and float32 at its precision), values and gradients: the fused Gram triangle,
+signed log and slope against ``signed_log1p`` of ``index_select`` of ``B^T B``; its
+backward against ``B (D + D^T)``; whole packed networks (LRF, actor, critic) with the
+kernels on and off; the split over threads; and the fallback without a compiler.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+import torch
+
+from equievo import keys
+from equievo.modules import native
+from equievo.modules.subequivariant import signed_log1p
+from equievo.testing import random_graph_batch
+from module_helpers import C, N, S, build_actor, build_critic
+
+pytestmark = pytest.mark.skipif(native.library() is None, reason="no C compiler: the kernels are not built")
+
+TOL = dict(atol=1e-12, rtol=1e-10)
+
+
+def _plain(basis: torch.Tensor):
+    k = basis.shape[-1]
+    rows, cols = torch.triu_indices(k, k)
+    gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, rows * k + cols)
+    return signed_log1p(gram), 1.0 / (1.0 + gram.abs())
+
+
+def _basis(n, k, dtype, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    basis = torch.randn(n, 3, k, generator=gen, dtype=dtype) * torch.logspace(-3, 2, n, dtype=dtype)[:, None, None]
+    basis[0] = 0.0  # sign(0), slope 1
+    return basis
+
+
+@pytest.mark.parametrize("k", [1, 4, 16, 33])
+def test_gram_slog_matches_plain_float64(k):
+    basis = _basis(50, k, torch.float64)
+    out, slope = native.gram_slog(basis, True)
+    ref, ref_slope = _plain(basis)
+    torch.testing.assert_close(out, ref, **TOL)
+    torch.testing.assert_close(slope, ref_slope, **TOL)
+    torch.testing.assert_close(native.gram_slog(basis, False)[0], ref, **TOL)
+
+
+def test_gram_slog_float32_at_its_precision():
+    basis = _basis(200, 16, torch.float32)
+    out, slope = native.gram_slog(basis, True)
+    ref, ref_slope = _plain(basis.double())
+    torch.testing.assert_close(out.double(), ref, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(slope.double(), ref_slope, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("k", [1, 5, 16])
+def test_gram_slog_backward_matches_plain(k):
+    basis = _basis(40, k, torch.float64).requires_grad_()
+    ref, _ = _plain(basis)
+    grad = torch.randn(ref.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    (expected,) = torch.autograd.grad((ref * grad).sum(), basis)
+    _, slope = native.gram_slog(basis.detach(), True)
+    torch.testing.assert_close(native.gram_slog_backward(basis.detach(), grad, slope), expected, **TOL)
+    # negative control: the diagonal counted once is a different gradient
+    rows, cols = torch.triu_indices(k, k)
+    once = torch.where(rows == cols, 0.5, 1.0).to(grad.dtype)
+    wrong = native.gram_slog_backward(basis.detach(), grad * once, slope)
+    assert not torch.allclose(wrong, expected)
+
+
+def test_not_applicable_returns_none():
+    assert native.gram_slog(torch.randn(4, 2, 5, dtype=torch.float64), True) is None  # not 3-vectors
+    assert native.gram_slog(torch.randn(4, 3, 5).to(torch.bfloat16), True) is None
+    assert native.gram_slog(torch.randn(4, 3, native.KMAX + 1, dtype=torch.float64), True) is None
+    with native.disabled():
+        assert native.gram_slog(torch.randn(4, 3, 5, dtype=torch.float64), True) is None
+
+
+def test_split_over_threads_matches_one_call():
+    basis = _basis(native.SPLIT_MIN_ROWS * 2 + 3, 16, torch.float64)
+    grad = torch.randn(basis.shape[0], 136, dtype=torch.float64)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one, slope = native.gram_slog(basis, True)
+        one_bwd = native.gram_slog_backward(basis, grad, slope)
+        torch.set_num_threads(3)
+        split, split_slope = native.gram_slog(basis, True)
+        split_bwd = native.gram_slog_backward(basis, grad, split_slope)
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(one, split) and torch.equal(slope, split_slope) and torch.equal(one_bwd, split_bwd)
+
+
+def _network_outputs(net, td, key):
+    out = net(td.clone()).get(key)
+    params = [p for p in net.parameters() if p.requires_grad]
+    weight = torch.linspace(-1, 1, out.numel(), dtype=out.dtype).reshape(out.shape)
+    grads = torch.autograd.grad((out * weight).sum(), params, allow_unused=True, materialize_grads=True)
+    return out.detach(), grads
+
+
+@pytest.mark.parametrize("which", ["actor", "critic"])
+def test_networks_match_with_kernels_off(which):
+    td = random_graph_batch(6, N, S, C, stage=torch.tensor([2, 2, 2, 2, 0, 1]),
+                            generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    if which == "actor":
+        net, key = build_actor("equievo").networks, keys.LRF
+    else:
+        net, key = build_critic("equievo"), keys.STATE_VALUE
+    fast, fast_grads = _network_outputs(net, td, key)
+    with native.disabled():
+        plain, plain_grads = _network_outputs(net, td, key)
+    torch.testing.assert_close(fast, plain, **TOL)
+    for a, b in zip(fast_grads, plain_grads):
+        torch.testing.assert_close(a, b, **TOL)
+
+
+def test_missing_compiler_falls_back_with_a_log_line(monkeypatch, caplog, tmp_path):
+    monkeypatch.setattr(native, "_state", {"library": None, "tried": False, "enabled": True})
+    monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    with caplog.at_level(logging.WARNING, logger="equievo.modules.native"):
+        assert native.library() is None
+    assert "no C compiler" in caplog.text
+    assert native.gram_slog(torch.randn(3, 3, 4, dtype=torch.float64), True) is None
+    critic = build_critic("equievo")
+    value = critic(random_graph_batch(3, N, S, C, generator=torch.Generator().manual_seed(0), dtype=torch.float64)).get(keys.STATE_VALUE)
+    assert torch.isfinite(value).all()
