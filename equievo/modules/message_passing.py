@@ -23,7 +23,7 @@ from torch import nn
 
 from equievo.modules.graph import edge_mask, gather_parent, sum_into_parents
 from equievo.modules.packed import GraphLevel, GraphPlan, sum_messages
-from equievo.modules.subequivariant import SubequivariantFunction
+from equievo.modules.subequivariant import SubequivariantFunction, apply_basis
 
 
 class SubequivariantMessagePassing(nn.Module):
@@ -255,7 +255,7 @@ class SubequivariantMessagePassing(nn.Module):
         dist = rel.square().sum(dim=-2).clamp_min(1e-12).sqrt()
         basis = (r_vec + s_vec).unflatten(-1, (3, k)) + rel * w_rel
         coeff, scalars = self.phi.coefficients(basis, r_sca + s_sca + dist * a_dist.squeeze(-1))
-        return basis @ coeff, scalars
+        return apply_basis(basis, coeff), scalars
 
     def packed_update(
         self, z: torch.Tensor, h: torch.Tensor, m_vec: torch.Tensor, m_sca: torch.Tensor, g: torch.Tensor
@@ -283,7 +283,7 @@ class SubequivariantMessagePassing(nn.Module):
         basis = m_vec @ w_m + z @ w_z + g.unsqueeze(-1) * w_g
         scalar_part = nn.functional.linear(m_sca, a_m, bias) + nn.functional.linear(h, a_h)
         coeff, dh = psi.coefficients(basis, scalar_part)
-        return z + basis @ coeff, h + dh
+        return z + apply_basis(basis, coeff), h + dh
 
     def forward_packed(
         self, z: torch.Tensor, h: torch.Tensor, p: torch.Tensor, g: torch.Tensor, level: GraphLevel

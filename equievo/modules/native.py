@@ -100,6 +100,17 @@ void gram_slog_backward_##S(const T* restrict b, const T* restrict grad, const T
       }                                                                                    \
     }                                                                                      \
   }                                                                                        \
+}                                                                                          \
+/* out[e] = b[e]^T g[e]: b [3, k], g [3, m] -> [k, m] (the coefficients' gradient of b @ c) */ \
+void basis_outer_##S(const T* restrict b, const T* restrict g, T* restrict out, int64_t n, int64_t k, int64_t m) { \
+  for (int64_t e = 0; e < n; ++e) {                                                        \
+    const T* be = b + e * 3 * k; const T* ge = g + e * 3 * m; T* o = out + e * k * m;      \
+    for (int64_t i = 0; i < k; ++i) {                                                      \
+      T x0 = be[i], x1 = be[k + i], x2 = be[2 * k + i]; T* oi = o + i * m;                 \
+      _Pragma("omp simd")                                                                  \
+      for (int64_t j = 0; j < m; ++j) oi[j] = x0 * ge[j] + x1 * ge[m + j] + x2 * ge[2 * m + j]; \
+    }                                                                                      \
+  }                                                                                        \
 }
 DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
@@ -152,6 +163,7 @@ def _build() -> ctypes.CDLL | None:
     for suffix in ("f32", "f64"):
         getattr(lib, f"gram_slog_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64]
         getattr(lib, f"gram_slog_backward_{suffix}").argtypes = [ptr, ptr, ptr, ptr, i64, i64]
+        getattr(lib, f"basis_outer_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
     return lib
 
 
@@ -278,4 +290,23 @@ def gram_slog_backward(basis: torch.Tensor, grad: torch.Tensor, slope: torch.Ten
         (basis.data_ptr(), 3 * k * item), (grad.data_ptr(), nt * item), (slope.data_ptr(), nt * item),
         (out.data_ptr(), 3 * k * item),
     ], k)  # fmt: skip
+    return out
+
+
+def basis_outer(basis: torch.Tensor, grad: torch.Tensor) -> torch.Tensor | None:
+    """``basis^T @ grad`` per row, ``[E, 3, k] x [E, 3, m] -> [E, k, m]`` (a contraction over 3).
+
+    The gradient of ``basis @ coeff`` w.r.t. ``coeff``; ``None``: not applicable.
+    """
+    if basis.ndim != 3 or grad.ndim != 3 or basis.shape[1] != 3 or grad.shape[:2] != basis.shape[:2]:
+        return None
+    lib = _usable(basis, grad)
+    if lib is None:
+        return None
+    basis, grad = basis.contiguous(), grad.contiguous()
+    (n, _, k), m = basis.shape, grad.shape[-1]
+    out = basis.new_empty(n, k, m)
+    item = basis.element_size()
+    _run(getattr(lib, f"basis_outer_{_suffix(basis)}"), n,
+         [(basis.data_ptr(), 3 * k * item), (grad.data_ptr(), 3 * m * item), (out.data_ptr(), k * m * item)], k, m)
     return out

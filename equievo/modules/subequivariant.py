@@ -109,6 +109,43 @@ class _GramTriangle(torch.autograd.Function):
         return basis @ sym.unflatten(-1, (k, k)), None, None, None
 
 
+class _ApplyBasis(torch.autograd.Function):
+    """``basis @ coeff`` (``[E, 3, k] x [E, k, m]``) whose coefficient gradient ``basis^T @ grad``
+    (a contraction over 3, where the batched GEMM is slowest) runs in the C kernel."""
+
+    @staticmethod
+    def forward(ctx, basis, coeff):
+        ctx.save_for_backward(basis, coeff)
+        return basis @ coeff
+
+    @staticmethod
+    def backward(ctx, grad):
+        basis, coeff = ctx.saved_tensors
+        need_basis, need_coeff = ctx.needs_input_grad
+        grad_basis = grad @ coeff.transpose(-1, -2) if need_basis else None
+        grad_coeff = None
+        if need_coeff:
+            grad_coeff = native.basis_outer(basis, grad)
+            if grad_coeff is None:
+                grad_coeff = basis.transpose(-1, -2) @ grad
+        return grad_basis, grad_coeff
+
+
+def apply_basis(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor:
+    """``basis @ coeff``, the vector output of Eq. 2, for ``[..., 3, k]`` and ``[..., k, m]`` of equal leading dims.
+
+    With a graph to build, the coefficient gradient runs in the C kernel of
+    ``equievo.modules.native`` where it applies (same numbers as ``matmul``'s backward,
+    tested in float64); otherwise this is ``matmul``.
+    """
+    lead = basis.shape[:-2]
+    if (basis.shape[-2] != 3 or coeff.shape[:-2] != lead or not native.is_enabled()
+            or not (torch.is_grad_enabled() and (basis.requires_grad or coeff.requires_grad))):
+        return basis @ coeff
+    k, m = basis.shape[-1], coeff.shape[-1]
+    return _ApplyBasis.apply(basis.reshape(-1, 3, k), coeff.reshape(-1, k, m)).reshape(*lead, 3, m)
+
+
 def gram_triangle(basis: torch.Tensor, width: int | None = None) -> torch.Tensor:
     """``signed_log1p`` of the upper triangle of ``basis^T basis`` (row-major order).
 
@@ -309,4 +346,4 @@ class SubequivariantFunction(nn.Module):
             ``(vectors [..., 3, out_vectors], scalars [..., out_scalars])``.
         """
         coeff, scalars = self._mlp(basis, h)
-        return basis @ coeff, scalars
+        return apply_basis(basis, coeff), scalars

@@ -15,7 +15,7 @@ import torch
 
 from equievo import keys
 from equievo.modules import native
-from equievo.modules.subequivariant import signed_log1p
+from equievo.modules.subequivariant import apply_basis, signed_log1p
 from equievo.testing import random_graph_batch
 from module_helpers import C, N, S, build_actor, build_critic
 
@@ -131,3 +131,27 @@ def test_missing_compiler_falls_back_with_a_log_line(monkeypatch, caplog, tmp_pa
     critic = build_critic("equievo")
     value = critic(random_graph_batch(3, N, S, C, generator=torch.Generator().manual_seed(0), dtype=torch.float64)).get(keys.STATE_VALUE)
     assert torch.isfinite(value).all()
+
+
+@pytest.mark.parametrize(("k", "m"), [(1, 1), (6, 16), (16, 16), (16, 7)])
+def test_basis_outer_matches_bmm(k, m):
+    gen = torch.Generator().manual_seed(2)
+    basis, grad = torch.randn(30, 3, k, generator=gen, dtype=torch.float64), torch.randn(30, 3, m, generator=gen,
+                                                                                         dtype=torch.float64)
+    torch.testing.assert_close(native.basis_outer(basis, grad), basis.transpose(-1, -2) @ grad, **TOL)
+    assert native.basis_outer(basis, grad[:, :2]) is None
+
+
+def test_apply_basis_matches_matmul_with_gradients():
+    gen = torch.Generator().manual_seed(4)
+    basis = torch.randn(2, 9, 3, 16, generator=gen, dtype=torch.float64, requires_grad=True)
+    coeff = torch.randn(2, 9, 16, 5, generator=gen, dtype=torch.float64, requires_grad=True)
+    weight = torch.randn(2, 9, 3, 5, generator=gen, dtype=torch.float64)
+    fast = apply_basis(basis, coeff)
+    plain = basis @ coeff
+    torch.testing.assert_close(fast, plain, **TOL)
+    for a, b in zip(torch.autograd.grad((fast * weight).sum(), (basis, coeff)),
+                    torch.autograd.grad((plain * weight).sum(), (basis, coeff))):
+        torch.testing.assert_close(a, b, **TOL)
+    assert torch.autograd.gradcheck(apply_basis, (basis[0, :3].detach().requires_grad_(),
+                                                  coeff[0, :3].detach().requires_grad_()))
