@@ -14,6 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.value import GAE
 
 from equievo import keys
+from equievo.objectives.gae import ReusedValueGAE
 
 
 class FlatBatchModule(TensorDictModuleBase):
@@ -77,6 +78,7 @@ def make_advantage_module(
     terminated_key: NestedKey = keys.TERMINATED,
     value_chunk_size: int | None = None,
     critic_chunk_size: int | None = 2048,
+    reuse_next_values: bool = True,
 ) -> GAE:
     """Builds TorchRL's GAE over equievo's keys (paper Table 2 defaults).
 
@@ -102,6 +104,9 @@ def make_advantage_module(
             trajectories, to bound memory on large batches.
         critic_chunk_size: samples per critic call inside each value pass
             (:class:`FlatBatchModule`); ``None``: one call.
+        reuse_next_values: take the value of ``next[t]`` from the roots' pass where it
+            is the root of ``t + 1`` (:class:`~equievo.objectives.gae.ReusedValueGAE`,
+            one pass instead of two, same values); ``False``: TorchRL's GAE.
 
     Returns:
         A configured :class:`torchrl.objectives.value.GAE`. Call it under
@@ -113,7 +118,7 @@ def make_advantage_module(
     for name, value in (("gamma", gamma), ("lmbda", lmbda)):
         if not 0.0 <= value <= 1.0:
             raise ValueError(f"{name}: expected a value in [0, 1], got {value}.")
-    gae = GAE(
+    gae = (ReusedValueGAE if reuse_next_values else GAE)(
         gamma=torch.tensor(float(gamma)),
         lmbda=torch.tensor(float(lmbda)),
         device=next(iter(critic.parameters()), torch.empty(0)).device,  # GAE's constants beside the critic
