@@ -17,3 +17,16 @@ def test_profile_update_quick(capsys):
     out = capsys.readouterr().out
     assert "PPO step (fwd + bwd): top 3 operators" in out
     assert "policy call" in out
+
+
+def test_roofline_quick(capsys):
+    spec = importlib.util.spec_from_file_location("roofline", BENCHMARKS / "roofline.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    res = module.main(["--quick", "--threads", "1"])
+    assert set(res) == {"equievo", "plain"}
+    for figures in res.values():
+        assert figures["step_gflop"] > 0 and figures["policy_gflop"] > 0 and figures["peak@1"] > 0
+        assert 0 < figures["step_fraction@1"]
+    assert res["equievo"]["step_gflop"] > res["plain"]["step_gflop"]  # the method's extra arithmetic is counted
+    assert "of peak" in capsys.readouterr().out
