@@ -1,23 +1,33 @@
 """Small C kernels for the per-edge products of Eq. 2 (optional, with a torch fallback).
 
 The subequivariant function multiplies, for every edge, a ``3 x k`` basis by itself
-(the Gram triangle) and by a ``k x m`` coefficient matrix. With ``k = m = 16`` and a
-contraction over 3 rows these are thousands of tiny matrices per call, where the
-batched GEMM of the BLAS spends most of its time outside arithmetic (measured: 3-8x
-slower than a plain loop that keeps each edge in registers, issue 17). This module
-compiles such loops once with the system C compiler (``cc``/``gcc``, ``-O3
--march=native``, no torch headers: about a second), caches the library under
-``$XDG_CACHE_HOME/equievo`` (default ``~/.cache/equievo``, written atomically) and calls
-it through ``ctypes`` (which releases the GIL, so a call is split over
-``torch.get_num_threads()`` Python threads when the batch is large).
+(the Gram triangle, then ``sign(x) log(1 + |x|)``) and by a ``k x m`` coefficient
+matrix. With ``k = m = 16`` and a contraction over 3 rows these are tens of thousands
+of tiny matrices per call, where the BLAS's batched GEMM spends most of its time
+outside arithmetic (issue 17: about 1-2 GFLOP/s). Three kernels keep each edge in
+registers instead:
+
+- ``gram_slog``: the upper triangle of ``B^T B``, its signed log and the slope
+  ``1 / (1 + |g|)`` in one pass (no ``[E, k, k]`` product, no triangle gather);
+- ``gram_slog_backward``: ``B (D + D^T)`` with ``D`` the triangle's gradient times
+  the slope;
+- ``basis_outer``: ``B^T G`` (``[E, 3, k] x [E, 3, m]``), the coefficients' gradient of
+  ``B @ coeff``.
+
+They are compiled once with the system C compiler (``$CC``, ``cc`` or ``gcc``; ``-O3
+-march=native -ffast-math``, the latter so that gcc calls glibc's vector ``log1p``;
+no torch headers, about a second), cached under ``$XDG_CACHE_HOME/equievo`` (default
+``~/.cache/equievo``, one file per source, flags and CPU, written atomically) and
+called through ``ctypes``, which releases the GIL, so a large call is split over
+``torch.get_num_threads()`` Python threads.
 
 The kernels hold no autograd: ``equievo.modules.subequivariant`` wraps them in
-autograd functions whose backward calls the matching backward kernel. Every entry
-point returns ``None`` when the kernels are unavailable (no compiler, a failed build,
-``set_enabled(False)``, the environment variable ``EQUIEVO_NATIVE=0``) or do not apply
-(not a CPU tensor, a dtype other than float32/float64, ``k > 64``); callers then run the
-plain torch ops, which compute the same numbers (tested in float64, values and
-gradients). A missing compiler is logged once.
+autograd functions. Every entry point returns ``None`` when the kernels are
+unavailable (no compiler, a failed build, ``set_enabled(False)``, the environment
+variable ``EQUIEVO_NATIVE=0``) or do not apply (not a CPU tensor, a dtype other than
+float32/float64, ``k > 64``); callers then run the plain torch ops, which compute the
+same numbers (tested in float64, values and gradients). A missing compiler or a
+failed build is logged once (warning).
 """
 
 from __future__ import annotations
@@ -122,6 +132,7 @@ _LIBS = ("-lmvec", "-lm")
 _lock = threading.Lock()
 _state: dict[str, object] = {"library": None, "tried": False, "enabled": os.environ.get("EQUIEVO_NATIVE", "1") != "0"}
 _pool: ThreadPoolExecutor | None = None
+_pool_key: tuple[int, int] = (0, 0)
 
 
 def _cache_dir() -> Path:
@@ -218,13 +229,14 @@ def _run(fn, n: int, pointers: list[tuple[int, int]], *sizes: int) -> None:
 
     ``pointers`` holds ``(address, bytes per row)`` of each array (0 for a NULL array).
     """
-    global _pool
+    global _pool, _pool_key
     threads = torch.get_num_threads()
     if threads <= 1 or n < SPLIT_MIN_ROWS:
         fn(*(addr or None for addr, _ in pointers), n, *sizes)
         return
-    if _pool is None or _pool._max_workers < threads:  # noqa: SLF001 (a pool sized for the thread count)
+    if _pool is None or _pool_key != (os.getpid(), threads):  # a forked child has none of the threads
         _pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="equievo-native")
+        _pool_key = (os.getpid(), threads)
     bounds = [n * t // threads for t in range(threads + 1)]
     futures = [
         _pool.submit(fn, *((addr + lo * row if addr else None) for addr, row in pointers), hi - lo, *sizes)

@@ -79,6 +79,9 @@ class _GramTriangle(torch.autograd.Function):
     backward pass. With ``G = B^T B`` and ``D`` the upper-triangular matrix holding
     the triangle's gradient, ``dL/dB = B (D + D^T)``: one gather of the triangle's
     gradient into the symmetric ``D + D^T`` (diagonal doubled) and one batched product.
+    Where the C kernels of ``equievo.modules.native`` apply (``[..., 3, k]`` float
+    bases on the CPU), the forward (triangle, signed log, slope) and the backward each
+    run as one kernel instead.
     """
 
     @staticmethod
