@@ -153,7 +153,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     for p in pipelines.values():
         p.close()
     raw_env = train.make_env(make_config(["method=plain", f"collector.num_envs={args.batch}",
-                                         f"collector.frames_per_batch={args.batch}"]), args.batch, 0)
+                                         f"collector.frames_per_batch={args.batch}", "ppo.minibatch_size=1"]),
+                             args.batch, 0)
     raw_fps = env_throughput.measure_raw(raw_env.base_env, max(args.steps, 20), 5)
     raw_env.close()
 
