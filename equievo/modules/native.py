@@ -126,8 +126,10 @@ DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
 """
 
-#: ``-ffast-math`` lets gcc call glibc's vector ``log1p`` (libmvec, glibc >= 2.35) in the simd loops.
-_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-shared", "-fPIC", "-std=c99")
+#: ``-ffast-math`` lets gcc call glibc's vector ``log1p`` (libmvec, glibc >= 2.35) in the simd
+#: loops. It is given to the compile step only: linking with it would add gcc's
+#: ``crtfastmath.o``, which sets flush-to-zero for the whole process when the library loads.
+_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp-simd", "-fPIC", "-std=c99")
 _LIBS = ("-lmvec", "-lm")
 _lock = threading.Lock()
 _state: dict[str, object] = {"library": None, "tried": False, "enabled": os.environ.get("EQUIEVO_NATIVE", "1") != "0"}
@@ -154,19 +156,22 @@ def _build() -> ctypes.CDLL | None:
         logger.warning("equievo.modules.native: no C compiler (cc/gcc) found; the per-edge products of Eq. 2 "
                        "run as plain torch ops (same numbers, slower)")
         return None
-    digest = hashlib.sha256("\n".join((_SOURCE, " ".join(_FLAGS), compiler, _cpu_key())).encode()).hexdigest()[:16]
+    key = "\n".join((_SOURCE, " ".join(_FLAGS), " ".join(_LIBS), "compile, then link", compiler, _cpu_key()))
+    digest = hashlib.sha256(key.encode()).hexdigest()[:16]
     path = _cache_dir() / f"equievo_native_{digest}.so"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-            source, target = Path(tmp) / "kernels.c", Path(tmp) / "kernels.so"
+            source, obj, target = Path(tmp) / "kernels.c", Path(tmp) / "kernels.o", Path(tmp) / "kernels.so"
             source.write_text(_SOURCE)
-            result = subprocess.run([compiler, *_FLAGS, str(source), "-o", str(target), *_LIBS], capture_output=True,
-                                    text=True, check=False)
-            if result.returncode != 0:
-                logger.warning("equievo.modules.native: building the C kernels with %s failed (exit %d): %s; "
-                               "using plain torch ops", compiler, result.returncode, result.stderr.strip()[-500:])
-                return None
+            for command in ([compiler, *_FLAGS, "-c", str(source), "-o", str(obj)],
+                            [compiler, "-shared", str(obj), "-o", str(target), *_LIBS]):
+                result = subprocess.run(command, capture_output=True, text=True, check=False)
+                if result.returncode != 0:
+                    logger.warning("equievo.modules.native: building the C kernels (%s) failed (exit %d): %s; "
+                                   "using plain torch ops", " ".join(command), result.returncode,
+                                   result.stderr.strip()[-500:])
+                    return None
             os.replace(target, path)
         logger.info("equievo.modules.native: built %s", path)
     lib = ctypes.CDLL(str(path))

@@ -155,3 +155,10 @@ def test_apply_basis_matches_matmul_with_gradients():
         torch.testing.assert_close(a, b, **TOL)
     assert torch.autograd.gradcheck(apply_basis, (basis[0, :3].detach().requires_grad_(),
                                                   coeff[0, :3].detach().requires_grad_()))
+
+
+def test_loading_the_kernels_keeps_denormals():
+    """``-ffast-math`` at link time would add ``crtfastmath.o`` (flush-to-zero for the whole process)."""
+    assert native.library() is not None
+    tiny32, tiny64 = torch.tensor([1e-40], dtype=torch.float32), torch.tensor([1e-310], dtype=torch.float64)
+    assert (tiny32 * 1.0).item() != 0.0 and (tiny64 * 1.0).item() != 0.0
