@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import hashlib
+import itertools
 import logging
 import os
 import shutil
@@ -245,7 +246,7 @@ def _run(fn, n: int, pointers: list[tuple[int, int]], *sizes: int) -> None:
     bounds = [n * t // threads for t in range(threads + 1)]
     futures = [
         _pool.submit(fn, *((addr + lo * row if addr else None) for addr, row in pointers), hi - lo, *sizes)
-        for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo
+        for lo, hi in itertools.pairwise(bounds) if hi > lo
     ]  # fmt: skip
     for future in futures:
         future.result()

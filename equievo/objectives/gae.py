@@ -74,9 +74,10 @@ class ReusedValueGAE(GAE):
             return super()._call_value_nets(data, params, next_params, single_call, value_key, detach_next,
                                             vmap_randomness, value_net=value_net)
         value = value_net(data.select(*in_keys, strict=False)).get(value_key)
+        time, steps = data.ndim - 1, data.shape[-1] - 1
         need = torch.cat([~same, same.new_ones(*same.shape[:-1], 1)], dim=-1)  # [*B, T]
-        value_ = torch.empty_like(value)
-        value_[..., :-1, :][same] = value[..., 1:, :][same]
+        value_ = torch.empty_like(value)  # [*B, T, ...]
+        value_.narrow(time, 0, steps)[same] = value.narrow(time, 1, steps)[same]
         if bool(need.any()):
             rest = data.get("next").select(*in_keys, strict=False)[need]
             value_[need] = value_net(rest).get(value_key)

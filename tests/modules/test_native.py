@@ -12,12 +12,12 @@ import logging
 
 import pytest
 import torch
+from module_helpers import C, N, S, build_actor, build_critic
 
 from equievo import keys
 from equievo.modules import native
 from equievo.modules.subequivariant import apply_basis, signed_log1p
 from equievo.testing import random_graph_batch
-from module_helpers import C, N, S, build_actor, build_critic
 
 pytestmark = pytest.mark.skipif(native.library() is None, reason="no C compiler: the kernels are not built")
 
