@@ -16,7 +16,8 @@ fixed body for plain), runs GAE, then on one minibatch of ``--minibatch`` sample
 - times both (median wall time of ``--repeats`` calls) on each thread count of
   ``--threads``;
 - times the same step and call with the C kernels of ``equievo.modules.native`` off
-  (the plain torch ops), for the speed-up within one run;
+  (the plain torch ops), alternating with the calls with them on, for the speed-up
+  within one run (plain uses no kernel: its two columns show the noise);
 - measures, in the same process and at the same thread count, the fp32 peak of a
   ``2048 x 2048`` GEMM (``torch.mm``, median of ``--gemm-repeats``),
 
@@ -57,6 +58,24 @@ def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def interleaved_medians(fn, repeats: int) -> tuple[float, float]:
+    """Median wall times of ``fn`` with the C kernels on and off, alternating call by call."""
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for on in (True, False):  # warm-up
+        native.set_enabled(on)
+        fn()
+    try:
+        for _ in range(repeats):
+            for on in (True, False):
+                native.set_enabled(on)
+                start = time.perf_counter()
+                fn()
+                times[on].append(time.perf_counter() - start)
+    finally:
+        native.set_enabled(True)
+    return statistics.median(times[True]), statistics.median(times[False])
 
 
 def gemm_peak(size: int, repeats: int) -> float:
@@ -118,12 +137,12 @@ def measure(method: str, args: argparse.Namespace) -> dict[str, float]:
     for t in args.threads:
         torch.set_num_threads(t)
         res[f"peak@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
-        res[f"step_s@{t}"] = median_seconds(step, args.repeats)
-        res[f"policy_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
-        if native.library() is not None:  # the same step on the plain torch ops, in the same run
-            with native.disabled():
-                res[f"step_plain_ops_s@{t}"] = median_seconds(step, args.repeats)
-                res[f"policy_plain_ops_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
+        if native.library() is None:
+            res[f"step_s@{t}"] = median_seconds(step, args.repeats)
+            res[f"policy_s@{t}"] = median_seconds(policy, args.policy_repeats, warmup=3)
+        else:  # the same step on the plain torch ops, interleaved with the kernels' in one run
+            res[f"step_s@{t}"], res[f"step_plain_ops_s@{t}"] = interleaved_medians(step, args.repeats)
+            res[f"policy_s@{t}"], res[f"policy_plain_ops_s@{t}"] = interleaved_medians(policy, args.policy_repeats)
         res[f"peak_after@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
     return res
 
