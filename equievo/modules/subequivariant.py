@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from equievo.modules import native
+
 
 def make_mlp(
     in_features: int,
@@ -77,21 +79,74 @@ class _GramTriangle(torch.autograd.Function):
     backward pass. With ``G = B^T B`` and ``D`` the upper-triangular matrix holding
     the triangle's gradient, ``dL/dB = B (D + D^T)``: one gather of the triangle's
     gradient into the symmetric ``D + D^T`` (diagonal doubled) and one batched product.
+    Where the C kernels of ``equievo.modules.native`` apply (``[..., 3, k]`` float
+    bases on the CPU), the forward (triangle, signed log, slope) and the backward each
+    run as one kernel instead.
     """
 
     @staticmethod
     def forward(ctx, basis, triu, sym_index, diag_scale):
+        k = basis.shape[-1]
+        fused = native.gram_slog(basis.reshape(-1, 3, k), ctx.needs_input_grad[0]) if basis.shape[-2] == 3 else None
+        if fused is not None:  # the C kernel: triangle, signed log and slope in one pass
+            out, slope = fused
+            if ctx.needs_input_grad[0]:
+                ctx.save_for_backward(basis, slope, sym_index, diag_scale)
+            return out.reshape(*basis.shape[:-2], out.shape[-1])
         gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, triu)
         a = gram.abs()
-        if ctx.needs_input_grad[0]:  # d/dx of signed_log1p, the diagonal counted twice
-            ctx.save_for_backward(basis, diag_scale / (1.0 + a), sym_index)
+        if ctx.needs_input_grad[0]:  # d/dx of signed_log1p (the diagonal's factor 2 is applied below)
+            ctx.save_for_backward(basis, 1.0 / (1.0 + a), sym_index, diag_scale)
         return torch.log1p(a).copysign(gram)
 
     @staticmethod
     def backward(ctx, grad):
-        basis, slope, sym_index = ctx.saved_tensors
-        sym = (grad * slope).index_select(-1, sym_index)
-        return basis @ sym.unflatten(-1, (basis.shape[-1], basis.shape[-1])), None, None, None
+        basis, slope, sym_index, diag_scale = ctx.saved_tensors
+        k = basis.shape[-1]
+        out = native.gram_slog_backward(
+            basis.reshape(-1, 3, k), grad.reshape(-1, grad.shape[-1]), slope.reshape(-1, slope.shape[-1])
+        )
+        if out is not None:
+            return out.reshape(basis.shape), None, None, None
+        sym = (grad * slope * diag_scale).index_select(-1, sym_index)
+        return basis @ sym.unflatten(-1, (k, k)), None, None, None
+
+
+class _ApplyBasis(torch.autograd.Function):
+    """``basis @ coeff`` (``[E, 3, k] x [E, k, m]``) whose coefficient gradient ``basis^T @ grad``
+    (a contraction over 3, where the batched GEMM is slowest) runs in the C kernel."""
+
+    @staticmethod
+    def forward(ctx, basis, coeff):
+        ctx.save_for_backward(basis, coeff)
+        return basis @ coeff
+
+    @staticmethod
+    def backward(ctx, grad):
+        basis, coeff = ctx.saved_tensors
+        need_basis, need_coeff = ctx.needs_input_grad
+        grad_basis = grad @ coeff.transpose(-1, -2) if need_basis else None
+        grad_coeff = None
+        if need_coeff:
+            grad_coeff = native.basis_outer(basis, grad)
+            if grad_coeff is None:
+                grad_coeff = basis.transpose(-1, -2) @ grad
+        return grad_basis, grad_coeff
+
+
+def apply_basis(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor:
+    """``basis @ coeff``, the vector output of Eq. 2, for ``[..., 3, k]`` and ``[..., k, m]`` of equal leading dims.
+
+    With a graph to build, the coefficient gradient runs in the C kernel of
+    ``equievo.modules.native`` where it applies (same numbers as ``matmul``'s backward,
+    tested in float64); otherwise this is ``matmul``.
+    """
+    lead = basis.shape[:-2]
+    if (basis.shape[-2] != 3 or coeff.shape[:-2] != lead or not native.is_enabled()
+            or not (torch.is_grad_enabled() and (basis.requires_grad or coeff.requires_grad))):
+        return basis @ coeff
+    k, m = basis.shape[-1], coeff.shape[-1]
+    return _ApplyBasis.apply(basis.reshape(-1, 3, k), coeff.reshape(-1, k, m)).reshape(*lead, 3, m)
 
 
 def gram_triangle(basis: torch.Tensor, width: int | None = None) -> torch.Tensor:
@@ -218,8 +273,12 @@ class SubequivariantFunction(nn.Module):
     def _gram(self, basis: torch.Tensor) -> torch.Tensor:
         if basis.requires_grad and torch.is_grad_enabled():
             return _GramTriangle.apply(basis, self._triu, self._sym_index, self._diag_scale)
+        k = basis.shape[-1]
+        fused = native.gram_slog(basis.reshape(-1, 3, k), False) if basis.shape[-2] == 3 else None
+        if fused is not None:  # no graph to build (inference): the C kernel
+            return fused[0].reshape(*basis.shape[:-2], fused[0].shape[-1])
         gram = (basis.transpose(-1, -2) @ basis).flatten(-2).index_select(-1, self._triu)
-        return torch.log1p(gram.abs()).copysign(gram)  # no graph to build (inference)
+        return torch.log1p(gram.abs()).copysign(gram)
 
     def scalar_weight(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The first MLP layer's columns and bias acting on the scalars ``h``.
@@ -290,4 +349,4 @@ class SubequivariantFunction(nn.Module):
             ``(vectors [..., 3, out_vectors], scalars [..., out_scalars])``.
         """
         coeff, scalars = self._mlp(basis, h)
-        return basis @ coeff, scalars
+        return apply_basis(basis, coeff), scalars
