@@ -69,6 +69,10 @@ class SceneOptions:
         friction: sliding, torsional, rolling friction of every geom.
         joint_damping: damping of every hinge.
         joint_armature: armature of every hinge.
+        ctrl_range: ``None`` (no actuator limit: the env's ``[-1, 1]`` clamp is the
+            limit) or ``c > 0``: every motor is ``ctrllimited`` to ``[-c, c]``, so MuJoCo
+            clamps the control further (the paper's code's humanoid: 0.4, its
+            ``dev_humanoid_body.xml``).
         self_collision: let the limbs of one agent collide (not with parent or siblings).
         agent_spacing: distance along x between agents in ``qpos0``.
         camera_distance: horizontal distance of each agent's tracking camera.
@@ -89,6 +93,7 @@ class SceneOptions:
     friction: tuple[float, float, float] = (1.0, 0.5, 0.5)
     joint_damping: float = 1.0
     joint_armature: float = 1.0
+    ctrl_range: float | None = None
     self_collision: bool = False
     agent_spacing: float = 2.0
     camera_distance: float = 4.0
@@ -104,6 +109,8 @@ class SceneOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SceneOptions field {name!r}: expected a finite positive value, got {value}")
+        if self.ctrl_range is not None and not (math.isfinite(self.ctrl_range) and self.ctrl_range > 0):
+            raise ValueError(f"SceneOptions field 'ctrl_range': expected None or a finite value > 0, got {self.ctrl_range}")
         if self.arena_radius is not None and not (math.isfinite(self.arena_radius) and self.arena_radius > 0):
             raise ValueError(f"SceneOptions field 'arena_radius': expected None or > 0, got {self.arena_radius}")
 
@@ -343,6 +350,9 @@ def _add_agent(
             actuator = spec.add_actuator()
             actuator.name = actuator.target = joints[i][k].name
             actuator.gear = [float(hinge.gear), 0.0, 0.0, 0.0, 0.0, 0.0]
+            if options.ctrl_range is not None:
+                actuator.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+                actuator.ctrlrange = [-float(options.ctrl_range), float(options.ctrl_range)]
             node_actuators.append(actuator)
         actuators.append(node_actuators)
     if options.self_collision:

@@ -1,16 +1,22 @@
 """Humanoid Navigation (3DS-MB, paper §4.1, App. E.1; SPEC §7).
 
-The ``humanoid`` preset (limb density 1000 kg/m^3, as the preset's docstring asks) starts
-standing at a random position and yaw and must reach goals from the navigation goal
+The ``gym_humanoid`` preset (the paper's code's body, ``equievo.envs.gym_humanoid``: limb
+density 1000 kg/m^3, motors limited to ``ctrl_range`` 0.4, hinge damping 5 and armature
+0.01) starts at a random position and yaw and must reach goals from the navigation goal
 process (``equievo.envs.navigation``: a goal at horizontal distance ``U(3, 4)`` in a
 random direction, reached within 0.5 m, then a new one). Reward terms, each also written
 under ``(keys.REWARD_TERMS, name)``:
 
 * ``success``: ``success_weight`` on the step a goal is reached;
-* ``forward``: ``forward_weight * heading . velocity``, heading the root's x axis made
-  horizontal and unit, velocity the root's world velocity;
-* ``distance``: ``distance_weight * (d_prev - d) / dt``, the decrease of the horizontal
-  goal distance per second of control time (``dt = timestep * frame_skip``);
+* ``forward``: ``forward_weight * heading . velocity * dt / rate_dt``, heading the root's
+  x axis made horizontal and unit, velocity the root's world velocity;
+* ``distance``: ``distance_weight * (d_prev - d) / rate_dt``, the decrease of the
+  horizontal goal distance over the control step (``dt = timestep * frame_skip``).
+  ``rate_dt`` is ``time_base``'s: ``"timestep"`` (the default, the paper's code, its
+  ``dev_humanoid.py`` divides both displacements by ``model.opt.timestep``, 0.003 s,
+  although a control step lasts 5 of them: effective weights 6.25 and 5 per m/s) or
+  ``"control"`` (``dt``, 0.015 s: a rate per second, 5x weaker terms; equievo before
+  issue 18);
 * ``control``: ``-control_weight * sum(a^2)`` over the actuated hinges;
 * ``contact``: ``-min(contact_weight * sum_b ||c_b||^2, contact_cost_max)`` with
   ``c_b`` the 6-vector ``cfrc_ext`` (torque, force) of each of the agent's bodies. The
@@ -25,7 +31,8 @@ step (after ``BatchedPhysics`` refreshed kinematics and velocities), so the forc
 those of the last substep's constraint solve, moved to the refreshed subtree centres
 of mass. It is one extra RNE pass per element and control step, run serially in Python.
 
-An episode terminates when the state is non-finite or the root (pelvis) height leaves
+An episode terminates when the state is non-finite or the root (the torso of the
+default ``gym_humanoid``, the pelvis of the older ``humanoid``) height leaves
 ``height_bounds`` and is truncated after ``max_steps`` control steps. The control start
 is the base env's rule: the root at ``max(start_height, max(rest height,
 height_bounds[0]) + start_lift)`` (``task=humanoid_navigation`` passes
@@ -45,10 +52,14 @@ import torch
 from torch import Tensor
 
 from equievo.envs.builder import SceneOptions
+from equievo.envs.gym_humanoid import GYM_HUMANOID_CTRL_RANGE, GYM_HUMANOID_JOINT_ARMATURE, GYM_HUMANOID_JOINT_DAMPING
 from equievo.envs.morphology import Morphology
 from equievo.envs.navigation import GoalProcess, heading_velocity, horizontal_distance, reward_weights
 from equievo.envs.navigation_task import NavigationTask
 from equievo.envs.observation import BodyState
+
+TIME_BASES = ("timestep", "control")
+"""``time_base`` values: what the forward and distance terms divide a step's displacement by."""
 
 HUMANOID_DENSITY = 1000.0
 """Limb density of the ``humanoid`` preset (kg/m^3; about 70 kg, the preset's docstring)."""
@@ -74,8 +85,9 @@ class HumanoidNavigation(NavigationTask):
 
     Args:
         batch_size: ``[B]``.
-        morphology: ``"humanoid"`` (default), another preset name, a ``Morphology`` or a
-            list of ``B`` of them (the humanoid has 18 nodes).
+        morphology: ``"gym_humanoid"`` (default, 18 nodes), another preset name (the older
+            ``"humanoid"``: use it with ``ctrl_range=None``, ``joint_damping=1``,
+            ``joint_armature=1``, its old scene), a ``Morphology`` or a list of ``B`` of them.
         success_weight: reward for reaching a goal.
         forward_weight: weight of ``heading . velocity``.
         distance_weight: weight of the distance-decrease rate.
@@ -89,8 +101,14 @@ class HumanoidNavigation(NavigationTask):
         start_noise: half-width of the uniform noise on hinge positions and velocities
             (gymnasium's Humanoid: 0.01).
         density: limb density (kg/m^3); wins over ``scene_options.density``.
-        scene_options: further scene settings (``timestep``, ``integrator`` and
-            ``density`` above win).
+        time_base: ``"timestep"`` (the paper's code) or ``"control"``: what the forward
+            and distance terms divide the step's displacement by (module docstring).
+        ctrl_range: motor ``ctrlrange`` half-width (``None``: no limit beyond the env's
+            ``[-1, 1]``); wins over ``scene_options.ctrl_range``.
+        joint_damping: damping of every hinge; wins over ``scene_options``.
+        joint_armature: armature of every hinge; wins over ``scene_options``.
+        scene_options: further scene settings (``timestep``, ``integrator``,
+            ``density``, ``ctrl_range``, ``joint_damping`` and ``joint_armature`` above win).
         **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
             ``max_nodes`` (``N``, 32), ``timestep`` (SPEC §7: 0.003 s), ``frame_skip``
             (SPEC §7: 5), ``max_steps`` (control steps before truncation, 1000),
@@ -110,7 +128,7 @@ class HumanoidNavigation(NavigationTask):
     def __init__(
         self,
         batch_size: Sequence[int] | torch.Size = (1,),
-        morphology: str | Morphology | Sequence[Morphology | str] = "humanoid",
+        morphology: str | Morphology | Sequence[Morphology | str] = "gym_humanoid",
         *,
         success_weight: float = 1000.0,
         forward_weight: float = 1.25,
@@ -124,6 +142,10 @@ class HumanoidNavigation(NavigationTask):
         height_bounds: tuple[float, float] = (1.0, 2.0),
         start_noise: float = 0.01,
         density: float = HUMANOID_DENSITY,
+        time_base: str = "timestep",
+        ctrl_range: float | None = GYM_HUMANOID_CTRL_RANGE,
+        joint_damping: float = GYM_HUMANOID_JOINT_DAMPING,
+        joint_armature: float = GYM_HUMANOID_JOINT_ARMATURE,
         scene_options: SceneOptions | None = None,
         **kwargs,
     ):
@@ -134,9 +156,15 @@ class HumanoidNavigation(NavigationTask):
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
         self.contact_cost_max = float(contact_cost_max)
+        if time_base not in TIME_BASES:
+            raise ValueError(f"argument 'time_base': expected one of {list(TIME_BASES)}, got {time_base!r}")
+        self.time_base = time_base
         goals = GoalProcess(goal_distance, goal_radius)
         options = scene_options if scene_options is not None else SceneOptions()
-        options = dataclasses.replace(options, density=float(density))  # SceneOptions checks the value
+        options = dataclasses.replace(
+            options, density=float(density), ctrl_range=None if ctrl_range is None else float(ctrl_range),
+            joint_damping=float(joint_damping), joint_armature=float(joint_armature),
+        )  # SceneOptions checks the values
         super().__init__(
             batch_size, morphology, weights=weights, goals=goals, height_bounds=height_bounds,
             start_noise=start_noise, scene_options=options, **kwargs,
@@ -147,10 +175,12 @@ class HumanoidNavigation(NavigationTask):
         self, state: BodyState, action: Tensor, stepped: Tensor, distance: Tensor, reached: Tensor
     ) -> dict[str, Tensor]:
         w = self.weights
+        rate_dt = self.scene_options.timestep if self.time_base == "timestep" else self.control_dt
+        speed = heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0])
         return {
             "success": reached.float() * w["success"],
-            "forward": w["forward"] * heading_velocity(state.rotation[:, 0], state.linear_velocity[:, 0]),
-            "distance": w["distance"] * (self._prev_distance - distance) / self.control_dt,
+            "forward": w["forward"] * speed * (self.control_dt / rate_dt),
+            "distance": w["distance"] * (self._prev_distance - distance) / rate_dt,
             "control": -w["control"] * action.square().flatten(1).sum(dim=1),
             "contact": self._contact_term(stepped),
             "survive": torch.full_like(distance, w["survive"]),
@@ -204,4 +234,4 @@ class HumanoidNavigation(NavigationTask):
         return torch.from_numpy(out)
 
 
-__all__ = ["HUMANOID_DENSITY", "HumanoidNavigation", "contact_cost"]
+__all__ = ["HUMANOID_DENSITY", "TIME_BASES", "HumanoidNavigation", "contact_cost"]

@@ -1,6 +1,6 @@
 """The morphology data model: an editable tree of limbs and its padded TensorDict form.
 
-A morphology is a tree: node = body (limb), edge = the 1 to 3 hinges joining a node to
+A morphology is a tree: node = body (limb), edge = the 0 to 3 hinges joining a node to
 its parent. Node 0 is the root: it has a free joint and a torso sphere. The TensorDict
 form is the content of ``keys.MORPHOLOGY`` described in ``docs/design.md`` §1.
 
@@ -119,7 +119,9 @@ class Node:
         bone: bone vector in the parent's frame; the limb is a capsule from the body
             origin to ``bone``.
         radius: capsule radius (root: torso sphere radius).
-        hinges: 1 to 3 hinges to the parent; the root has none (free joint).
+        hinges: 0 to 3 hinges to the parent; the root has none (free joint). A node
+            without hinges is welded to its parent (a fixed offset segment, e.g. the
+            gym humanoid's shoulders and feet, ``equievo.envs.gym_humanoid``).
         name: optional name used for MuJoCo elements; not stored in the tensor form and
             ignored by ``==``.
     """
@@ -263,9 +265,9 @@ class Morphology:
             raise MorphologyError(f"{where} field 'bone': expected a non-zero length, got {tuple(node.bone)}")
         if not (math.isfinite(node.radius) and node.radius > 0.0):
             raise MorphologyError(f"{where} field 'radius': expected a finite positive value, got {node.radius}")
-        if i > 0 and not 1 <= len(node.hinges) <= MAX_HINGES:
+        if len(node.hinges) > MAX_HINGES:
             raise MorphologyError(
-                f"{where} field 'hinges': expected 1 to {MAX_HINGES} hinges, got {len(node.hinges)}"
+                f"{where} field 'hinges': expected 0 to {MAX_HINGES} hinges, got {len(node.hinges)}"
             )
         for k, hinge in enumerate(node.hinges):
             axis = tuple(hinge.axis)

@@ -1,4 +1,4 @@
-"""Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant`` and ``humanoid``.
+"""Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant``, ``humanoid`` and ``gym_humanoid``.
 
 ``four_leg`` is the initial body of the paper's code for Ant Navigation co-evolution
 (SG-Transform2Act, ``turn-to-goal-evoant-sgt2a``; SPEC §3): a torso sphere of radius
@@ -24,7 +24,11 @@ upward (2 + 2 hinges), a head, shoulder and hip offset nodes (1 small-range hing
 upper arms (2 hinges), forearms (elbow, 1), thighs (3), shins (knee, 1) and feet (ankle,
 2): 18 nodes, 27 hinges; the pelvis (the root, whose height the task bounds) stands at
 1.13 m, the head top at about 1.8 m. Sizes and gears follow the gym humanoid loosely;
-use it with ``SceneOptions(density=1000.0)`` (about 70 kg).
+use it with ``SceneOptions(density=1000.0)`` (about 70 kg). It was Humanoid Navigation's
+body before ``gym_humanoid``.
+
+``gym_humanoid`` is the paper's code's Humanoid Navigation body (the gym humanoid, 18
+nodes, 17 hinges; ``equievo.envs.gym_humanoid``), Humanoid Navigation's default.
 """
 
 from __future__ import annotations
@@ -33,9 +37,10 @@ import math
 from collections.abc import Mapping
 from types import MappingProxyType
 
+from equievo.envs.gym_humanoid import gym_humanoid
 from equievo.envs.morphology import Hinge, Morphology, Node
 
-PRESETS = ("four_leg", "atomic", "ant", "humanoid")
+PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid")
 """Names accepted by ``preset``."""
 
 START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
@@ -153,7 +158,7 @@ def _humanoid() -> Morphology:
     return Morphology(nodes)
 
 
-_BUILDERS = {"four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid}
+_BUILDERS = {"four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid, "gym_humanoid": gym_humanoid}
 
 
 def preset(name: str) -> Morphology:

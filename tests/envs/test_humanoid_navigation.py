@@ -63,8 +63,11 @@ def test_defaults_follow_spec():
     }
     assert env.contact_cost_max == 10.0
     root = env._physics.indices[0].root_body_id
-    assert 60.0 < model.body_subtreemass[root] < 80.0  # density 1000: about 70 kg (presets docstring)
-    assert env._physics.indices[0].num_nodes == 18 and model.nu == 27
+    # the paper's code's gym humanoid: 42.12 kg (its XML in MuJoCo 4.0.1), 17 motors limited to +-0.4
+    assert model.body_subtreemass[root] == pytest.approx(42.12, rel=0.01)
+    assert env._physics.indices[0].num_nodes == 18 and model.nu == 17
+    np.testing.assert_array_equal(model.actuator_ctrlrange, np.tile([-0.4, 0.4], (17, 1)))
+    assert model.actuator_ctrllimited.all() and env.time_base == "timestep"
     env.close()
 
 
@@ -77,6 +80,8 @@ def test_defaults_follow_spec():
         ({"contact_cost_max": -1.0}, "contact_cost_max"),
         ({"forward_weight": float("nan")}, "forward_weight"),
         ({"density": 0.0}, "density"),
+        ({"time_base": "second"}, "time_base"),
+        ({"ctrl_range": 0.0}, "ctrl_range"),
         ({"height_bounds": (2.0, 1.0)}, "height_bounds"),
     ],
 )
@@ -141,18 +146,20 @@ def _reference_terms(env, i, data, target, action):
     contact = 0.5e-6 * np.square(data.cfrc_ext[agent]).sum()
     return data, {
         "success": 0.0,
-        "forward": 1.25 * float(heading @ velocity[3:5]),
-        "distance": (prev - distance) / (model.opt.timestep * env.frame_skip),
+        # the paper's code divides both displacements by the physics timestep (0.003 s), not the control step
+        "forward": 1.25 * float(heading @ velocity[3:5]) * env.frame_skip,
+        "distance": (prev - distance) / model.opt.timestep,
         "control": -0.1 * float(np.square(data.ctrl).sum()),
         "contact": -min(contact, 10.0),
         "survive": 5.0,
     }
 
 
-def test_every_reward_term_against_mjdata():
-    env = _env(2, seed=3)
+@pytest.mark.parametrize("time_base", ["timestep", "control"])
+def test_every_reward_term_against_mjdata(time_base):
+    env = _env(2, seed=3, time_base=time_base)
     td = env.reset()
-    for action in _actions(12, 2, seed=1, scale=0.4):
+    for action in _actions(7, 2, seed=1, scale=0.4):  # both bodies touch the floor at the next step
         out, td = _step(env, td, action)
     assert not bool(out["next", keys.DONE].any())
     action = _actions(1, 2, seed=2, scale=0.8)[0]
@@ -162,6 +169,9 @@ def test_every_reward_term_against_mjdata():
     masked = torch.where(td[keys.ACTUATOR_MASK], action, 0.0)
     for i in range(2):
         data, expected = _reference_terms(env, i, *refs[i], masked[i])
+        if time_base == "control":  # the named option: rates per second of control time, 5x smaller
+            expected["forward"] /= env.frame_skip
+            expected["distance"] /= env.frame_skip
         np.testing.assert_array_equal(data.qpos, env._physics.datas[i].qpos)  # the reference steps identically
         for name, value in expected.items():
             assert terms[name][i, 0].item() == pytest.approx(value, rel=1e-4, abs=1e-3), name
@@ -202,7 +212,7 @@ def test_set_state_restarts_the_distance_measure():
     td = env.set_state(0, (5.0, -4.0, 1.15), (1.0, 0.0, 0.0, 0.0), target=(8.0, -4.0, 0.0))
     out, _ = _step(env, td, torch.zeros(1, N, 3))
     # one control step moves the root by millimetres: no teleport artefact in the rate
-    assert abs(out["next", keys.REWARD_TERMS, "distance"].item()) < 1.0
+    assert abs(out["next", keys.REWARD_TERMS, "distance"].item()) < 5.0  # a teleport: ~1000
     env.close()
 
 

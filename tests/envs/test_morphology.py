@@ -256,7 +256,6 @@ VALIDATION_CASES = {
     "radius_nan": (_chain({"radius": math.nan}), {}, "node 1", "radius"),
     "bone_zero": (_chain({}, {"bone": (0.0, 0.0, 0.0)}), {}, "node 2", "bone"),
     "bone_inf": (_chain({"bone": (math.inf, 0.0, 0.0)}), {}, "node 1", "bone"),
-    "no_hinges": (_chain({}, {"hinges": []}), {}, "node 2", "hinges"),
     "four_hinges": (_chain({"hinges": [_hinge()] * 4}), {}, "node 1", "hinges"),
     "axis_zero": (_chain({"hinges": [_hinge(), _hinge(axis=(0.0, 0.0, 0.0))]}), {}, "node 1 hinge 1", "axis"),
     "axis_nan": (_chain({"hinges": [_hinge(axis=(math.nan, 1.0, 0.0))]}), {}, "node 1 hinge 0", "axis"),
