@@ -93,12 +93,19 @@ class StructureLimits:
             the legs of an ant; the paper's code's four-leg start uses 0).
         min_remove_depth: least depth of a removable leaf (1: every leaf but the root;
             the four-leg start uses 2, so its legs stay).
+        freeze_first_child: the paper's code's ``UNCHANGED`` rule (its
+            ``evo_ant_turn.py``, bodies ``"11"`` to ``"14"``): the first child (lowest
+            index) of each depth-1 node adds no children, and the attribute stage never
+            edits it (``AttributeBounds.freeze_first_child``), so it keeps the copy of its
+            parent made when it was added; a body then has at most 1 + 4 x 5 = 21 nodes.
+            On with the four-leg start (``presets.START_STRUCTURE_RULES``).
     """
 
     max_depth: int = 4
     max_children: int = 2
     root_max_children: int = 4
     min_remove_depth: int = 1
+    freeze_first_child: bool = False
 
     def __post_init__(self) -> None:
         if self.max_depth < 1:
@@ -176,7 +183,11 @@ class AttributeBounds:
             and radius by ``1 + size_scale * s`` (CompetEvo: 0.5; Humanoid Navigation's
             task default: 0.3, a per-part scale within +-30% of the template).
         gear_scale: ``mode="competevo"``: gears scale by ``1 + gear_scale * s``
-            (CompetEvo: 0.4; Humanoid Navigation's task default: 0.3).
+            (CompetEvo: 0.4; Humanoid Navigation's task default: 0.15, the paper's code).
+        frozen_nodes: indices of nodes no attribute edit changes (Humanoid Navigation:
+            the gym humanoid's arms, which the paper's code does not scale).
+        freeze_first_child: no attribute edit changes the first child of a depth-1 node
+            (``StructureLimits.freeze_first_child``, the paper's code's ``UNCHANGED``).
     """
 
     bone: tuple[float, float] = (-0.4, 0.4)
@@ -190,8 +201,12 @@ class AttributeBounds:
     phase_scale: float = math.pi / 2
     size_scale: float = 0.5
     gear_scale: float = 0.4
+    frozen_nodes: tuple[int, ...] = ()
+    freeze_first_child: bool = False
 
     def __post_init__(self) -> None:
+        if any(not isinstance(i, int) or i < 0 for i in self.frozen_nodes):
+            raise ValueError(f"AttributeBounds.frozen_nodes: expected node indices >= 0, got {self.frozen_nodes!r}")
         for name in ("size_scale", "gear_scale"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0 <= value < 1):
@@ -241,6 +256,42 @@ def child_counts(morphology: TensorDictBase) -> torch.Tensor:
     return counts.scatter_add_(-1, parent.clamp_min(0), has_parent.to(parent.dtype))
 
 
+def first_children(morphology: TensorDictBase) -> torch.Tensor:
+    """The first child (lowest index: the oldest, children are appended) of every depth-1 node.
+
+    Args:
+        morphology: ``[B]`` morphology TensorDict.
+
+    Returns:
+        ``[B, N]`` bool: the nodes of the paper's code's ``UNCHANGED`` rule
+        (``StructureLimits.freeze_first_child``).
+    """
+    node_mask = morphology.get(NODE_MASK_KEY)
+    parent = morphology.get(PARENT_KEY).clamp_min(0)
+    depth = morphology.get(DEPTH_KEY)
+    n = node_mask.shape[-1]
+    index = torch.arange(n, device=node_mask.device).expand_as(parent)
+    candidate = node_mask & (depth == 2)
+    first = torch.full_like(parent, n).scatter_reduce(-1, parent, torch.where(candidate, index, n), "amin")
+    return candidate & (first.gather(-1, parent) == index)
+
+
+def frozen_nodes(morphology: TensorDictBase, bounds: AttributeBounds) -> torch.Tensor:
+    """The real nodes the attribute stage leaves as they are, ``[B, N]`` bool.
+
+    ``bounds.frozen_nodes`` (indices past the padded size are ignored) and, with
+    ``bounds.freeze_first_child``, the first child of every depth-1 node (``first_children``).
+    """
+    node_mask = morphology.get(NODE_MASK_KEY)
+    frozen = torch.zeros_like(node_mask)
+    listed = [i for i in bounds.frozen_nodes if i < node_mask.shape[-1]]
+    if listed:
+        frozen[..., listed] = True
+    if bounds.freeze_first_child:
+        frozen = frozen | first_children(morphology)
+    return frozen & node_mask
+
+
 def structure_mask(morphology: TensorDictBase, limits: StructureLimits = StructureLimits()) -> torch.Tensor:
     """Valid structure choices per node (rules in the module docstring).
 
@@ -260,6 +311,8 @@ def structure_mask(morphology: TensorDictBase, limits: StructureLimits = Structu
     child_limit = torch.where(is_root, limits.root_max_children, limits.max_children)
     room = node_mask.sum(-1, keepdim=True) < n_max
     can_add = node_mask & (depth + 1 < limits.max_depth) & (children < child_limit) & room
+    if limits.freeze_first_child:
+        can_add = can_add & ~first_children(morphology)
     can_remove = node_mask & ~is_root & (children == 0) & (depth >= limits.min_remove_depth)
     return torch.stack([torch.ones_like(node_mask), can_add, can_remove], dim=-1)
 
@@ -530,7 +583,8 @@ def attribute_mask(
 ) -> torch.Tensor:
     """Which attribute action entries change the body (layouts in the module docstring).
 
-    An entry is False when the edit ignores it: padding rows; the root's bone (never
+    An entry is False when the edit ignores it: padding rows and frozen nodes
+    (``frozen_nodes``); the root's bone (never
     edited), the root's radius unless ``bounds.root_radius`` is set, and the root's
     gears (it has no hinge to its parent) in ``transform2act``; the bone's z entry
     with ``bounds.bone_plane="xy"``; the gear (and range) entries of absent hinges; in
@@ -546,7 +600,7 @@ def attribute_mask(
     Returns:
         ``[B, N, A]`` bool with ``A = attribute_dim(mode, edit_range)``.
     """
-    node_mask = morphology.get(NODE_MASK_KEY)
+    node_mask = morphology.get(NODE_MASK_KEY) & ~frozen_nodes(morphology, bounds)
     joint_mask = morphology.get(JOINT_MASK_KEY) & node_mask[..., None]
     if mode == "competevo":
         has_bone = node_mask & (morphology.get(BONE_KEY).norm(dim=-1) > 0)
@@ -595,6 +649,17 @@ def scale_attributes(
     out.set(BONE_KEY, morphology.get(BONE_KEY) * length_factor[..., None])
     out.set(RADIUS_KEY, morphology.get(RADIUS_KEY) * radius_factor)
     out.set(GEAR_KEY, morphology.get(GEAR_KEY) * gear_factor)
+    return out
+
+
+def keep_frozen(new: TensorDictBase, old: TensorDictBase, frozen: torch.Tensor) -> TensorDictBase:
+    """``new`` with every row of ``frozen`` ``[B, N]`` taken from ``old`` (attribute leaves)."""
+    if not bool(frozen.any()):
+        return new
+    out = new.clone(recurse=False)
+    for key in (BONE_KEY, RADIUS_KEY, JOINT_AXIS_KEY, JOINT_RANGE_KEY, GEAR_KEY):
+        a, b = old.get(key), new.get(key)
+        out.set(key, torch.where(frozen.reshape(*frozen.shape, *[1] * (a.dim() - frozen.dim())), a, b))
     return out
 
 

@@ -258,6 +258,8 @@ class StructureStage(_DesignStage):
         root_max_children: most children of the root (0 for the four-leg start).
         min_remove_depth: least depth of a removable leaf (2 for the four-leg start).
         hip: attributes of a new child of the root.
+        freeze_first_child: the paper's code's first-child rule
+            (``StructureLimits.freeze_first_child``; on for the four-leg start).
         action_key: the structure action.
         mask_key: the valid-choice mask.
         invalid_key: the episode's count of invalid choices.
@@ -282,6 +284,7 @@ class StructureStage(_DesignStage):
         root_max_children: int = 4,
         hip: HipTemplate | None = None,
         min_remove_depth: int = 1,
+        freeze_first_child: bool = False,
         *,
         action_key: NestedKey = keys.STRUCTURE_ACTION,
         mask_key: NestedKey = keys.STRUCTURE_MASK,
@@ -291,7 +294,7 @@ class StructureStage(_DesignStage):
         stage_key: NestedKey = keys.STAGE,
         morphology_key: NestedKey = keys.MORPHOLOGY,
     ) -> None:
-        self.limits = StructureLimits(max_depth, max_children, root_max_children, min_remove_depth)
+        self.limits = StructureLimits(max_depth, max_children, root_max_children, min_remove_depth, freeze_first_child)
         self.hip = hip if hip is not None else HipTemplate()
         self.mask_key = mask_key
         self.invalid_key = invalid_key
@@ -455,8 +458,10 @@ class AttributeStage(_DesignStage):
     def _edit(self, tensordict: TensorDictBase, morphology: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
         action = tensordict.get(self.action_key).detach()
         if self.mode == "competevo":
-            return design_ops.scale_attributes(morphology, action, self.bounds)
-        return design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
+            edited = design_ops.scale_attributes(morphology, action, self.bounds)
+        else:
+            edited = design_ops.apply_attributes(morphology, action, self.bounds, self.edit_range)
+        return design_ops.keep_frozen(edited, morphology, design_ops.frozen_nodes(morphology, self.bounds))
 
     def transform_action_spec(self, action_spec: Composite) -> Composite:
         node_shape = self._node_shape(self._parent_observation_spec())

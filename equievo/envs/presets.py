@@ -44,13 +44,14 @@ PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid")
 """Names accepted by ``preset``."""
 
 START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
-    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2}),
-    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1}),
+    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}),
+    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1, "freeze_first_child": False}),
 })
 """Structure rules that go with an initial body (``StructureLimits`` fields); read-only.
 
-The paper's code: the four-leg start's root adds no children and its depth-1 legs
-cannot be removed. The atomic start's root must grow (up to four legs), and every leaf
+The paper's code: the four-leg start's root adds no children, its depth-1 legs
+cannot be removed, and the first child of each leg grows nothing and is never edited
+(its ``UNCHANGED`` rule, ``StructureLimits.freeze_first_child``). The atomic start's root must grow (up to four legs), and every leaf
 but the root is removable. Any other preset uses the ``StructureLimits`` defaults.
 """
 
