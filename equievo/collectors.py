@@ -108,7 +108,8 @@ def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
     if cfg.method.evolve and t.attribute_steps > 0:
         bounds = AttributeBounds(
             bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-            size_scale=t.size_scale, gear_scale=t.gear_scale,
+            size_scale=t.size_scale, gear_scale=t.gear_scale, frozen_nodes=tuple(t.frozen_nodes),
+            freeze_first_child=bool(t.structure_rules()["freeze_first_child"]) and t.structure_steps > 0,
         )
         stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
     return TransformedEnv(base, Compose(*stages))
@@ -118,7 +119,10 @@ def task_env_options(cfg: Config) -> dict:
     """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
     t = cfg.task
     if t.name == "humanoid_navigation":
-        return {"contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max}
+        return {
+            "contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max, "time_base": t.time_base,
+            "ctrl_range": t.ctrl_range, "joint_damping": t.joint_damping, "joint_armature": t.joint_armature,
+        }  # fmt: skip
     return {}
 
 

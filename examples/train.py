@@ -94,7 +94,7 @@ def make_networks(
         attribute_hidden=n.attribute_hidden,
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
-        attribute_init_log_std=n.attribute_log_std,
+        attribute_init_log_std=cfg.attribute_log_std(),
         parity=n.parity,
         **lrf_options(cfg),
         **dims,

@@ -122,7 +122,10 @@ def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Co
 #: Fields added after checkpoints were already being written, whose default differs from
 #: what those checkpoints ran with: a saved config that lacks one gets this value, so a
 #: run resumes (or evaluates) with the networks it was trained with.
-LEGACY_VALUES = MappingProxyType({("network", "parity"): "paper"})
+LEGACY_VALUES = MappingProxyType({
+    ("network", "parity"): "paper",
+    ("task", "freeze_first_child"): False,  # issue 18: the first-child rule, now on with the four-leg start
+})
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).
 LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")})

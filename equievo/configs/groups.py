@@ -35,6 +35,10 @@ from equievo.configs.fields import ConfigError
 from equievo.configs.schema import METHOD_NAMES, PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
 
+from equievo.envs.gym_humanoid import (
+    GYM_HUMANOID_ARMS, GYM_HUMANOID_CTRL_RANGE, GYM_HUMANOID_JOINT_ARMATURE, GYM_HUMANOID_JOINT_DAMPING,
+    gym_humanoid, node_indices,
+)  # fmt: skip
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
 SCHEMA = "equievo_schema"
 #: Primary config name -> its default task.
@@ -56,15 +60,23 @@ def _ant_navigation() -> TaskConfig:
 
 
 def _humanoid_navigation() -> TaskConfig:
-    # SPEC §7 and issue #10: attributes only (CompetEvo scaling, +-30% of the template),
-    # rewards success 1000, forward 1.25, distance 1, control 0.1, contact 0.5e-6 (cap 10),
-    # survive 5; root height bounds [1, 2]; the body starts standing on its rest pose.
+    # SPEC §7, issues #10 and #18, as the paper's code (turn-to-goal-sgdevhuman-v0): the gym
+    # humanoid (17 motors, ctrlrange +-0.4, torso root dropped from z 1.4, its band (1, 2));
+    # attributes only (CompetEvo scaling: sizes 1 + 0.3 s, gears 1 + 0.15 s, arms unscaled);
+    # rewards success 1000, forward 1.25, distance 1 (both over the physics timestep),
+    # control 0.1, contact 0.5e-6 (cap 10), survive 5. The older equievo humanoid:
+    # task.initial_morphology=humanoid task.fixed_morphology=humanoid task.frozen_nodes=[]
+    # task.ctrl_range=null task.joint_damping=1 task.joint_armature=1 task.start=rest_pose
+    # task.gear_scale=0.3 task.time_base=control (docs/design.md).
     return TaskConfig(
         name="humanoid_navigation", structure_steps=0, attribute_steps=1,
-        initial_morphology="humanoid", fixed_morphology="humanoid",
-        attribute_mode="competevo", size_scale=0.3, gear_scale=0.3,
+        initial_morphology="gym_humanoid", fixed_morphology="gym_humanoid",
+        attribute_mode="competevo", size_scale=0.3, gear_scale=0.15,
+        frozen_nodes=node_indices(gym_humanoid(), GYM_HUMANOID_ARMS), time_base="timestep",
+        ctrl_range=GYM_HUMANOID_CTRL_RANGE, joint_damping=GYM_HUMANOID_JOINT_DAMPING,
+        joint_armature=GYM_HUMANOID_JOINT_ARMATURE,
         distance_weight=1.0, ctrl_cost_weight=0.1, survive_reward=5.0, forward_reward_weight=1.25,
-        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="rest_pose",
+        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="paper_code_humanoid",
     )  # fmt: skip
 
 

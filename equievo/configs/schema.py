@@ -13,7 +13,7 @@ import dataclasses
 from typing import Any
 
 from equievo.configs.fields import ConfigError, check_section, setting
-from equievo.configs.task import TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
+from equievo.configs.task import TASK_ATTRIBUTE_LOG_STD, TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
 
 METHOD_NAMES: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
 PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
@@ -74,8 +74,11 @@ class NetworkConfig:
         value_hidden: GNN widths of the critic.
         value_mlp: MLP widths of the critic's head.
         control_log_std: initial log standard deviation of the control Gaussian.
-        attribute_log_std: initial log standard deviation of the attribute Gaussian
-            (both reference codebases: -2.3, sigma 0.1).
+        attribute_log_std: initial log standard deviation of the attribute Gaussian;
+            ``None`` (the default): the task's (``task.TASK_ATTRIBUTE_LOG_STD``: Ant
+            Navigation -2.3, sigma 0.1, both reference codebases; Humanoid Navigation and
+            Ants Sumo log 0.2, the paper's code's DevPolicy). ``Config.attribute_log_std()``
+            resolves it.
         parity: reflections, physically (``"physical"``: a mirrored scene gets the
             mirrored action and the same value) or formally as the paper
             (``"paper"``); docs/design.md "Reflections".
@@ -89,7 +92,7 @@ class NetworkConfig:
     value_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
     value_mlp: tuple[int, ...] = setting((512, 256), ge=1)
     control_log_std: float = setting(0.0)
-    attribute_log_std: float = setting(-2.3)
+    attribute_log_std: float | None = setting(None)
     parity: str = setting("physical", choices=("physical", "paper"))
 
     def __post_init__(self) -> None:
@@ -311,6 +314,11 @@ class Config:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+
+    def attribute_log_std(self) -> float:
+        """``network.attribute_log_std``, or the task's (``TASK_ATTRIBUTE_LOG_STD``) where it is ``None``."""
+        value = self.network.attribute_log_std
+        return TASK_ATTRIBUTE_LOG_STD[self.task.name] if value is None else float(value)
 
     @property
     def run_name(self) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from types import MappingProxyType
 
@@ -27,6 +28,26 @@ STARTS: Mapping[str, Mapping[str, float]] = MappingProxyType({
     # Humanoid Navigation: the body standing on its rest pose (raised by the env's
     # start_lift clearance), +-0.01 joint noise as gymnasium's humanoid reset.
     "rest_pose": MappingProxyType({"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01}),
+    # Humanoid Navigation as the paper's code: the gym humanoid's torso registered at z 1.4
+    # (0.107 m above its rest height, so it drops onto its feet), no joint noise (the model
+    # rebuilt after the design step starts at qpos0).
+    "paper_code_humanoid": MappingProxyType({"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}),
+})
+
+#: Task -> the attribute Gaussian's initial log standard deviation when
+#: ``network.attribute_log_std`` is ``None``. Ant Navigation: -2.3 (sigma 0.1, both reference
+#: codebases). Humanoid Navigation and Ants Sumo: the paper's code's DevPolicy samples the
+#: scales from ``N(mean, exp(scale_log_std) / 5)`` with ``scale_log_std: 0``
+#: (``custom/models/dev_actor.py``): sigma 0.2, log 0.2 = -1.609.
+TASK_ATTRIBUTE_LOG_STD: Mapping[str, float] = MappingProxyType({
+    "ant_navigation": -2.3,
+    "humanoid_navigation": math.log(0.2),
+    "ants_sumo": math.log(0.2),
+})
+
+#: Settings only Humanoid Navigation's env takes, with the value every other task must keep.
+HUMANOID_ONLY: Mapping[str, object] = MappingProxyType({
+    "time_base": "control", "ctrl_range": None, "joint_damping": 1.0, "joint_armature": 1.0, "frozen_nodes": (),
 })
 
 
@@ -52,6 +73,9 @@ class TaskConfig:
         min_remove_depth: least depth of a removable leaf; ``None``: the rule of
             ``initial_morphology`` (2 for ``four_leg``, so its legs stay; 1 for
             ``atomic``).
+        freeze_first_child: the paper's code's first-child rule (the first child of each
+            leg grows nothing and is never edited; at most 21 nodes); ``None``: the rule
+            of ``initial_morphology`` (on for ``four_leg``, off for ``atomic``).
         hip_hinges: hinges of a new child of the root: ``pitch`` (one hinge per joint,
             both reference codebases) or ``yaw_pitch`` (two, like a gym ant hip).
         bone_plane: attribute bone edits in the horizontal plane (``xy``, the paper's
@@ -64,7 +88,18 @@ class TaskConfig:
             the template; Humanoid Navigation, as the paper's code).
         size_scale: ``competevo`` mode: bone length and radius scale by
             ``1 + size_scale * s``, ``s`` in [-1, 1] (Humanoid Navigation: 0.3).
-        gear_scale: ``competevo`` mode: gears scale by ``1 + gear_scale * s``.
+        gear_scale: ``competevo`` mode: gears scale by ``1 + gear_scale * s``
+            (Humanoid Navigation: 0.15, the paper's code's ``1 + 0.5 * 0.3 s``).
+        frozen_nodes: Humanoid Navigation: indices of the nodes the attribute stage never
+            edits (the paper's code leaves the gym humanoid's arms unscaled: the task's
+            default lists ``gym_humanoid``'s four arm nodes).
+        time_base: Humanoid Navigation: what the forward and distance terms divide a
+            step's displacement by: ``timestep`` (the paper's code: the physics
+            timestep) or ``control`` (the control step; every other task).
+        ctrl_range: Humanoid Navigation: motor ``ctrlrange`` half-width (the code: 0.4),
+            ``None`` for none.
+        joint_damping: Humanoid Navigation: damping of every hinge (``gym_humanoid``: 5).
+        joint_armature: Humanoid Navigation: armature of every hinge (``gym_humanoid``: 0.01).
         initial_morphology: morphology preset design stages start from: ``four_leg``
             (the paper's code) or ``atomic`` (the torso alone, the paper's text).
         fixed_morphology: morphology preset used by methods that do not evolve.
@@ -111,6 +146,7 @@ class TaskConfig:
     max_children: int = setting(2, ge=0)
     root_max_children: int | None = setting(None, ge=0)
     min_remove_depth: int | None = setting(None, ge=1)
+    freeze_first_child: bool | None = setting(None)
     hip_hinges: str = setting("pitch", choices=("pitch", "yaw_pitch"))
     bone_plane: str = setting("xy", choices=("xy", "xyz"))
     bone_bound: tuple[float, ...] = setting((-0.4, 0.4), length=2, order="<")
@@ -119,6 +155,11 @@ class TaskConfig:
     attribute_mode: str = setting("transform2act", choices=("transform2act", "competevo"))
     size_scale: float = setting(0.5, ge=0, lt=1)
     gear_scale: float = setting(0.4, ge=0, lt=1)
+    frozen_nodes: tuple[int, ...] = setting((), ge=0)
+    time_base: str = setting("control", choices=("timestep", "control"))
+    ctrl_range: float | None = setting(None, gt=0)
+    joint_damping: float = setting(1.0, ge=0)
+    joint_armature: float = setting(1.0, ge=0)
     initial_morphology: str = setting("four_leg")
     fixed_morphology: str = setting("ant")
     goal_distance: tuple[float, ...] = setting((3.0, 4.0), ge=0, length=2, order="<=")
@@ -153,6 +194,14 @@ class TaskConfig:
              f"task.structure_steps: task {self.name!r} evolves attributes only, expected 0, "
              f"got {self.structure_steps}."),
         ]  # fmt: skip
+        if self.name != "humanoid_navigation":
+            for field, default in HUMANOID_ONLY.items():
+                value = getattr(self, field)
+                checks.append((
+                    (tuple(value) if isinstance(value, (list, tuple)) else value) == default,
+                    f"task.{field}: only 'humanoid_navigation' takes it, expected {default!r} for task "
+                    f"{self.name!r}, got {value!r}.",
+                ))  # fmt: skip
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
@@ -161,9 +210,11 @@ class TaskConfig:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
         from equievo.envs.presets import START_STRUCTURE_RULES
 
-        rules = START_STRUCTURE_RULES.get(self.initial_morphology, {"root_max_children": 4, "min_remove_depth": 1})
+        rules = START_STRUCTURE_RULES.get(
+            self.initial_morphology, {"root_max_children": 4, "min_remove_depth": 1, "freeze_first_child": False}
+        )
         out = {"max_depth": self.max_depth, "max_children": self.max_children}
-        for name in ("root_max_children", "min_remove_depth"):
+        for name in ("root_max_children", "min_remove_depth", "freeze_first_child"):
             value = getattr(self, name)
             out[name] = rules[name] if value is None else value
         return out

@@ -136,7 +136,7 @@ def test_errors_name_key_and_choices(args, pattern):
         ("task.max_nodes=0", r"task.max_nodes"),
         ("task.size_scale=1", r"task.size_scale: expected a number >= 0 and < 1, got 1"),
         ("task.init_noise=-0.1", r"task.init_noise: expected a number >= 0"),
-        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose'\]"),
+        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose', 'paper_code_humanoid'\]"),
         ("selfplay.delta=1.0", r"selfplay.delta: expected a number >= 0 and < 1"),
         ("network.value_hidden=[64,0]", r"network.value_hidden: expected a number >= 1, got 0"),
         ("logging.checkpoint_every=0", r"logging.checkpoint_every"),
@@ -191,14 +191,15 @@ def test_presets_that_reproduce_the_paper_run_1000_step_episodes():
 def test_new_defaults_follow_the_papers_code():
     t, n = make_config().task, make_config().network
     assert t.initial_morphology == "four_leg" and t.structure_rules() == {
-        "max_depth": 4, "max_children": 2, "root_max_children": 0, "min_remove_depth": 2,
+        "max_depth": 4, "max_children": 2, "root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True,
     }
     assert t.start_state() == {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}
     bounds = (t.bone_plane, t.bone_bound, t.radius_bounds, t.gear_bounds)
     assert bounds == ("xy", (-0.4, 0.4), (0.03, 0.10), (20.0, 400.0))
-    assert t.hip_hinges == "pitch" and n.attribute_log_std == -2.3
+    assert t.hip_hinges == "pitch" and n.attribute_log_std is None and make_config().attribute_log_std() == -2.3
     atomic = make_config(["task.initial_morphology=atomic"]).task
     assert atomic.structure_rules()["root_max_children"] == 4 and atomic.structure_rules()["min_remove_depth"] == 1
+    assert atomic.structure_rules()["freeze_first_child"] is False
     t2a = make_config(["task.start=transform2act", "task.init_noise=0.05"]).task.start_state()
     assert t2a == {"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.05}
     with pytest.raises(ConfigError, match="task.root_max_children"):
