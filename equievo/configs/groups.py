@@ -29,16 +29,17 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
 
 from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
 from equievo.configs.schema import METHOD_NAMES, PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
-
 from equievo.envs.gym_humanoid import (
     GYM_HUMANOID_ARMS, GYM_HUMANOID_CTRL_RANGE, GYM_HUMANOID_JOINT_ARMATURE, GYM_HUMANOID_JOINT_DAMPING,
     gym_humanoid, node_indices,
 )  # fmt: skip
+
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
 SCHEMA = "equievo_schema"
 #: Primary config name -> its default task.
@@ -119,10 +120,12 @@ _TINY_WIDTHS = (8, 8)
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     # Paper Table 2 (Ant: 500 iterations of 50,000 steps). 40 envs: T = 1250 >= 1000
     # control + 6 design steps, so every env completes a whole episode in each batch.
+    # Iterations per task (PAPER_ITERATIONS): paper §4.2 and its code's max_epoch_num,
+    # 2000 for Humanoid Navigation, 500 otherwise.
     "paper": {
         "collector.num_envs": 40,
         "collector.frames_per_batch": 50_000,
-        "collector.iterations": 500,
+        "collector.iterations": "${equievo_paper_iterations:${task.name}}",
         "ppo.minibatch_size": 2048,
         "ppo.epochs": 10,
     },
@@ -184,6 +187,27 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         "logging.progress_bar": False,
     },
 })
+
+
+#: Task -> iterations of the ``paper`` preset: paper §4.2 and the code's configs'
+#: ``max_epoch_num`` (Ant Navigation 500, Humanoid Navigation 2000; Ants Sumo 500).
+PAPER_ITERATIONS: Mapping[str, int] = MappingProxyType({
+    "ant_navigation": 500, "humanoid_navigation": 2000, "ants_sumo": 500,
+})
+#: The OmegaConf resolver the ``paper`` preset's ``collector.iterations`` calls with ``task.name``.
+PAPER_ITERATIONS_RESOLVER = "equievo_paper_iterations"
+
+
+def paper_iterations(task: str) -> int:
+    """The ``paper`` preset's iterations of ``task`` (:data:`PAPER_ITERATIONS`).
+
+    Raises:
+        ConfigError: naming ``task.name`` when the task has no entry.
+    """
+    if task not in PAPER_ITERATIONS:
+        raise ConfigError(f"task.name: the paper preset has no iteration count for {task!r}, "
+                          f"expected one of {sorted(PAPER_ITERATIONS)}.")
+    return PAPER_ITERATIONS[task]
 
 
 def nested(dotted: Mapping[str, Any]) -> dict[str, Any]:
@@ -261,6 +285,8 @@ def register_configs(store: ConfigStore | None = None, force: bool = False) -> C
         The store.
     """
     store = store if store is not None else ConfigStore.instance()
+    if not OmegaConf.has_resolver(PAPER_ITERATIONS_RESOLVER):
+        OmegaConf.register_new_resolver(PAPER_ITERATIONS_RESOLVER, paper_iterations)
     if not force and all(f"{name}.yaml" in store.repo for name in PRIMARY_CONFIGS):
         return store
     store.store(name=SCHEMA, node=Config)

@@ -20,6 +20,32 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
               ("collector", "worker_cpus"): 1.0}
+#: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
+#: value every other task keeps.
+NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
+                   "joint_armature": 1.0, "freeze_first_child": None}
+#: Issue 18: values changed on purpose to follow the paper's code (docs/design.md), per task.
+HUMANOID_18 = {"initial_morphology": "gym_humanoid", "fixed_morphology": "gym_humanoid", "gear_scale": 0.15,
+               "frozen_nodes": [13, 14, 16, 17], "time_base": "timestep", "ctrl_range": 0.4, "joint_damping": 5.0,
+               "joint_armature": 0.01, "start": "paper_code_humanoid"}
+
+
+def _issue_18(task: str, preset: str, expected: dict) -> dict:
+    """The fixture with issue 18's deliberate changes applied."""
+    config = json.loads(json.dumps(expected["config"]))
+    config["network"]["attribute_log_std"] = None  # now the task's, resolved by Config.attribute_log_std()
+    if task == "humanoid_navigation":
+        config["task"].update(HUMANOID_18)
+        if preset == "paper":
+            config["collector"]["iterations"] = 2000
+    rules = dict(expected["structure_rules"])
+    rules["freeze_first_child"] = config["task"]["initial_morphology"] == "four_leg"
+    start = dict(expected["start_state"])
+    if task == "humanoid_navigation":
+        start = {"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}
+    return {"config": config, "structure_rules": rules, "start_state": start}
+
+
 #: Fields the fixture has and the schema dropped since (read back without them).
 REMOVED_FIELDS = {("collector", "device")}
 
@@ -40,17 +66,29 @@ def test_resolved_config_equals_the_old_one(combination):
     task, method, preset = combination.split("/")
     cfg = make_config([f"task={task}", f"method={method}", f"preset={preset}"])
     expected = EXPECTED[combination]
+    changed = _issue_18(task, preset, expected)
     data = cfg.to_dict()
     for (section, field), default in NEW_FIELDS.items():
         assert (data[section] if section else data).pop(field) == default, f"{section}.{field}"
-    assert data == _without_removed(expected["config"])
-    assert cfg.task.structure_rules() == expected["structure_rules"]
-    assert cfg.task.start_state() == expected["start_state"]
+    for field, default in NEW_TASK_FIELDS.items():
+        value = data["task"].pop(field)
+        assert value == changed["config"]["task"].pop(field, default), f"task.{field}"
+    assert data == _without_removed(changed["config"])
+    assert cfg.task.structure_rules() == changed["structure_rules"]
+    assert cfg.task.start_state() == changed["start_state"]
     assert cfg.run_name == expected["run_name"]
-    assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (expected["frames_per_env"], expected["total_frames"])
+    iterations = changed["config"]["collector"]["iterations"] / expected["config"]["collector"]["iterations"]
+    assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (
+        expected["frames_per_env"], expected["total_frames"] * iterations)  # fmt: skip
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
     assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
-    assert Config.from_dict(expected["config"]) == cfg  # an old-layout dict reads back to the same object
+    old = Config.from_dict(expected["config"])  # an old-layout dict reads back (an old run keeps its values)
+    if task != "humanoid_navigation":  # the old humanoid run's task and budget stay those it ran with
+        assert old.network.attribute_log_std == -2.3  # an old run keeps its sigma 0.1 (issue 18: sumo's is now 0.2)
+        old.network.attribute_log_std = None
+        assert old.task.freeze_first_child is False  # an old run keeps the design space it ran with
+        old.task.freeze_first_child = None
+        assert old == cfg
 
 
 def test_a_checkpoint_of_the_running_experiments_loads():
@@ -70,6 +108,10 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     for section, field in NEW_FIELDS:  # written before these fields: the defaults
         (data[section] if section else data).pop(field)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
+    assert data["task"].pop("freeze_first_child") is False  # written before the first-child rule: it ran without
+    for field, default in NEW_TASK_FIELDS.items():
+        if field in data["task"]:
+            assert data["task"].pop(field) == default, f"task.{field}"
     assert data == _without_removed(checkpoint["config"])
 
 
