@@ -104,7 +104,9 @@ def make_task_env(cfg: Config, num_envs: int, seed: int) -> TransformedEnv:
     stages = []
     if cfg.method.evolve and t.structure_steps > 0:
         hip = HipTemplate(hinges=t.hip_hinges)
-        stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
+        stages.append(
+            StructureStage(t.structure_steps, hip=hip, masked=t.mask_structure_choices, **t.structure_rules())
+        )
     if cfg.method.evolve and t.attribute_steps > 0:
         bounds = AttributeBounds(
             bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),

@@ -76,6 +76,9 @@ class TaskConfig:
         freeze_first_child: the paper's code's first-child rule (the first child of each
             leg grows nothing and is never edited; at most 21 nodes); ``None``: the rule
             of ``initial_morphology`` (on for ``four_leg``, off for ``atomic``).
+        mask_structure_choices: ``False`` (the paper's code): the structure head samples
+            no-op, add and remove from an unmasked categorical, an invalid choice is a
+            no-op; ``True``: invalid choices are masked out (equievo before issue 18).
         hip_hinges: hinges of a new child of the root: ``pitch`` (one hinge per joint,
             both reference codebases) or ``yaw_pitch`` (two, like a gym ant hip).
         bone_plane: attribute bone edits in the horizontal plane (``xy``, the paper's
@@ -147,6 +150,7 @@ class TaskConfig:
     root_max_children: int | None = setting(None, ge=0)
     min_remove_depth: int | None = setting(None, ge=1)
     freeze_first_child: bool | None = setting(None)
+    mask_structure_choices: bool = setting(False)
     hip_hinges: str = setting("pitch", choices=("pitch", "yaw_pitch"))
     bone_plane: str = setting("xy", choices=("xy", "xyz"))
     bone_bound: tuple[float, ...] = setting((-0.4, 0.4), length=2, order="<")

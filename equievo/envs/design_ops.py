@@ -292,6 +292,18 @@ def frozen_nodes(morphology: TensorDictBase, bounds: AttributeBounds) -> torch.T
     return frozen & node_mask
 
 
+def every_choice(morphology: TensorDictBase) -> torch.Tensor:
+    """Every structure choice on real nodes, no-op alone on padding: ``[B, N, 3]`` bool.
+
+    The choices the paper's code samples from (an unmasked categorical over no-op, add and
+    remove per body, ``transform2act_actor.py``); an invalid one is applied as a no-op.
+    """
+    node_mask = morphology.get(NODE_MASK_KEY)
+    out = node_mask[..., None].expand(*node_mask.shape, NUM_STRUCTURE_CHOICES).clone()
+    out[..., NOOP] = True
+    return out
+
+
 def structure_mask(morphology: TensorDictBase, limits: StructureLimits = StructureLimits()) -> torch.Tensor:
     """Valid structure choices per node (rules in the module docstring).
 

@@ -260,6 +260,12 @@ class StructureStage(_DesignStage):
         hip: attributes of a new child of the root.
         freeze_first_child: the paper's code's first-child rule
             (``StructureLimits.freeze_first_child``; on for the four-leg start).
+        masked: ``False`` (the default, the paper's code): ``mask_key`` allows every
+            choice on real nodes (``design_ops.every_choice``), so a policy samples no-op,
+            add and remove from an unmasked categorical and an invalid choice is applied as
+            a no-op (and counted in ``invalid_key``); ``True``: ``mask_key`` holds the valid
+            choices only (``design_ops.structure_mask``), so invalid ones have probability
+            0 (a leg of the four-leg start then adds a child with probability 1/2, not 1/3).
         action_key: the structure action.
         mask_key: the valid-choice mask.
         invalid_key: the episode's count of invalid choices.
@@ -285,6 +291,7 @@ class StructureStage(_DesignStage):
         hip: HipTemplate | None = None,
         min_remove_depth: int = 1,
         freeze_first_child: bool = False,
+        masked: bool = False,
         *,
         action_key: NestedKey = keys.STRUCTURE_ACTION,
         mask_key: NestedKey = keys.STRUCTURE_MASK,
@@ -296,6 +303,7 @@ class StructureStage(_DesignStage):
     ) -> None:
         self.limits = StructureLimits(max_depth, max_children, root_max_children, min_remove_depth, freeze_first_child)
         self.hip = hip if hip is not None else HipTemplate()
+        self.masked = bool(masked)
         self.mask_key = mask_key
         self.invalid_key = invalid_key
         super().__init__(
@@ -315,7 +323,9 @@ class StructureStage(_DesignStage):
         return tuple(node_shape)
 
     def _mask(self, td: TensorDictBase) -> torch.Tensor:
-        return design_ops.structure_mask(td.get(self.morphology_key), self.limits)
+        if self.masked:
+            return design_ops.structure_mask(td.get(self.morphology_key), self.limits)
+        return design_ops.every_choice(td.get(self.morphology_key))
 
     def _reset_extra(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
         set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))

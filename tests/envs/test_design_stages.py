@@ -90,8 +90,9 @@ def test_structure_changes_morphology_and_caller_keeps_pre_action_state():
     # N - 1 padding rows chose "add": all invalid
     assert nxt[keys.INVALID_ACTIONS].eq(N - 1).all()
     assert nxt[keys.STRUCTURE_MASK][:, 1].tolist() == [[True, True, True]] * 8  # new leaf hip
-    # the mask in the observation matches the next morphology
-    torch.testing.assert_close(nxt[keys.STRUCTURE_MASK], D.structure_mask(nxt[keys.MORPHOLOGY]))
+    # the mask in the observation matches the next morphology: every choice on real nodes (the code's
+    # unmasked sampling; StructureStage(masked=True) publishes structure_mask instead)
+    torch.testing.assert_close(nxt[keys.STRUCTURE_MASK], D.every_choice(nxt[keys.MORPHOLOGY]))
 
 
 def test_only_elements_in_the_stage_are_edited():
@@ -245,7 +246,7 @@ def test_ant_navigation_collector_through_stages():
         assert torch.isfinite(batch["next", keys.NODE_SCALARS]).all()
         assert batch["next", keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).le(N).all()
         mask = batch["next", keys.STRUCTURE_MASK]
-        torch.testing.assert_close(mask, D.structure_mask(batch["next", keys.MORPHOLOGY].reshape(-1)).reshape(mask.shape))
+        torch.testing.assert_close(mask, D.every_choice(batch["next", keys.MORPHOLOGY].reshape(-1)).reshape(mask.shape))
     collector.shutdown()
     assert stages == {0, 1, 2}
 
@@ -334,7 +335,7 @@ def test_attribute_mask_is_published_and_follows_the_morphology():
 )
 def test_every_structure_rule_changes_the_mask(field, value, body):
     td = TensorDict({keys.MORPHOLOGY: stack_morphologies([preset(body)], max_nodes=N)}, batch_size=[1])
-    default = StructureStage(5)
-    changed = StructureStage(5, **{field: value})
+    default = StructureStage(5, masked=True)
+    changed = StructureStage(5, masked=True, **{field: value})
     assert getattr(changed.limits, field) == value and getattr(default.limits, field) != value
     assert not torch.equal(default._mask(td), changed._mask(td))

@@ -50,6 +50,8 @@ TASK = {
     "root_max_children": ("3", lambda e: _stage(e, StructureStage).limits.root_max_children, 3),
     "min_remove_depth": ("3", lambda e: _stage(e, StructureStage).limits.min_remove_depth, 3),
     "hip_hinges": ("yaw_pitch", lambda e: _stage(e, StructureStage).hip.hinges, "yaw_pitch"),
+    "freeze_first_child": ("false", lambda e: _stage(e, StructureStage).limits.freeze_first_child, False),
+    "mask_structure_choices": ("true", lambda e: _stage(e, StructureStage).masked, True),
     "bone_plane": ("xyz", lambda e: _stage(e, AttributeStage).bounds.bone_plane, "xyz"),
     "bone_bound": ("[-0.5,0.5]", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
     "radius_bounds": ("[0.02,0.2]", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
@@ -80,6 +82,12 @@ TASK = {
 HUMANOID_TASK = {
     "contact_cost_weight": ("1e-6", lambda e: _base(e).weights["contact"], 1e-6),
     "contact_cost_max": ("5", lambda e: _base(e).contact_cost_max, 5.0),
+    "ctrl_range": ("0.7", lambda e: float(_base(e)._physics.models[0].actuator_ctrlrange[0, 1]), 0.7),
+    "joint_damping": ("2", lambda e: float(_base(e)._physics.models[0].dof_damping[-1]), 2.0),
+    "joint_armature": ("0.5", lambda e: float(_base(e)._physics.models[0].dof_armature[-1]), 0.5),
+    "frozen_nodes": ("[1,2]", lambda e: float(len(_stage(e, AttributeStage).bounds.frozen_nodes)), 2.0),
+    # 1 for the physics timestep, 5 for the control step (the rate's divisor over the timestep)
+    "time_base": ("control", lambda e: float(_base(e).time_base == "control") * 4 + 1, 5.0),
 }
 PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
 # Ants Sumo's own fields, and the shared ones its env reads differently, from examples/train_sumo.py's env.
@@ -175,6 +183,9 @@ def test_contact_term_refused_where_the_task_has_none():
         make_config(BASE + ["task.contact_cost_weight=1e-6"])
     with pytest.raises(ConfigError, match="task.structure_steps"):
         make_config(BASE + ["task=humanoid_navigation", "task.structure_steps=2"])
+    for field in ("ctrl_range=0.4", "time_base=timestep", "joint_damping=5", "frozen_nodes=[1]"):
+        with pytest.raises(ConfigError, match="task." + field.split("=")[0]):
+            make_config(BASE + ["task." + field])
 
 
 def _objective(overrides):

@@ -23,7 +23,7 @@ NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"
 #: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
 #: value every other task keeps.
 NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
-                   "joint_armature": 1.0, "freeze_first_child": None}
+                   "joint_armature": 1.0, "freeze_first_child": None, "mask_structure_choices": False}
 #: Issue 18: values changed on purpose to follow the paper's code (docs/design.md), per task.
 HUMANOID_18 = {"initial_morphology": "gym_humanoid", "fixed_morphology": "gym_humanoid", "gear_scale": 0.15,
                "frozen_nodes": [13, 14, 16, 17], "time_base": "timestep", "ctrl_range": 0.4, "joint_damping": 5.0,
@@ -88,6 +88,8 @@ def test_resolved_config_equals_the_old_one(combination):
         old.network.attribute_log_std = None
         assert old.task.freeze_first_child is False  # an old run keeps the design space it ran with
         old.task.freeze_first_child = None
+        assert old.task.mask_structure_choices is True  # ... and its masked structure choices
+        old.task.mask_structure_choices = False
         assert old == cfg
 
 
@@ -109,6 +111,7 @@ def test_a_checkpoint_of_the_running_experiments_loads():
         (data[section] if section else data).pop(field)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
     assert data["task"].pop("freeze_first_child") is False  # written before the first-child rule: it ran without
+    assert data["task"].pop("mask_structure_choices") is True  # ... and with masked structure choices
     for field, default in NEW_TASK_FIELDS.items():
         if field in data["task"]:
             assert data["task"].pop(field) == default, f"task.{field}"
