@@ -75,9 +75,9 @@ def _sample_structure(gen: torch.Generator, mask: torch.Tensor) -> torch.Tensor:
 def test_random_design_episodes_stay_valid():
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
-    starts = [preset("atomic"), preset("ant"), preset("four_leg")]
+    starts = [preset("atomic"), preset("ant_no_aux"), preset("four_leg")]
     initial = stack_morphologies([starts[(i % 4 == 3) + (i % 4 == 1) * 2] for i in range(EPISODES)], max_nodes=N)
-    structure = StructureStage(5, **LIMITS)
+    structure = StructureStage(5, masked=True, **LIMITS)  # samples from the valid choices (odd episodes)
     attribute = AttributeStage(1, edit_range=True)
     stages = Compose(structure, attribute)
     td = TensorDict({keys.MORPHOLOGY: initial}, batch_size=[EPISODES])
@@ -104,7 +104,8 @@ def test_random_design_episodes_stay_valid():
         nxt = edited.clone(False)
         nxt.set(keys.STAGE, stage_from_counters(edited[keys.STRUCTURE_STEPS_LEFT], edited[keys.ATTRIBUTE_STEPS_LEFT]))
         td = stages._step(edited, nxt)
-        torch.testing.assert_close(td[keys.STRUCTURE_MASK], D.structure_mask(morphology, structure.limits))
+        published = D.structure_mask(morphology, structure.limits) if structure.masked else D.every_choice(morphology)
+        torch.testing.assert_close(td[keys.STRUCTURE_MASK], published)
     assert td[keys.STAGE].eq(int(Stage.CONTROL)).all()
     n_real = td[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1)
     assert grew.float().mean() > 0.5 and n_real.max() == N, "the random episodes should grow and hit max_nodes"
