@@ -9,15 +9,20 @@ co-evolution; ``atomic`` (the paper's text, "atomic morphology") is the alternat
 from which the root must grow its legs. ``START_STRUCTURE_RULES`` gives the structure
 rules that go with each start.
 
-``ant`` follows the gym / Transform2Act ant: a torso sphere of radius 0.25 and four legs
-at 45, 135, 225 and 315 degrees, each a hip node (horizontal bone of length 0.2*sqrt(2),
-hinge about z, +-30 deg) and an ankle node (bone of length 0.4*sqrt(2), hinge about the
+``ant`` follows the gym ant of the paper's code (its ``dev_ant_body.xml`` and
+``ant_body.xml``, the bodies of its fixed-morphology Ant Navigation and Ants Sumo runs): a
+torso sphere of radius 0.25 and four legs at 45, 135, 225 and 315 degrees, each a welded
+auxiliary segment (horizontal bone of length 0.2*sqrt(2) from the torso centre, no hinge:
+the code's bodies ``"1"`` .. ``"4"``), a hip node (horizontal bone of length 0.2*sqrt(2),
+hinge about z, +-30 deg; the hips sit at (+-0.2, +-0.2)) and an ankle node (bone of length 0.4*sqrt(2), hinge about the
 horizontal axis perpendicular to the leg, the axis ``z x d`` along which a positive angle
 lowers the leg). Gym's ankle is horizontal at angle 0 and limited to 30..70 deg down,
 so its rest pose violates its limits; here the ankle bone already slopes down by
 ``ANT_ANKLE_SLOPE`` (50 deg) and the range is shifted by the same amount (-20..20 deg),
 which is the same 30..70 deg band about a valid rest pose. Limb radius 0.08, gear 150;
-8 hinges, like gym's 8 actuators. At rest the torso stands at about 0.51 m.
+8 hinges, like gym's 8 actuators; 13 nodes. At rest the torso stands at about 0.51 m.
+Before issue 18 the preset lacked the auxiliary segment (hips at the torso centre, legs
+0.28 m shorter); ``ant_no_aux`` keeps that body.
 
 ``humanoid`` is a humanoid-like body with a pelvis root (sphere), abdomen and chest
 upward (2 + 2 hinges), a head, shoulder and hip offset nodes (1 small-range hinge each),
@@ -40,7 +45,7 @@ from types import MappingProxyType
 from equievo.envs.gym_humanoid import gym_humanoid
 from equievo.envs.morphology import Hinge, Morphology, Node
 
-PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid")
+PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid", "ant_no_aux")
 """Names accepted by ``preset``."""
 
 START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
@@ -83,16 +88,20 @@ def _four_leg() -> Morphology:
     return Morphology(nodes)
 
 
-def _ant() -> Morphology:
+def _ant(aux: bool = True) -> Morphology:
     nodes = [Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")]
     hip_len, ankle_len = 0.2 * math.sqrt(2.0), 0.4 * math.sqrt(2.0)
     slope = ANT_ANKLE_SLOPE
     for leg, deg in zip(("fl", "bl", "br", "fr"), (45.0, 135.0, 225.0, 315.0)):
         c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+        base = 0
+        if aux:
+            base = len(nodes)
+            nodes.append(Node(parent=0, bone=(hip_len * c, hip_len * s, 0.0), radius=0.08, hinges=[], name=f"aux_{leg}"))
         hip = len(nodes)
         nodes.append(
             Node(
-                parent=0,
+                parent=base,
                 bone=(hip_len * c, hip_len * s, 0.0),
                 radius=0.08,
                 hinges=[Hinge(axis=(0.0, 0.0, 1.0), range=(-math.radians(30), math.radians(30)), gear=150.0)],
@@ -159,7 +168,10 @@ def _humanoid() -> Morphology:
     return Morphology(nodes)
 
 
-_BUILDERS = {"four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid, "gym_humanoid": gym_humanoid}
+_BUILDERS = {
+    "four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid, "gym_humanoid": gym_humanoid,
+    "ant_no_aux": lambda: _ant(aux=False),
+}  # fmt: skip
 
 
 def preset(name: str) -> Morphology:

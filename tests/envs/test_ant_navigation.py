@@ -164,7 +164,7 @@ def test_nan_action_ends_only_that_element():
     env = _env(2)
     td = env.reset()
     action = torch.zeros(2, 32, 3)
-    action[0, 1, 0] = float("nan")
+    action[0, 2, 0] = float("nan")  # node 2: an actuated hinge of both ants
     action[1, 20, 2] = float("nan")  # padding entry of element 1: ignored
     time_before = env._physics.datas[0].time
     out, nxt = _step(env, td, action)
@@ -203,7 +203,7 @@ def test_design_stage_runs_no_physics_and_observes_rest_pose():
     assert torch.all(vectors[..., VECTOR_LAYOUT["linear_velocity"]] == 0)
     assert torch.all(vectors[..., VECTOR_LAYOUT["target"]] == 0)
     assert torch.all(nxt[keys.GOAL][0] == 0)
-    rest = preset("ant").rest_height()
+    rest = preset("ant_no_aux").rest_height()
     assert nxt[keys.NODE_SCALARS][0, 0, SCALAR_LAYOUT["height"]].item() == pytest.approx(rest, abs=1e-5)
     assert nxt[keys.CONTROL_STEPS][:, 0].tolist() == [0, 1]
 
@@ -309,7 +309,7 @@ def test_rollout_50():
 
 def test_heterogeneous_batch():
     atomic = preset("atomic")
-    env = AntNavigation(batch_size=[2], morphology=["ant", atomic], seed=0, num_threads=2)
+    env = AntNavigation(batch_size=[2], morphology=["ant_no_aux", atomic], seed=0, num_threads=2)
 
     def zero_torque(td):  # deterministic: a random policy can tip the ant over
         return td.set(keys.ACTION, torch.zeros(2, env.max_nodes, 3))

@@ -162,7 +162,7 @@ class _NaNPolicy:
 
     def __call__(self, td):
         action = torch.zeros(B, N, 3)
-        action[0, 1, 0] = float("nan")
+        action[0, 2, 0] = float("nan")  # node 2: an actuated hinge of both ants
         td.set(keys.ACTION, action)
         return td
 

@@ -87,7 +87,7 @@ def test_rest_height_matches_forward_kinematics_and_touches_the_floor(name):
 
 
 def test_ant_stands_with_zero_control():
-    model, scene = compile_scene([preset("ant")])
+    model, scene = compile_scene([preset("ant_no_aux")])
     agent = scene[0]
     data = mujoco.MjData(model)
     data.qpos[agent.root_qpos_adr + 2] = agent.rest_height + 0.05
@@ -121,7 +121,7 @@ def test_humanoid_starts_with_torso_height_in_bounds():
 
 
 def test_two_ant_scene_steps_with_independent_agents():
-    model, scene = compile_scene([preset("ant"), preset("ant")], names=["red", "blue"])
+    model, scene = compile_scene([preset("ant_no_aux"), preset("ant_no_aux")], names=["red", "blue"])
     red, blue = scene
     assert (red.name, blue.name) == ("red", "blue")
     assert red.root_qpos_adr != blue.root_qpos_adr and red.root_dof_adr != blue.root_dof_adr
@@ -160,7 +160,7 @@ def _contact_pairs(model, data, scene):
 
 
 def test_agents_collide_with_each_other_but_not_with_themselves():
-    model, scene = compile_scene([preset("ant"), preset("ant")], SceneOptions(agent_spacing=0.3))
+    model, scene = compile_scene([preset("ant_no_aux"), preset("ant_no_aux")], SceneOptions(agent_spacing=0.3))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     pairs = _contact_pairs(model, data, scene)
@@ -185,7 +185,7 @@ def test_self_collision_is_off_by_default_and_optional():
 
 def test_self_collision_excludes_siblings():
     # The ant's four hips all start at the torso centre: siblings must not collide.
-    model, scene = compile_scene([preset("ant")], SceneOptions(self_collision=True))
+    model, scene = compile_scene([preset("ant_no_aux")], SceneOptions(self_collision=True))
     agent = scene[0]
     assert model.nexclude == 6  # C(4, 2) pairs of hips
     data = mujoco.MjData(model)
@@ -197,7 +197,7 @@ def test_self_collision_excludes_siblings():
 
 
 def test_goal_marker_is_a_non_colliding_mocap_body():
-    model, scene = compile_scene([preset("ant")])
+    model, scene = compile_scene([preset("ant_no_aux")])
     assert scene.goal_mocap_id == 0 and model.nmocap == 1
     assert model.body_mocapid[scene.goal_body_id] == scene.goal_mocap_id
     goal_geoms = np.flatnonzero(model.geom_bodyid == scene.goal_body_id)
@@ -207,13 +207,13 @@ def test_goal_marker_is_a_non_colliding_mocap_body():
     data.mocap_pos[scene.goal_mocap_id] = [1.0, 2.0, 0.1]
     mujoco.mj_forward(model, data)
     np.testing.assert_allclose(data.xpos[scene.goal_body_id], [1.0, 2.0, 0.1])
-    model, scene = compile_scene([preset("ant")], SceneOptions(goal_marker=False))
+    model, scene = compile_scene([preset("ant_no_aux")], SceneOptions(goal_marker=False))
     assert scene.goal_mocap_id == -1 and scene.goal_body_id == -1 and model.nmocap == 0
 
 
 def test_arena_cylinder_and_scene_options():
     options = SceneOptions(arena_radius=3.0, arena_height=0.5, integrator="Euler", timestep=0.01)
-    model, scene = compile_scene([preset("ant"), preset("ant")], options)
+    model, scene = compile_scene([preset("ant_no_aux"), preset("ant_no_aux")], options)
     arena = scene.arena_geom_id
     assert model.geom_type[arena] == mujoco.mjtGeom.mjGEOM_CYLINDER
     assert model.geom_size[arena, 0] == 3.0
@@ -226,8 +226,8 @@ def test_arena_cylinder_and_scene_options():
         mujoco.mj_step(model, data)
     for agent in scene:
         assert 0.28 + options.arena_height < _root_z(data, agent) < 0.8 + options.arena_height
-    assert compile_scene([preset("ant")])[1].arena_geom_id == -1
-    assert compile_scene([preset("ant")])[0].opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert compile_scene([preset("ant_no_aux")])[1].arena_geom_id == -1
+    assert compile_scene([preset("ant_no_aux")])[0].opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
 
 
 @pytest.mark.parametrize(
@@ -244,7 +244,7 @@ def test_scene_options_are_checked(kwargs, field):
 
 
 def test_mjcf_export_loads_in_plain_mujoco():
-    agents = [preset("ant"), preset("humanoid")]
+    agents = [preset("ant_no_aux"), preset("humanoid")]
     options = SceneOptions(arena_radius=4.0)
     xml = to_mjcf(agents, options)
     assert xml.lstrip().startswith("<mujoco")
@@ -260,35 +260,35 @@ def test_mjcf_export_loads_in_plain_mujoco():
 
 
 def test_invalid_morphology_is_reported_with_the_agent_name():
-    bad = preset("ant").replace_node(4, radius=-0.1)
+    bad = preset("ant_no_aux").replace_node(4, radius=-0.1)
     with pytest.raises(MorphologyError, match=r"agent 'agent1': node 4 field 'radius'"):
-        build_scene([preset("ant"), bad])
+        build_scene([preset("ant_no_aux"), bad])
     with pytest.raises(MorphologyError, match=r"agent 'agent0': morphology field 'nodes': 9 nodes exceed max_nodes=8"):
-        compile_scene([preset("ant")], max_nodes=8)
+        compile_scene([preset("ant_no_aux")], max_nodes=8)
 
 
 def test_mujoco_compile_errors_are_mapped_to_the_agent():
     # Valid for the data model, but too light for MuJoCo (mass below mjMINVAL).
-    tiny = preset("ant").replace_node(3, radius=1e-7)
+    tiny = preset("ant_no_aux").replace_node(3, radius=1e-7)
     with pytest.raises(MorphologyError, match=r"agent 'agent1': MuJoCo failed to compile.*mjMINVAL") as info:
-        compile_scene([preset("ant"), tiny])
+        compile_scene([preset("ant_no_aux"), tiny])
     assert isinstance(info.value, ValueError)
     with pytest.raises(MorphologyError, match="agent 'agent0'.*mjMINVAL"):
         to_mjcf([tiny])
 
 
 def test_names_are_checked_and_used_as_prefixes():
-    spec, names = build_scene([preset("ant")], names=["walker"])
+    spec, names = build_scene([preset("ant_no_aux")], names=["walker"])
     assert names == ["walker"]
     model = spec.compile()
     assert model.body("walker/hip_fl").id > 0 and model.camera("walker/track").id >= 0
     with pytest.raises(ValueError, match="distinct"):
-        build_scene([preset("ant"), preset("ant")], names=["a", "a"])
+        build_scene([preset("ant_no_aux"), preset("ant_no_aux")], names=["a", "a"])
     with pytest.raises(ValueError, match="expected 2 names"):
-        build_scene([preset("ant"), preset("ant")], names=["a"])
+        build_scene([preset("ant_no_aux"), preset("ant_no_aux")], names=["a"])
     with pytest.raises(ValueError, match="at least one"):
         build_scene([])
-    dup = preset("ant").replace_node(2, name="hip_fl")
+    dup = preset("ant_no_aux").replace_node(2, name="hip_fl")
     with pytest.raises(MorphologyError, match="node 2 field 'name'"):
         build_scene([dup])
 

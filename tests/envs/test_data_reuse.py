@@ -35,7 +35,7 @@ def _state_fields(data: mujoco.MjData) -> dict[str, np.ndarray]:
 
 def _run_switches(spare_datas: int):
     """Element 0 runs ant -> atomic -> ant -> ant (reset) with controls; returns its states and datas."""
-    ant, atomic = _model("ant"), _model("atomic")
+    ant, atomic = _model("ant_no_aux"), _model("atomic")
     phys = BatchedPhysics(2, N, frame_skip=4, num_threads=1, spare_datas=spare_datas)
     rng = np.random.default_rng(0)
     states, datas = [], []
@@ -68,7 +68,7 @@ def test_reuse_is_bit_identical_to_fresh_datas_across_model_switches():
 
 
 def test_reused_data_starts_as_a_new_data():
-    ant, atomic = _model("ant"), _model("atomic")
+    ant, atomic = _model("ant_no_aux"), _model("atomic")
     phys = BatchedPhysics(1, N, frame_skip=5, num_threads=1)
     data = phys.set_element(0, *ant)
     data.qpos[2] = ant[1].rest_height
@@ -93,7 +93,7 @@ def test_reused_data_starts_as_a_new_data():
 
 
 def test_spare_limit_and_forget():
-    ant, atomic, humanoid, ant2 = (_model(name) for name in ("ant", "atomic", "humanoid", "ant"))  # ant2: another model
+    ant, atomic, humanoid, ant2 = (_model(name) for name in ("ant_no_aux", "atomic", "humanoid", "ant_no_aux"))  # ant2: another model
     phys = BatchedPhysics(1, N, frame_skip=1, num_threads=1, spare_datas=2)
     first = phys.set_element(0, *ant)
     for model in (atomic, humanoid, ant2):

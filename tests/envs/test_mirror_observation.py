@@ -56,7 +56,7 @@ def evolved_body() -> Morphology:
     return Morphology(nodes)
 
 
-BODIES = {"four_leg": lambda: preset("four_leg"), "evolved": evolved_body, "ant": lambda: preset("ant")}
+BODIES = {"four_leg": lambda: preset("four_leg"), "evolved": evolved_body, "ant": lambda: preset("ant_no_aux")}
 
 
 def random_state(morphology: Morphology, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,7 +171,7 @@ def test_ant_hips_follow_the_other_convention():
     """The ant's hips all turn about +z, so left and right hips are mirror images with
     *negated* angles (axes ``S a``): within the same model, the ant's mirrored state is
     not this construction's mirror (its hips would need axis -z)."""
-    ant = preset("ant")
+    ant = preset("ant_no_aux")
     mirrored = mirror_morphology(ant)
     hips = [i for i, node in enumerate(ant.nodes) if node.name and node.name.startswith("hip")]
     for i in hips:

@@ -7,6 +7,8 @@ import random
 import re
 
 import pytest
+import mujoco
+import numpy as np
 import torch
 
 from equievo import keys
@@ -65,7 +67,7 @@ def _assert_close(a: Morphology, b: Morphology, tol: float = 1e-6) -> None:
 
 
 def test_tensordict_layout_matches_design_contract():
-    td = preset("ant").to_tensordict(max_nodes=16)
+    td = preset("ant_no_aux").to_tensordict(max_nodes=16)
     assert td.batch_size == torch.Size([])
     assert set(td.keys()) == set(MORPHOLOGY_LEAVES)
     n, leaf = 9, lambda k: k[-1]  # noqa: E731
@@ -129,7 +131,7 @@ def test_random_trees_round_trip():
 
 def test_batched_round_trip_and_stack():
     rng = random.Random(1)
-    morphs = [preset("ant"), preset("atomic"), preset("humanoid")] + [_random_morphology(rng) for _ in range(3)]
+    morphs = [preset("ant_no_aux"), preset("atomic"), preset("humanoid")] + [_random_morphology(rng) for _ in range(3)]
     td = stack_morphologies(morphs, max_nodes=32)
     assert td.batch_size == torch.Size([len(morphs)])
     assert td[keys.JOINT_AXIS[-1]].shape == (len(morphs), 32, 3, 3)
@@ -140,17 +142,17 @@ def test_batched_round_trip_and_stack():
 
 
 def test_from_tensordict_reads_a_nested_morphology_entry():
-    td = preset("ant").to_tensordict()
+    td = preset("ant_no_aux").to_tensordict()
     outer = td.empty()
     outer[keys.MORPHOLOGY] = td
     assert Morphology.from_tensordict(outer) == Morphology.from_tensordict(td)
 
 
 def test_from_tensordict_rejects_batched_and_incomplete_input():
-    td = stack_morphologies([preset("ant"), preset("ant")])
+    td = stack_morphologies([preset("ant_no_aux"), preset("ant_no_aux")])
     with pytest.raises(MorphologyError, match=r"batch size \[\].*\[2\]"):
         Morphology.from_tensordict(td)
-    single = preset("ant").to_tensordict()
+    single = preset("ant_no_aux").to_tensordict()
     del single[keys.GEAR[-1]]
     with pytest.raises(MorphologyError, match="missing entries.*gear"):
         Morphology.from_tensordict(single)
@@ -159,7 +161,7 @@ def test_from_tensordict_rejects_batched_and_incomplete_input():
 
 
 def test_from_tensordict_validates_edited_tensors():
-    td = preset("ant").to_tensordict()
+    td = preset("ant_no_aux").to_tensordict()
     td[keys.RADIUS[-1]][2] = -1.0
     with pytest.raises(MorphologyError, match="node 2 field 'radius'"):
         Morphology.from_tensordict(td)
@@ -183,7 +185,7 @@ def test_depth_from_parent_matches_python_depth():
 
 
 def test_children_depth_and_rest_height():
-    ant = preset("ant")
+    ant = preset("ant_no_aux")
     assert ant.num_nodes == 9 and ant.num_hinges == 8
     assert ant.children(0) == [1, 3, 5, 7]
     assert ant.children(1) == [2]
@@ -194,7 +196,7 @@ def test_children_depth_and_rest_height():
 
 
 def test_copy_is_independent_and_names_do_not_affect_equality():
-    ant = preset("ant")
+    ant = preset("ant_no_aux")
     twin = ant.copy()
     assert twin == ant
     twin.nodes[1].hinges[0].gear = 10.0
@@ -296,17 +298,17 @@ def test_valid_morphologies_pass_validation_and_limits_are_inclusive():
 
 def test_to_tensordict_validates_against_its_max_nodes():
     with pytest.raises(MorphologyError, match="max_nodes=8"):
-        preset("ant").to_tensordict(max_nodes=8)
+        preset("ant_no_aux").to_tensordict(max_nodes=8)
 
 
 # --- presets --------------------------------------------------------------------------
 
 
 def test_presets_shapes():
-    assert PRESETS == ("four_leg", "atomic", "ant", "humanoid")
+    assert PRESETS == ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid", "ant_no_aux")
     atomic = preset("atomic")
     assert atomic.num_nodes == 1 and atomic.nodes[0].radius == 0.25
-    ant = preset("ant")
+    ant = preset("ant_no_aux")
     hips = [ant.nodes[i] for i in ant.children(0)]
     angles = sorted(round(math.degrees(math.atan2(h.bone[1], h.bone[0])) % 360) for h in hips)
     assert angles == [45, 135, 225, 315]
@@ -320,7 +322,7 @@ def test_presets_shapes():
     assert humanoid.num_nodes <= 32
     counts = [len(n.hinges) for n in humanoid.nodes]
     assert max(counts) == 3 and counts.count(3) == 2  # the two thighs
-    assert preset("ant") is not preset("ant")
+    assert preset("ant_no_aux") is not preset("ant_no_aux")
 
 
 def test_four_leg_preset_is_the_paper_codes_start():
@@ -340,7 +342,7 @@ def test_four_leg_preset_is_the_paper_codes_start():
 
 
 def test_ant_ankle_axis_lowers_the_leg_and_spans_30_to_70_degrees_down():
-    ant = preset("ant")
+    ant = preset("ant_no_aux")
     for i in (2, 4, 6, 8):
         bone = torch.tensor(ant.nodes[i].bone)
         axis = torch.tensor(ant.nodes[i].hinges[0].unit_axis())
@@ -351,6 +353,27 @@ def test_ant_ankle_axis_lowers_the_leg_and_spans_30_to_70_degrees_down():
         assert float(torch.linalg.cross(axis, bone)[2]) < 0
         assert math.degrees(rest_slope + low) == pytest.approx(30.0)
         assert math.degrees(rest_slope + high) == pytest.approx(70.0)
+
+
+def test_ant_has_the_codes_fixed_hip_segment():
+    """The code's gym ant (dev_ant_body.xml): a welded 0.2 sqrt 2 segment, the hip hinge at (+-0.2, +-0.2),
+    the ankle hinge at (+-0.4, +-0.4), the leg reaching 0.4 sqrt 2 beyond it (0.28 m more than before)."""
+    from equievo.envs.builder import SceneOptions, compile_scene
+
+    ant, old = preset("ant"), preset("ant_no_aux")
+    assert ant.num_nodes == 13 and ant.num_hinges == 8 and old.num_nodes == 9
+    model, index = compile_scene([ant], SceneOptions(goal_marker=False))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    root = data.xpos[index[0].root_body_id]
+    hips = sorted(tuple(np.round(data.xanchor[j][:2] - root[:2], 6)) for j in range(model.njnt)
+                  if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 1.0)
+    assert hips == sorted((sx * 0.2, sy * 0.2) for sx in (-1, 1) for sy in (-1, 1))
+    ankles = sorted(tuple(np.round(data.xanchor[j][:2] - root[:2], 6)) for j in range(model.njnt)
+                    if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 0.0)
+    assert ankles == sorted((sx * 0.4, sy * 0.4) for sx in (-1, 1) for sy in (-1, 1))
+    assert [len(ant.nodes[i].hinges) for i in (1, 4, 7, 10)] == [0, 0, 0, 0]  # the welded segments
+    assert model.nu == 8 and int(np.count_nonzero(model.actuator_gear[:, 0] == 150.0)) == 8
 
 
 def test_unknown_preset_lists_valid_names():
@@ -368,7 +391,7 @@ def test_module_level_tables_are_read_only():
             table["new"] = 0
     with pytest.raises(TypeError):
         START_STRUCTURE_RULES["atomic"]["root_max_children"] = 1
-    assert dict(START_STRUCTURE_RULES["four_leg"]) == {"root_max_children": 0, "min_remove_depth": 2}
+    assert dict(START_STRUCTURE_RULES["four_leg"]) == {"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}
     # negative control: the plain dict these replace accepts the write
     plain = dict(START_STRUCTURE_RULES)
     plain["new"] = 0
