@@ -339,7 +339,7 @@ def test_non_finite_action_ends_only_that_scene_without_outcome_rewards():
     env = _env(2)
     td = env.reset()
     action = torch.zeros(2, 2, N, 3)
-    action[1, 0, 1, 0] = float("nan")
+    action[1, 0, 2, 0] = float("nan")  # node 2: the first hip (node 1 is the welded segment)
     nxt = _step(env, td, action)
     assert nxt[keys.TERMINATED].squeeze(-1).tolist() == [False, True]
     assert int(nxt[keys.AGENT_END_REASON][1, 0]) == int(EndReason.NON_FINITE_ACTION)
@@ -383,8 +383,9 @@ def test_attribute_stage_edits_each_agent_and_the_match_uses_it():
     assert float(td[keys.AGENT_NODE_SCALARS][..., -1].abs().max()) == 0.0
     mask = td[keys.AGENT_ATTRIBUTE_MASK]
     assert mask.shape == (2, 2, N, 5)
-    assert not bool(mask[:, :, 0, 0].any()) and not bool(mask[:, :, 9:].any())  # the root's zero bone, padding
-    assert bool(mask[:, :, 1, :3].all()) and not bool(mask[:, :, 1, 3:].any())  # a hip: length, radius, one gear
+    assert not bool(mask[:, :, 0, 0].any()) and not bool(mask[:, :, 13:].any())  # the root's zero bone, padding
+    assert bool(mask[:, :, 1, :2].all()) and not bool(mask[:, :, 1, 2:].any())  # the welded segment: no gear
+    assert bool(mask[:, :, 2, :3].all()) and not bool(mask[:, :, 2, 3:].any())  # a hip: length, radius, one gear
     scale = torch.zeros(2, 2, N, 5)
     scale[:, 0] = 0.5  # agent 0: limbs x1.25, gears x1.2
     scale[:, 1] = -0.5  # agent 1: limbs x0.75, gears x0.8
@@ -394,12 +395,12 @@ def test_attribute_stage_edits_each_agent_and_the_match_uses_it():
     nxt = out["next"]
     assert nxt[keys.AGENT_STAGE].tolist() == [[int(Stage.CONTROL)] * 2] * 2
     radius = nxt[(keys.AGENTS, *keys.RADIUS)]
-    torch.testing.assert_close(radius[:, 0, 1], torch.full((2,), 0.1))
-    torch.testing.assert_close(radius[:, 1, 1], torch.full((2,), 0.06))
+    torch.testing.assert_close(radius[:, 0, 2], torch.full((2,), 0.1))
+    torch.testing.assert_close(radius[:, 1, 2], torch.full((2,), 0.06))
     # the stored transition keeps the pre-action morphology
-    torch.testing.assert_close(out[(keys.AGENTS, *keys.RADIUS)][:, :, 1], torch.full((2, 2), 0.08))
+    torch.testing.assert_close(out[(keys.AGENTS, *keys.RADIUS)][:, :, 2], torch.full((2, 2), 0.08))
     model, _, scene = env.base_env.scene(0)
-    gears = [model.actuator_gear[scene[a].actuator_id[1, 0], 0] for a in range(2)]
+    gears = [model.actuator_gear[scene[a].actuator_id[2, 0], 0] for a in range(2)]
     assert gears == pytest.approx([180.0, 120.0])
     assert float(nxt[keys.AGENT_GOAL].norm(dim=-1).min()) > 0.5  # the match has started
     env.close()
@@ -479,6 +480,6 @@ def test_attribute_stage_scale_amplitudes_come_from_the_bounds():
     td.set(keys.AGENT_ACTION, torch.zeros(1, 2, N, 3))
     td.set(keys.AGENT_ATTRIBUTE_ACTION, torch.ones(1, 2, N, 5))
     nxt = env.step(td)["next"]
-    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.RADIUS)][0, :, 1], torch.full((2,), 0.08 * 1.3))
-    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.GEAR)][0, :, 1, 0], torch.full((2,), 150 * 1.3))
+    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.RADIUS)][0, :, 2], torch.full((2,), 0.08 * 1.3))
+    torch.testing.assert_close(nxt[(keys.AGENTS, *keys.GEAR)][0, :, 2, 0], torch.full((2,), 150 * 1.3))
     env.close()
