@@ -96,6 +96,7 @@ def make_networks(
         init_log_std=n.control_log_std,
         attribute_init_log_std=cfg.attribute_log_std(),
         parity=n.parity,
+        plain_network=n.plain_network,
         **lrf_options(cfg),
         **dims,
     )
@@ -107,6 +108,7 @@ def make_networks(
         gnn_hidden=n.value_hidden,
         mlp_hidden=n.value_mlp,
         parity=n.parity,
+        plain_network=n.plain_network,
         **lrf_options(cfg),
         **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
     )

@@ -79,6 +79,9 @@ class NetworkConfig:
             Navigation -2.3, sigma 0.1, both reference codebases; Humanoid Navigation and
             Ants Sumo log 0.2, the paper's code's DevPolicy). ``Config.attribute_log_std()``
             resolves it.
+        plain_network: the network of ``method=plain`` (the fixed-body baseline): ``mlp``
+            (the paper's code's: an MLP on the flattened state, ``equievo.modules.flat_mlp``)
+            or ``gnn`` (the GraphConv networks without a frame, equievo before issue 18).
         parity: reflections, physically (``"physical"``: a mirrored scene gets the
             mirrored action and the same value) or formally as the paper
             (``"paper"``); docs/design.md "Reflections".
@@ -94,6 +97,7 @@ class NetworkConfig:
     control_log_std: float = setting(0.0)
     attribute_log_std: float | None = setting(None)
     parity: str = setting("physical", choices=("physical", "paper"))
+    plain_network: str = setting("mlp", choices=("mlp", "gnn"))
 
     def __post_init__(self) -> None:
         check_section(self, "network")

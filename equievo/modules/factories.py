@@ -10,6 +10,10 @@ so ``"plain"`` and ``"evo"`` build the same networks, as do ``"equi"`` and
 ``"equievo"``. Ablations: ``frame="goal"`` (Evo+DN), ``frame="heading"`` (Evo+HN),
 ``equi_actor`` / ``equi_critic`` (EquiActor, EquiCritic), ``jsmlp``.
 
+``plain_network`` (``method="plain"`` only): ``"mlp"`` (the default, the paper's code's
+fixed-body baselines: an MLP on the flattened state, ``equievo.modules.flat_mlp``) or
+``"gnn"`` (the GraphConv networks of the other methods without a frame).
+
 ``parity`` (docs/design.md "Reflections"): ``"physical"`` (default) treats the
 observation's pseudovectors and pseudoscalars so that a physically mirrored scene
 gets the mirrored action and the same value; ``"paper"`` treats every channel as a
@@ -28,6 +32,7 @@ from torch import nn
 from equievo import keys
 from equievo.modules.actor import CoEvolutionActor
 from equievo.modules.critic import CoEvolutionCritic
+from equievo.modules.flat_mlp import FlatMLPActor, FlatMLPCritic
 from equievo.modules.frames import GoalFrame, HeadingFrame, IdentityFrame, LocalReferenceFrame
 from equievo.modules.inputs import PseudoChannels
 from equievo.modules.normalizer import GraphObsNormalizer
@@ -40,6 +45,8 @@ Parity = Literal["physical", "paper"]
 METHODS: tuple[str, ...] = ("plain", "equi", "evo", "equievo")
 FRAMES: tuple[str, ...] = ("learned", "goal", "heading", "none")
 PARITIES: tuple[str, ...] = ("physical", "paper")
+#: ``plain_network`` choices: the network of ``method="plain"`` (the fixed-body baseline).
+PLAIN_NETWORKS: tuple[str, ...] = ("mlp", "gnn")
 #: Vector channel used as ``v`` by the hand-crafted frames (linear velocity, docs/design.md §2).
 VELOCITY_CHANNEL = 1
 
@@ -276,6 +283,7 @@ def make_actor(
     parity: Parity = "physical",
     scalar_parity: Sequence[int] | None = None,
     vector_parity: Sequence[int] | None = None,
+    plain_network: str = "mlp",
     **kwargs,
 ) -> CoEvolutionActor:
     """Builds the actor of a method / ablation.
@@ -303,6 +311,8 @@ def make_actor(
         parity: ``"physical"`` or ``"paper"`` (module docstring, ``make_pseudo_channels``).
         scalar_parity: ``+1`` / ``-1`` per scalar column (default: the env's layout).
         vector_parity: ``+1`` / ``-1`` per vector channel (default: the env's layout).
+        plain_network: ``method="plain"``: ``"mlp"`` (a ``FlatMLPActor``; ``kwargs``
+            other than ``init_log_std`` are then ignored) or ``"gnn"``.
         **kwargs: forwarded to ``CoEvolutionActor``.
 
     Returns:
@@ -313,6 +323,12 @@ def make_actor(
     """
     name = resolve_frame(method, frame, equi_actor, "actor")
     dims = graph_dims(env, num_scalars, num_vectors, attribute_dim, max_nodes)
+    if _flat_mlp(method, name, plain_network, jsmlp):
+        normalizer = _normalizer(dims, None) if normalize else None
+        return FlatMLPActor(
+            dims["num_scalars"], dims["num_vectors"], dims["max_nodes"],
+            init_log_std=kwargs.get("init_log_std", 0.0), normalizer=normalizer, attribute_dim=dims["attribute_dim"],
+        )  # fmt: skip
     pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
         name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
@@ -341,6 +357,7 @@ def make_critic(
     parity: Parity = "physical",
     scalar_parity: Sequence[int] | None = None,
     vector_parity: Sequence[int] | None = None,
+    plain_network: str = "mlp",
     **kwargs,
 ) -> CoEvolutionCritic:
     """Builds the critic of a method / ablation (same mapping as ``make_actor``).
@@ -359,6 +376,8 @@ def make_critic(
         parity: ``"physical"`` or ``"paper"`` (as for ``make_actor``).
         scalar_parity: ``+1`` / ``-1`` per scalar column (default: the env's layout).
         vector_parity: ``+1`` / ``-1`` per vector channel (default: the env's layout).
+        plain_network: ``method="plain"``: ``"mlp"`` (a ``FlatMLPCritic``; ``kwargs`` are
+            then ignored) or ``"gnn"``.
         **kwargs: forwarded to ``CoEvolutionCritic``.
 
     Returns:
@@ -369,6 +388,10 @@ def make_critic(
     """
     name = resolve_frame(method, frame, equi_critic, "critic")
     dims = graph_dims(env, num_scalars, num_vectors, 0, max_nodes if max_nodes is not None else 1)
+    if _flat_mlp(method, name, plain_network, False):
+        dims = graph_dims(env, num_scalars, num_vectors, 0, max_nodes)  # the MLP's width needs N
+        normalizer = _normalizer(dims, None) if normalize else None
+        return FlatMLPCritic(dims["num_scalars"], dims["num_vectors"], dims["max_nodes"], normalizer=normalizer)
     pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
         name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
@@ -378,6 +401,19 @@ def make_critic(
     return CoEvolutionCritic(
         dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, pseudo=pseudo, **kwargs
     )
+
+
+def _flat_mlp(method: str, frame: str, plain_network: str, jsmlp: bool) -> bool:
+    """Whether ``method`` builds the flattened-state MLP (``plain_network="mlp"`` and ``method="plain"``)."""
+    _check_choice("plain_network", plain_network, PLAIN_NETWORKS)
+    if method != "plain" or plain_network != "mlp":
+        return False
+    if frame != "none" or jsmlp:
+        raise ValueError(
+            f"plain_network: 'mlp' has no frame and no JSMLP head, got frame={frame!r}, jsmlp={jsmlp}; "
+            "use plain_network='gnn' for those"
+        )
+    return True
 
 
 def _pseudo_for(frame: str, parity: str, dims: dict, scalar_parity, vector_parity) -> PseudoChannels | None:

@@ -379,6 +379,7 @@ NETWORK = {
 }
 COVERED_ELSEWHERE_PARITY = {"parity"}  # test_parity_reaches_both_networks
 COVERED_ELSEWHERE = {"attribute_log_std", "vector_channels", "scalar_channels"}  # tests above
+COVERED_ELSEWHERE |= {"plain_network"}  # tests/examples/test_plain_network.py
 
 
 def test_every_network_field_is_covered():

@@ -17,12 +17,14 @@ ACTION_KEYS = (keys.ACTION, keys.STRUCTURE_ACTION, keys.ATTRIBUTE_ACTION)
 
 def build_actor(method="equievo", dtype=torch.float64, **kwargs):
     torch.manual_seed(0)
+    kwargs.setdefault("plain_network", "gnn")  # these tests are of the graph networks (the MLP: test_plain_network.py)
     actor = make_actor(method=method, num_scalars=S, num_vectors=C, attribute_dim=A, max_nodes=N, **kwargs)
     return actor.to(dtype)
 
 
 def build_critic(method="equievo", dtype=torch.float64, **kwargs):
     torch.manual_seed(1)
+    kwargs.setdefault("plain_network", "gnn")
     return make_critic(method=method, num_scalars=S, num_vectors=C, **kwargs).to(dtype)
 
 

@@ -64,4 +64,4 @@ def test_flat_batch_module_rejects_bad_chunk():
     from equievo.objectives.advantage import FlatBatchModule
 
     with pytest.raises(ValueError, match="chunk_size"):
-        FlatBatchModule(make_critic(method="plain", num_scalars=S, num_vectors=C), chunk_size=0)
+        FlatBatchModule(make_critic(method="plain", num_scalars=S, num_vectors=C, plain_network="gnn"), chunk_size=0)

@@ -19,7 +19,7 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
-              ("collector", "worker_cpus"): 1.0}
+              ("collector", "worker_cpus"): 1.0, ("network", "plain_network"): "mlp"}
 #: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
 #: value every other task keeps.
 NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
@@ -90,6 +90,8 @@ def test_resolved_config_equals_the_old_one(combination):
         old.task.freeze_first_child = None
         assert old.task.mask_structure_choices is True  # ... and its masked structure choices
         old.task.mask_structure_choices = False
+        assert old.network.plain_network == "gnn"  # ... and its plain GNN
+        old.network.plain_network = "mlp"
         assert old == cfg
 
 
@@ -107,8 +109,9 @@ def test_a_checkpoint_of_the_running_experiments_loads():
         "standard", "ant_navigation", "equievo", RUN.name)
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
+    assert data["network"].pop("plain_network") == "gnn"  # written before the plain MLP: what it ran with
     for section, field in NEW_FIELDS:  # written before these fields: the defaults
-        (data[section] if section else data).pop(field)
+        (data[section] if section else data).pop(field, None)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
     assert data["task"].pop("freeze_first_child") is False  # written before the first-child rule: it ran without
     assert data["task"].pop("mask_structure_choices") is True  # ... and with masked structure choices
