@@ -81,6 +81,7 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool) -> Transformed
         arena_radius=tuple(t.arena_radius),
         weights=weights,
         start_noise=t.start_state()["init_noise"],
+        start_height=t.start_state()["start_height"],
         num_threads=cfg.collector.num_threads,
         seed=seed,
     )

@@ -86,12 +86,13 @@ def _ants_sumo() -> TaskConfig:
     # (its sumo amplitudes: limbs within +-50%, gears within +-40% of the template), ring
     # radius U(2.5, 4.5); rewards win +2000, lose -2000, draw -1000, control 0.1, push 10,
     # move 10, survive 2; CompetEvo's dense-to-sparse annealing over 1000 iterations (its
-    # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default).
+    # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default); torsos
+    # dropped from z 1.5 (the code's init_pos; issue 18).
     return TaskConfig(
         name="ants_sumo", max_control_steps=500, structure_steps=0, attribute_steps=1,
         initial_morphology="ant", fixed_morphology="ant", attribute_mode="competevo",
         size_scale=0.5, gear_scale=0.4, ctrl_cost_weight=0.1, survive_reward=2.0,
-        init_noise=0.1, dense_anneal_iterations=1000,
+        init_noise=0.1, dense_anneal_iterations=1000, start="paper_code_sumo",
     )  # fmt: skip
 
 

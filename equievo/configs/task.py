@@ -32,6 +32,9 @@ STARTS: Mapping[str, Mapping[str, float]] = MappingProxyType({
     # (0.107 m above its rest height, so it drops onto its feet), no joint noise (the model
     # rebuilt after the design step starts at qpos0).
     "paper_code_humanoid": MappingProxyType({"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}),
+    # Ants Sumo as the paper's code: torsos registered at z 1.5 (1 m above the arena top),
+    # +-0.1 hinge noise (CompetEvo's reset).
+    "paper_code_sumo": MappingProxyType({"start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1}),
 })
 
 #: Task -> the attribute Gaussian's initial log standard deviation when

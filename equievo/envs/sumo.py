@@ -26,7 +26,8 @@ Start (CompetEvo's ``_reset_agents``, rotated): one agent at ``x ~ U(-R + gap,
 -inner)``, the other at ``x ~ U(inner, R - gap)``, each ``y`` inside the ring less
 ``gap`` (``gap = inner + arena_radius[0] / 2``), then both rotated by one uniform angle
 about the centre so the start distribution is itself rotation invariant; independent
-uniform yaws; roots at their rest height on the arena top plus ``start_lift``;
+uniform yaws; roots at their rest height on the arena top plus ``start_lift``, or at
+``start_height`` where that is higher (the paper's code: 1.5, a 1 m drop);
 ``U(-start_noise, start_noise)`` on hinge positions and velocities.
 
 Outcome and reward terms: ``equievo.envs.sumo_outcome``; specs: ``equievo.envs.sumo_specs``;
@@ -107,6 +108,10 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
             ``start_inner + arena_radius[0] / 2`` (CompetEvo).
         start_noise: half-width of the uniform noise on hinge positions and velocities.
         start_lift: height added to the rest height at the start.
+        start_height: ``None``: roots start at their rest height on the arena top plus
+            ``start_lift``; a height ``h`` (m, absolute): roots start at
+            ``max(h, that height)``, dropped onto the arena (the paper's code registers its
+            torsos at z 1.5, 1 m above the arena top; ``task=ants_sumo``'s default).
         integrator: MuJoCo integrator.
         friction_cone: MuJoCo's friction cone. ``"pyramidal"`` (MuJoCo's default, the
             paper's code) approximates the cone with facets fixed in the contact frame,
@@ -149,6 +154,7 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         start_gap: float | None = None,
         start_noise: float = 0.1,
         start_lift: float = 0.02,
+        start_height: float | None = None,
         integrator: str = "RK4",
         friction_cone: Literal["pyramidal", "elliptic"] = "pyramidal",
         scene_options: SceneOptions | None = None,
@@ -173,6 +179,8 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         if friction_cone not in _CONES:
             raise ValueError(f"argument 'friction_cone': expected one of {sorted(_CONES)}, got {friction_cone!r}")
         check_nonnegative(start_noise=start_noise, start_lift=start_lift, fall_height=fall_height)
+        if start_height is not None and not (math.isfinite(start_height) and start_height >= 0):
+            raise ValueError(f"argument 'start_height': expected None or a finite value >= 0, got {start_height!r}")
         super().__init__(
             batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
             device=device, seed=seed,
@@ -186,6 +194,7 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         self.set_dense_weight(dense_weight)
         self.start_inner, self.start_gap = float(start_inner), gap
         self.start_noise, self.start_lift = float(start_noise), float(start_lift)
+        self.start_height = None if start_height is None else float(start_height)
         self.friction_cone = friction_cone
         self.trim_padding = bool(trim_padding)
         options = scene_options if scene_options is not None else SceneOptions()

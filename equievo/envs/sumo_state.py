@@ -48,6 +48,7 @@ class SumoState:
                 agent = scene[a]
                 adr = agent.root_qpos_adr
                 z = self.arena_height + agent.rest_height + self.start_lift
+                z = z if self.start_height is None else max(z, self.start_height)
                 data.qpos[adr : adr + 3] = (float(px[j, a]), float(py[j, a]), z)
                 half = float(yaw[j, a]) / 2
                 data.qpos[adr + 3 : adr + 7] = (math.cos(half), 0.0, 0.0, math.sin(half))

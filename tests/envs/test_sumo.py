@@ -193,6 +193,23 @@ def test_start_state_on_the_arena_with_random_yaws():
     env.close()
 
 
+def test_start_height_drops_the_agents_as_the_code():
+    """The paper's code registers both torsos at z 1.5 (1 m above the arena top); task=ants_sumo does the same."""
+    from equievo.configs import make_config
+
+    env = _env(2, start_noise=0.0, start_height=1.5)
+    env.reset()
+    for i in range(2):
+        _, data, scene = env.scene(i)
+        assert [_root(data, agent)[0][2] for agent in scene] == pytest.approx([1.5, 1.5])
+    env.close()
+    assert make_config(["task=ants_sumo"], config_name="train_sumo").task.start_state() == {
+        "start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1,
+    }
+    with pytest.raises(ValueError, match="start_height"):
+        _env(1, start_height=float("nan"))
+
+
 # ---------------------------------------------------------------------------- rewards from MjData
 def _standing_pair(env, index, p0, p1, yaw0=0.3, yaw1=2.0, radius=3.5):
     return env.set_state(index, [(*p0, UPRIGHT_Z), (*p1, UPRIGHT_Z)], [_yaw(yaw0), _yaw(yaw1)], radius=radius)

@@ -43,6 +43,9 @@ def _issue_18(task: str, preset: str, expected: dict) -> dict:
     start = dict(expected["start_state"])
     if task == "humanoid_navigation":
         start = {"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}
+    if task == "ants_sumo":  # torsos dropped from z 1.5, as the code
+        config["task"]["start"] = "paper_code_sumo"
+        start = {"start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1}
     return {"config": config, "structure_rules": rules, "start_state": start}
 
 
@@ -83,7 +86,7 @@ def test_resolved_config_equals_the_old_one(combination):
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
     assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
     old = Config.from_dict(expected["config"])  # an old-layout dict reads back (an old run keeps its values)
-    if task != "humanoid_navigation":  # the old humanoid run's task and budget stay those it ran with
+    if task == "ant_navigation":  # old humanoid and sumo runs keep the task they ran with
         assert old.network.attribute_log_std == -2.3  # an old run keeps its sigma 0.1 (issue 18: sumo's is now 0.2)
         old.network.attribute_log_std = None
         assert old.task.freeze_first_child is False  # an old run keeps the design space it ran with
