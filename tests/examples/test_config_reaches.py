@@ -353,6 +353,21 @@ def test_attribute_log_std_reaches_the_actor():
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
+
+@pytest.mark.parametrize("task", ["humanoid_navigation", "ants_sumo"])
+def test_design_sigma_of_humanoid_and_sumo_is_the_codes(task):
+    """The code's DevPolicy: N(mean, exp(scale_log_std = 0) / 5), sigma 0.2 (Ant keeps -2.3)."""
+    import math
+
+    cfg = make_config(BASE + [f"task={task}", "task.max_nodes=18"])
+    if task == "ants_sumo":
+        env = _sumo_env(["task.max_nodes=18"])
+        actor, _ = train_sumo.make_side_networks(cfg, cfg.method, env)
+    else:
+        actor, _ = train.make_networks(cfg, train.make_env(cfg, cfg.collector.num_envs, 0))
+    torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, math.log(0.2)))
+
+
 @pytest.mark.parametrize("role", [0, 1])
 def test_lrf_fields_reach_both_frame_networks(role):
     """network.vector_channels / scalar_channels (their length: the layer count) build the LRFs."""
