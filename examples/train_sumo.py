@@ -32,6 +32,7 @@ the next opponents. At the end: a deterministic match series side 0 vs side 1
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 import time
@@ -112,6 +113,18 @@ def make_pool(cfg: Config) -> OpponentPool:
     return OpponentPool(cfg.selfplay.delta, seed=cfg.seed)
 
 
+def collection(cfg: Config) -> Config:
+    """The config the env and the collector are built from: with ``selfplay.side_samples=full``
+    ``collector.num_envs`` and ``collector.frames_per_batch`` doubled, so that each side's half
+    (``side_batch``) holds ``collector.frames_per_batch`` transitions of its own learner."""
+    if cfg.selfplay.side_samples == "half":
+        return cfg
+    c = cfg.collector
+    return dataclasses.replace(
+        cfg, collector=dataclasses.replace(c, num_envs=2 * c.num_envs, frames_per_batch=2 * c.frames_per_batch)
+    )
+
+
 def check_task(cfg: Config) -> Config:
     """Refuses a config of another task than Ants Sumo (``task.name``) or of a Ray collector
     (``collector.kind``: the opponents and the dense weight are set on the local env)."""
@@ -144,7 +157,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     ckpt_dir = run_dir / "checkpoints"
 
     # ---- env, one actor / critic / loss / optimisers per side, opponents ----------
-    env = make_env(cfg, c.num_envs, cfg.seed, evolve)
+    env = make_env(cfg, collection(cfg).collector.num_envs, cfg.seed, evolve)
     actors, critics, losses, advantages, optimizers = [], [], [], [], []
     for method in methods:
         actor, critic = make_side_networks(cfg, method, env)
@@ -176,7 +189,7 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods])
 
     # ---- collector ------------------------------------------------------------------
-    collector = make_collector(cfg, env, policy, max(iterations, 1))
+    collector = make_collector(collection(cfg), env, policy, max(iterations, 1))
     if checkpoint:
         set_rng_states(checkpoint["rng"])
         env.base_env.generator.set_state(checkpoint["env_rng"])

@@ -211,10 +211,16 @@ class SelfPlayConfig:
             line is short for ``selfplay.opponent_method=``.
         delta: opponents are drawn uniformly from the newest ``1 - delta`` of the other
             side's past snapshots (Bansal et al. 2018's delta-uniform; CompetEvo: 0.5).
+        side_samples: ``full`` (the paper's code: each learner collects its own batch):
+            each side learns from ``collector.frames_per_batch`` transitions of its own
+            learner per iteration, so one iteration steps ``2 * collector.num_envs``
+            scenes for ``2 * collector.frames_per_batch`` frames; ``half``: one batch of
+            ``collector.frames_per_batch`` split between the sides (equievo before issue 18).
     """
 
     opponent_method: str = setting("", choices=("", *METHOD_NAMES))
     delta: float = setting(0.5, ge=0, lt=1)
+    side_samples: str = setting("full", choices=("full", "half"))
 
     def __post_init__(self) -> None:
         check_section(self, "selfplay")

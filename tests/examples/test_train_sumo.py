@@ -31,7 +31,8 @@ def test_train_writes_logs_checkpoints_pool_and_eval(runs):
     run = out / RUN
     assert sorted(p.name for p in (run / "checkpoints").glob("iter_*.pt")) == [f"iter_{i:04d}.pt" for i in range(1, 5)]
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
-    assert ckpt["iteration"] == 4 and ckpt["frames"] == 4 * 64 and ckpt["methods"] == ["equievo", "equievo"]
+    # selfplay.side_samples=full (the code): each side learns from its own 64 transitions per iteration
+    assert ckpt["iteration"] == 4 and ckpt["frames"] == 4 * 2 * 64 and ckpt["methods"] == ["equievo", "equievo"]
     assert len(ckpt["actors"]) == len(ckpt["critics"]) == len(ckpt["optimizers"]) == 2
     assert ckpt["pool"]["iterations"] == [[0, 1, 2, 3, 4]] * 2 and ckpt["pool"]["delta"] == 0.5
     # the two sides are different networks that both learnt (different from their snapshot 0)
@@ -97,6 +98,21 @@ def test_tournament_two_by_two_writes_json_markdown_png_and_video(runs, tmp_path
         pytest.skip("no MuJoCo rendering backend here")
     video = result["paths"]["video"]
     assert video.endswith((".mp4", ".gif")) and (tmp_path / video.rsplit("/", 1)[-1]).stat().st_size > 0
+
+
+def test_each_side_learns_from_a_whole_batch_or_half_of_one():
+    from equievo.configs import make_config
+    from equievo.selfplay import side_batch
+
+    cfg = make_config(TINY + ["task=ants_sumo"], config_name="train_sumo")
+    full, half = train_sumo.collection(cfg), train_sumo.collection(make_config(
+        TINY + ["task=ants_sumo", "selfplay.side_samples=half"], config_name="train_sumo"))
+    assert (full.collector.num_envs, full.collector.frames_per_batch) == (4, 128)
+    assert (half.collector.num_envs, half.collector.frames_per_batch) == (2, 64)
+    env = train_sumo.make_env(full, full.collector.num_envs, 0, evolve=True)
+    batch = env.rollout(full.collector.frames_per_env, break_when_any_done=False)
+    assert side_batch(batch, 0).numel() == side_batch(batch, 1).numel() == cfg.collector.frames_per_batch
+    env.close()
 
 
 def test_train_sumo_refuses_another_task(tmp_path):

@@ -136,7 +136,7 @@ def test_errors_name_key_and_choices(args, pattern):
         ("task.max_nodes=0", r"task.max_nodes"),
         ("task.size_scale=1", r"task.size_scale: expected a number >= 0 and < 1, got 1"),
         ("task.init_noise=-0.1", r"task.init_noise: expected a number >= 0"),
-        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose', 'paper_code_humanoid'\]"),
+        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose', 'paper_code_humanoid', 'paper_code_sumo'\]"),
         ("selfplay.delta=1.0", r"selfplay.delta: expected a number >= 0 and < 1"),
         ("network.value_hidden=[64,0]", r"network.value_hidden: expected a number >= 1, got 0"),
         ("logging.checkpoint_every=0", r"logging.checkpoint_every"),
