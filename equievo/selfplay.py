@@ -18,8 +18,10 @@ the past" (used by ``examples/train_sumo.py``):
   keeps a learner from over-fitting to, and cycling with, the current opponent).
 * Opponents (:class:`OpponentPool`): after every iteration a snapshot (``state_dict``)
   of each side's actor joins that side's pool (the initial weights are snapshot 0);
-  before every iteration each side's opponent is drawn uniformly from the newest
-  ``1 - delta`` of the other side's snapshots (``delta = 0.5``: the newer half). The
+  every episode (``SelfPlayPolicy(pool=...)``, ``selfplay.opponent_draw=episode``, the
+  paper's code) or every iteration (``opponent_draw=iteration``) each side's opponent is
+  drawn uniformly from the newest ``1 - delta`` of the other side's snapshots
+  (``delta = 0.5``: the newer half). The
   pool lives in memory and is stored in the checkpoint (:meth:`OpponentPool.state_dict`),
   with its generator, so a resumed run draws the same opponents.
 * A side whose method does not evolve (``plain``/``equi``) in an arena whose other side
@@ -88,6 +90,11 @@ class OpponentPool:
             raise ValueError(f"OpponentPool.sample: side {side} has no snapshot; add() its initial actor first")
         return range(math.floor(self.delta * (n - 1)), n)
 
+    def sample_index(self, side: int) -> int:
+        """Draws the index of one of side ``side``'s snapshots, delta-uniformly (``sample``'s draw)."""
+        choices = self.candidates(side)
+        return choices[int(torch.randint(len(choices), (1,), generator=self.generator))]
+
     def sample(self, side: int) -> tuple[int, dict[str, torch.Tensor]]:
         """Draws one of side ``side``'s snapshots, delta-uniformly.
 
@@ -116,6 +123,19 @@ class OpponentPool:
         self.generator.set_state(state["generator"])
 
 
+def _module_names(module: nn.Module, state: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``state`` (a ``state_dict``, possibly in an actor's flattened layout ``frame.*``) keyed by the
+    module's own parameter and buffer names (``module.0.frame.*``), as ``functional_call`` wants."""
+    names = {n for n, _ in module.named_parameters()} | {n for n, _ in module.named_buffers()}
+    out = {}
+    for key, value in state.items():
+        name = key if key in names else f"module.0.{key}"
+        if name not in names:
+            raise KeyError(f"opponent snapshot: entry {key!r} matches no parameter or buffer of {type(module).__name__}")
+        out[name] = value
+    return out
+
+
 class SelfPlayPolicy(TensorDictModuleBase):
     """The collector's policy over the ``"agents"`` group: learners and opponents by halves.
 
@@ -128,13 +148,29 @@ class SelfPlayPolicy(TensorDictModuleBase):
             opponent module plays *as* side ``k``).
         evolves: per side, whether its method evolves; a side that does not gets a zero
             attribute action.
+        pool: ``None``: each opponent module plays with the weights it holds (the caller
+            loads one snapshot per iteration); an :class:`OpponentPool`: every episode
+            draws its own opponent snapshot from the pool (the paper's code: a checkpoint
+            per episode), on its first step (design stage, or control step 0 without
+            one); the opponent module then runs with each scene's snapshot
+            (``torch.func.functional_call``, once per distinct snapshot in the step).
     """
 
-    def __init__(self, learners: Sequence[nn.Module], opponents: Sequence[nn.Module], evolves: Sequence[bool]) -> None:
+    def __init__(
+        self,
+        learners: Sequence[nn.Module],
+        opponents: Sequence[nn.Module],
+        evolves: Sequence[bool],
+        pool: OpponentPool | None = None,
+    ) -> None:
         super().__init__()
         self.learners = nn.ModuleList(learners)
         self.opponents = nn.ModuleList(opponents)
         self.evolves = tuple(bool(e) for e in evolves)
+        self.pool = pool
+        #: Per side, the pool index of each of its opponent scenes' snapshot (``-1``: not drawn yet).
+        self.assigned: list[torch.Tensor] = [torch.empty(0, dtype=torch.int64) for _ in range(NUM_SIDES)]
+        self._in_design: list[torch.Tensor] = [torch.empty(0, dtype=torch.bool) for _ in range(NUM_SIDES)]
         prefix = keys.AGENTS if isinstance(keys.AGENTS, tuple) else (keys.AGENTS,)
         self.in_keys = [(*prefix, *(k if isinstance(k, tuple) else (k,))) for k in learners[0].in_keys]
         self.out_keys = [(*prefix, *(k if isinstance(k, tuple) else (k,))) for k in learners[0].out_keys]
@@ -144,6 +180,54 @@ class SelfPlayPolicy(TensorDictModuleBase):
         if not self.evolves[side] and keys.ATTRIBUTE_ACTION in out.keys(True, True):
             out.set(keys.ATTRIBUTE_ACTION, torch.zeros_like(out.get(keys.ATTRIBUTE_ACTION)))
         return out
+
+    def _run_opponent(self, group: TensorDictBase, side: int) -> TensorDictBase:
+        """Side ``side``'s opponent on its scenes: the module's own weights, or each scene's snapshot."""
+        if self.pool is None:
+            return self._run(self.opponents[side], group, side)
+        self._draw(group, side)
+        assigned = self.assigned[side]
+        parts, order = [], []
+        for index in assigned.unique().tolist():
+            rows = (assigned == index).nonzero().squeeze(-1)
+            module = self.opponents[side]
+            state = _module_names(module, self.pool.snapshots[side][index])
+            # non-persistent buffers (constants, not in a state_dict) keep the module's own values
+            out = torch.func.functional_call(module, state, (group[rows].clone(),), strict=False)
+            if not self.evolves[side] and keys.ATTRIBUTE_ACTION in out.keys(True, True):
+                out.set(keys.ATTRIBUTE_ACTION, torch.zeros_like(out.get(keys.ATTRIBUTE_ACTION)))
+            parts.append(out)
+            order.append(rows)
+        out = torch.cat(parts)
+        return out[torch.argsort(torch.cat(order))]
+
+    def _draw(self, group: TensorDictBase, side: int) -> None:
+        """Draws a snapshot for every scene of ``group`` whose episode starts at this step.
+
+        An episode starts at its first design step, or at control step 0 when the scene's
+        previous step was not a design step (no design stage, or a fresh reset).
+        """
+        n = group.batch_size[0]
+        if self.assigned[side].numel() != n:
+            self.assigned[side] = torch.full((n,), -1, dtype=torch.int64)
+            self._in_design[side] = torch.zeros(n, dtype=torch.bool)
+        stage = group.get(keys.STAGE, None)
+        steps = group.get(keys.CONTROL_STEPS, None)
+        stage = torch.full((n,), int(Stage.CONTROL)) if stage is None else stage.reshape(n).cpu()
+        design = stage != int(Stage.CONTROL)
+        start = (design & ~self._in_design[side]) | (self.assigned[side] < 0)
+        if steps is not None:
+            start |= ~design & (steps.reshape(n).cpu() == 0) & ~self._in_design[side]
+        self._in_design[side] = design
+        for row in start.nonzero().squeeze(-1).tolist():
+            self.assigned[side][row] = self.pool.sample_index(side)
+
+    def opponent_iterations(self, side: int) -> float:
+        """Mean iteration of side ``side``'s snapshots now assigned to scenes (``nan`` before any draw)."""
+        if self.pool is None or self.assigned[side].numel() == 0 or bool((self.assigned[side] < 0).any()):
+            return float("nan")
+        its = [self.pool.iterations[side][i] for i in self.assigned[side].tolist()]
+        return sum(its) / len(its)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Writes every agent's outputs into ``td[keys.AGENTS]``."""
@@ -156,8 +240,8 @@ class SelfPlayPolicy(TensorDictModuleBase):
         h = b // 2
         before = set(group.keys(True, True))
         grid = [
-            [self._run(self.learners[0], group[:h, 0], 0), self._run(self.opponents[0], group[h:, 0], 0)],
-            [self._run(self.opponents[1], group[:h, 1], 1), self._run(self.learners[1], group[h:, 1], 1)],
+            [self._run(self.learners[0], group[:h, 0], 0), self._run_opponent(group[h:, 0], 0)],
+            [self._run_opponent(group[:h, 1], 1), self._run(self.learners[1], group[h:, 1], 1)],
         ]
         outs = [out for slot in grid for out in slot]
         written = set.intersection(*(set(out.keys(True, True)) - before for out in outs))

@@ -18,7 +18,7 @@ The rule that lets both sides learn from the same rollouts while each plays past
 opponents is in ``equievo/selfplay.py``'s docstring: the first half of the scenes pits
 side 0's learner (agent slot 0) against a past side-1 snapshot, the second half a past
 side-0 snapshot against side 1's learner (slot 1); each side updates on all of, and only,
-its learner's transitions; opponents are redrawn delta-uniformly every iteration.
+its learner's transitions; opponents are drawn delta-uniformly every episode (``selfplay.opponent_draw``).
 
 The loop per iteration: set the dense-to-sparse weight, collect one batch with a
 TorchRL ``Collector`` (the ``SumoAttributeStage`` in front when a side evolves), then
@@ -186,7 +186,8 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
                          f"expected at least that, got {c.iterations}.")
     iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
-    policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods])
+    per_episode = cfg.selfplay.opponent_draw == "episode"
+    policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods], pool=pool if per_episode else None)
 
     # ---- collector ------------------------------------------------------------------
     collector = make_collector(collection(cfg), env, policy, max(iterations, 1))
@@ -202,8 +203,9 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     def prepare(iteration: int) -> None:
         # opponents and the dense-to-sparse weight of the coming batch
         for k in range(NUM_SIDES):
-            drawn[k], state_dict = pool.sample(k)
-            opponents[k].load_state_dict(state_dict)
+            if not per_episode:  # per episode: SelfPlayPolicy draws from the pool as episodes start
+                drawn[k], state_dict = pool.sample(k)
+                opponents[k].load_state_dict(state_dict)
         env.base_env.set_dense_weight(dense_weight(cfg, iteration))
         collector.update_policy_weights_()
 
@@ -240,7 +242,9 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
                 with torch.no_grad():
                     advantages[k](side)
                 metrics.update({f"train/side{k}_{name}": v for name, v in side_metrics(side).items()})
-                metrics[f"train/side{k}_opponent_iteration"] = float(drawn[1 - k])
+                metrics[f"train/side{k}_opponent_iteration"] = (
+                    policy.opponent_iterations(1 - k) if per_episode else float(drawn[1 - k])
+                )  # per episode: the mean over the scenes' last draws
                 flat = side.reshape(-1)
                 if evolve and not methods[k].evolve:
                     flat = control_only(flat)

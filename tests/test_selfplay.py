@@ -181,3 +181,51 @@ def test_a_non_evolving_side_keeps_the_template_body_in_an_evolving_arena():
         assert not torch.allclose(after[:, 0], template[:, 0])  # side 0 evolves in every scene
         assert torch.allclose(after[:, 1], template[:, 1]) != side1_changes
     env.close()
+
+
+@pytest.mark.parametrize("design", [False, True])
+def test_one_opponent_snapshot_per_episode_from_the_pool(design):
+    """selfplay.opponent_draw=episode (the code): each scene's episode draws its own opponent snapshot on its
+    first step (the design step, or control step 0) and keeps it to its end; the next episode draws again."""
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    from equievo.envs import AntsSumo
+    from equievo.modules.factories import make_actor
+
+    torch.manual_seed(0)
+    base = AntsSumo(batch_size=[16], max_nodes=14, max_steps=3, seed=0, num_threads=1)
+    env = TransformedEnv(base, SumoAttributeStage()) if design else base
+    dims = base.graph_dims()
+    a_dim = 5 if design else 0
+    learners = [make_actor(method="plain", attribute_dim=a_dim, **dims) for _ in range(2)]
+    pool = OpponentPool(delta=0.0, seed=3)
+    biases = (0.1, 0.3, 0.5, 0.7)
+    for k in range(2):
+        for i, bias in enumerate(biases):  # snapshot i: every control mean = bias
+            snapshot = copy.deepcopy(learners[k])
+            with torch.no_grad():
+                snapshot.networks.mlp[-1].weight.zero_()
+                snapshot.networks.mlp[-1].bias.fill_(bias)
+            pool.add(k, snapshot.state_dict(), i)
+    opponents = [copy.deepcopy(a) for a in learners]
+    policy = SelfPlayPolicy(learners, opponents, [False, False], pool=pool)
+
+    drawn = []
+    for episode in range(2):
+        td = env.reset()
+        assigned = None
+        for t in range(3 + design):
+            with set_interaction_type(InteractionType.DETERMINISTIC):
+                out = policy(td.clone())
+            if assigned is None:
+                assigned = policy.assigned[1].clone()
+            assert torch.equal(policy.assigned[1], assigned), f"redrawn inside the episode at step {t}"
+            if td[keys.AGENT_STAGE][0, 1] == int(Stage.CONTROL):  # side 1's opponents act with their snapshots
+                means = out[keys.AGENT_ACTION][:8, 1, 2, 0]
+                torch.testing.assert_close(means, torch.tensor([biases[i] for i in assigned.tolist()]))
+            td = env.step(out)["next"]
+        drawn.append(assigned)
+    assert len(set(drawn[0].tolist())) >= 2  # scenes of one batch play different snapshots
+    assert not torch.equal(drawn[0], drawn[1])  # a new episode draws again
+    assert policy.opponent_iterations(1) == pytest.approx(sum(pool.iterations[1][i] for i in drawn[1].tolist()) / 8)
+    env.close()

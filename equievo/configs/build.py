@@ -128,6 +128,7 @@ LEGACY_VALUES = MappingProxyType({
     ("task", "mask_structure_choices"): True,  # issue 18: unmasked structure choices, as the paper's code
     ("network", "plain_network"): "gnn",  # issue 18: method=plain is an MLP, as the paper's code
     ("selfplay", "side_samples"): "half",  # issue 18: each sumo side learns from a whole batch
+    ("selfplay", "opponent_draw"): "iteration",  # issue 18: one opponent per episode, as the paper's code
 })
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).

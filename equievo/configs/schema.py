@@ -216,11 +216,15 @@ class SelfPlayConfig:
             learner per iteration, so one iteration steps ``2 * collector.num_envs``
             scenes for ``2 * collector.frames_per_batch`` frames; ``half``: one batch of
             ``collector.frames_per_batch`` split between the sides (equievo before issue 18).
+        opponent_draw: ``episode`` (the paper's code: every episode draws its opponent
+            snapshot, ``SelfPlayPolicy(pool=...)``) or ``iteration`` (one opponent per side
+            for a whole batch, equievo before issue 18).
     """
 
     opponent_method: str = setting("", choices=("", *METHOD_NAMES))
     delta: float = setting(0.5, ge=0, lt=1)
     side_samples: str = setting("full", choices=("full", "half"))
+    opponent_draw: str = setting("episode", choices=("episode", "iteration"))
 
     def __post_init__(self) -> None:
         check_section(self, "selfplay")
