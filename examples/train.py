@@ -49,7 +49,7 @@ from equievo.configs import (
 )
 from equievo.evaluation import evaluate_policy
 from equievo.modules import make_actor, make_critic
-from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
+from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update, standardise_advantage
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
@@ -133,7 +133,7 @@ def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torc
         entropy_coef=p.entropy_coef,
         critic_coef=p.critic_coef,
         loss_critic_type=p.loss_critic_type,
-        normalize_advantage=p.normalize_advantage,
+        normalize_advantage=p.normalize_advantage and p.advantage_scope == "minibatch",
         clip_value=p.clip_value,
     )
     advantage = loss_module.make_value_estimator(gamma=p.gamma, lmbda=p.lmbda).value_estimator
@@ -157,6 +157,8 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     """
     p = cfg.ppo
     skipped, loss_sums, n_steps = 0, {}, 0
+    if p.normalize_advantage and p.advantage_scope == "batch":
+        flat = standardise_advantage(flat)
     for _ in range(p.epochs):
         for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
             loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)

@@ -129,6 +129,7 @@ LEGACY_VALUES = MappingProxyType({
     ("network", "plain_network"): "gnn",  # issue 18: method=plain is an MLP, as the paper's code
     ("selfplay", "side_samples"): "half",  # issue 18: each sumo side learns from a whole batch
     ("selfplay", "opponent_draw"): "iteration",  # issue 18: one opponent per episode, as the paper's code
+    ("ppo", "advantage_scope"): "minibatch",  # issue 18: advantages standardised over the batch, as the code
 })
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).

@@ -119,7 +119,10 @@ class PPOConfig:
         entropy_coef: entropy bonus (all stages).
         critic_coef: value-loss weight.
         loss_critic_type: value-loss distance.
-        normalize_advantage: standardise advantages per minibatch.
+        normalize_advantage: standardise advantages (over ``advantage_scope``).
+        advantage_scope: ``batch`` (the paper's code, ``estimate_advantages``: once over
+            the whole batch of the iteration, each Ants Sumo side over its own) or
+            ``minibatch`` (TorchRL's ``ClipPPOLoss``: per minibatch, equievo before issue 18).
         clip_value: value clipping around the stored value, ``None`` disables it.
         update_threads: torch intra-op threads of GAE and the PPO epochs (collection keeps
             ``collector.torch_threads``). 2 by default, both cores of the project's
@@ -140,6 +143,7 @@ class PPOConfig:
     critic_coef: float = setting(0.5, ge=0)
     loss_critic_type: str = setting("l2", choices=("l2", "smooth_l1"))
     normalize_advantage: bool = True
+    advantage_scope: str = setting("batch", choices=("batch", "minibatch"))
     clip_value: float | None = setting(None, gt=0)
     update_threads: int = setting(2, ge=1)
 

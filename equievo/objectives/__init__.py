@@ -1,6 +1,6 @@
 """Objectives: the stage-aware PPO loss, GAE advantages and the guarded update step."""
 
-from equievo.objectives.advantage import FlatBatchModule, make_advantage_module
+from equievo.objectives.advantage import FlatBatchModule, make_advantage_module, standardise_advantage
 from equievo.objectives.optim import (
     clip_grad_norm,
     is_finite_loss,
@@ -11,6 +11,7 @@ from equievo.objectives.optim import (
 from equievo.objectives.ppo import STAGE_NAMES, CoEvolutionPPOLoss
 
 __all__ = [
+    "standardise_advantage",
     "STAGE_NAMES",
     "CoEvolutionPPOLoss",
     "FlatBatchModule",

@@ -131,3 +131,22 @@ def make_advantage_module(
         terminated=terminated_key,
     )
     return gae
+
+
+def standardise_advantage(flat: TensorDictBase) -> TensorDictBase:
+    """A shallow copy of ``flat`` with ``keys.ADVANTAGE`` standardised over the whole batch.
+
+    ``ppo.advantage_scope=batch``: the paper's code standardises once per iteration
+    (``lib/rl/core/common.py``, ``estimate_advantages``), before the epochs, instead of
+    per minibatch (TorchRL's ``normalize_advantage``).
+
+    Args:
+        flat: a flat batch with ``keys.ADVANTAGE``.
+
+    Returns:
+        The copy (``flat`` itself is not changed); std floored at 1e-8.
+    """
+    advantage = flat.get(keys.ADVANTAGE)
+    out = flat.clone(recurse=False)
+    out.set(keys.ADVANTAGE, (advantage - advantage.mean()) / advantage.std().clamp_min(1e-8))
+    return out

@@ -135,7 +135,9 @@ def test_dense_anneal_iterations_reach_the_dense_weight():
 SELFPLAY = {
     "opponent_method": ("plain", lambda cfg: cfg.selfplay.side_methods(cfg.method)[1].evolve, False),
     "delta": ("0.75", lambda cfg: train_sumo.make_pool(cfg).delta, 0.75),
+    "side_samples": ("half", lambda cfg: train_sumo.collection(cfg).collector.num_envs, 2),  # full: 4 (tiny: 2)
 }
+# selfplay.opponent_draw acts in the loop: tests/test_selfplay.py and test_opponent_draw_reaches_the_policy
 
 
 @pytest.mark.parametrize("field", sorted(SELFPLAY))
@@ -149,8 +151,8 @@ def test_selfplay_field_reaches_what_it_configures(field):
 def test_every_field_is_covered():
     task = {f.name for f in dataclasses.fields(TaskConfig)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
-    assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY)
-    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS
+    assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY) | {"opponent_draw"}
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
 
@@ -204,7 +206,6 @@ PPO = {
     "entropy_coef": ("0.01", lambda o: float(o[0].entropy_coef.max()), 0.01),
     "critic_coef": ("0.7", lambda o: o[0].critic_coef, 0.7),
     "loss_critic_type": ("smooth_l1", lambda o: o[0].loss_critic_type, "smooth_l1"),
-    "normalize_advantage": ("false", lambda o: o[0].normalize_advantage, False),
     "clip_value": ("0.5", lambda o: o[0].clip_value, 0.5),
 }
 
@@ -221,7 +222,7 @@ UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
 
 
 def _update_calls(monkeypatch, overrides):
-    cfg = make_config(BASE + overrides)
+    cfg = make_config(BASE + ["ppo.advantage_scope=minibatch"] + overrides)  # a bare tensor: no advantage to scale
     calls = []
     def record(loss, batch, optimizers, max_grad_norm):
         calls.append((batch.numel(), max_grad_norm))
@@ -255,6 +256,33 @@ def _collector_objects(overrides):
 
 # update_threads acts around GAE and the epochs of the training loop: read it there
 THREADS = {"update_threads"}
+ADVANTAGE = {"normalize_advantage", "advantage_scope"}  # test_advantage_standardisation_scope
+
+
+def test_advantage_standardisation_scope(monkeypatch):
+    """ppo.advantage_scope=batch (the code): standardised once over the batch, before the epochs, and not
+    again per minibatch; minibatch: TorchRL's per-minibatch standardisation; normalize_advantage=false: none."""
+    from tensordict import TensorDict
+
+    from equievo import keys
+
+    def seen(overrides):
+        cfg = make_config(BASE + overrides)
+        loss = _objective(overrides)[0]
+        got = []
+        monkeypatch.setattr(train, "ppo_update", lambda l, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1])
+        adv = torch.arange(cfg.collector.frames_per_batch, dtype=torch.float32)[:, None] * 3.0 + 7.0
+        flat = TensorDict({keys.ADVANTAGE: adv}, batch_size=[adv.shape[0]])
+        train.optimise(cfg, None, None, flat)
+        assert torch.equal(flat.get(keys.ADVANTAGE), adv)  # the caller's batch is not changed
+        return loss.normalize_advantage, torch.cat(got)
+
+    in_loss, batch = seen([])
+    assert in_loss is False and abs(float(batch.mean())) < 1e-5 and abs(float(batch.std()) - 1.0) < 1e-5
+    in_loss, raw = seen(["ppo.advantage_scope=minibatch"])
+    assert in_loss is True and float(raw.mean()) > 7.0
+    in_loss, raw = seen(["ppo.normalize_advantage=false"])
+    assert in_loss is False and float(raw.mean()) > 7.0
 
 
 @pytest.mark.parametrize("script", [train, train_sumo])
@@ -430,3 +458,20 @@ def test_network_field_reaches_the_modules(field):
 
     assert built([]) != pytest.approx(expected)
     assert built([f"network.{field}={text}"]) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("draw, per_episode", [("episode", True), ("iteration", False)])
+def test_opponent_draw_reaches_the_policy(monkeypatch, tmp_path, draw, per_episode):
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def policy(*args, pool=None):
+        seen.append(pool is not None)
+        raise Stop
+
+    monkeypatch.setattr(train_sumo, "SelfPlayPolicy", policy)
+    with pytest.raises(Stop):
+        train_sumo.main(BASE + ["task=ants_sumo", f"selfplay.opponent_draw={draw}", f"logging.output_dir={tmp_path}"])
+    assert seen == [per_episode]

@@ -20,7 +20,8 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
               ("collector", "worker_cpus"): 1.0, ("network", "plain_network"): "mlp",
-              ("selfplay", "side_samples"): "full", ("selfplay", "opponent_draw"): "episode"}
+              ("selfplay", "side_samples"): "full", ("selfplay", "opponent_draw"): "episode",
+              ("ppo", "advantage_scope"): "batch"}
 #: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
 #: value every other task keeps.
 NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
@@ -97,6 +98,7 @@ def test_resolved_config_equals_the_old_one(combination):
         assert old.network.plain_network == "gnn"  # ... and its plain GNN
         old.network.plain_network = "mlp"
         old.selfplay.side_samples, old.selfplay.opponent_draw = "full", "episode"
+        old.ppo.advantage_scope = "batch"
         assert old == cfg
 
 
@@ -117,6 +119,7 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     assert data["network"].pop("plain_network") == "gnn"  # written before the plain MLP: what it ran with
     assert data["selfplay"].pop("side_samples") == "half"  # ... and before whole batches per sumo side
     assert data["selfplay"].pop("opponent_draw") == "iteration"  # ... and one opponent per iteration
+    assert data["ppo"].pop("advantage_scope") == "minibatch"  # ... and advantages standardised per minibatch
     for section, field in NEW_FIELDS:  # written before these fields: the defaults
         (data[section] if section else data).pop(field, None)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
