@@ -14,6 +14,13 @@ goal from the current root position. Reward terms, each also written under
 * ``forward``: ``forward_weight * heading . velocity`` with ``heading`` the root's x
   axis projected onto the horizontal plane (unit; zero when the x axis is vertical) and
   ``velocity`` the root's world velocity (paper Fig. 9 uses weight 5; default 0).
+  Why the default is 0: the paper's code's reward is ``5 * forward + 10 * distance
+  - 0.01 * sum(a^2) + 1``, but its ``forward`` is always 0. ``before_step`` keeps
+  ``get_body_com("0")[:2]`` (``evo_ant_turn.py``), a view into MuJoCo's data taken
+  without ``.copy()``, so after the physics step the "before" position has moved with
+  the body and the difference is ``[0, 0]``. The forward-reward variant of Fig. 9
+  (``evo_ant_turn_fr.py``) differs only by that ``.copy()``; it is ``forward_weight=5``
+  here. The distance term is not affected (its "before" distance is a float).
 
 Goals, horizontal distances and the heading velocity come from
 ``equievo.envs.navigation``, the goal bookkeeping and the task state from
