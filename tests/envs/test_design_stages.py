@@ -39,7 +39,7 @@ def _stages(variant: str):
 
 @pytest.mark.parametrize("variant", ["both", "attribute", "none"])
 def test_check_env_specs(variant):
-    env = TransformedEnv(StageContractEnv(morphology="ant" if variant == "attribute" else "atomic"), _stages(variant))
+    env = TransformedEnv(StageContractEnv(morphology="ant_no_aux" if variant == "attribute" else "atomic"), _stages(variant))
     check_env_specs(env, seed=0)
 
 
@@ -49,7 +49,7 @@ def test_specs_added():
     assert env.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, D.attribute_dim())
     assert env.full_observation_spec[keys.STRUCTURE_MASK].shape == (3, N, 3)
     assert env.full_observation_spec[keys.INVALID_ACTIONS].dtype == torch.int64
-    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant"), AttributeStage(1, mode="competevo"))
+    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant_no_aux"), AttributeStage(1, mode="competevo"))
     assert competevo.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, 5)
     assert keys.STRUCTURE_ACTION not in competevo.full_action_spec.keys(True)
 
@@ -59,7 +59,7 @@ def test_specs_added():
     [("both", [0] * 5 + [1] + [2] * 3), ("attribute", [1] + [2] * 3), ("none", [2] * 3)],
 )
 def test_episode_timing(variant, expected):
-    base = StageContractEnv(batch_size=2, morphology="ant" if variant == "attribute" else "atomic")
+    base = StageContractEnv(batch_size=2, morphology="ant_no_aux" if variant == "attribute" else "atomic")
     env = TransformedEnv(base, _stages(variant))
     torch.manual_seed(0)
     rollout = env.rollout(len(expected) + 2, break_when_any_done=False)
@@ -187,7 +187,7 @@ def test_contract_env_is_public_and_checked():
 def _ant_env(variant: str, batch: int = 3, **kwargs):
     from equievo.envs.ant_navigation import AntNavigation
 
-    morphology = "ant" if variant == "attribute" else "atomic"
+    morphology = "ant_no_aux" if variant == "attribute" else "atomic"
     base = AntNavigation(batch_size=[batch], morphology=morphology, max_nodes=N, seed=0, num_threads=1, **kwargs)
     return base, TransformedEnv(base, _stages(variant))
 
@@ -330,7 +330,7 @@ def test_attribute_mask_is_published_and_follows_the_morphology():
 
 @pytest.mark.parametrize(
     ("field", "value", "body"),
-    [("max_depth", 2, "ant"), ("max_children", 0, "ant"), ("root_max_children", 0, "atomic"),
+    [("max_depth", 2, "ant_no_aux"), ("max_children", 0, "ant_no_aux"), ("root_max_children", 0, "atomic"),
      ("min_remove_depth", 2, "four_leg")],
 )
 def test_every_structure_rule_changes_the_mask(field, value, body):
