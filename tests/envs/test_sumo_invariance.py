@@ -94,8 +94,9 @@ def _act_and_value(actor, critic, td):
 def _networks(env, method, parity="physical"):
     torch.manual_seed(0)
     dims = env.graph_dims()
-    actor = make_actor(method=method, parity=parity, **dims)
-    critic = make_critic(method=method, num_scalars=dims["num_scalars"], num_vectors=dims["num_vectors"], parity=parity)
+    actor = make_actor(method=method, parity=parity, plain_network="gnn", **dims)  # the graph networks' invariance
+    critic = make_critic(method=method, num_scalars=dims["num_scalars"], num_vectors=dims["num_vectors"], parity=parity,
+                         plain_network="gnn")
     return actor, critic
 
 

@@ -85,7 +85,9 @@ def test_distance_reward_follows_the_tensordict_goal_and_distance(cls):
     out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
     torch.testing.assert_close(out[keys.TARGET], goal)  # not reached: kept
     distance = out[keys.GOAL][:, :2].norm(dim=-1)
-    expected = edited_env.weights["distance"] * (10.5 - distance) / edited_env.control_dt
+    # Humanoid Navigation divides by the physics timestep, as the paper's code (time_base="timestep")
+    rate_dt = edited_env.scene_options.timestep if getattr(edited_env, "time_base", "control") == "timestep" else edited_env.control_dt
+    expected = edited_env.weights["distance"] * (10.5 - distance) / rate_dt
     got = out[keys.REWARD_TERMS, "distance"][:, 0]
     torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-3)
     torch.testing.assert_close(out[keys.TARGET_DISTANCE][:, 0], distance, rtol=0, atol=1e-5)
@@ -152,10 +154,10 @@ def test_parallel_env_workers_follow_the_parent_tensordict():
 
 
 def _sumo_twins(**kwargs):
-    envs = [AntsSumo(batch_size=[2], seed=0, max_nodes=12, num_threads=1, **kwargs) for _ in range(2)]
+    envs = [AntsSumo(batch_size=[2], seed=0, max_nodes=14, num_threads=1, **kwargs) for _ in range(2)]  # 13-node ant
     tds = [env.reset() for env in envs]
     for td in tds:
-        td.set(keys.AGENT_ACTION, torch.zeros(2, 2, 12, 3))
+        td.set(keys.AGENT_ACTION, torch.zeros(2, 2, 14, 3))
     return envs, tds
 
 
