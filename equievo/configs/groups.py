@@ -35,10 +35,6 @@ from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
 from equievo.configs.schema import METHOD_NAMES, PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
-from equievo.envs.gym_humanoid import (
-    GYM_HUMANOID_ARMS, GYM_HUMANOID_CTRL_RANGE, GYM_HUMANOID_JOINT_ARMATURE, GYM_HUMANOID_JOINT_DAMPING,
-    gym_humanoid, node_indices,
-)  # fmt: skip
 
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
 SCHEMA = "equievo_schema"
@@ -73,9 +69,9 @@ def _humanoid_navigation() -> TaskConfig:
         name="humanoid_navigation", structure_steps=0, attribute_steps=1,
         initial_morphology="gym_humanoid", fixed_morphology="gym_humanoid",
         attribute_mode="competevo", size_scale=0.3, gear_scale=0.15,
-        frozen_nodes=node_indices(gym_humanoid(), GYM_HUMANOID_ARMS), time_base="timestep",
-        ctrl_range=GYM_HUMANOID_CTRL_RANGE, joint_damping=GYM_HUMANOID_JOINT_DAMPING,
-        joint_armature=GYM_HUMANOID_JOINT_ARMATURE,
+        # equievo.envs.gym_humanoid's arm nodes, ctrl range, damping and armature (literals: the
+        # configs import no env module; tests/envs/test_gym_humanoid.py checks they agree)
+        frozen_nodes=(13, 14, 16, 17), time_base="timestep", ctrl_range=0.4, joint_damping=5.0, joint_armature=0.01,
         distance_weight=1.0, ctrl_cost_weight=0.1, survive_reward=5.0, forward_reward_weight=1.25,
         contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="paper_code_humanoid",
     )  # fmt: skip

@@ -91,6 +91,17 @@ def test_welded_nodes_have_no_joint_and_round_trip():
     assert Morphology.from_tensordict(back.to_tensordict()) == back  # welded nodes survive the tensor form
 
 
+def test_the_humanoid_task_config_agrees_with_the_preset():
+    from equievo.configs import make_config
+    from equievo.envs import gym_humanoid as G
+
+    t = make_config(["task=humanoid_navigation"]).task
+    assert tuple(t.frozen_nodes) == node_indices(preset("gym_humanoid"), GYM_HUMANOID_ARMS)
+    assert (t.ctrl_range, t.joint_damping, t.joint_armature) == (
+        G.GYM_HUMANOID_CTRL_RANGE, G.GYM_HUMANOID_JOINT_DAMPING, G.GYM_HUMANOID_JOINT_ARMATURE)
+    assert t.start_state()["start_height"] == G.GYM_HUMANOID_START_HEIGHT
+
+
 def test_arm_indices_are_the_arms():
     body = preset("gym_humanoid")
     arms = node_indices(body, GYM_HUMANOID_ARMS)
