@@ -30,7 +30,7 @@ from equievo.testing import random_graph_batch
 logger = logging.getLogger("policy_throughput")
 S, C, A = 26, 8, 5  # the AntNavigation layout (equievo.envs.observation)
 CASES = {
-    "plain": dict(method="plain"),
+    "plain": dict(method="plain", plain_network="gnn"),  # the graph networks without a frame (the baseline of the ratios)
     "evo+goal": dict(method="evo", frame="goal"),
     "evo+heading": dict(method="evo", frame="heading", heading_channel=1),
     "equievo": dict(method="equievo"),
