@@ -86,7 +86,8 @@ def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = N
     base = get_environment(t.name, **task_env_kwargs(cfg, num_envs, seed, evolve))
     bounds = AttributeBounds(
         bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-        size_scale=t.size_scale, gear_scale=t.gear_scale,
+        size_scale=t.size_scale, gear_scale=t.gear_scale, frozen_nodes=tuple(t.frozen_nodes),
+        freeze_first_child=bool(t.structure_rules()["freeze_first_child"]) and t.structure_steps > 0,
     )  # fmt: skip
     stages = []
     if env_class is AntsSumo:
@@ -95,7 +96,9 @@ def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = N
         return TransformedEnv(base, Compose(*stages))
     if evolve and t.structure_steps > 0:
         hip = HipTemplate(hinges=t.hip_hinges)
-        stages.append(StructureStage(t.structure_steps, hip=hip, **t.structure_rules()))
+        stages.append(
+            StructureStage(t.structure_steps, hip=hip, masked=t.mask_structure_choices, **t.structure_rules())
+        )
     if evolve and t.attribute_steps > 0:
         stages.append(AttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
     return TransformedEnv(base, Compose(*stages))
@@ -125,6 +128,7 @@ def task_env_kwargs(cfg: Config, num_envs: int, seed: int, evolve: bool) -> dict
             "arena_radius": tuple(t.arena_radius),
             "weights": weights,
             "start_noise": start["init_noise"],
+            "start_height": start["start_height"],
             "num_threads": cfg.collector.num_threads,
             "seed": seed,
         }
@@ -151,7 +155,10 @@ def task_env_options(cfg: Config) -> dict:
     """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
     t = cfg.task
     if t.name == "humanoid_navigation":
-        return {"contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max}
+        return {
+            "contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max, "time_base": t.time_base,
+            "ctrl_range": t.ctrl_range, "joint_damping": t.joint_damping, "joint_armature": t.joint_armature,
+        }  # fmt: skip
     return {}
 
 

@@ -18,7 +18,7 @@ The rule that lets both sides learn from the same rollouts while each plays past
 opponents is in ``equievo/selfplay.py``'s docstring: the first half of the scenes pits
 side 0's learner (agent slot 0) against a past side-1 snapshot, the second half a past
 side-0 snapshot against side 1's learner (slot 1); each side updates on all of, and only,
-its learner's transitions; opponents are redrawn delta-uniformly every iteration.
+its learner's transitions; opponents are drawn delta-uniformly every episode (``selfplay.opponent_draw``).
 
 The loop per iteration: set the dense-to-sparse weight, collect one batch with a
 TorchRL ``Collector`` (the ``SumoAttributeStage`` in front when a side evolves), then
@@ -32,6 +32,7 @@ the next opponents. At the end: a deterministic match series side 0 vs side 1
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 import logging
 import os
@@ -72,6 +73,18 @@ def make_pool(cfg: Config) -> OpponentPool:
     return OpponentPool(cfg.selfplay.delta, seed=cfg.seed)
 
 
+def collection(cfg: Config) -> Config:
+    """The config the env and the collector are built from: with ``selfplay.side_samples=full``
+    ``collector.num_envs`` and ``collector.frames_per_batch`` doubled, so that each side's half
+    (``side_batch``) holds ``collector.frames_per_batch`` transitions of its own learner."""
+    if cfg.selfplay.side_samples == "half":
+        return cfg
+    c = cfg.collector
+    return dataclasses.replace(
+        cfg, collector=dataclasses.replace(c, num_envs=2 * c.num_envs, frames_per_batch=2 * c.frames_per_batch)
+    )
+
+
 def check_task(cfg: Config) -> Config:
     """Refuses a config of another task than Ants Sumo (``task.name``) or of a Ray collector
     (``collector.kind``: the opponents and the dense weight are set on the local env)."""
@@ -110,7 +123,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     ckpt_dir = run_dir / "checkpoints"
 
     # ---- env, one actor / critic / loss / optimisers per side, opponents ----------
-    env = make_env(cfg, c.num_envs, cfg.seed, evolve)
+    env = make_env(cfg, collection(cfg).collector.num_envs, cfg.seed, evolve)
     actors, critics, losses, advantages, optimizers = [], [], [], [], []
     for method in methods:
         actor, critic = make_side_networks(cfg, method, env)
@@ -139,10 +152,11 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
         raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
                          f"expected at least that, got {c.iterations}.")
     iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
-    policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods])
+    per_episode = cfg.selfplay.opponent_draw == "episode"
+    policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods], pool=pool if per_episode else None)
 
     # ---- collector ------------------------------------------------------------------
-    collector = make_collector(cfg, env, policy, max(iterations, 1))
+    collector = make_collector(collection(cfg), env, policy, max(iterations, 1))
     if checkpoint:
         set_rng_states(checkpoint["rng"])
         env.base_env.generator.set_state(checkpoint["env_rng"])
@@ -156,8 +170,9 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     def prepare(iteration: int) -> None:
         # opponents and the dense-to-sparse weight of the coming batch
         for k in range(NUM_SIDES):
-            drawn[k], state_dict = pool.sample(k)
-            opponents[k].load_state_dict(state_dict)
+            if not per_episode:  # per episode: SelfPlayPolicy draws from the pool as episodes start
+                drawn[k], state_dict = pool.sample(k)
+                opponents[k].load_state_dict(state_dict)
         env.base_env.set_dense_weight(dense_weight(cfg, iteration))
         collector.update_policy_weights_()
 
@@ -195,7 +210,9 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
                 with torch.no_grad():
                     advantages[k](side)
                 metrics.update({f"train/side{k}_{name}": v for name, v in side_metrics(side).items()})
-                metrics[f"train/side{k}_opponent_iteration"] = float(drawn[1 - k])
+                metrics[f"train/side{k}_opponent_iteration"] = (
+                    policy.opponent_iterations(1 - k) if per_episode else float(drawn[1 - k])
+                )  # per episode: the mean over the scenes' last draws
                 flat = side.reshape(-1)
                 if evolve and not methods[k].evolve:
                     flat = control_only(flat)

@@ -15,7 +15,7 @@ from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import Config, MethodConfig
 from equievo.envs.morphology import design_ops
 from equievo.modules import make_actor, make_critic
-from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
+from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update, standardise_advantage
 
 
 def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) -> TransformedEnv:
@@ -56,8 +56,9 @@ def make_networks(
         attribute_hidden=n.attribute_hidden,
         control_hidden=n.control_hidden,
         init_log_std=n.control_log_std,
-        attribute_init_log_std=n.attribute_log_std,
+        attribute_init_log_std=cfg.attribute_log_std(),
         parity=n.parity,
+        plain_network=n.plain_network,
         **lrf_options(cfg),
         **dims,
     )
@@ -69,6 +70,7 @@ def make_networks(
         gnn_hidden=n.value_hidden,
         mlp_hidden=n.value_mlp,
         parity=n.parity,
+        plain_network=n.plain_network,
         **lrf_options(cfg),
         **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
     )
@@ -93,7 +95,7 @@ def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torc
         entropy_coef=p.entropy_coef,
         critic_coef=p.critic_coef,
         loss_critic_type=p.loss_critic_type,
-        normalize_advantage=p.normalize_advantage,
+        normalize_advantage=p.normalize_advantage and p.advantage_scope == "minibatch",
         clip_value=p.clip_value,
     )
     advantage = loss_module.make_value_estimator(gamma=p.gamma, lmbda=p.lmbda).value_estimator
@@ -117,6 +119,8 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     """
     p = cfg.ppo
     skipped, loss_sums, n_steps = 0, {}, 0
+    if p.normalize_advantage and p.advantage_scope == "batch":
+        flat = standardise_advantage(flat)
     for _ in range(p.epochs):
         for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
             loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)

@@ -124,7 +124,15 @@ def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Co
 #: Fields added after checkpoints were already being written, whose default differs from
 #: what those checkpoints ran with: a saved config that lacks one gets this value, so a
 #: run resumes (or evaluates) with the networks it was trained with.
-LEGACY_VALUES = MappingProxyType({("network", "parity"): "paper"})
+LEGACY_VALUES = MappingProxyType({
+    ("network", "parity"): "paper",
+    ("task", "freeze_first_child"): False,  # issue 18: the first-child rule, now on with the four-leg start
+    ("task", "mask_structure_choices"): True,  # issue 18: unmasked structure choices, as the paper's code
+    ("network", "plain_network"): "gnn",  # issue 18: method=plain is an MLP, as the paper's code
+    ("selfplay", "side_samples"): "half",  # issue 18: each sumo side learns from a whole batch
+    ("selfplay", "opponent_draw"): "iteration",  # issue 18: one opponent per episode, as the paper's code
+    ("ppo", "advantage_scope"): "minibatch",  # issue 18: advantages standardised over the batch, as the code
+})
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).
 LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")})

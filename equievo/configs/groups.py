@@ -29,6 +29,7 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
 
 from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
@@ -57,15 +58,23 @@ def _ant_navigation() -> TaskConfig:
 
 
 def _humanoid_navigation() -> TaskConfig:
-    # SPEC §7 and issue #10: attributes only (CompetEvo scaling, +-30% of the template),
-    # rewards success 1000, forward 1.25, distance 1, control 0.1, contact 0.5e-6 (cap 10),
-    # survive 5; root height bounds [1, 2]; the body starts standing on its rest pose.
+    # SPEC §7, issues #10 and #18, as the paper's code (turn-to-goal-sgdevhuman-v0): the gym
+    # humanoid (17 motors, ctrlrange +-0.4, torso root dropped from z 1.4, its band (1, 2));
+    # attributes only (CompetEvo scaling: sizes 1 + 0.3 s, gears 1 + 0.15 s, arms unscaled);
+    # rewards success 1000, forward 1.25, distance 1 (both over the physics timestep),
+    # control 0.1, contact 0.5e-6 (cap 10), survive 5. The older equievo humanoid:
+    # task.initial_morphology=humanoid task.fixed_morphology=humanoid task.frozen_nodes=[]
+    # task.ctrl_range=null task.joint_damping=1 task.joint_armature=1 task.start=rest_pose
+    # task.gear_scale=0.3 task.time_base=control (docs/design.md).
     return TaskConfig(
         name="humanoid_navigation", structure_steps=0, attribute_steps=1,
-        initial_morphology="humanoid", fixed_morphology="humanoid",
-        attribute_mode="competevo", size_scale=0.3, gear_scale=0.3,
+        initial_morphology="gym_humanoid", fixed_morphology="gym_humanoid",
+        attribute_mode="competevo", size_scale=0.3, gear_scale=0.15,
+        # equievo.envs.morphology.gym_humanoid's arm nodes, ctrl range, damping and armature (literals: the
+        # configs import no env module; tests/envs/test_gym_humanoid.py checks they agree)
+        frozen_nodes=(13, 14, 16, 17), time_base="timestep", ctrl_range=0.4, joint_damping=5.0, joint_armature=0.01,
         distance_weight=1.0, ctrl_cost_weight=0.1, survive_reward=5.0, forward_reward_weight=1.25,
-        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="rest_pose",
+        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="paper_code_humanoid",
     )  # fmt: skip
 
 
@@ -74,12 +83,13 @@ def _ants_sumo() -> TaskConfig:
     # (its sumo amplitudes: limbs within +-50%, gears within +-40% of the template), ring
     # radius U(2.5, 4.5); rewards win +2000, lose -2000, draw -1000, control 0.1, push 10,
     # move 10, survive 2; CompetEvo's dense-to-sparse annealing over 1000 iterations (its
-    # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default).
+    # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default); torsos
+    # dropped from z 1.5 (the code's init_pos; issue 18).
     return TaskConfig(
         name="ants_sumo", max_control_steps=500, structure_steps=0, attribute_steps=1,
         initial_morphology="ant", fixed_morphology="ant", attribute_mode="competevo",
         size_scale=0.5, gear_scale=0.4, ctrl_cost_weight=0.1, survive_reward=2.0,
-        init_noise=0.1, dense_anneal_iterations=1000,
+        init_noise=0.1, dense_anneal_iterations=1000, start="paper_code_sumo",
     )  # fmt: skip
 
 
@@ -100,10 +110,12 @@ _TINY_WIDTHS = (8, 8)
 PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
     # Paper Table 2 (Ant: 500 iterations of 50,000 steps). 40 envs: T = 1250 >= 1000
     # control + 6 design steps, so every env completes a whole episode in each batch.
+    # Iterations per task (PAPER_ITERATIONS): paper §4.2 and its code's max_epoch_num,
+    # 2000 for Humanoid Navigation, 500 otherwise.
     "paper": {
         "collector.num_envs": 40,
         "collector.frames_per_batch": 50_000,
-        "collector.iterations": 500,
+        "collector.iterations": "${equievo_paper_iterations:${task.name}}",
         "ppo.minibatch_size": 2048,
         "ppo.epochs": 10,
     },
@@ -165,6 +177,27 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
         "logging.progress_bar": False,
     },
 })
+
+
+#: Task -> iterations of the ``paper`` preset: paper §4.2 and the code's configs'
+#: ``max_epoch_num`` (Ant Navigation 500, Humanoid Navigation 2000; Ants Sumo 500).
+PAPER_ITERATIONS: Mapping[str, int] = MappingProxyType({
+    "ant_navigation": 500, "humanoid_navigation": 2000, "ants_sumo": 500,
+})
+#: The OmegaConf resolver the ``paper`` preset's ``collector.iterations`` calls with ``task.name``.
+PAPER_ITERATIONS_RESOLVER = "equievo_paper_iterations"
+
+
+def paper_iterations(task: str) -> int:
+    """The ``paper`` preset's iterations of ``task`` (:data:`PAPER_ITERATIONS`).
+
+    Raises:
+        ConfigError: naming ``task.name`` when the task has no entry.
+    """
+    if task not in PAPER_ITERATIONS:
+        raise ConfigError(f"task.name: the paper preset has no iteration count for {task!r}, "
+                          f"expected one of {sorted(PAPER_ITERATIONS)}.")
+    return PAPER_ITERATIONS[task]
 
 
 def nested(dotted: Mapping[str, Any]) -> dict[str, Any]:
@@ -242,6 +275,8 @@ def register_configs(store: ConfigStore | None = None, force: bool = False) -> C
         The store.
     """
     store = store if store is not None else ConfigStore.instance()
+    if not OmegaConf.has_resolver(PAPER_ITERATIONS_RESOLVER):
+        OmegaConf.register_new_resolver(PAPER_ITERATIONS_RESOLVER, paper_iterations)
     if not force and all(f"{name}.yaml" in store.repo for name in PRIMARY_CONFIGS):
         return store
     store.store(name=SCHEMA, node=Config)

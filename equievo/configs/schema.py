@@ -13,7 +13,7 @@ import dataclasses
 from typing import Any
 
 from equievo.configs.fields import ConfigError, check_section, setting
-from equievo.configs.task import TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
+from equievo.configs.task import TASK_ATTRIBUTE_LOG_STD, TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
 from equievo.methods import FRAMES, METHOD_NAMES, METHODS
 
 PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
@@ -75,8 +75,14 @@ class NetworkConfig:
         value_hidden: GNN widths of the critic.
         value_mlp: MLP widths of the critic's head.
         control_log_std: initial log standard deviation of the control Gaussian.
-        attribute_log_std: initial log standard deviation of the attribute Gaussian
-            (both reference codebases: -2.3, sigma 0.1).
+        attribute_log_std: initial log standard deviation of the attribute Gaussian;
+            ``None`` (the default): the task's (``task.TASK_ATTRIBUTE_LOG_STD``: Ant
+            Navigation -2.3, sigma 0.1, both reference codebases; Humanoid Navigation and
+            Ants Sumo log 0.2, the paper's code's DevPolicy). ``Config.attribute_log_std()``
+            resolves it.
+        plain_network: the network of ``method=plain`` (the fixed-body baseline): ``mlp``
+            (the paper's code's: an MLP on the flattened state, ``equievo.modules.flat_mlp``)
+            or ``gnn`` (the GraphConv networks without a frame, equievo before issue 18).
         parity: reflections, physically (``"physical"``: a mirrored scene gets the
             mirrored action and the same value) or formally as the paper
             (``"paper"``); docs/design.md "Reflections".
@@ -90,8 +96,9 @@ class NetworkConfig:
     value_hidden: tuple[int, ...] = setting((64, 64, 64), ge=1)
     value_mlp: tuple[int, ...] = setting((512, 256), ge=1)
     control_log_std: float = setting(0.0)
-    attribute_log_std: float = setting(-2.3)
+    attribute_log_std: float | None = setting(None)
     parity: str = setting("physical", choices=("physical", "paper"))
+    plain_network: str = setting("mlp", choices=("mlp", "gnn"))
 
     def __post_init__(self) -> None:
         check_section(self, "network")
@@ -113,7 +120,10 @@ class PPOConfig:
         entropy_coef: entropy bonus (all stages).
         critic_coef: value-loss weight.
         loss_critic_type: value-loss distance.
-        normalize_advantage: standardise advantages per minibatch.
+        normalize_advantage: standardise advantages (over ``advantage_scope``).
+        advantage_scope: ``batch`` (the paper's code, ``estimate_advantages``: once over
+            the whole batch of the iteration, each Ants Sumo side over its own) or
+            ``minibatch`` (TorchRL's ``ClipPPOLoss``: per minibatch, equievo before issue 18).
         clip_value: value clipping around the stored value, ``None`` disables it.
         update_threads: torch intra-op threads of GAE and the PPO epochs (collection keeps
             ``collector.torch_threads``). 2 by default, both cores of the project's
@@ -134,6 +144,7 @@ class PPOConfig:
     critic_coef: float = setting(0.5, ge=0)
     loss_critic_type: str = setting("l2", choices=("l2", "smooth_l1"))
     normalize_advantage: bool = True
+    advantage_scope: str = setting("batch", choices=("batch", "minibatch"))
     clip_value: float | None = setting(None, gt=0)
     update_threads: int = setting(2, ge=1)
 
@@ -205,10 +216,20 @@ class SelfPlayConfig:
             line is short for ``selfplay.opponent_method=``.
         delta: opponents are drawn uniformly from the newest ``1 - delta`` of the other
             side's past snapshots (Bansal et al. 2018's delta-uniform; CompetEvo: 0.5).
+        side_samples: ``full`` (the paper's code: each learner collects its own batch):
+            each side learns from ``collector.frames_per_batch`` transitions of its own
+            learner per iteration, so one iteration steps ``2 * collector.num_envs``
+            scenes for ``2 * collector.frames_per_batch`` frames; ``half``: one batch of
+            ``collector.frames_per_batch`` split between the sides (equievo before issue 18).
+        opponent_draw: ``episode`` (the paper's code: every episode draws its opponent
+            snapshot, ``SelfPlayPolicy(pool=...)``) or ``iteration`` (one opponent per side
+            for a whole batch, equievo before issue 18).
     """
 
     opponent_method: str = setting("", choices=("", *METHOD_NAMES))
     delta: float = setting(0.5, ge=0, lt=1)
+    side_samples: str = setting("full", choices=("full", "half"))
+    opponent_draw: str = setting("episode", choices=("episode", "iteration"))
 
     def __post_init__(self) -> None:
         check_section(self, "selfplay")
@@ -325,6 +346,11 @@ class Config:
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)
+
+    def attribute_log_std(self) -> float:
+        """``network.attribute_log_std``, or the task's (``TASK_ATTRIBUTE_LOG_STD``) where it is ``None``."""
+        value = self.network.attribute_log_std
+        return TASK_ATTRIBUTE_LOG_STD[self.task.name] if value is None else float(value)
 
     @property
     def run_name(self) -> str:

@@ -52,6 +52,8 @@ TASK = {
     "root_max_children": ("3", lambda e: _stage(e, StructureStage).limits.root_max_children, 3),
     "min_remove_depth": ("3", lambda e: _stage(e, StructureStage).limits.min_remove_depth, 3),
     "hip_hinges": ("yaw_pitch", lambda e: _stage(e, StructureStage).hip.hinges, "yaw_pitch"),
+    "freeze_first_child": ("false", lambda e: _stage(e, StructureStage).limits.freeze_first_child, False),
+    "mask_structure_choices": ("true", lambda e: _stage(e, StructureStage).masked, True),
     "bone_plane": ("xyz", lambda e: _stage(e, AttributeStage).bounds.bone_plane, "xyz"),
     "bone_bound": ("[-0.5,0.5]", lambda e: _stage(e, AttributeStage).bounds.bone, (-0.5, 0.5)),
     "radius_bounds": ("[0.02,0.2]", lambda e: _stage(e, AttributeStage).bounds.radius, (0.02, 0.2)),
@@ -82,6 +84,12 @@ TASK = {
 HUMANOID_TASK = {
     "contact_cost_weight": ("1e-6", lambda e: _base(e).weights["contact"], 1e-6),
     "contact_cost_max": ("5", lambda e: _base(e).contact_cost_max, 5.0),
+    "ctrl_range": ("0.7", lambda e: float(_base(e)._physics.models[0].actuator_ctrlrange[0, 1]), 0.7),
+    "joint_damping": ("2", lambda e: float(_base(e)._physics.models[0].dof_damping[-1]), 2.0),
+    "joint_armature": ("0.5", lambda e: float(_base(e)._physics.models[0].dof_armature[-1]), 0.5),
+    "frozen_nodes": ("[1,2]", lambda e: float(len(_stage(e, AttributeStage).bounds.frozen_nodes)), 2.0),
+    # 1 for the physics timestep, 5 for the control step (the rate's divisor over the timestep)
+    "time_base": ("control", lambda e: float(_base(e).time_base == "control") * 4 + 1, 5.0),
 }
 PLAIN_TASK = {"fixed_morphology": ("four_leg", lambda e: int(_base(e)._initial_td["node_mask"][0].sum()), 5)}
 # Ants Sumo's own fields, and the shared ones its env reads differently, from examples/train_sumo.py's env.
@@ -130,7 +138,9 @@ def test_dense_anneal_iterations_reach_the_dense_weight():
 SELFPLAY = {
     "opponent_method": ("plain", lambda cfg: cfg.selfplay.side_methods(cfg.method)[1].evolve, False),
     "delta": ("0.75", lambda cfg: train_sumo.make_pool(cfg).delta, 0.75),
+    "side_samples": ("half", lambda cfg: train_sumo.collection(cfg).collector.num_envs, 2),  # full: 4 (tiny: 2)
 }
+# selfplay.opponent_draw acts in the loop: tests/test_selfplay.py and test_opponent_draw_reaches_the_policy
 
 
 @pytest.mark.parametrize("field", sorted(SELFPLAY))
@@ -144,8 +154,8 @@ def test_selfplay_field_reaches_what_it_configures(field):
 def test_every_field_is_covered():
     task = {f.name for f in dataclasses.fields(TaskConfig)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
-    assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY)
-    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS
+    assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY) | {"opponent_draw"}
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
 
@@ -178,6 +188,9 @@ def test_contact_term_refused_where_the_task_has_none():
         make_config(BASE + ["task.contact_cost_weight=1e-6"])
     with pytest.raises(ConfigError, match="task.structure_steps"):
         make_config(BASE + ["task=humanoid_navigation", "task.structure_steps=2"])
+    for field in ("ctrl_range=0.4", "time_base=timestep", "joint_damping=5", "frozen_nodes=[1]"):
+        with pytest.raises(ConfigError, match="task." + field.split("=")[0]):
+            make_config(BASE + ["task." + field])
 
 
 def _objective(overrides):
@@ -196,7 +209,6 @@ PPO = {
     "entropy_coef": ("0.01", lambda o: float(o[0].entropy_coef.max()), 0.01),
     "critic_coef": ("0.7", lambda o: o[0].critic_coef, 0.7),
     "loss_critic_type": ("smooth_l1", lambda o: o[0].loss_critic_type, "smooth_l1"),
-    "normalize_advantage": ("false", lambda o: o[0].normalize_advantage, False),
     "clip_value": ("0.5", lambda o: o[0].clip_value, 0.5),
 }
 
@@ -213,7 +225,7 @@ UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
 
 
 def _update_calls(monkeypatch, overrides):
-    cfg = make_config(BASE + overrides)
+    cfg = make_config(BASE + ["ppo.advantage_scope=minibatch"] + overrides)  # a bare tensor: no advantage to scale
     calls = []
     def record(loss, batch, optimizers, max_grad_norm):
         calls.append((batch.numel(), max_grad_norm))
@@ -247,6 +259,33 @@ def _collector_objects(overrides):
 
 # update_threads acts around GAE and the epochs of the training loop: read it there
 THREADS = {"update_threads"}
+ADVANTAGE = {"normalize_advantage", "advantage_scope"}  # test_advantage_standardisation_scope
+
+
+def test_advantage_standardisation_scope(monkeypatch):
+    """ppo.advantage_scope=batch (the code): standardised once over the batch, before the epochs, and not
+    again per minibatch; minibatch: TorchRL's per-minibatch standardisation; normalize_advantage=false: none."""
+    from tensordict import TensorDict
+
+    from equievo import keys
+
+    def seen(overrides):
+        cfg = make_config(BASE + overrides)
+        loss = _objective(overrides)[0]
+        got = []
+        monkeypatch.setattr(train, "ppo_update", lambda l, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1])
+        adv = torch.arange(cfg.collector.frames_per_batch, dtype=torch.float32)[:, None] * 3.0 + 7.0
+        flat = TensorDict({keys.ADVANTAGE: adv}, batch_size=[adv.shape[0]])
+        train.optimise(cfg, None, None, flat)
+        assert torch.equal(flat.get(keys.ADVANTAGE), adv)  # the caller's batch is not changed
+        return loss.normalize_advantage, torch.cat(got)
+
+    in_loss, batch = seen([])
+    assert in_loss is False and abs(float(batch.mean())) < 1e-5 and abs(float(batch.std()) - 1.0) < 1e-5
+    in_loss, raw = seen(["ppo.advantage_scope=minibatch"])
+    assert in_loss is True and float(raw.mean()) > 7.0
+    in_loss, raw = seen(["ppo.normalize_advantage=false"])
+    assert in_loss is False and float(raw.mean()) > 7.0
 
 
 @pytest.mark.parametrize("script", [train, train_sumo])
@@ -345,6 +384,21 @@ def test_attribute_log_std_reaches_the_actor():
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
+
+@pytest.mark.parametrize("task", ["humanoid_navigation", "ants_sumo"])
+def test_design_sigma_of_humanoid_and_sumo_is_the_codes(task):
+    """The code's DevPolicy: N(mean, exp(scale_log_std = 0) / 5), sigma 0.2 (Ant keeps -2.3)."""
+    import math
+
+    cfg = make_config(BASE + [f"task={task}", "task.max_nodes=18"])
+    if task == "ants_sumo":
+        env = _sumo_env(["task.max_nodes=18"])
+        actor, _ = train_sumo.make_side_networks(cfg, cfg.method, env)
+    else:
+        actor, _ = train.make_networks(cfg, train.make_env(cfg, cfg.collector.num_envs, 0))
+    torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, math.log(0.2)))
+
+
 @pytest.mark.parametrize("role", [0, 1])
 def test_lrf_fields_reach_both_frame_networks(role):
     """network.vector_channels / scalar_channels (their length: the layer count) build the LRFs."""
@@ -371,6 +425,7 @@ NETWORK = {
 }
 COVERED_ELSEWHERE_PARITY = {"parity"}  # test_parity_reaches_both_networks
 COVERED_ELSEWHERE = {"attribute_log_std", "vector_channels", "scalar_channels"}  # tests above
+COVERED_ELSEWHERE |= {"plain_network"}  # tests/examples/test_plain_network.py
 
 
 def test_every_network_field_is_covered():
@@ -406,3 +461,20 @@ def test_network_field_reaches_the_modules(field):
 
     assert built([]) != pytest.approx(expected)
     assert built([f"network.{field}={text}"]) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("draw, per_episode", [("episode", True), ("iteration", False)])
+def test_opponent_draw_reaches_the_policy(monkeypatch, tmp_path, draw, per_episode):
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def policy(*args, pool=None):
+        seen.append(pool is not None)
+        raise Stop
+
+    monkeypatch.setattr(train_sumo, "SelfPlayPolicy", policy)
+    with pytest.raises(Stop):
+        train_sumo.main(BASE + ["task=ants_sumo", f"selfplay.opponent_draw={draw}", f"logging.output_dir={tmp_path}"])
+    assert seen == [per_episode]

@@ -20,9 +20,40 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
               ("collector", "worker_cpus"): 1.0, ("logging", "wandb_group"): "", ("logging", "wandb_tags"): [],
-              ("logging", "wandb_entity"): "", ("task", "friction_cone"): "pyramidal"}
+              ("logging", "wandb_entity"): "", ("task", "friction_cone"): "pyramidal",
+              ("network", "plain_network"): "mlp", ("selfplay", "side_samples"): "full",
+              ("selfplay", "opponent_draw"): "episode", ("ppo", "advantage_scope"): "batch"}
 #: Fields whose stored form changed since: (section, field) -> the old value's new form.
 CHANGED_FIELDS = {("logging", "backend"): lambda old: [old] if isinstance(old, str) else old}
+#: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
+#: value every other task keeps.
+NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
+                   "joint_armature": 1.0, "freeze_first_child": None, "mask_structure_choices": False}
+#: Issue 18: values changed on purpose to follow the paper's code (docs/design.md), per task.
+HUMANOID_18 = {"initial_morphology": "gym_humanoid", "fixed_morphology": "gym_humanoid", "gear_scale": 0.15,
+               "frozen_nodes": [13, 14, 16, 17], "time_base": "timestep", "ctrl_range": 0.4, "joint_damping": 5.0,
+               "joint_armature": 0.01, "start": "paper_code_humanoid"}
+
+
+def _issue_18(task: str, preset: str, expected: dict) -> dict:
+    """The fixture with issue 18's deliberate changes applied."""
+    config = json.loads(json.dumps(expected["config"]))
+    config["network"]["attribute_log_std"] = None  # now the task's, resolved by Config.attribute_log_std()
+    if task == "humanoid_navigation":
+        config["task"].update(HUMANOID_18)
+        if preset == "paper":
+            config["collector"]["iterations"] = 2000
+    rules = dict(expected["structure_rules"])
+    rules["freeze_first_child"] = config["task"]["initial_morphology"] == "four_leg"
+    start = dict(expected["start_state"])
+    if task == "humanoid_navigation":
+        start = {"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}
+    if task == "ants_sumo":  # torsos dropped from z 1.5, as the code
+        config["task"]["start"] = "paper_code_sumo"
+        start = {"start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1}
+    return {"config": config, "structure_rules": rules, "start_state": start}
+
+
 #: Fields the fixture has and the schema dropped since (read back without them).
 REMOVED_FIELDS = {("collector", "device")}
 
@@ -45,17 +76,35 @@ def test_resolved_config_equals_the_old_one(combination):
     task, method, preset = combination.split("/")
     cfg = make_config([f"task={task}", f"method={method}", f"preset={preset}"])
     expected = EXPECTED[combination]
+    changed = _issue_18(task, preset, expected)
     data = cfg.to_dict()
     for (section, field), default in NEW_FIELDS.items():
         assert (data[section] if section else data).pop(field) == default, f"{section}.{field}"
-    assert data == _without_removed(expected["config"])
-    assert cfg.task.structure_rules() == expected["structure_rules"]
-    assert cfg.task.start_state() == expected["start_state"]
+    for field, default in NEW_TASK_FIELDS.items():
+        value = data["task"].pop(field)
+        assert value == changed["config"]["task"].pop(field, default), f"task.{field}"
+    assert data == _without_removed(changed["config"])
+    assert cfg.task.structure_rules() == changed["structure_rules"]
+    assert cfg.task.start_state() == changed["start_state"]
     assert cfg.run_name == expected["run_name"]
-    assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (expected["frames_per_env"], expected["total_frames"])
+    iterations = changed["config"]["collector"]["iterations"] / expected["config"]["collector"]["iterations"]
+    assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (
+        expected["frames_per_env"], expected["total_frames"] * iterations)  # fmt: skip
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
     assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
-    assert config_from_dict(expected["config"]) == cfg  # an old-layout dict reads back to the same object
+    old = config_from_dict(expected["config"])  # an old-layout dict reads back (an old run keeps its values)
+    if task == "ant_navigation":  # old humanoid and sumo runs keep the task they ran with
+        assert old.network.attribute_log_std == -2.3  # an old run keeps its sigma 0.1 (issue 18: sumo's is now 0.2)
+        old.network.attribute_log_std = None
+        assert old.task.freeze_first_child is False  # an old run keeps the design space it ran with
+        old.task.freeze_first_child = None
+        assert old.task.mask_structure_choices is True  # ... and its masked structure choices
+        old.task.mask_structure_choices = False
+        assert old.network.plain_network == "gnn"  # ... and its plain GNN
+        old.network.plain_network = "mlp"
+        old.selfplay.side_samples, old.selfplay.opponent_draw = "full", "episode"
+        old.ppo.advantage_scope = "batch"
+        assert old == cfg
 
 
 def test_a_checkpoint_of_the_running_experiments_loads():
@@ -72,9 +121,18 @@ def test_a_checkpoint_of_the_running_experiments_loads():
         "standard", "ant_navigation", "equievo", RUN.name)
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
+    assert data["network"].pop("plain_network") == "gnn"  # written before the plain MLP: what it ran with
+    assert data["selfplay"].pop("side_samples") == "half"  # ... and before whole batches per sumo side
+    assert data["selfplay"].pop("opponent_draw") == "iteration"  # ... and one opponent per iteration
+    assert data["ppo"].pop("advantage_scope") == "minibatch"  # ... and advantages standardised per minibatch
     for section, field in NEW_FIELDS:  # written before these fields: the defaults
-        (data[section] if section else data).pop(field)
+        (data[section] if section else data).pop(field, None)
     assert data["network"].pop("parity") == "paper"  # written before network.parity: what it ran with
+    assert data["task"].pop("freeze_first_child") is False  # written before the first-child rule: it ran without
+    assert data["task"].pop("mask_structure_choices") is True  # ... and with masked structure choices
+    for field, default in NEW_TASK_FIELDS.items():
+        if field in data["task"]:
+            assert data["task"].pop(field) == default, f"task.{field}"
     assert data == _without_removed(checkpoint["config"])
 
 

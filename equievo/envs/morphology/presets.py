@@ -1,4 +1,4 @@
-"""Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant`` and ``humanoid``.
+"""Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant``, ``humanoid`` and ``gym_humanoid``.
 
 ``four_leg`` is the initial body of the paper's code for Ant Navigation co-evolution
 (SG-Transform2Act, ``turn-to-goal-evoant-sgt2a``; SPEC §3): a torso sphere of radius
@@ -9,22 +9,31 @@ co-evolution; ``atomic`` (the paper's text, "atomic morphology") is the alternat
 from which the root must grow its legs. ``START_STRUCTURE_RULES`` gives the structure
 rules that go with each start.
 
-``ant`` follows the gym / Transform2Act ant: a torso sphere of radius 0.25 and four legs
-at 45, 135, 225 and 315 degrees, each a hip node (horizontal bone of length 0.2*sqrt(2),
-hinge about z, +-30 deg) and an ankle node (bone of length 0.4*sqrt(2), hinge about the
+``ant`` follows the gym ant of the paper's code (its ``dev_ant_body.xml`` and
+``ant_body.xml``, the bodies of its fixed-morphology Ant Navigation and Ants Sumo runs): a
+torso sphere of radius 0.25 and four legs at 45, 135, 225 and 315 degrees, each a welded
+auxiliary segment (horizontal bone of length 0.2*sqrt(2) from the torso centre, no hinge:
+the code's bodies ``"1"`` .. ``"4"``), a hip node (horizontal bone of length 0.2*sqrt(2),
+hinge about z, +-30 deg; the hips sit at (+-0.2, +-0.2)) and an ankle node (bone of length 0.4*sqrt(2), hinge about the
 horizontal axis perpendicular to the leg, the axis ``z x d`` along which a positive angle
 lowers the leg). Gym's ankle is horizontal at angle 0 and limited to 30..70 deg down,
 so its rest pose violates its limits; here the ankle bone already slopes down by
 ``ANT_ANKLE_SLOPE`` (50 deg) and the range is shifted by the same amount (-20..20 deg),
 which is the same 30..70 deg band about a valid rest pose. Limb radius 0.08, gear 150;
-8 hinges, like gym's 8 actuators. At rest the torso stands at about 0.51 m.
+8 hinges, like gym's 8 actuators; 13 nodes. At rest the torso stands at about 0.51 m.
+Before issue 18 the preset lacked the auxiliary segment (hips at the torso centre, legs
+0.28 m shorter); ``ant_no_aux`` keeps that body.
 
 ``humanoid`` is a humanoid-like body with a pelvis root (sphere), abdomen and chest
 upward (2 + 2 hinges), a head, shoulder and hip offset nodes (1 small-range hinge each),
 upper arms (2 hinges), forearms (elbow, 1), thighs (3), shins (knee, 1) and feet (ankle,
 2): 18 nodes, 27 hinges; the pelvis (the root, whose height the task bounds) stands at
 1.13 m, the head top at about 1.8 m. Sizes and gears follow the gym humanoid loosely;
-use it with ``SceneOptions(density=1000.0)`` (about 70 kg).
+use it with ``SceneOptions(density=1000.0)`` (about 70 kg). It was Humanoid Navigation's
+body before ``gym_humanoid``.
+
+``gym_humanoid`` is the paper's code's Humanoid Navigation body (the gym humanoid, 18
+nodes, 17 hinges; ``equievo.envs.morphology.gym_humanoid``), Humanoid Navigation's default.
 """
 
 from __future__ import annotations
@@ -33,19 +42,21 @@ import math
 from collections.abc import Mapping
 from types import MappingProxyType
 
+from equievo.envs.morphology.gym_humanoid import gym_humanoid
 from equievo.envs.morphology.tree import Hinge, Morphology, Node
 
-PRESETS = ("four_leg", "atomic", "ant", "humanoid")
+PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid", "ant_no_aux")
 """Names accepted by ``preset``."""
 
 START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
-    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2}),
-    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1}),
+    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}),
+    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1, "freeze_first_child": False}),
 })
 """Structure rules that go with an initial body (``StructureLimits`` fields); read-only.
 
-The paper's code: the four-leg start's root adds no children and its depth-1 legs
-cannot be removed. The atomic start's root must grow (up to four legs), and every leaf
+The paper's code: the four-leg start's root adds no children, its depth-1 legs
+cannot be removed, and the first child of each leg grows nothing and is never edited
+(its ``UNCHANGED`` rule, ``StructureLimits.freeze_first_child``). The atomic start's root must grow (up to four legs), and every leaf
 but the root is removable. Any other preset uses the ``StructureLimits`` defaults.
 """
 
@@ -77,16 +88,20 @@ def _four_leg() -> Morphology:
     return Morphology(nodes)
 
 
-def _ant() -> Morphology:
+def _ant(aux: bool = True) -> Morphology:
     nodes = [Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")]
     hip_len, ankle_len = 0.2 * math.sqrt(2.0), 0.4 * math.sqrt(2.0)
     slope = ANT_ANKLE_SLOPE
     for leg, deg in zip(("fl", "bl", "br", "fr"), (45.0, 135.0, 225.0, 315.0)):
         c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+        base = 0
+        if aux:
+            base = len(nodes)
+            nodes.append(Node(parent=0, bone=(hip_len * c, hip_len * s, 0.0), radius=0.08, hinges=[], name=f"aux_{leg}"))
         hip = len(nodes)
         nodes.append(
             Node(
-                parent=0,
+                parent=base,
                 bone=(hip_len * c, hip_len * s, 0.0),
                 radius=0.08,
                 hinges=[Hinge(axis=(0.0, 0.0, 1.0), range=(-math.radians(30), math.radians(30)), gear=150.0)],
@@ -153,7 +168,10 @@ def _humanoid() -> Morphology:
     return Morphology(nodes)
 
 
-_BUILDERS = {"four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid}
+_BUILDERS = {
+    "four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid, "gym_humanoid": gym_humanoid,
+    "ant_no_aux": lambda: _ant(aux=False),
+}  # fmt: skip
 
 
 def preset(name: str) -> Morphology:

@@ -39,7 +39,7 @@ def _stages(variant: str):
 
 @pytest.mark.parametrize("variant", ["both", "attribute", "none"])
 def test_check_env_specs(variant):
-    env = TransformedEnv(StageContractEnv(morphology="ant" if variant == "attribute" else "atomic"), _stages(variant))
+    env = TransformedEnv(StageContractEnv(morphology="ant_no_aux" if variant == "attribute" else "atomic"), _stages(variant))
     check_env_specs(env, seed=0)
 
 
@@ -49,7 +49,7 @@ def test_specs_added():
     assert env.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, D.attribute_dim())
     assert env.full_observation_spec[keys.STRUCTURE_MASK].shape == (3, N, 3)
     assert env.full_observation_spec[keys.INVALID_ACTIONS].dtype == torch.int64
-    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant"), AttributeStage(1, mode="competevo"))
+    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant_no_aux"), AttributeStage(1, mode="competevo"))
     assert competevo.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, 5)
     assert keys.STRUCTURE_ACTION not in competevo.full_action_spec.keys(True)
 
@@ -59,7 +59,7 @@ def test_specs_added():
     [("both", [0] * 5 + [1] + [2] * 3), ("attribute", [1] + [2] * 3), ("none", [2] * 3)],
 )
 def test_episode_timing(variant, expected):
-    base = StageContractEnv(batch_size=2, morphology="ant" if variant == "attribute" else "atomic")
+    base = StageContractEnv(batch_size=2, morphology="ant_no_aux" if variant == "attribute" else "atomic")
     env = TransformedEnv(base, _stages(variant))
     torch.manual_seed(0)
     rollout = env.rollout(len(expected) + 2, break_when_any_done=False)
@@ -90,8 +90,9 @@ def test_structure_changes_morphology_and_caller_keeps_pre_action_state():
     # N - 1 padding rows chose "add": all invalid
     assert nxt[keys.INVALID_ACTIONS].eq(N - 1).all()
     assert nxt[keys.STRUCTURE_MASK][:, 1].tolist() == [[True, True, True]] * 8  # new leaf hip
-    # the mask in the observation matches the next morphology
-    torch.testing.assert_close(nxt[keys.STRUCTURE_MASK], D.structure_mask(nxt[keys.MORPHOLOGY]))
+    # the mask in the observation matches the next morphology: every choice on real nodes (the code's
+    # unmasked sampling; StructureStage(masked=True) publishes structure_mask instead)
+    torch.testing.assert_close(nxt[keys.STRUCTURE_MASK], D.every_choice(nxt[keys.MORPHOLOGY]))
 
 
 def test_only_elements_in_the_stage_are_edited():
@@ -186,7 +187,7 @@ def test_contract_env_is_public_and_checked():
 def _ant_env(variant: str, batch: int = 3, **kwargs):
     from equievo.envs.tasks.navigation.ant import AntNavigation
 
-    morphology = "ant" if variant == "attribute" else "atomic"
+    morphology = "ant_no_aux" if variant == "attribute" else "atomic"
     base = AntNavigation(batch_size=[batch], morphology=morphology, max_nodes=N, seed=0, num_threads=1, **kwargs)
     return base, TransformedEnv(base, _stages(variant))
 
@@ -245,7 +246,7 @@ def test_ant_navigation_collector_through_stages():
         assert torch.isfinite(batch["next", keys.NODE_SCALARS]).all()
         assert batch["next", keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).le(N).all()
         mask = batch["next", keys.STRUCTURE_MASK]
-        torch.testing.assert_close(mask, D.structure_mask(batch["next", keys.MORPHOLOGY].reshape(-1)).reshape(mask.shape))
+        torch.testing.assert_close(mask, D.every_choice(batch["next", keys.MORPHOLOGY].reshape(-1)).reshape(mask.shape))
     collector.shutdown()
     assert stages == {0, 1, 2}
 
@@ -329,12 +330,12 @@ def test_attribute_mask_is_published_and_follows_the_morphology():
 
 @pytest.mark.parametrize(
     ("field", "value", "body"),
-    [("max_depth", 2, "ant"), ("max_children", 0, "ant"), ("root_max_children", 0, "atomic"),
+    [("max_depth", 2, "ant_no_aux"), ("max_children", 0, "ant_no_aux"), ("root_max_children", 0, "atomic"),
      ("min_remove_depth", 2, "four_leg")],
 )
 def test_every_structure_rule_changes_the_mask(field, value, body):
     td = TensorDict({keys.MORPHOLOGY: stack_morphologies([preset(body)], max_nodes=N)}, batch_size=[1])
-    default = StructureStage(5)
-    changed = StructureStage(5, **{field: value})
+    default = StructureStage(5, masked=True)
+    changed = StructureStage(5, masked=True, **{field: value})
     assert getattr(changed.limits, field) == value and getattr(default.limits, field) != value
     assert not torch.equal(default._mask(td), changed._mask(td))
