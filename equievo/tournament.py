@@ -27,6 +27,7 @@ from torch import nn
 
 from equievo import keys
 from equievo.matches import play_matches
+from equievo.policy_loading import load_policy
 from equievo.utils.checkpoint import load_checkpoint
 
 logger = logging.getLogger(__name__)
@@ -87,13 +88,14 @@ def parse_player(spec: str) -> tuple[str, int]:
     return spec, 0
 
 
-def load_player(spec: str, build: Callable[[dict, str, int], tuple[nn.Module, bool]]) -> Player:
-    """Loads one side's actor from a sumo checkpoint.
+def load_player(spec: str, dims: Mapping[str, int] | None = None) -> Player:
+    """Loads one side's actor from a sumo checkpoint (:func:`equievo.load_policy`: the
+    networks of the checkpoint's config, in eval mode on the CPU).
 
     Args:
         spec: ``path`` or ``path:side``.
-        build: ``(config dict, method name, side) -> (fresh actor, evolves)``; the
-            script's network factory, so the library does not depend on ``examples/``.
+        dims: one agent's graph sizes (:data:`equievo.policy_loading.GRAPH_DIMS`); default
+            from a one-scene arena of the checkpoint's task.
 
     Raises:
         KeyError: the checkpoint is not a two-sided sumo checkpoint (no ``"actors"``).
@@ -103,9 +105,8 @@ def load_player(spec: str, build: Callable[[dict, str, int], tuple[nn.Module, bo
     if "actors" not in ckpt:
         raise KeyError(f"{path}: expected a train_sumo checkpoint with key 'actors', got keys {sorted(ckpt)}")
     method = ckpt["methods"][side]
-    actor, evolves = build(ckpt["config"], method, side)
-    actor.load_state_dict(ckpt["actors"][side])
-    actor.eval()
+    policy = load_policy(ckpt, dims=dims)
+    actor, evolves = policy.actors[side], policy.methods[side].evolve
     run = ckpt["config"]["logging"]["exp_name"] or Path(path).parent.parent.name
     name = f"{run}@{ckpt['iteration']}:{side}/{method}"
     return Player(name=name, actor=actor, method=method, evolves=evolves, config=ckpt["config"])

@@ -32,11 +32,12 @@ import imageio.v2 as imageio
 from equievo import keys
 from equievo.envs import Morphology
 from equievo.evaluation import evaluate_policy, record_episode, save_video
+from equievo.policy_loading import load_policy
 from equievo.utils.checkpoint import load_checkpoint
 from equievo.configs import config_from_dict
 from equievo.utils.cli import help_text, parse_key_values, wants_help
 from tournament import main as tournament
-from utils_train import make_env, make_networks
+from utils_train import make_env
 
 log = logging.getLogger("equievo.evaluate")
 
@@ -75,11 +76,9 @@ def main(argv: list[str]) -> dict:
         return tournament([f"checkpoints={ckpt_path},{ckpt_path}:1", f"episodes={args['episodes']}",
                            f"seed={args['seed']}", f"video={args['video']}", f"out={out}"])
 
-    # ---- networks from the checkpoint ---------------------------------------------
+    # ---- the trained actor, rebuilt from the checkpoint's config (equievo.load_policy) --------
     env = make_env(cfg, int(args["episodes"]), int(args["seed"]))
-    actor, _ = make_networks(cfg, env)
-    actor.load_state_dict(checkpoint["actor"])
-    actor.eval()
+    actor = load_policy(checkpoint, env=env).actor
 
     # ---- deterministic returns -------------------------------------------------------
     result = evaluate_policy(env, actor)

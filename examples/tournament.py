@@ -29,25 +29,13 @@ import torch
 from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
-from equievo.configs import METHODS, MethodConfig, config_from_dict
+from equievo.configs import config_from_dict
 from equievo.utils.cli import help_text, parse_key_values, wants_help
-from utils_train import make_env, make_side_networks
+from utils_train import make_env
 
 log = logging.getLogger("equievo.tournament")
 
 USAGE = "usage: tournament.py checkpoints=a.pt,b.pt[:1],... [episodes=N] [out=DIR] [video=true] [seed=S] [envs=B]"
-
-
-def build_actor(config: dict, method: str, side: int):
-    """A fresh actor of ``method`` with the checkpoint's network sizes (weights loaded by the caller)."""
-    cfg = config_from_dict(config)
-    chosen = cfg.method if side == 0 else cfg.selfplay.side_methods(cfg.method)[1]
-    if chosen.name != method:
-        chosen = MethodConfig(**METHODS[method])
-    env = make_env(cfg, 2, 0, evolve=False)
-    actor, _ = make_side_networks(cfg, chosen, env)
-    env.close()
-    return actor, chosen.evolve
 
 
 #: key -> (default, one-line help); ``--help`` lists them.
@@ -76,7 +64,7 @@ def main(argv: list[str]) -> dict:
     args = parse_args(argv)
     specs = [s for s in args["checkpoints"].split(",") if s]
     episodes, seed = int(args["episodes"]), int(args["seed"])
-    players = [load_player(spec, build_actor) for spec in specs]
+    players = [load_player(spec) for spec in specs]  # equievo.load_policy: the checkpoint's own sizes
     cfg = config_from_dict(players[0].config)
     torch.set_num_threads(cfg.collector.torch_threads)  # as in training: small tensors, 1 thread is fastest
     num_envs = int(args["envs"]) or min(episodes, 16)

@@ -2,7 +2,9 @@
 
 ``train.py``, ``train_sumo.py``, ``evaluate.py``, ``tournament.py`` and ``experiments.py``
 import these from here (as TorchRL's sota-implementations share a ``utils_*.py``), not from
-each other. Every env is built through the task registry (``equievo.collectors.make_task_env``).
+each other. Every env is built through the task registry (``equievo.collectors.make_task_env``);
+the networks by the library's ``equievo.policy_loading.make_networks`` / ``make_side_networks``
+(re-exported here), which ``equievo.load_policy`` uses to rebuild a checkpoint's policy.
 """
 
 from __future__ import annotations
@@ -12,10 +14,9 @@ from torchrl.envs import TransformedEnv
 
 from equievo import collectors
 from equievo.collectors import make_task_env, resolve_device
-from equievo.configs import Config, MethodConfig
-from equievo.envs.morphology import design_ops
-from equievo.modules import make_actor, make_critic
+from equievo.configs import Config
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
+from equievo.policy_loading import lrf_options, make_networks, make_side_networks  # noqa: F401  (the scripts' names)
 
 
 def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) -> TransformedEnv:
@@ -23,57 +24,6 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) 
     evolves (``evolve``, default ``method.evolve``; :func:`equievo.collectors.make_task_env`,
     which Ray workers call too)."""
     return make_task_env(cfg, num_envs, seed, evolve)
-
-
-def lrf_options(cfg: Config) -> dict:
-    """The geometric (LRF) network's sizes from ``network.*``: channels per layer, so the
-    layer count is their length."""
-    n = cfg.network
-    return {"lrf_vector_channels": tuple(n.vector_channels), "lrf_scalar_channels": tuple(n.scalar_channels)}
-
-
-def make_networks(
-    cfg: Config, env=None, method: MethodConfig | None = None, dims: dict | None = None
-) -> tuple[torch.nn.Module, torch.nn.Module]:
-    """Actor and critic of the configured method and ablation switches (no weight sharing).
-
-    Args:
-        cfg: the run's config (``network.*`` sizes, ``method.*`` switches).
-        env: env whose specs give the graph sizes (a single-agent task env).
-        method: the method to build (default ``cfg.method``; Ants Sumo passes each side's).
-        dims: explicit graph sizes ``num_scalars``, ``num_vectors``, ``attribute_dim``,
-            ``max_nodes`` instead of ``env``'s (Ants Sumo: one agent's graph).
-    """
-    m, n = (method if method is not None else cfg.method), cfg.network
-    dims = dict(dims or {})
-    actor = make_actor(
-        env,
-        method=m.name,
-        frame=m.actor_frame,
-        equi_actor=m.actor_frame != "none",
-        jsmlp=m.jsmlp,
-        structure_hidden=n.structure_hidden,
-        attribute_hidden=n.attribute_hidden,
-        control_hidden=n.control_hidden,
-        init_log_std=n.control_log_std,
-        attribute_init_log_std=n.attribute_log_std,
-        parity=n.parity,
-        **lrf_options(cfg),
-        **dims,
-    )
-    critic = make_critic(
-        env,
-        method=m.name,
-        frame=m.critic_frame,
-        equi_critic=m.critic_frame != "none",
-        gnn_hidden=n.value_hidden,
-        mlp_hidden=n.value_mlp,
-        parity=n.parity,
-        **lrf_options(cfg),
-        **{k: v for k, v in dims.items() if k in ("num_scalars", "num_vectors", "max_nodes")},
-    )
-    device = resolve_device(cfg.device)
-    return actor.to(device), critic.to(device)
 
 
 def configure_torch(cfg: Config) -> None:
@@ -126,8 +76,3 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
                 loss_sums[k] = loss_sums.get(k, 0.0) + float(v)
     return loss_sums, n_steps, skipped
 
-
-def make_side_networks(cfg: Config, method: MethodConfig, env) -> tuple[torch.nn.Module, torch.nn.Module]:
-    """One side's actor and critic (single-agent modules; they run on ``td["agents"][:, k]``)."""
-    dims = dict(env.base_env.graph_dims(), attribute_dim=design_ops.attribute_dim(cfg.task.attribute_mode))
-    return make_networks(cfg, method=method, dims=dims)
