@@ -2,7 +2,8 @@
 
 Every field of the config dataclasses is made with :func:`setting`, which stores its
 admissible values in the field's metadata: bounds (``ge``, ``gt``, ``le``, ``lt``), a
-set of ``choices``, a tuple ``length`` and an ``order`` between its two entries.
+set of ``choices``, a tuple ``length`` and an ``order`` between its two entries (and an
+optional ``help`` text, which ``--help`` shows instead of the docstring's).
 :func:`check_section` walks a section's fields and raises :class:`ConfigError` naming the
 dotted key, the expected range and the value received. Floats are always required to be
 finite, so ``task.goal_radius=nan`` is refused when the config is built.
@@ -32,6 +33,7 @@ def setting(
     choices: Sequence[Any] | None = None,
     length: int | None = None,
     order: Literal["<", "<="] | None = None,
+    help: str | None = None,
 ) -> Any:
     """A dataclass field with its admissible values in the metadata.
 
@@ -44,11 +46,14 @@ def setting(
         choices: the allowed values of a text field.
         length: the number of entries of a tuple field.
         order: ``"<"`` or ``"<="`` between the two entries of a ``(low, high)`` field.
+        help: the field's one-line help (``--help``); default: its entry in the
+            ``Attributes:`` section of its dataclass's docstring (:mod:`equievo.configs.help`).
 
     Returns:
         A ``dataclasses.field``.
     """
-    rules = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "length": length, "order": order}
+    rules = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "length": length, "order": order,
+             "help": help}
     return dataclasses.field(default=default, metadata={k: v for k, v in rules.items() if v is not None})
 
 

@@ -17,7 +17,8 @@ groups; ``variant=<name>`` applies one of the experiment variants
 ``<task>_<variant>_seed<seed>``), so a sweep over ``variant=`` is an experiment's grid; Hydra lists the valid options of an unknown one. The primary configs also set
 Hydra itself: no change of working directory, no ``outputs/`` or ``.hydra`` directory
 (``hydra.run.dir=.``, ``hydra.output_subdir=null``), logs to stdout only; runs write
-where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``.
+where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``; ``--help``
+lists every field with its help (:mod:`equievo.configs.help`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
+from equievo.configs.help import hydra_help_template
 from equievo.configs.schema import PRESET_NAMES, Config
 from equievo.configs.task import TASK_NAMES, TaskConfig
 from equievo.methods import METHOD_NAMES, METHODS
@@ -192,7 +194,7 @@ def primary_config(task: str) -> dict[str, Any]:
             {"variant": None},
             {"override hydra/job_logging": "stdout"},
         ],
-        "hydra": copy.deepcopy(dict(HYDRA_SETTINGS)),
+        "hydra": {**copy.deepcopy(dict(HYDRA_SETTINGS)), "help": {"template": hydra_help_template()}},
     }
 
 
