@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from equievo import collectors
+from equievo import collectors, policy_loading
 from equievo.collectors import resolve_device
 from equievo.configs import ConfigError, config_from_dict, make_config
 
@@ -53,7 +53,8 @@ def test_device_reaches_the_networks_and_the_collector(monkeypatch):
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"cpu"}
     assert seen["policy_device"] == seen["storing_device"] == torch.device("cpu")
 
-    monkeypatch.setattr(utils_train, "resolve_device", lambda name: torch.device("meta"))
+    monkeypatch.setattr(utils_train, "resolve_device", lambda name: torch.device("meta"))  # the collector's
+    monkeypatch.setattr(policy_loading, "resolve_device", lambda name: torch.device("meta"))  # the networks'
     actor, critic = utils_train.make_networks(cfg, env)
     utils_train.make_collector(cfg, env, actor, 1)
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"meta"}
