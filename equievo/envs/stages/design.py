@@ -26,7 +26,7 @@ from torchrl.envs.transforms import Transform
 from equievo import keys
 from equievo.envs.morphology import design_ops
 from equievo.envs.morphology.design_ops import AttributeBounds, AttributeMode, HipTemplate, StructureLimits
-from equievo.envs.morphology.tree import NODE_MASK_KEY
+from equievo.envs.morphology.tree import NODE_MASK_KEY, Morphology
 from equievo.envs.inputs import step_entry
 from equievo.episode import Stage, stage_from_counters
 
@@ -68,6 +68,63 @@ def group_shape(container: TensorDictBase | Composite, key: NestedKey) -> torch.
     """
     group = container.get(key[:-1], None) if isinstance(key, tuple) and len(key) > 1 else None
     return (group if group is not None else container).shape
+
+
+def grown_rest_heights(morphology: TensorDictBase, stage: StructureStage) -> torch.Tensor:
+    """``[B]`` rest heights (m) of the bodies ``stage`` grows from ``morphology`` when every
+    step adds a child to every node that may take one.
+
+    A new child copies its parent's bone (a root child takes the hip template), so adding
+    never raises a body's lowest point and removing never lowers it: this design is the
+    lowest-reaching one (up to ``max_nodes``), its rest height the most any design of these
+    rules reaches before the attribute stage scales the bones.
+    """
+    grown = morphology
+    for _ in range(stage.n_steps):
+        add = design_ops.structure_mask(grown, stage.limits)[..., design_ops.ADD]
+        grown, _ = design_ops.apply_structure(grown, add.to(torch.int64) * design_ops.ADD, stage.limits, stage.hip)
+    flat = grown.reshape(-1)
+    return torch.tensor([Morphology.from_tensordict(flat[i]).rest_height() for i in range(flat.numel())])
+
+
+def check_start_heights(stage: StructureStage, morphology: TensorDictBase, task) -> None:
+    """Refuses a start body and structure rules whose grown bodies cannot start inside the
+    task's ``height_bounds`` (their episodes would end at the first control step).
+
+    A task env starts control with the root at least ``start_lift`` above the body's rest
+    height; above ``height_bounds[1]`` it terminates at once. E.g. ``AntNavigation``'s
+    default body is the fixed ``ant``, whose ankles slope down: grown legs copy the slope
+    and rest at about 0.95 m, above the 0.8 m bound. Tasks without ``height_bounds`` (any
+    env that does not bound the root height) are not checked.
+
+    Args:
+        stage: the structure stage (its ``n_steps``, ``limits`` and ``hip``).
+        morphology: the start bodies, ``[B]``.
+        task: the base env (``height_bounds``, ``start_lift`` read when present), or ``None``.
+
+    Raises:
+        ValueError: naming the start body, the rules and the bound.
+    """
+    bounds = getattr(task, "height_bounds", None)
+    if bounds is None:
+        return
+    high, lift = float(bounds[1]), float(getattr(task, "start_lift", 0.0))
+    heights = grown_rest_heights(morphology, stage)
+    worst = int(heights.argmax())
+    if float(heights[worst]) + lift <= high:
+        return
+    body = Morphology.from_tensordict(morphology.reshape(-1)[worst])
+    limits = stage.limits
+    raise ValueError(
+        f"StructureStage: the start body of element {worst} ({body.num_nodes} nodes, rest height "
+        f"{body.rest_height():.2f} m) under the rules n_steps={stage.n_steps}, max_depth={limits.max_depth}, "
+        f"max_children={limits.max_children}, root_max_children={limits.root_max_children}, "
+        f"min_remove_depth={limits.min_remove_depth} grows bodies that rest at up to {float(heights[worst]):.2f} m; "
+        f"with start_lift={lift} they start above {type(task).__name__}'s height_bounds[1]={high} m and their "
+        f"episodes end at the first control step. Expected a design start such as morphology='four_leg' with "
+        f"root_max_children=0, min_remove_depth=2 (the paper's code) or morphology='atomic' with the defaults "
+        f"(equievo.envs.morphology.presets.START_STRUCTURE_RULES), or a higher height_bounds."
+    )
 
 
 class _DesignStage(Transform):
@@ -293,6 +350,7 @@ class StructureStage(_DesignStage):
     ) -> None:
         self.limits = StructureLimits(max_depth, max_children, root_max_children, min_remove_depth)
         self.hip = hip if hip is not None else HipTemplate()
+        self._start_checked = False
         self.mask_key = mask_key
         self.invalid_key = invalid_key
         super().__init__(
@@ -315,6 +373,9 @@ class StructureStage(_DesignStage):
         return design_ops.structure_mask(td.get(self.morphology_key), self.limits)
 
     def _reset_extra(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        if not self._start_checked:  # the first reset holds every element's start body
+            self._start_checked = True
+            check_start_heights(self, tensordict_reset.get(self.morphology_key), getattr(self.parent, "base_env", None))
         set_owned(tensordict_reset, self.mask_key, self._mask(tensordict_reset))
         zeros = torch.zeros(tensordict_reset.batch_size, dtype=torch.int64, device=tensordict_reset.device)
         set_owned(tensordict_reset, self.invalid_key, zeros)
