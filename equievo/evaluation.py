@@ -3,8 +3,9 @@
 ``evaluate_policy`` runs one episode per batch element with the policy's mean action
 (``ExplorationType.DETERMINISTIC``: Gaussian means, structure argmax) and reports the
 mean and standard deviation of return and goals reached. ``record_episode`` renders one
-episode offscreen, design stages included, to a list of RGB frames that ``save_video``
-writes as MP4 or GIF.
+episode offscreen, design stages included (each step held ``hold_frames`` frames), control
+through the tracking camera beside a camera that keeps body and goal in view, to a list of
+RGB frames that ``save_video`` writes as MP4 or GIF.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -113,6 +115,41 @@ def evaluate_policy(
     }
 
 
+#: Frames each design step is shown for in :func:`record_episode` (0.5 s at 30 fps).
+DESIGN_HOLD_FRAMES = 15
+#: The views :func:`record_episode` films control with.
+VIEWS = ("both", "goal", "track")
+
+
+def goal_camera(root: np.ndarray, goal: np.ndarray, fovy: float = 45.0, margin: float = 1.0) -> mujoco.MjvCamera:
+    """A free camera looking down at 50 degrees on the midpoint of ``root`` and ``goal``,
+    pulled back until both, and ``margin`` metres around each, are in its view.
+
+    Args:
+        root: the body's world position ``[3]``.
+        goal: the goal's world position ``[3]``.
+        fovy: the camera's vertical field of view in degrees (MuJoCo's default 45).
+        margin: metres kept in view around each point (the body's extent).
+    """
+    root, goal = np.asarray(root, dtype=np.float64), np.asarray(goal, dtype=np.float64)
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = [(root[0] + goal[0]) / 2, (root[1] + goal[1]) / 2, 0.3]
+    radius = float(np.linalg.norm(root[:2] - goal[:2])) / 2 + margin
+    camera.distance = max(3.0, 1.2 * radius / math.tan(math.radians(fovy) / 2))
+    camera.elevation = -50.0
+    camera.azimuth = 90.0
+    return camera
+
+
+def _pad_to(frame: np.ndarray, width: int) -> np.ndarray:
+    """``frame`` centred on a ``width``-wide grey canvas (the design frames of ``view="both"``)."""
+    canvas = np.full((frame.shape[0], width, 3), 64, dtype=np.uint8)
+    left = (width - frame.shape[1]) // 2
+    canvas[:, left:left + frame.shape[1]] = frame
+    return canvas
+
+
 @torch.no_grad()
 def record_episode(
     env: EnvBase,
@@ -124,39 +161,68 @@ def record_episode(
     every: int = 2,
     max_steps: int | None = None,
     on_design_step: Callable[[TensorDictBase, int], None] | None = None,
+    hold_frames: int = DESIGN_HOLD_FRAMES,
+    view: str = "both",
 ) -> tuple[list[np.ndarray], TensorDictBase]:
     """Renders element ``index``'s first episode with mean actions.
 
-    Design steps are shown as one frame each of the body being designed (its rest pose,
-    lifted above the floor); control steps every ``every``-th step.
+    Each design step is shown for ``hold_frames`` frames of the body being designed (its
+    rest pose, lifted above the floor); control steps every ``every``-th step, through
+    ``view``: ``"goal"`` a camera that keeps the body and the goal marker in view
+    (:func:`goal_camera`), ``"track"`` the agent's tracking camera, ``"both"`` the two side
+    by side (frames ``2 * width`` wide; the design frames centred on them). Tasks without
+    a goal (``keys.TARGET``) film control with the tracking camera in every view.
 
     Args:
         env: a (transformed) equievo task env.
         policy: the actor.
         index: which batch element to film.
-        width: frame width in pixels.
+        width: frame width in pixels (of each view).
         height: frame height in pixels.
         every: render every ``every``-th control step.
         max_steps: step limit (default: design steps + the env's ``max_steps``).
         on_design_step: optional callback ``(td, step)`` after each design step, e.g.
             to save a picture of the growing body.
+        hold_frames: frames per design step (default :data:`DESIGN_HOLD_FRAMES`, 0.5 s
+            at 30 fps).
+        view: one of :data:`VIEWS`.
+
+    Raises:
+        ValueError: naming ``hold_frames`` or ``view`` when out of range.
 
     Returns:
         ``(frames, last_td)``: the RGB frames (``uint8 [H, W, 3]``) and the final
         TensorDict of the episode (its morphology is the evolved body).
     """
+    if isinstance(hold_frames, bool) or not isinstance(hold_frames, int) or hold_frames < 1:
+        raise ValueError(f"record_episode argument 'hold_frames': expected an int >= 1, got {hold_frames!r}")
+    if view not in VIEWS:
+        raise ValueError(f"record_episode argument 'view': expected one of {list(VIEWS)}, got {view!r}")
     base = _base_env(env)
     frames: list[np.ndarray] = []
     td = env.reset()
     limit = _step_limit(td, env, max_steps)
     control_steps = 0
+    full_width = 2 * width if view == "both" else width
+
+    def control_frame(td: TensorDictBase) -> np.ndarray:
+        track = base.render(index, width=width, height=height) if view != "goal" else None
+        if view == "track" or keys.TARGET not in td.keys(True, True):
+            track = track if track is not None else base.render(index, width=width, height=height)
+            return _pad_to(track, full_width)
+        target = td[keys.TARGET][index].double().cpu().numpy()
+        root = target - td[keys.GOAL][index].double().cpu().numpy()  # GOAL: target minus root
+        overview = base.render(index, width=width, height=height, camera=goal_camera(root, target))
+        return overview if track is None else np.concatenate([track, overview], axis=1)
+
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(limit):
             stage = int(td[keys.STAGE][index])
             if stage != int(Stage.CONTROL):
-                frames.append(base.render_morphology(td[keys.MORPHOLOGY][index], width=width, height=height))
+                picture = base.render_morphology(td[keys.MORPHOLOGY][index], width=width, height=height)
+                frames.extend([_pad_to(picture, full_width)] * hold_frames)
             elif control_steps % every == 0:
-                frames.append(base.render(index, width=width, height=height))
+                frames.append(control_frame(td))
             td = env.step(policy(td))
             if stage != int(Stage.CONTROL) and on_design_step is not None:
                 on_design_step(td[keys.NEXT], step)

@@ -13,6 +13,9 @@ Arguments (``key=value``):
     seed: seed of the evaluation envs. Default 12345.
     video: also film one episode (design stages, then control). Default true.
     out: output directory. Default: ``<run dir>/eval`` next to the checkpoints.
+    hold_frames: video frames each design step is shown for. Default 15 (0.5 s at 30 fps).
+    view: the video's control view: ``both`` (the tracking camera beside a camera that
+        keeps body and goal in view), ``goal`` or ``track``. Default both.
 
 Writes into ``out``: ``eval.json`` (mean and standard deviation of return and goals
 reached, and every episode), ``episode.mp4`` (or ``.gif`` without an MP4 writer),
@@ -31,7 +34,7 @@ import imageio.v2 as imageio
 
 from equievo import keys
 from equievo.envs import Morphology
-from equievo.evaluation import evaluate_policy, record_episode, save_video
+from equievo.evaluation import DESIGN_HOLD_FRAMES, evaluate_policy, record_episode, save_video
 from equievo.policy_loading import load_policy
 from equievo.utils.checkpoint import load_checkpoint
 from equievo.configs import config_from_dict
@@ -48,6 +51,8 @@ ARGUMENTS = {
     "seed": ("12345", "seed of the evaluation envs"),
     "video": ("true", "also film one episode (design stages, then control)"),
     "out": ("", "output directory (default <run dir>/eval, next to the checkpoints)"),
+    "hold_frames": (str(DESIGN_HOLD_FRAMES), "video frames each design step is shown for (at 30 fps)"),
+    "view": ("both", "control view of the video: both (tracking | body and goal), goal or track"),
 }
 DEFAULTS = {k: d for k, (d, _) in ARGUMENTS.items()}
 USAGE = "usage: evaluate.py checkpoint=<path> [key=value ...]"
@@ -96,7 +101,8 @@ def main(argv: list[str]) -> dict:
             image = base.render_morphology(td[keys.MORPHOLOGY][0], width=480, height=360)
             imageio.imwrite(out / f"design_step_{step:02d}.png", image)
 
-        frames, last = record_episode(film_env, actor, on_design_step=picture)
+        frames, last = record_episode(film_env, actor, on_design_step=picture, hold_frames=int(args["hold_frames"]),
+                                      view=args["view"])
         result["video"] = str(save_video(frames, out / "episode.mp4", fps=30))
         body = Morphology.from_tensordict(last[keys.MORPHOLOGY][0])
         imageio.imwrite(out / "morphology.png", base.render_morphology(body, width=480, height=360))
