@@ -50,7 +50,8 @@ from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
 from equievo.utils.threads import intra_op_threads
 from train_sumo import main as train_sumo_main
-from utils_train import configure_torch, make_collector, make_env, make_networks, make_objective, optimise
+from utils_train import (configure_torch, evaluate_during_training, log_episode_video, make_collector, make_env,
+                         make_networks, make_objective, optimise)
 
 log = logging.getLogger("equievo.train")
 
@@ -150,6 +151,8 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
             save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
         if iteration % cfg.logging.checkpoint_every == 0 or offset + 1 == iterations:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
+        if cfg.logging.eval_every and iteration % cfg.logging.eval_every == 0 and iteration < c.iterations:
+            log_metrics(logger, evaluate_during_training(cfg, actor, iteration), iteration)  # RNG restored
         t_collect = time.perf_counter()
     bar.close()
     collector.shutdown()
@@ -164,6 +167,8 @@ def main(argv: list[str] | None = None, *, cfg: Config | None = None, checkpoint
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
     (run_dir / "eval.json").write_text(json.dumps(result, indent=2))
     log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
+    if cfg.logging.log_video:
+        log_episode_video(cfg, logger, actor, c.iterations)
     eval_env.close()
     env.close()
     log.info("evaluation: %s", result)

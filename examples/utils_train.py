@@ -9,14 +9,21 @@ the networks by the library's ``equievo.policy_loading.make_networks`` / ``make_
 
 from __future__ import annotations
 
+import logging
+
+import numpy as np
 import torch
 from torchrl.envs import TransformedEnv
 
 from equievo import collectors
 from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import Config
+from equievo.evaluation import evaluate_policy, record_episode
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.policy_loading import lrf_options, make_networks, make_side_networks  # noqa: F401  (the scripts' names)
+from equievo.utils.checkpoint import get_rng_states, set_rng_states
+
+log = logging.getLogger("equievo.train")
 
 
 def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) -> TransformedEnv:
@@ -76,3 +83,38 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
                 loss_sums[k] = loss_sums.get(k, 0.0) + float(v)
     return loss_sums, n_steps, skipped
 
+
+
+def evaluate_during_training(cfg: Config, actor, iteration: int) -> dict[str, float]:
+    """The ``logging.eval_every`` evaluation: ``logging.eval_episodes`` deterministic episodes
+    (:func:`equievo.evaluation.evaluate_policy`) on an env of their own seed, as
+    ``eval/<name>`` scalars. The RNG states are restored afterwards, so the training run
+    draws exactly what it draws without it."""
+    rng = get_rng_states()
+    try:
+        env = make_env(cfg, cfg.logging.eval_episodes, cfg.seed + 10_000)  # the final evaluation's episodes
+        try:
+            result = evaluate_policy(env, actor)
+        finally:
+            env.close()
+    finally:
+        set_rng_states(rng)
+    return {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}
+
+
+def log_episode_video(cfg: Config, logger, actor, step: int, fps: int = 30) -> None:
+    """``logging.log_video``: films one deterministic episode (design steps held, then control;
+    :func:`equievo.evaluation.record_episode`) and sends it as ``eval/video`` (``[1, T, 3, H, W]``
+    uint8) to every backend of ``logger``; a backend that refuses it is named in a warning."""
+    env = make_env(cfg, 1, cfg.seed + 20_000)
+    try:
+        frames, _ = record_episode(env, actor, hold_frames=fps // 2)
+    finally:
+        env.close()
+    video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).unsqueeze(0).contiguous()
+    for sink in getattr(logger, "loggers", (logger,)):
+        try:
+            sink.log_video("eval/video", video, step=step, fps=fps)
+        except Exception as error:  # a backend's optional video dependency (moviepy, ...) missing
+            log.warning("logging.log_video: %s could not log the video (%s: %s)", type(sink).__name__,
+                        type(error).__name__, error)

@@ -238,7 +238,17 @@ class LoggingConfig:
         wandb_entity: wandb entity (user or team; empty: the account's default).
         checkpoint_every: iterations between checkpoints (one is always written at the end).
         progress_bar: show a tqdm progress bar.
-        eval_episodes: deterministic evaluation episodes at the end.
+        eval_episodes: deterministic evaluation episodes at the end (and at each
+            ``eval_every``).
+        eval_every: iterations between deterministic evaluations during training (0, the
+            default: only the final one; an evaluation runs ``eval_episodes`` whole
+            episodes, as long as a few iterations of a small preset). Logged under
+            ``eval/`` at that iteration; the evaluation env has its own seed and the RNG
+            states are restored, so the trained weights do not change. ``examples/train.py``
+            (single-agent tasks).
+        log_video: also film one deterministic episode after the final evaluation and send
+            it to the loggers (``eval/video``: the CSV logger's ``videos/``, W&B,
+            TensorBoard; a backend that cannot take it is named in a warning).
     """
 
     backend: Any = ("csv",)  # a name or a list of names: Hydra takes both (normalised below)
@@ -252,6 +262,8 @@ class LoggingConfig:
     checkpoint_every: int = setting(10, ge=1)
     progress_bar: bool = True
     eval_episodes: int = setting(5, ge=1)
+    eval_every: int = setting(0, ge=0)
+    log_video: bool = False
 
     def __post_init__(self) -> None:
         names = [self.backend] if isinstance(self.backend, str) else list(self.backend)
