@@ -152,7 +152,7 @@ def checkpoint_methods(cfg: Config, checkpoint: Mapping) -> list[MethodConfig]:
         return [cfg.method]
     configured = cfg.selfplay.side_methods(cfg.method)
     names = list(checkpoint.get("methods", [m.name for m in configured]))
-    return [m if m.name == name else MethodConfig(**METHODS[name]) for m, name in zip(configured, names)]
+    return [m if m.name == name else MethodConfig(**METHODS[name]) for m, name in zip(configured, names, strict=True)]
 
 
 def load_policy(
@@ -202,7 +202,7 @@ def load_policy(
         actors, critics = [], []
         actor_states = state["actors"] if two_sided else [state["actor"]]
         critic_states = state.get("critics", [None] * len(actor_states)) if two_sided else [state.get("critic")]
-        for method, actor_state, critic_state in zip(methods, actor_states, critic_states):
+        for method, actor_state, critic_state in zip(methods, actor_states, critic_states, strict=True):
             actor, critic = make_networks(cfg, None if dims is not None else env, method, dims, device=device)
             actor.load_state_dict(actor_state)
             if critic_state is not None:

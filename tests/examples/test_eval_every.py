@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
 
 from equievo.utils.checkpoint import load_checkpoint
-
-import train  # noqa: E402  (examples/, see conftest.py)
 
 TINY = ["preset=tiny", "collector.num_threads=1", "collector.iterations=3"]
 RUN = "ant_navigation_equievo_seed0"
@@ -36,8 +35,8 @@ def test_the_evaluation_restores_the_rng_states_it_draws_from(monkeypatch):
     import random
 
     import numpy as np
-
     import utils_train  # noqa: E402
+
     from equievo.configs import make_config
 
     def drawing(env, actor):  # an evaluation that draws from every global generator

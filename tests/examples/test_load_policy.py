@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import pytest
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
+import train_sumo  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from utils_train import make_env, make_networks  # noqa: E402
 
 import equievo
 from equievo.configs import config_from_dict
 from equievo.policy_loading import CheckpointKindError
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
-
-import train  # noqa: E402  (examples/, see conftest.py)
-import train_sumo  # noqa: E402
-from utils_train import make_env, make_networks  # noqa: E402
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
 
@@ -73,7 +72,8 @@ def test_load_policy_on_a_chosen_device_and_from_a_dict(tiny_run):
 def test_a_checkpoint_of_another_kind_is_named(tmp_path):
     path = tmp_path / "optim.pt"
     save_checkpoint(path, {"optimizers": [], "iteration": 3})
-    with pytest.raises(CheckpointKindError, match=r"expected the keys 'config' and 'actor'.*got keys \['iteration', 'optimizers'\]"):
+    expected = r"expected the keys 'config' and 'actor'.*got keys \['iteration', 'optimizers'\]"
+    with pytest.raises(CheckpointKindError, match=expected):
         equievo.load_policy(path)
 
 

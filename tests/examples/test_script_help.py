@@ -43,7 +43,7 @@ def test_train_help_lists_every_config_field_with_its_docstring_help():
     rows = field_help()
     assert len(rows) > 60 and all(help_ for _, _, _, help_ in rows), [k for k, _, _, h in rows if not h]
     lines = text.splitlines()
-    for key, default, rules, help_ in rows:
+    for key, default, _rules, help_ in rows:
         at = next((i for i, line in enumerate(lines) if line.startswith(f"  {key}={default}")), None)
         assert at is not None, key
         assert " ".join(line.strip() for line in lines[at + 1:at + 4]).startswith(help_.split(" ")[0]), key
