@@ -20,7 +20,7 @@ RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
               ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
               ("collector", "worker_cpus"): 1.0, ("logging", "wandb_group"): "", ("logging", "wandb_tags"): [],
-              ("logging", "wandb_entity"): ""}
+              ("logging", "wandb_entity"): "", ("logging", "eval_every"): 0, ("logging", "log_video"): False}
 #: Fields whose stored form changed since: (section, field) -> the old value's new form.
 CHANGED_FIELDS = {("logging", "backend"): lambda old: [old] if isinstance(old, str) else old}
 #: Fields the fixture has and the schema dropped since (read back without them).
