@@ -52,7 +52,8 @@ from equievo.utils.metrics import EpisodeStatistics, time_metrics
 from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 from train_sumo import main as train_sumo_main
-from utils_train import configure_torch, make_collector, make_env, make_networks, make_objective, optimise
+from utils_train import (configure_torch, evaluate_during_training, log_episode_video, make_collector, make_env,
+                         make_networks, make_objective, optimise)
 
 log = logging.getLogger("equievo.train")
 
@@ -159,6 +160,8 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
             save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
         if iteration % cfg.logging.checkpoint_every == 0 or offset + 1 == iterations:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
+        if cfg.logging.eval_every and iteration % cfg.logging.eval_every == 0 and iteration < c.iterations:
+            log_metrics(logger, evaluate_during_training(cfg, actor, iteration), iteration)  # RNG restored
         t_collect = time.perf_counter()
     bar.close()
     collector.shutdown()
@@ -172,6 +175,8 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     result = evaluate_policy(eval_env, actor)
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name)
     log_metrics(logger, {f"eval/{k}": v for k, v in result.items() if isinstance(v, float)}, c.iterations)
+    if cfg.logging.log_video:
+        log_episode_video(cfg, logger, actor, c.iterations)
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))  # last: the run is done
     eval_env.close()
     env.close()

@@ -22,7 +22,8 @@ NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"
               ("collector", "worker_cpus"): 1.0, ("logging", "wandb_group"): "", ("logging", "wandb_tags"): [],
               ("logging", "wandb_entity"): "", ("task", "friction_cone"): "pyramidal",
               ("network", "plain_network"): "mlp", ("selfplay", "side_samples"): "full",
-              ("selfplay", "opponent_draw"): "episode", ("ppo", "advantage_scope"): "batch"}
+              ("selfplay", "opponent_draw"): "episode", ("ppo", "advantage_scope"): "batch",
+              ("logging", "eval_every"): 0, ("logging", "log_video"): False}
 #: Fields whose stored form changed since: (section, field) -> the old value's new form.
 CHANGED_FIELDS = {("logging", "backend"): lambda old: [old] if isinstance(old, str) else old}
 #: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
