@@ -92,6 +92,12 @@ def check_task(cfg: Config) -> Config:
         raise ValueError(f"task.name: train_sumo trains {TASK!r}, got {cfg.task.name!r}")
     if cfg.collector.kind != "local":  # the dense weight and the opponents are set on this process's env
         raise ConfigError(f"collector.kind: Ants Sumo collects locally, expected 'local', got {cfg.collector.kind!r}.")
+    if cfg.logging.eval_every:  # train.py's periodic evaluation; Sumo's evaluation is its final match series
+        raise ConfigError(f"logging.eval_every: Ants Sumo evaluates by its final matches, expected 0, "
+                          f"got {cfg.logging.eval_every}.")
+    if cfg.logging.log_video:
+        raise ConfigError("logging.log_video: Ants Sumo films its matches with examples/tournament.py video=true, "
+                          "expected false, got true.")
     return cfg
 
 
