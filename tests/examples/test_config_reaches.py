@@ -273,7 +273,7 @@ def test_advantage_standardisation_scope(monkeypatch):
         cfg = make_config(BASE + overrides)
         loss = _objective(overrides)[0]
         got = []
-        monkeypatch.setattr(train, "ppo_update", lambda l, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1])
+        monkeypatch.setattr(utils_train, "ppo_update", lambda l, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1])
         adv = torch.arange(cfg.collector.frames_per_batch, dtype=torch.float32)[:, None] * 3.0 + 7.0
         flat = TensorDict({keys.ADVANTAGE: adv}, batch_size=[adv.shape[0]])
         train.optimise(cfg, None, None, flat)

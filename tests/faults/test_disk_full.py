@@ -23,12 +23,12 @@ from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
 
 PLAIN = ["preset=tiny", "method=plain", "collector.num_threads=1"]
 #: The tmpfs's size: room for a tiny run's first checkpoints and logs.
-SIZE = "4m"
+SIZE = "16m"
 
 
 @pytest.fixture
 def disk(tmp_path):
-    """A 4 MiB tmpfs mounted at ``tmp_path / "disk"``, unmounted afterwards."""
+    """A 16 MiB tmpfs mounted at ``tmp_path / "disk"``, unmounted afterwards."""
     mount = tmp_path / "disk"
     mount.mkdir()
     if shutil.which("mount") is None:

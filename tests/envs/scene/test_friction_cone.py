@@ -16,7 +16,7 @@ from equievo.envs import AntNavigation, compile_scene, preset
 from equievo.envs.scene.builder import SceneOptions
 from equievo.testing.mirror import mirror_morphology, mirror_state, vertical_mirror
 
-N = 12
+N = 16
 STEPS = 120  # control steps
 FRAME_SKIP = 5
 
