@@ -34,7 +34,8 @@ from equievo.channels import NUM_SCALARS, NUM_VECTORS, channel_parity
 from equievo.methods import FRAMES, METHOD_NAMES, Frame, Method
 from equievo.modules.actor import CoEvolutionActor
 from equievo.modules.critic import CoEvolutionCritic
-from equievo.modules.flat_mlp import FlatMLPActor, FlatMLPCritic
+from equievo.modules.flat_mlp import FlatMLPActor
+from equievo.modules.flat_mlp_critic import FlatMLPCritic
 from equievo.modules.frames import GoalFrame, HeadingFrame, IdentityFrame, LocalReferenceFrame
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.pseudo import PseudoChannels

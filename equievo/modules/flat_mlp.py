@@ -6,7 +6,7 @@ graph network: the control mean is an MLP (tanh, ``control_mlp: [64, 128, 64]``)
 flattened observation of all bodies, with a linear output scaled by 0.1 at
 initialisation, and the value an MLP (tanh, ``mlp: [64, 64, 64]``) with a linear output
 scaled by 0.1 (``custom/models/dev_actor.py``, ``dev_critic.py``; widths from its yaml).
-:class:`FlatMLPActor` and :class:`FlatMLPCritic` are those networks on equievo's
+:class:`FlatMLPActor` and :class:`~equievo.modules.flat_mlp_critic.FlatMLPCritic` are those networks on equievo's
 observation: the per-node features the plain GNN reads (``inputs.node_features`` with
 the identity frame: scalars, world-frame vectors, the stage one-hot; zero on padding)
 of all ``N`` node rows, concatenated. The actor keeps :class:`CoEvolutionActor`'s
@@ -171,47 +171,4 @@ class FlatMLPActor(CoEvolutionActor):
         self._register_load_state_dict_pre_hook(_sequence_state_dict_keys)
 
 
-class FlatMLPCritic(TensorDictModuleBase):
-    """``V = MLP(flattened state)`` (module docstring); writes ``keys.STATE_VALUE`` ``[..., 1]``.
-
-    Args:
-        num_scalars: ``S``.
-        num_vectors: ``C``.
-        max_nodes: ``N``.
-        hidden: MLP widths (the code: (64, 64, 64)).
-        normalizer: optional ``GraphObsNormalizer``.
-    """
-
-    def __init__(
-        self,
-        num_scalars: int,
-        num_vectors: int,
-        max_nodes: int,
-        hidden: tuple[int, ...] = VALUE_HIDDEN,
-        normalizer: GraphObsNormalizer | None = None,
-    ) -> None:
-        super().__init__()
-        self.in_keys = [k for k in _IN_KEYS if k != keys.STRUCTURE_MASK]
-        self.out_keys = [keys.STATE_VALUE]
-        self.max_nodes = max_nodes
-        self.normalizer = normalizer
-        self.mlp = tanh_mlp(max_nodes * (num_scalars + 3 * num_vectors + NUM_STAGES), tuple(hidden), 1)
-
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        """Writes ``keys.STATE_VALUE``."""
-        flat = td.reshape(-1) if td.batch_dims != 1 else td
-        x, node_mask = flat_features(flat, self.normalizer)
-        if node_mask.shape[1] != self.max_nodes:
-            raise ValueError(f"{keys.NODE_MASK}: expected {self.max_nodes} node rows (max_nodes), got {node_mask.shape[1]}")
-        td.set(keys.STATE_VALUE, self.mlp(x).reshape(*td.batch_size, 1))
-        return td
-
-    @torch.no_grad()
-    def update_normalizer(self, td: TensorDictBase) -> None:
-        """Feeds a batch of observations to the normaliser (no-op without one)."""
-        if self.normalizer is not None:
-            raw = read_graph(td)
-            self.normalizer.update(raw.scalars, raw.vectors, raw.positions, raw.goal, raw.node_mask)
-
-
-__all__ = ["FlatMLPActor", "FlatMLPCritic", "FlatMLPHeads", "POLICY_HIDDEN", "VALUE_HIDDEN", "tanh_mlp"]
+__all__ = ["FlatMLPActor", "FlatMLPHeads", "POLICY_HIDDEN", "VALUE_HIDDEN", "flat_features", "tanh_mlp"]

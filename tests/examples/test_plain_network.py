@@ -11,7 +11,8 @@ from equievo.envs import AntNavigation
 from equievo.modules.actor import StageHeads
 from equievo.modules.critic import CoEvolutionCritic
 from equievo.modules.factories import make_actor, make_critic
-from equievo.modules.flat_mlp import FlatMLPActor, FlatMLPCritic, FlatMLPHeads
+from equievo.modules.flat_mlp import FlatMLPActor, FlatMLPHeads
+from equievo.modules.flat_mlp_critic import FlatMLPCritic
 
 import train  # noqa: E402  (examples/, see conftest.py)
 
