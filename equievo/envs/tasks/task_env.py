@@ -27,14 +27,20 @@ A task subclass sets ``reward_terms`` and overrides the hooks:
   ``[B, ...]`` copies.
 
 Per-episode state travels in the TensorDict, as TorchRL's own envs keep theirs
-(``equievo.envs.tasks.task_state``): the task state under ``keys.TASK`` and the episode
-counters are in the observation and the state spec and are read back from each step's
-input, so an env stepped from a TensorDict continues from what that TensorDict says.
-The physics state (MuJoCo ``qpos``/``qvel``) stays in the simulator, as in TorchRL's
-MuJoCo envs. The generator, design rebuilds, ``observe``, ``render`` and the masked
-control and end reasons of a step are ``equievo.envs.tasks.scene_env.BatchedSceneEnv``'s
-(shared with Ants Sumo); pictures of a morphology and MJCF export:
-``equievo.envs.tasks.task_views``; compiled models and observation statics per design:
+(docs/design.md §4): the task state under ``keys.TASK`` (default the world target
+``keys.TARGET``; a task adds entries by extending ``_task_state_specs`` and
+``_task_state``) and the episode counters ``keys.CONTROL_STEPS`` and
+``keys.GOALS_REACHED`` are in the observation and the state spec, written in every
+output and read back from each step's input (``_load_carried_state``), so an env
+stepped from a TensorDict continues from what that TensorDict says. The env's
+attributes are copies of the last output, used only where the input lacks an entry;
+``set_state`` places a body explicitly (tests, demos) and returns the observation that
+carries the new state. The physics state (MuJoCo ``qpos``/``qvel``) stays in the
+simulator, as in TorchRL's MuJoCo envs. The generator, design rebuilds, ``observe``,
+``render`` and the masked control and end reasons of a step are
+``equievo.envs.tasks.scene_env.BatchedSceneEnv``'s (shared with Ants Sumo); pictures
+of a morphology (``render_morphology``) and MJCF export (``morphology_to_mjcf``) are
+this class's user helpers; compiled models and observation statics per design:
 ``equievo.envs.scene.model_cache``.
 """
 
@@ -48,10 +54,11 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Composite
+from tensordict.utils import NestedKey
+from torchrl.data import Composite, TensorSpec, Unbounded
 
 from equievo import keys
-from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.scene.builder import SceneOptions, compile_scene, to_mjcf
 from equievo.envs.scene.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
 from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
 from equievo.envs.morphology.observation import BodyState, graph_observation_from_statics, rest_pose_state
@@ -68,15 +75,13 @@ from equievo.envs.inputs import (
     step_entry,
 )
 from equievo.envs.tasks.specs import task_specs
-from equievo.envs.tasks.task_state import TaskState
-from equievo.envs.tasks.task_views import SceneViews
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
 _MODEL_CACHE_SIZE = 256
 
 
-class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
+class MorphologyTaskEnv(BatchedSceneEnv):
     """Batched morphology-conditioned MuJoCo task (base class; see the module docstring).
 
     Args:
@@ -222,6 +227,95 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
     def _target_position(self) -> torch.Tensor:
         """``[B, 3]`` world position of the task target (read into ``GOAL``)."""
         return self._target
+
+    def _task_state_specs(self) -> dict[NestedKey, TensorSpec]:
+        """Specs of the per-episode task state under ``keys.TASK`` (default: the target)."""
+        return {keys.TARGET: Unbounded(shape=(self.batch_size[0], 3), dtype=torch.float32)}
+
+    def _task_state(self) -> dict[NestedKey, torch.Tensor]:
+        """The env's copies of the ``_task_state_specs`` entries (``[B, ...]``, same numel)."""
+        return {keys.TARGET: self._target}
+
+    # ------------------------------------------------------------------ carried state
+    def _carried_state(self) -> dict[NestedKey, torch.Tensor]:
+        """Every entry the step input carries back: the task state and the episode counters."""
+        return {**self._task_state(), keys.CONTROL_STEPS: self._steps, keys.GOALS_REACHED: self._goals_reached}
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the carried state back from a step's input into the env's copies.
+
+        Raises:
+            ValueError: an entry of the wrong size (names the key and both shapes).
+        """
+        for key, copy in self._carried_state().items():
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            if value.numel() != copy.numel():
+                expected = list(self.state_spec[key].shape)
+                raise ValueError(f"{key}: expected shape {expected}, got {list(value.shape)}")
+            value = value.detach().reshape(copy.shape).cpu()
+            if key == keys.TARGET:
+                moved = (value != copy).any(-1).nonzero().squeeze(-1).tolist()
+                copy.copy_(value)
+                self._move_goal_markers(moved)
+            else:
+                copy.copy_(value)
+
+    def set_state(
+        self,
+        index: int,
+        root_position: Sequence[float],
+        root_quaternion: Sequence[float],
+        joint_position: np.ndarray | None = None,
+        target: Sequence[float] | None = None,
+    ) -> TensorDict:
+        """Sets element ``index``'s physics state explicitly (tests, demos) and returns the observation.
+
+        The task state that depends on the body and the target (the navigation tasks'
+        ``keys.TARGET_DISTANCE``) is recomputed, so the next step's reward measures
+        progress from this state. The returned observation carries it: step with that
+        TensorDict (a TensorDict observed before this call carries a distance from the
+        old body state, which the navigation tasks refuse with a ``ValueError``).
+
+        Args:
+            index: batch element.
+            root_position: root xyz (world).
+            root_quaternion: root orientation, wxyz.
+            joint_position: ``[N, 3]`` hinge angles (padding ignored); ``None``: zeros.
+            target: world target position; ``None``: unchanged.
+
+        Returns:
+            The observation TensorDict of the whole batch.
+        """
+        data, idx = self._physics.datas[index], self._physics.indices[index]
+        adr = idx.root_qpos_adr
+        data.qpos[adr : adr + 3] = np.asarray(root_position, dtype=np.float64)
+        data.qpos[adr + 3 : adr + 7] = np.asarray(root_quaternion, dtype=np.float64)
+        data.qvel[:] = 0.0
+        valid = idx.qpos_adr >= 0
+        data.qpos[idx.qpos_adr[valid]] = 0.0 if joint_position is None else np.asarray(joint_position)[valid]
+        if target is not None:
+            self._target[index] = torch.as_tensor(target, dtype=torch.float32)
+        self._physics.forward([index])
+        self._on_target_changed([index])
+        return self.observe()
+
+    def _on_target_changed(self, ids: Sequence[int]) -> None:
+        """Called after the targets or root positions of elements ``ids`` changed.
+
+        Moves their goal markers to their targets (rendering only); a task that keeps
+        state derived from the target (a previous distance) extends it.
+        """
+        self._move_goal_markers(ids)
+
+    def _move_goal_markers(self, ids: Sequence[int]) -> None:
+        """Moves the goal markers of elements ``ids`` to their targets (rendering only)."""
+        for i in ids:
+            mocap = int(self._goal_mocap[i])
+            if mocap >= 0:
+                goal = self._target[i].tolist()
+                self._physics.datas[i].mocap_pos[mocap] = (goal[0], goal[1], self.scene_options.goal_size)
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
@@ -424,6 +518,46 @@ class MorphologyTaskEnv(SceneViews, TaskState, BatchedSceneEnv):
         return self._output(state, rest, terms, (terminated, truncated))
 
     # ------------------------------------------------------------------ user helpers
+    def render_morphology(
+        self,
+        morphology: Morphology | TensorDictBase,
+        width: int = 320,
+        height: int = 240,
+        camera: int | str | mujoco.MjvCamera | None = None,
+    ) -> np.ndarray:
+        """Renders a morphology standing at rest in the task scene (design stages, pictures).
+
+        Args:
+            morphology: a ``Morphology`` or one row of ``keys.MORPHOLOGY`` (batch ``[]``).
+            width: image width in pixels.
+            height: image height in pixels.
+            camera: camera id, name or ``MjvCamera``; ``None`` for the agent's tracking camera.
+
+        Returns:
+            ``uint8 [height, width, 3]`` RGB image.
+
+        Raises:
+            MorphologyError: if the morphology does not compile.
+        """
+        if isinstance(morphology, TensorDictBase):
+            key, morphology = content_key(morphology), Morphology.from_tensordict(morphology)
+        else:
+            key = content_key(morphology.to_tensordict(self.max_nodes))
+        model, index, _ = self._compile_cached(morphology, key)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)  # tracking cameras need the subtree centres of mass
+        return self._renderer.render(
+            model, data, width=width, height=height, camera=index.camera_id if camera is None else camera
+        )
+
+    def morphology(self, index: int) -> Morphology:
+        """The current morphology of element ``index`` (as used by its model)."""
+        return Morphology.from_tensordict(self._morph[index])
+
+    def morphology_to_mjcf(self, index: int = 0) -> str:
+        """MJCF XML of element ``index``'s current (possibly evolved) morphology in the task scene."""
+        return to_mjcf([self.morphology(index)], self.scene_options, max_nodes=self.max_nodes)
+
     @property
     def vector_channel_names(self) -> tuple[str, ...]:
         """Name of each ``keys.NODE_VECTORS`` channel (``equievo.channels.VECTOR_LAYOUT``)."""

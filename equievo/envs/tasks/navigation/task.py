@@ -14,7 +14,7 @@ and ``goals`` to the constructor, and provides:
   previous distance is still ``_prev_distance``);
 * ``_draw_goals(ids, root)``: draws new goals for elements ``ids`` around ``root [k, 3]``
   and restarts their distance measure;
-* ``_on_target_changed(ids)`` (``TaskState``'s hook): restarts the distance measure after
+* ``_on_target_changed(ids)`` (``MorphologyTaskEnv``'s hook): restarts the distance measure after
   ``set_state`` or a carried target moved a body or a goal.
 
 How the two tasks measure a restarted distance differs (Ant in float64 from the root in

@@ -500,3 +500,45 @@ def test_attribute_stage_scale_amplitudes_come_from_the_bounds():
     torch.testing.assert_close(nxt[(keys.AGENTS, *keys.RADIUS)][0, :, 2], torch.full((2,), 0.08 * 1.3))
     torch.testing.assert_close(nxt[(keys.AGENTS, *keys.GEAR)][0, :, 2, 0], torch.full((2,), 150 * 1.3))
     env.close()
+
+
+# ---------------------------------------------------------------------------- carried state (docs/design.md §6)
+# The step count and the arena radius travel in the TensorDict, as the navigation tasks' goal does.
+
+
+def _sumo_twins(**kwargs):
+    envs = [AntsSumo(batch_size=[2], seed=0, max_nodes=14, num_threads=1, **kwargs) for _ in range(2)]  # 13-node ant
+    tds = [env.reset() for env in envs]
+    for td in tds:
+        td.set(keys.AGENT_ACTION, torch.zeros(2, 2, 14, 3))
+    return envs, tds
+
+
+def test_sumo_state_is_declared():
+    (env, _), _ = _sumo_twins()
+    keys_ = set(env.state_spec.keys(True, True))
+    assert {keys.AGENT_CONTROL_STEPS, keys.ARENA_RADIUS} <= keys_
+
+
+def test_sumo_arena_radius_follows_the_tensordict():
+    (edited_env, twin_env), (edited, twin) = _sumo_twins()
+    radius = edited[keys.ARENA_RADIUS].clone()
+    radius[0] = 0.3  # both agents start outside a 0.3 m ring
+    edited.set(keys.ARENA_RADIUS, radius)
+    out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
+    assert out[keys.TERMINATED][:, 0].tolist() == [True, False]
+    assert out[keys.ARENA_RADIUS][0, 0].item() == pytest.approx(0.3)
+    model, _, scene = edited_env.scene(0)
+    assert model.geom_size[scene.arena_geom_id][0] == pytest.approx(0.3)  # the physics follows too
+    assert ref[keys.TERMINATED][:, 0].tolist() == [False, False]  # negative control
+
+
+def test_sumo_draw_follows_the_tensordict_step_count():
+    (edited_env, twin_env), (edited, twin) = _sumo_twins(max_steps=50)
+    steps = edited[keys.AGENT_CONTROL_STEPS].clone()
+    steps[0] = 49
+    edited.set(keys.AGENT_CONTROL_STEPS, steps)
+    out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
+    assert out[keys.TRUNCATED][:, 0].tolist() == [True, False]
+    assert out[keys.AGENT_CONTROL_STEPS][:, 0, 0].tolist() == [50, 1]
+    assert ref[keys.TRUNCATED][:, 0].tolist() == [False, False]  # negative control

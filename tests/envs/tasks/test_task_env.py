@@ -1,11 +1,11 @@
-"""Per-episode task state travels in the TensorDict (docs/design.md §4, §6).
+"""``MorphologyTaskEnv``'s per-episode task state travels in the TensorDict (docs/design.md §4).
 
 The navigation envs write the goal (``keys.TARGET``), the distance the next step's
 progress is measured from (``keys.TARGET_DISTANCE``) and the episode counters on reset
-and step, declare them in the state spec, and read them back from the step's input;
-Ants Sumo does the same with its step count and arena radius. Each test edits an entry
-of the TensorDict and checks that the next step follows the edit, beside an unedited
-twin (the negative control: the same env, same seed, same actions).
+and step, declare them in the state spec, and read them back from the step's input
+(Ants Sumo's step count and arena radius: ``tests/envs/tasks/sumo/test_sumo.py``). Each
+test edits an entry of the TensorDict and checks that the next step follows the edit,
+beside an unedited twin (the negative control: the same env, same seed, same actions).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
-from equievo.envs import AntNavigation, AntsSumo, HumanoidNavigation
+from equievo.envs import AntNavigation, HumanoidNavigation
 from equievo.episode import EndReason
 
 N = 20
@@ -177,44 +177,3 @@ def test_parallel_env_workers_follow_the_parent_tensordict():
         assert out[keys.GOALS_REACHED].flatten().tolist() == [1, 0]  # worker 1: negative control
     finally:
         env.close()
-
-
-# --- Ants Sumo: the step count and the arena radius --------------------------------
-
-
-def _sumo_twins(**kwargs):
-    envs = [AntsSumo(batch_size=[2], seed=0, max_nodes=14, num_threads=1, **kwargs) for _ in range(2)]  # 13-node ant
-    tds = [env.reset() for env in envs]
-    for td in tds:
-        td.set(keys.AGENT_ACTION, torch.zeros(2, 2, 14, 3))
-    return envs, tds
-
-
-def test_sumo_state_is_declared():
-    (env, _), _ = _sumo_twins()
-    keys_ = set(env.state_spec.keys(True, True))
-    assert {keys.AGENT_CONTROL_STEPS, keys.ARENA_RADIUS} <= keys_
-
-
-def test_sumo_arena_radius_follows_the_tensordict():
-    (edited_env, twin_env), (edited, twin) = _sumo_twins()
-    radius = edited[keys.ARENA_RADIUS].clone()
-    radius[0] = 0.3  # both agents start outside a 0.3 m ring
-    edited.set(keys.ARENA_RADIUS, radius)
-    out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
-    assert out[keys.TERMINATED][:, 0].tolist() == [True, False]
-    assert out[keys.ARENA_RADIUS][0, 0].item() == pytest.approx(0.3)
-    model, _, scene = edited_env.scene(0)
-    assert model.geom_size[scene.arena_geom_id][0] == pytest.approx(0.3)  # the physics follows too
-    assert ref[keys.TERMINATED][:, 0].tolist() == [False, False]  # negative control
-
-
-def test_sumo_draw_follows_the_tensordict_step_count():
-    (edited_env, twin_env), (edited, twin) = _sumo_twins(max_steps=50)
-    steps = edited[keys.AGENT_CONTROL_STEPS].clone()
-    steps[0] = 49
-    edited.set(keys.AGENT_CONTROL_STEPS, steps)
-    out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
-    assert out[keys.TRUNCATED][:, 0].tolist() == [True, False]
-    assert out[keys.AGENT_CONTROL_STEPS][:, 0, 0].tolist() == [50, 1]
-    assert ref[keys.TRUNCATED][:, 0].tolist() == [False, False]  # negative control
