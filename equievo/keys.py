@@ -121,7 +121,7 @@ AGENT_TERMINATED: NestedKey = (AGENTS, TERMINATED)  # [B, M, 1]
 AGENT_TRUNCATED: NestedKey = (AGENTS, TRUNCATED)  # [B, M, 1]
 AGENT_CONTROL_STEPS: NestedKey = (AGENTS, *CONTROL_STEPS)  # [B, M, 1] int64
 AGENT_END_REASON: NestedKey = (AGENTS, *END_REASON)  # [B, M, 1] int64, envs.EndReason
-OUTCOME: NestedKey = (AGENTS, INFO, "outcome")  # [B, M, 1] int64, envs.sumo_outcome.Outcome
+OUTCOME: NestedKey = (AGENTS, INFO, "outcome")  # [B, M, 1] int64, envs.tasks.sumo.outcome.Outcome
 ARENA_RADIUS: NestedKey = (INFO, "arena_radius")  # [B, 1] this episode's ring radius
 AGENT_RESET: NestedKey = (AGENTS, RESET)  # [B, M] bool, TorchRL's per-group partial reset
 

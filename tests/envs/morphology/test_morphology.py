@@ -382,10 +382,10 @@ def test_unknown_preset_lists_valid_names():
 
 
 def test_module_level_tables_are_read_only():
-    from equievo.envs.tasks.sumo import env as sumo
     from equievo.envs.morphology.presets import START_STRUCTURE_RULES
+    from equievo.envs.tasks.sumo.models import CONES
 
-    tables = [START_STRUCTURE_RULES, *START_STRUCTURE_RULES.values(), sumo._CONES]
+    tables = [START_STRUCTURE_RULES, *START_STRUCTURE_RULES.values(), CONES]
     for table in tables:
         with pytest.raises(TypeError):
             table["new"] = 0

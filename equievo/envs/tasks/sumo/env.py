@@ -30,10 +30,16 @@ uniform yaws; roots at their rest height on the arena top plus ``start_lift``, o
 ``start_height`` where that is higher (the paper's code: 1.5, a 1 m drop);
 ``U(-start_noise, start_noise)`` on hinge positions and velocities.
 
+State: ``body_state`` gathers both agents' per-node state in batched tensor ops
+(``equievo.envs.tasks.sumo.arena.PairTables``). What the step input carries back, the
+episode's step count and the arena radius (docs/design.md §6), is read by
+``_load_carried_state``; ``_reset_mask`` and ``_per_agent`` read the partial-reset masks
+and the per-agent design entries of an input; ``set_state`` places both bodies
+explicitly (tests, demos); ``scene`` and ``arena_camera`` are what pictures look at.
+
 Outcome and reward terms: ``equievo.envs.tasks.sumo.outcome``; specs: ``equievo.envs.tasks.sumo.specs``;
-the pair models: ``equievo.envs.tasks.sumo.models``; start, gathered and carried state:
-``equievo.envs.tasks.sumo.state``; scene access and the arena camera: ``equievo.envs.tasks.sumo.views``
-(rendering, the generator, design rebuilds and ``observe`` are those of
+the pair templates: ``equievo.envs.tasks.sumo.models.PairTemplates`` (rendering, the
+generator, design rebuilds and ``observe`` are those of
 ``equievo.envs.tasks.scene_env.BatchedSceneEnv``, shared with the navigation tasks). Design stages: apply
 ``equievo.envs.stages.sumo_attribute.SumoAttributeStage`` (per-agent counters); an element whose
 agents are not both in CONTROL runs no physics and observes the rest pose.
@@ -41,12 +47,14 @@ agents are not both in CONTROL runs no physics and observes the rest pose.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Literal
 
 import mujoco
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
@@ -59,7 +67,7 @@ from equievo.envs.scene.physics import BatchedPhysics
 from equievo.envs.scene.render import SceneRenderer
 from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
 from equievo.envs.tasks.sumo.models import CONES as _CONES
-from equievo.envs.tasks.sumo.models import SumoModels, Template
+from equievo.envs.tasks.sumo.models import PairTemplates
 from equievo.envs.tasks.sumo.observation import (
     SUMO_NUM_SCALARS,
     SUMO_NUM_VECTORS,
@@ -78,14 +86,12 @@ from equievo.envs.tasks.sumo.outcome import (
 )
 from equievo.envs.tasks.sumo.arena import NUM_AGENTS, PairTables, pair_index, resolve_pairs, set_arena_radius, start_layout
 from equievo.envs.tasks.sumo.specs import sumo_specs
-from equievo.envs.tasks.sumo.state import SumoState
-from equievo.envs.tasks.sumo.views import SumoViews
 from equievo.envs.inputs import check_batch_size, check_nonnegative, step_entry
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
 
-class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
+class AntsSumo(BatchedSceneEnv):
     """Batched Ants Sumo as a TorchRL ``EnvBase`` with ``batch_size=[B]`` and an ``"agents"`` group of 2.
 
     Args:
@@ -205,10 +211,9 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         pairs = resolve_pairs(morphology, b)
         self._initial_td = torch.stack([stack_morphologies(list(p), max_nodes) for p in pairs], dim=0)
         self._initial_keys = [content_key(self._initial_td[i]) for i in range(b)]
-        self._initial_set = set(self._initial_keys)
-        self._templates: dict[bytes, Template] = {}
+        self._templates = PairTemplates(self.scene_options, max_nodes, friction_cone, pinned=self._initial_keys)
         for i, pair in enumerate(pairs):
-            self._template(self._initial_keys[i], pair)
+            self._templates.get(self._initial_keys[i], pair)
         # Each scene steps a private copy of its model (the arena radius is written into it),
         # so a released MjData could never be taken again: keep no spares.
         self._physics = BatchedPhysics(b, NUM_AGENTS * max_nodes, frame_skip, num_threads, spare_datas=0)
@@ -235,7 +240,7 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         """Sets the annealing weight ``alpha`` of the dense terms (``None``: plain sum).
 
         Args:
-            alpha: ``None`` or a float in ``[0, 1]`` (``sumo_outcome.competevo_dense_weight``).
+            alpha: ``None`` or a float in ``[0, 1]`` (``equievo.envs.tasks.sumo.outcome.competevo_dense_weight``).
         """
         if alpha is not None and not (math.isfinite(alpha) and 0.0 <= alpha <= 1.0):
             raise ValueError(f"argument 'dense_weight': expected None or a float in [0, 1], got {alpha!r}")
@@ -249,6 +254,161 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
     def graph_dims(self) -> dict[str, int]:
         """``num_scalars``, ``num_vectors``, ``max_nodes`` of one agent (for ``make_actor`` / ``make_critic``)."""
         return {"num_scalars": SUMO_NUM_SCALARS, "num_vectors": SUMO_NUM_VECTORS, "max_nodes": self.max_nodes}
+
+    # ------------------------------------------------------------------ models
+    def _adopt(self, i: int, key: bytes, pair: Sequence[Morphology] | None = None) -> None:
+        """Gives element ``i`` its own copy of the model of morphology pair ``key``."""
+        if self._model_keys[i] == key:
+            return
+        template, scene, merged = self._templates.get(key, pair if pair is not None else ())
+        model = copy.copy(template)
+        self._models[i], self._scenes[i], self._model_keys[i] = model, scene, key
+        self._physics.set_element(i, model, merged)
+        self._tables.set_scene(i, scene)
+
+    def _adopt_design(self, i: int, row: TensorDictBase) -> None:
+        """Compiles (or finds) the designed pair ``row`` (``[2]`` morphology rows) of scene ``i`` and adopts it."""
+        pair = [Morphology.from_tensordict(row[a]) for a in range(NUM_AGENTS)]
+        self._adopt(i, content_key(row), pair)
+
+    # ------------------------------------------------------------------ start, gathered and carried state
+    def _start_control(self, ids: list[int]) -> None:
+        """Draws a radius and a start state for elements ``ids`` (models adopted) and resets their episode."""
+        k = len(ids)
+        g = self._rng
+        low, high = self.arena_radius
+        radius = low + (high - low) * torch.rand(k, generator=g, dtype=torch.float64)
+        xy, _ = start_layout(radius, self.start_inner, self.start_gap, g)
+        px, py = xy[..., 0], xy[..., 1]
+        yaw = 2 * math.pi * torch.rand(k, NUM_AGENTS, generator=g, dtype=torch.float64)
+        n3 = self.max_nodes * 3
+        noise = self.start_noise * (2 * torch.rand(k, 2, NUM_AGENTS, n3, generator=g, dtype=torch.float64) - 1)
+        for j, i in enumerate(ids):
+            model, scene = self._models[i], self._scenes[i]
+            set_arena_radius(model, scene, float(radius[j]))
+            data = self._physics.set_element(i, model, self._physics.indices[i])
+            for a in range(NUM_AGENTS):
+                agent = scene[a]
+                adr = agent.root_qpos_adr
+                z = self.arena_height + agent.rest_height + self.start_lift
+                z = z if self.start_height is None else max(z, self.start_height)
+                data.qpos[adr : adr + 3] = (float(px[j, a]), float(py[j, a]), z)
+                half = float(yaw[j, a]) / 2
+                data.qpos[adr + 3 : adr + 7] = (math.cos(half), 0.0, 0.0, math.sin(half))
+                valid = agent.qpos_adr.reshape(-1) >= 0
+                data.qpos[agent.qpos_adr.reshape(-1)[valid]] += noise[j, 0, a].numpy()[valid]
+                data.qvel[agent.dof_adr.reshape(-1)[valid]] += noise[j, 1, a].numpy()[valid]
+        self._physics.forward(ids)
+        idx = torch.as_tensor(ids, dtype=torch.int64)
+        self._radius[idx] = radius.float()
+        self._stage[idx] = int(Stage.CONTROL)
+        self._steps[idx] = 0
+        self._end_reason[idx] = int(EndReason.RUNNING)
+        self._outcome[idx] = int(Outcome.RUNNING)
+
+    def body_state(self) -> tuple[BodyState, torch.Tensor]:
+        """Both agents' per-node world-frame state, flattened to ``[B * 2, n]`` (agent 0, 1 per scene).
+
+        ``n`` is ``N``, or with ``trim_padding`` one past the last real node row of the
+        batch's morphologies. Linear velocities are moved from each agent's subtree
+        centre of mass (where MuJoCo's ``cvel`` is expressed) to the body origins.
+
+        Returns:
+            The float32 ``BodyState`` (non-finite scenes zeroed) and the ``[B]`` finite mask.
+        """
+        rows = None
+        if self.trim_padding:
+            mask = self._morph[keys.NODE_MASK[-1]]
+            rows = max(int((mask * torch.arange(1, self.max_nodes + 1)).amax()), 1)
+        state = self._tables.gather(self._physics.raw, rows)
+        finite = self._physics.finite()
+        if not bool(finite.all()):
+            keep = finite.repeat_interleave(NUM_AGENTS)
+            state = state.where(keep, state.zeros_like())
+        return state, finite
+
+    def _state(self) -> tuple[BodyState, torch.Tensor]:
+        return self.body_state()
+
+    def _load_carried_state(self, tensordict: TensorDictBase) -> None:
+        """Reads the step count and the arena radius back from a step's input (the env's own where missing).
+
+        A radius that differs from the scene's is written into its model
+        (``equievo.envs.tasks.sumo.arena.set_arena_radius``), so physics, outcome and observation follow it.
+
+        Raises:
+            ValueError: an entry of the wrong size (names the key and both shapes).
+        """
+        b = self.batch_size[0]
+        for key, size in ((keys.AGENT_CONTROL_STEPS, b * NUM_AGENTS), (keys.ARENA_RADIUS, b)):
+            value = tensordict.get(key, None)
+            if value is not None and value.numel() != size:
+                raise ValueError(f"{key}: expected shape {list(self.state_spec[key].shape)}, got {list(value.shape)}")
+        steps = tensordict.get(keys.AGENT_CONTROL_STEPS, None)
+        if steps is not None:
+            self._steps = steps.detach().reshape(b, NUM_AGENTS)[:, 0].cpu().to(torch.int64)
+        radius = tensordict.get(keys.ARENA_RADIUS, None)
+        if radius is not None:
+            radius = radius.detach().reshape(b).cpu().to(self._radius.dtype)
+            for i in (radius != self._radius).nonzero().squeeze(-1).tolist():
+                set_arena_radius(self._models[i], self._scenes[i], float(radius[i]))
+            self._radius = radius.clone()
+
+    def _reset_mask(self, tensordict: TensorDictBase | None) -> torch.Tensor:
+        b = self.batch_size[0]
+        if tensordict is None:
+            return torch.ones(b, dtype=torch.bool)
+        mask, found = torch.zeros(b, dtype=torch.bool), False
+        for key in (keys.RESET, keys.AGENT_RESET):
+            value = tensordict.get(key, None)
+            if value is not None:
+                found = True
+                mask |= value.reshape(b, -1).cpu().bool().any(-1)
+        return mask if found else torch.ones(b, dtype=torch.bool)
+
+    def _per_agent(self, tensordict: TensorDictBase, key, fallback: torch.Tensor) -> torch.Tensor:
+        value = tensordict.get(key, None)
+        if value is None:
+            return fallback
+        if value.numel() != fallback.numel():
+            raise ValueError(f"{key}: expected shape {list(fallback.shape)}, got {list(value.shape)}")
+        return value.reshape(fallback.shape).cpu()
+
+    def set_state(
+        self,
+        index: int,
+        root_positions: Sequence[Sequence[float]],
+        root_quaternions: Sequence[Sequence[float]],
+        joint_positions: Sequence[np.ndarray | None] | None = None,
+        radius: float | None = None,
+    ) -> TensorDict:
+        """Sets scene ``index``'s physics state explicitly (tests, demos) and returns the observation.
+
+        Args:
+            index: the scene.
+            root_positions: per agent, the root xyz (world).
+            root_quaternions: per agent, the root orientation, wxyz.
+            joint_positions: per agent, ``[N, 3]`` hinge angles (padding ignored); ``None``: zeros.
+            radius: a new arena radius; ``None``: unchanged.
+
+        Returns:
+            The observation TensorDict of the whole batch.
+        """
+        data, scene = self._physics.datas[index], self._scenes[index]
+        if radius is not None:
+            set_arena_radius(self._models[index], scene, float(radius))
+            self._radius[index] = float(radius)
+        data.qvel[:] = 0.0
+        for a in range(NUM_AGENTS):
+            agent = scene[a]
+            adr = agent.root_qpos_adr
+            data.qpos[adr : adr + 3] = np.asarray(root_positions[a], dtype=np.float64)
+            data.qpos[adr + 3 : adr + 7] = np.asarray(root_quaternions[a], dtype=np.float64)
+            joints = None if joint_positions is None else joint_positions[a]
+            valid = agent.qpos_adr >= 0
+            data.qpos[agent.qpos_adr[valid]] = 0.0 if joints is None else np.asarray(joints)[valid]
+        self._physics.forward([index])
+        return self.observe()
 
     # ------------------------------------------------------------------ observation
     def _output(
@@ -286,6 +446,24 @@ class AntsSumo(SumoModels, SumoState, SumoViews, BatchedSceneEnv):
         root[keys.AGENTS] = TensorDict._new_unsafe(agents, batch_size=torch.Size(shape), device=cpu)
         out = TensorDict._new_unsafe(root, batch_size=torch.Size([b]), device=cpu)
         return out if self.device == torch.device("cpu") else out.to(self.device)
+
+    # ------------------------------------------------------------------ views
+    def scene(self, index: int) -> tuple[mujoco.MjModel, mujoco.MjData, SceneIndex]:
+        """Scene ``index``'s model, data and index (read them; edit only through ``set_state``)."""
+        return self._models[index], self._physics.datas[index], self._scenes[index]
+
+    def arena_camera(self, distance: float | None = None, elevation: float = -40.0) -> mujoco.MjvCamera:
+        """A free camera looking at the arena's centre from ``distance`` (default: 2.2 x the largest radius)."""
+        camera = mujoco.MjvCamera()
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.lookat[:] = (0.0, 0.0, self.arena_height)
+        camera.distance = 2.2 * self.arena_radius[1] if distance is None else float(distance)
+        camera.elevation, camera.azimuth = float(elevation), 90.0
+        return camera
+
+    def _default_camera(self, index: int) -> mujoco.MjvCamera:
+        """The arena camera (every scene has the same arena centre)."""
+        return self.arena_camera()
 
     # ------------------------------------------------------------------ specs
     def _make_spec(self) -> None:
@@ -370,4 +548,4 @@ __all__ = [
     "pair_index",
     "set_arena_radius",
     "start_layout",
-]  # the helpers are re-exported from sumo_scene / sumo_observation for convenience
+]  # the helpers are re-exported from arena / observation for convenience

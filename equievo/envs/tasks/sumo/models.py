@@ -1,26 +1,23 @@
 """The compiled models of Ants Sumo: one template per morphology pair, a private copy per scene.
 
-``SumoModels`` is a mixin of ``AntsSumo`` (``equievo.envs.tasks.sumo.env``). A pair of bodies is
-compiled once into a two-agent scene (``compile_scene``, the friction cone set, agent 1
-recoloured) and kept as a template keyed by the pair's bytes (``content_key``); the
-oldest evolved template is evicted beyond ``MODEL_CACHE_SIZE`` while the initial pairs
-stay. The arena radius is written into the model (``sumo_scene.set_arena_radius``), so
-every scene steps its own shallow copy of its template (``_adopt``).
+``PairTemplates`` compiles a pair of bodies once into a two-agent scene
+(``compile_scene``, the friction cone set, agent 1 recoloured) and keeps it as a template
+keyed by the pair's bytes (``content_key``); the oldest evolved template is evicted
+beyond ``MODEL_CACHE_SIZE`` while the pinned (initial) pairs stay. The arena radius is
+written into the model (``equievo.envs.tasks.sumo.arena.set_arena_radius``), so every
+scene of ``AntsSumo`` steps its own shallow copy of its template (``AntsSumo._adopt``).
 """
 
 from __future__ import annotations
 
-import copy
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from types import MappingProxyType
 
 import mujoco
-from tensordict import TensorDictBase
 
-from equievo.envs.scene.builder import AgentIndex, SceneIndex, compile_scene
-from equievo.envs.scene.model_cache import content_key
 from equievo.envs.morphology.tree import Morphology
-from equievo.envs.tasks.sumo.arena import NUM_AGENTS, pair_index
+from equievo.envs.scene.builder import AgentIndex, SceneIndex, SceneOptions, compile_scene
+from equievo.envs.tasks.sumo.arena import pair_index
 
 MODEL_CACHE_SIZE = 64
 """The most pair templates kept (initial pairs are never evicted)."""
@@ -35,10 +32,30 @@ Template = tuple[mujoco.MjModel, SceneIndex, AgentIndex]
 """A compiled pair: the model, its two-agent index and the merged index ``pair_index`` gives."""
 
 
-class SumoModels:
-    """Pair templates and each scene's model copy of an ``AntsSumo`` (mixin; see the module docstring)."""
+class PairTemplates:
+    """The compiled two-agent scenes of morphology pairs, keyed by ``content_key`` (see the module docstring).
 
-    def _template(self, key: bytes, pair: Sequence[Morphology]) -> Template:
+    Args:
+        scene_options: the scene settings every pair is compiled with.
+        max_nodes: padded node count ``N`` per agent.
+        friction_cone: a key of ``CONES``.
+        pinned: keys of the pairs never evicted (the env's initial pairs).
+    """
+
+    def __init__(self, scene_options: SceneOptions, max_nodes: int, friction_cone: str, pinned: Iterable[bytes]):
+        self.scene_options = scene_options
+        self.max_nodes = max_nodes
+        self.friction_cone = friction_cone
+        self._pinned = frozenset(pinned)
+        self._templates: dict[bytes, Template] = {}
+
+    def __len__(self) -> int:
+        return len(self._templates)
+
+    def __contains__(self, key: bytes) -> bool:
+        return key in self._templates
+
+    def get(self, key: bytes, pair: Sequence[Morphology]) -> Template:
         """The template of morphology pair ``pair`` (``key``: its ``content_key``), compiled on a miss."""
         hit = self._templates.get(key)
         if hit is not None:
@@ -48,26 +65,10 @@ class SumoModels:
         model.geom_rgba[scene[1].geom_ids] = AGENT1_RGBA
         entry = (model, scene, pair_index(scene))
         if len(self._templates) >= MODEL_CACHE_SIZE:  # evict the oldest evolved pair; initial pairs stay
-            stale = next((k for k in self._templates if k not in self._initial_set), None)
+            stale = next((k for k in self._templates if k not in self._pinned), None)
             if stale is not None:
                 self._templates.pop(stale)
         self._templates[key] = entry
         return entry
 
-    def _adopt(self, i: int, key: bytes, pair: Sequence[Morphology] | None = None) -> None:
-        """Gives element ``i`` its own copy of the model of morphology pair ``key``."""
-        if self._model_keys[i] == key:
-            return
-        template, scene, merged = self._template(key, pair if pair is not None else ())
-        model = copy.copy(template)
-        self._models[i], self._scenes[i], self._model_keys[i] = model, scene, key
-        self._physics.set_element(i, model, merged)
-        self._tables.set_scene(i, scene)
-
-    def _adopt_design(self, i: int, row: TensorDictBase) -> None:
-        """Compiles (or finds) the designed pair ``row`` (``[2]`` morphology rows) of scene ``i`` and adopts it."""
-        pair = [Morphology.from_tensordict(row[a]) for a in range(NUM_AGENTS)]
-        self._adopt(i, content_key(row), pair)
-
-
-__all__ = ["AGENT1_RGBA", "CONES", "MODEL_CACHE_SIZE", "SumoModels", "Template"]
+__all__ = ["AGENT1_RGBA", "CONES", "MODEL_CACHE_SIZE", "PairTemplates", "Template"]
