@@ -39,7 +39,8 @@ from torchrl.envs import Compose, TransformedEnv
 from equievo import keys
 from equievo.envs.tasks.navigation.ant import AntNavigation
 from equievo.episode import Stage
-from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.structure import StructureStage
 
 logger = logging.getLogger("coevo_throughput")
 

@@ -46,7 +46,8 @@ from torchrl.envs import Compose, TransformedEnv
 from equievo.configs import Config, ConfigError
 from equievo.envs.morphology.design_ops import AttributeBounds, HipTemplate
 from equievo.envs.registry import environment_class, get_environment
-from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.structure import StructureStage
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.envs.tasks.sumo.outcome import SumoRewardWeights

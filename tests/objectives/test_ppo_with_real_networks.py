@@ -9,7 +9,8 @@ from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
 from equievo.envs import AntNavigation
-from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.structure import StructureStage
 from equievo.modules import make_actor, make_critic
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update
 from equievo.utils import EpisodeStatistics

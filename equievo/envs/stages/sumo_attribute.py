@@ -1,10 +1,10 @@
 """``SumoAttributeStage``: the attribute design stage for multi-agent scenes (``keys.AGENTS``).
 
-It is ``equievo.envs.stages.design.AttributeStage`` with the per-agent keys of
+It is ``equievo.envs.stages.attribute.AttributeStage`` with the per-agent keys of
 TorchRL's multi-agent layout as defaults: the per-agent entries live in the
 ``"agents"`` group of batch ``[B, M]``, and a single-agent actor run on ``td["agents"]``
 reads its stage there. The design stages shape their counter and stage like the group
-that holds ``counter_key`` (``design_stages.group_shape``: ``[B, M]`` here), decide the
+that holds ``counter_key`` (``equievo.envs.stages.entries.group_shape``: ``[B, M]`` here), decide the
 rest-pose observation of a reset per scene (the ``[B, M]`` design mask reduced with
 ``any(-1)``) and read TorchRL's per-group partial reset ``keys.AGENT_RESET`` beside
 ``keys.RESET``; the edit, ``select_elements`` and the counter decrement are elementwise
@@ -34,7 +34,8 @@ from tensordict.utils import NestedKey
 
 from equievo import keys
 from equievo.envs.morphology.design_ops import AttributeBounds, AttributeMode
-from equievo.envs.stages.design import AttributeStage, check_steps
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.design_stage import check_steps
 
 
 class SumoAttributeStage(AttributeStage):

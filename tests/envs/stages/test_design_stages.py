@@ -1,4 +1,4 @@
-"""Tests of StructureStage and AttributeStage (equievo.envs.stages.design).
+"""Tests of StructureStage and AttributeStage (equievo.envs.stages.structure, .attribute, .design_stage).
 
 ``equievo.testing.StageContractEnv`` is a physics-free task env that follows
 docs/design.md §3 to the letter (no physics for design elements, model compiled at the
@@ -23,7 +23,8 @@ from equievo.envs.scene.builder import to_mjcf
 from equievo.envs.morphology.tree import Morphology, stack_morphologies
 from equievo.envs.morphology.presets import preset
 from equievo.episode import Stage
-from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.structure import StructureStage
 from equievo.testing import StageContractEnv
 
 N = 12

@@ -27,7 +27,8 @@ from equievo.envs.scene.builder import compile_scene
 from equievo.envs.morphology.tree import Morphology, depth_from_parent, stack_morphologies
 from equievo.envs.morphology.presets import preset
 from equievo.episode import Stage, stage_from_counters
-from equievo.envs.stages.design import AttributeStage, StructureStage
+from equievo.envs.stages.attribute import AttributeStage
+from equievo.envs.stages.structure import StructureStage
 
 EPISODES = 2000
 N = 12

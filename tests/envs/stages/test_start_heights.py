@@ -10,7 +10,7 @@ from equievo import keys
 from equievo.envs import AntNavigation, AttributeStage, StructureStage
 from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 from equievo.envs.morphology.tree import Morphology
-from equievo.envs.stages.design import grown_rest_heights
+from equievo.envs.stages.structure import grown_rest_heights
 from equievo.episode import Stage
 from equievo.testing import StageContractEnv
 

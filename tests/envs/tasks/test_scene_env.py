@@ -1,13 +1,10 @@
-"""The pieces the task envs share: ``scene_env`` step helpers, ``group_shape`` and the common base."""
+"""The pieces the task envs share: ``scene_env`` step helpers, the argument checks and the common base."""
 
 import pytest
 import torch
-from tensordict import TensorDict
-from torchrl.data import Composite, Unbounded
 
 from equievo import keys
 from equievo.envs import AntNavigation, AntsSumo, AttributeStage, HumanoidNavigation, SumoAttributeStage
-from equievo.envs.stages.design import group_shape
 from equievo.envs.tasks.navigation.task import NavigationTask
 from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
 from equievo.envs.inputs import check_nonnegative
@@ -59,16 +56,6 @@ def test_end_reasons_later_causes_win():
     ]
     per_scene = end_reasons(truncated, task_end, t([7, 8, 9, 10, 11, 12]), non_finite, bad_action)
     assert per_scene[1] == 8 and per_scene[4] == int(EndReason.NON_FINITE_ACTION)
-
-
-def test_group_shape_of_per_agent_and_single_agent_keys():
-    td = TensorDict({"agents": TensorDict({"design": TensorDict({}, [3, 2])}, [3, 2])}, [3])
-    assert group_shape(td, keys.AGENT_ATTRIBUTE_STEPS_LEFT) == torch.Size([3, 2])
-    assert group_shape(td, keys.ATTRIBUTE_STEPS_LEFT) == torch.Size([3])  # no "design" group at the root
-    spec = Composite(shape=(3,))
-    spec[keys.AGENT_STAGE] = Unbounded(shape=(3, 2))  # the groups a nested set makes have the root shape
-    assert group_shape(spec, keys.AGENT_ATTRIBUTE_STEPS_LEFT) == torch.Size([3])
-    assert group_shape(spec, "flat") == torch.Size([3])
 
 
 def test_check_nonnegative_names_the_first_bad_argument():
