@@ -1,6 +1,6 @@
 """equievo: TorchRL components for subequivariant morphology-behaviour co-evolution.
 
-Importing ``equievo`` sets the default ``MUJOCO_GL=egl`` (headless rendering, SPEC §1)
+Importing ``equievo`` sets the default ``MUJOCO_GL=egl`` (headless rendering, README)
 when the variable is unset. It must happen here, not in ``equievo.envs``: MuJoCo picks
 its OpenGL backend when ``mujoco`` is first imported, and TorchRL's own
 ``torchrl.modules`` / ``torchrl.envs`` import ``mujoco`` (TorchRL 0.14 probes for

@@ -24,7 +24,8 @@ from typing import Literal
 from equievo.configs.fields import ConfigError
 
 #: Variant name -> the overrides it adds to ``task=<task> seed=<k> preset=<preset>``.
-#: The forward-reward weight 5 is the paper code's (SPEC §7, ``task.forward_reward_weight``).
+#: The forward-reward weight 5 is the paper code's (paper §4.4, Fig. 9; docs/design.md §9;
+#: ``task.forward_reward_weight``).
 VARIANTS: Mapping[str, tuple[str, ...]] = MappingProxyType({
     "plain": ("method=plain",),
     "equi": ("method=equi",),

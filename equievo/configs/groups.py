@@ -60,7 +60,7 @@ def _ant_navigation() -> TaskConfig:
 
 
 def _humanoid_navigation() -> TaskConfig:
-    # SPEC §7, issues #10 and #18, as the paper's code (turn-to-goal-sgdevhuman-v0): the gym
+    # Paper §4.1 and App. E.1, issues #10 and #18, as the paper's code (turn-to-goal-sgdevhuman-v0): the gym
     # humanoid (17 motors, ctrlrange +-0.4, torso root dropped from z 1.4, its band (1, 2));
     # attributes only (CompetEvo scaling: sizes 1 + 0.3 s, gears 1 + 0.15 s, arms unscaled);
     # rewards success 1000, forward 1.25, distance 1 (both over the physics timestep),
@@ -81,7 +81,7 @@ def _humanoid_navigation() -> TaskConfig:
 
 
 def _ants_sumo() -> TaskConfig:
-    # SPEC §7 and issue #10: 500 control steps, attributes only in CompetEvo's scaling form
+    # Paper §4.1, §4.2 and App. E.1, issue #10: 500 control steps, attributes only in CompetEvo's scaling form
     # (its sumo amplitudes: limbs within +-50%, gears within +-40% of the template), ring
     # radius U(2.5, 4.5); rewards win +2000, lose -2000, draw -1000, control 0.1, push 10,
     # move 10, survive 2; CompetEvo's dense-to-sparse annealing over 1000 iterations (its

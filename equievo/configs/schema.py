@@ -23,7 +23,7 @@ LOGGER_BACKENDS: tuple[str, ...] = ("csv", "wandb", "tensorboard")
 
 @dataclasses.dataclass
 class MethodConfig:
-    """Which method and ablation switches (SPEC §8); ``method=<name>`` sets the first three.
+    """Which method and ablation switches (paper §4.2, §4.4, App. E.2); ``method=<name>`` sets the first three.
 
     Attributes:
         name: ``plain`` (neither), ``equi`` (subequivariance only), ``evo`` (design
@@ -64,7 +64,7 @@ class MethodConfig:
 
 @dataclasses.dataclass
 class NetworkConfig:
-    """Network sizes (paper Table 2, SPEC §5).
+    """Network sizes (paper Table 2).
 
     Attributes:
         structure_hidden: topological GNN widths of the structure head.
@@ -106,7 +106,7 @@ class NetworkConfig:
 
 @dataclasses.dataclass
 class PPOConfig:
-    """PPO hyper-parameters (paper Table 2, SPEC §6).
+    """PPO hyper-parameters (paper §4.2, Table 2).
 
     Attributes:
         lr_policy: policy learning rate.

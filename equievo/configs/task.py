@@ -19,7 +19,7 @@ ATTRIBUTE_ONLY_TASKS: frozenset[str] = frozenset({"humanoid_navigation", "ants_s
 #: Two-player tasks (``selfplay.*``; the env batch splits into one half per learning side).
 TWO_PLAYER_TASKS: frozenset[str] = frozenset({"ants_sumo"})
 
-#: Named control starts (SPEC §7): root height, its noise and the joint noise.
+#: Named control starts (docs/design.md §3): root height, its noise and the joint noise.
 #: ``paper_code``: the paper's code registers the root at z = 0.75 and does not reset the
 #: body after the design steps (no joint noise); ``transform2act``: z = 0.4 +- 0.1 and
 #: +-0.1 uniform noise on joint positions and velocities.
@@ -57,7 +57,7 @@ HUMANOID_ONLY: Mapping[str, object] = MappingProxyType({
 
 @dataclasses.dataclass
 class TaskConfig:
-    """The environment and its reward (SPEC §7); a task's registry entry sets defaults.
+    """The environment and its reward (paper §4.1, App. E.1); a task's registry entry sets defaults.
 
     Attributes:
         name: the task's registry name (``task=<name>`` selects the group; see

@@ -1,6 +1,6 @@
 """Factories for the actors and critics the experiments compare (paper §4.2, §4.4).
 
-Methods (SPEC §8): ``"plain"`` (X), ``"equi"`` (EquiX), ``"evo"`` (EvoX), ``"equievo"``
+Methods (paper §4.2, App. E.2): ``"plain"`` (X), ``"equi"`` (EquiX), ``"evo"`` (EvoX), ``"equievo"``
 (EquiEvoX). "Equi" is the network side: the control head and the critic see the
 node vectors through a learned subequivariant LRF (``frame="learned"``) instead of as
 raw world-frame numbers (``frame="none"``). "Evo" is the environment side (the

@@ -5,7 +5,7 @@ policies project world vectors into it with ``canonicalize`` (Eq. 12,
 ``z_i <- O^T z_i``). ``orthonormal_frame`` is the Gram-Schmidt process of Eqs. 9-11
 with ``e3`` along the gravity axis (``e3 = -g / |g|``, i.e. ``[0, 0, 1]`` for
 ``g = (0, 0, -1)``). ``e2`` is built from a second equivariant vector ``v`` (Eq. 11),
-never as ``e3 x e1``, so the frame is reflection-equivariant (SPEC §9.5).
+never as ``e3 x e1``, so the frame is reflection-equivariant (paper Theorem 1; docs/design.md §7).
 
 Degenerate inputs (``orthonormal_frame``):
 

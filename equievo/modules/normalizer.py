@@ -1,4 +1,4 @@
-"""Observation normalisation that keeps equivariance (SPEC §9.1).
+"""Observation normalisation that keeps equivariance (docs/design.md §9, observation normalisation).
 
 Invariant scalars get a per-feature running mean and standard deviation. Vectors are
 never normalised per coordinate: each vector channel is divided by the square root of

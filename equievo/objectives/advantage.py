@@ -1,4 +1,4 @@
-"""Advantages for co-evolution PPO: TorchRL's GAE across stage boundaries (SPEC §6).
+"""Advantages for co-evolution PPO: TorchRL's GAE across stage boundaries (paper §3.2; docs/design.md §5).
 
 Design steps carry reward 0 and are not done, so GAE needs nothing special: the credit
 of the control stage flows back into the structure and attribute steps of the same

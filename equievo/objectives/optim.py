@@ -1,4 +1,4 @@
-"""Optimisers and the guarded PPO update step (paper Table 2, SPEC §6).
+"""Optimisers and the guarded PPO update step (paper §4.2, Table 2).
 
 Policy and value have their own Adam optimiser and learning rate and share no
 weights; each optimiser's gradients are clipped to a global norm separately. A
@@ -50,7 +50,7 @@ def make_optimizers(
     if shared:
         raise ValueError(
             f"actor and critic share {len(shared)} parameter tensor(s); equievo trains "
-            "policy and value without weight sharing (SPEC §6)."
+            "policy and value without weight sharing (paper §4.2)."
         )
     return torch.optim.Adam(actor_params, lr=policy_lr), torch.optim.Adam(critic_params, lr=value_lr)
 

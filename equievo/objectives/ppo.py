@@ -1,4 +1,4 @@
-"""Stage-aware clipped PPO for morphology-behaviour co-evolution (paper §3.2, SPEC §6).
+"""Stage-aware clipped PPO for morphology-behaviour co-evolution (paper §3.2, §4.2; docs/design.md §5).
 
 One batch mixes samples of the three stages of an episode (structure, attribute,
 control). :class:`CoEvolutionPPOLoss` is TorchRL's ``ClipPPOLoss`` with the parts that

@@ -1,4 +1,4 @@
-"""Batched tensor operations that edit padded morphologies (docs/design.md §1, SPEC §3).
+"""Batched tensor operations that edit padded morphologies (docs/design.md §1, §3; paper §3.2).
 
 Every function takes the morphology sub-TensorDict (the content of ``keys.MORPHOLOGY``,
 batch size ``[B]``, leaf names as in ``equievo.envs.morphology.tree``) and returns a new one;
@@ -87,8 +87,8 @@ class StructureLimits:
     """Limits on the tree the structure stage may grow.
 
     Attributes:
-        max_depth: most bodies on a root-to-leaf path, root included (SPEC §3: 4).
-        max_children: most children of a non-root node (SPEC §3: 2).
+        max_depth: most bodies on a root-to-leaf path, root included (docs/design.md §3: 4).
+        max_children: most children of a non-root node (docs/design.md §3: 2).
         root_max_children: most children of the root (4 lets an atomic start grow
             the legs of an ant; the paper's code's four-leg start uses 0).
         min_remove_depth: least depth of a removable leaf (1: every leaf but the root;
@@ -159,7 +159,7 @@ class HipTemplate:
 
 @dataclass(frozen=True)
 class AttributeBounds:
-    """Bounds of the transform2act attribute edit (SPEC §3 defaults), each ``(lo, hi)``.
+    """Bounds of the transform2act attribute edit (docs/design.md §3 defaults), each ``(lo, hi)``.
 
     Attributes:
         bone: bound of every edited bone component in the parent frame (the paper's
@@ -170,8 +170,8 @@ class AttributeBounds:
         min_bone_length: shortest bone allowed after an edit.
         radius: limb capsule radius.
         root_radius: torso sphere radius, or ``None`` (default) to keep the torso as the
-            task made it. SPEC §7: a torso alone rests below Ant Navigation's 0.28 m
-            height bound, so a body must grow legs to survive; an editable torso lets the
+            task made it. A torso alone rests below Ant Navigation's lower height bound
+            (0.28 m, the paper's code's), so a body must grow legs to survive; an editable torso lets the
             design policy inflate it instead (a 0.35 m ball that sits still collects the
             survive reward: measured on the quick preset).
         gear: hinge gear.

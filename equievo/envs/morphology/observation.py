@@ -12,7 +12,7 @@ under any rotation about the gravity axis (and under the *formal* reflection of 
 vector, as the paper treats reflections; a physically mirrored body is different:
 ``PSEUDOVECTOR_CHANNELS``, ``PSEUDOSCALAR_INDICES`` and docs/design.md "Reflections"):
 heights, lengths and morphology attributes are frame-free, and every vector comes from
-world-frame quantities (never the free joint's body-frame ``qvel[3:6]``, SPEC §9).
+world-frame quantities (never the free joint's body-frame ``qvel[3:6]``, docs/design.md §2).
 During design stages (rest pose) the dynamic entries are zero and the target channels
 (channel 4 and ``GOAL``) are zero too, since no goal is drawn before control starts.
 """

@@ -1,7 +1,7 @@
 """Preset morphologies: ``four_leg``, ``atomic`` (torso alone), ``ant``, ``humanoid`` and ``gym_humanoid``.
 
 ``four_leg`` is the initial body of the paper's code for Ant Navigation co-evolution
-(SG-Transform2Act, ``turn-to-goal-evoant-sgt2a``; SPEC §3): a torso sphere of radius
+(SG-Transform2Act, ``turn-to-goal-evoant-sgt2a``; docs/design.md §1): a torso sphere of radius
 0.25 and four one-hinge legs with bones (+-0.4, +-0.4, 0), capsule radius 0.08, the
 hinge axis horizontal and perpendicular to the bone (``z x d``, along which a positive
 angle lowers the leg), range +-30 deg, gear 150. It is the default initial body of

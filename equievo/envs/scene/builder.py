@@ -56,7 +56,7 @@ class SceneOptions:
     """Scene and physics settings shared by every agent of a scene.
 
     Attributes:
-        timestep: physics timestep in seconds (SPEC §7: 0.003, the paper's code).
+        timestep: physics timestep in seconds (the paper's code: 0.003).
         integrator: MuJoCo integrator.
         friction_cone: MuJoCo's friction cone, ``"pyramidal"`` (its default, the paper's
             code) or ``"elliptic"`` (physics exactly invariant under rotations about the

@@ -39,7 +39,7 @@ class AttributeStage(DesignStage):
     attribute log-probability should sum only those).
 
     Args:
-        n_steps: attribute steps per episode (SPEC §3: 1).
+        n_steps: attribute steps per episode (paper §3.2's ``N_a``; the paper's code: 1).
         mode: ``"transform2act"`` (smooth squash into bounds) or ``"competevo"`` (scaling).
         bounds: transform2act bounds.
         edit_range: transform2act: also edit hinge ranges.

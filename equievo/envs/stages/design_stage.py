@@ -1,7 +1,7 @@
 """``DesignStage``: the counter logic the design stages of co-evolution share, as a TorchRL transform.
 
 The stages themselves: ``equievo.envs.stages.structure.StructureStage`` and
-``equievo.envs.stages.attribute.AttributeStage`` (docs/design.md §3, SPEC §3).
+``equievo.envs.stages.attribute.AttributeStage`` (docs/design.md §3; paper §3.2).
 
 ``TransformedEnv(task_env, Compose(StructureStage(5), AttributeStage(1)))`` makes every
 episode 5 structure steps, then 1 attribute step, then control. Drop ``StructureStage``

@@ -96,7 +96,7 @@ class StructureStage(DesignStage):
     int64 ``[B]`` in ``[0, n_steps]``.
 
     Args:
-        n_steps: structure steps per episode (SPEC §3: 5).
+        n_steps: structure steps per episode (paper §3.2's ``N_s``; the paper's code: 5).
         max_depth: most bodies on a root-to-leaf path, root included.
         max_children: most children of a non-root node.
         root_max_children: most children of the root (0 for the four-leg start).

@@ -106,7 +106,7 @@ def test_only_elements_in_the_stage_are_edited():
     assert edited[keys.MORPHOLOGY][D.NODE_MASK_KEY].sum(-1).tolist() == [2, 1]
     assert edited[keys.STRUCTURE_STEPS_LEFT].tolist() == [4, 5]
     assert edited[keys.ATTRIBUTE_STEPS_LEFT].tolist() == [1, 0]
-    # element 1 is a torso alone: the default bounds keep the torso (SPEC §7 design pressure)
+    # element 1 is a torso alone: the default bounds keep the torso (design pressure: ``AttributeBounds.root_radius``)
     radius = edited[keys.MORPHOLOGY][D.RADIUS_KEY]
     assert radius[0, 0] == pytest.approx(0.25) and radius[1, 0] == pytest.approx(0.25)
     assert edited[keys.INVALID_ACTIONS].tolist() == [N - 1, 0]

@@ -1,4 +1,4 @@
-"""Ant Navigation (3DS-MB, paper §4.1, App. E.1; SPEC §7).
+"""Ant Navigation (3DS-MB, paper §4.1, App. E.1; docs/design.md §9).
 
 Each element starts at a random position and yaw and must reach a goal drawn at a
 horizontal distance ``U(goal_distance)`` in a random direction from its root. Reaching

@@ -1,4 +1,4 @@
-"""The navigation goal process shared by the 3DS-MB navigation tasks (SPEC §7).
+"""The navigation goal process shared by the 3DS-MB navigation tasks (paper §4.1).
 
 A goal is drawn at a horizontal distance ``U(goal_distance)`` in a uniformly random
 direction from the agent's root, on the floor (``z = 0``); it counts as reached when the

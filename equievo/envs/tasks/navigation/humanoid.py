@@ -1,4 +1,4 @@
-"""Humanoid Navigation (3DS-MB, paper §4.1, App. E.1; SPEC §7).
+"""Humanoid Navigation (3DS-MB, paper §4.1, App. E.1; docs/design.md §9).
 
 The ``gym_humanoid`` preset (the paper's code's body, ``equievo.envs.morphology.gym_humanoid``: limb
 density 1000 kg/m^3, motors limited to ``ctrl_range`` 0.4, hinge damping 5 and armature
@@ -110,8 +110,8 @@ class HumanoidNavigation(NavigationTask):
         scene_options: further scene settings (``timestep``, ``integrator``,
             ``density``, ``ctrl_range``, ``joint_damping`` and ``joint_armature`` above win).
         **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
-            ``max_nodes`` (``N``, 32), ``timestep`` (SPEC §7: 0.003 s), ``frame_skip``
-            (SPEC §7: 5), ``max_steps`` (control steps before truncation, 1000),
+            ``max_nodes`` (``N``, 32), ``timestep`` (the paper's code: 0.003 s), ``frame_skip``
+            (the paper's code: 5), ``max_steps`` (control steps before truncation, 1000),
             ``start_lift`` (height added to the rest height, feet on the floor, at the
             start: 0.02), ``num_threads``, ``device``, ``seed``, ``start_xy_range``,
             ``integrator``.

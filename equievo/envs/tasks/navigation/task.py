@@ -1,4 +1,4 @@
-"""``NavigationTask``: the goal-reaching part shared by Ant and Humanoid Navigation (SPEC §7).
+"""``NavigationTask``: the goal-reaching part shared by Ant and Humanoid Navigation (paper §4.1, App. E.1).
 
 Both tasks put a goal marker in the scene, draw a goal around the root at every control
 start (``navigation.GoalProcess``), pay for reaching it and then draw the next one from

@@ -1,4 +1,4 @@
-"""Ants Sumo (3DS-MB, paper §4.1, App. E.2; SPEC §7): two ants in one arena, TorchRL's multi-agent layout.
+"""Ants Sumo (3DS-MB, paper §4.1, App. E.1; docs/design.md §6): two ants in one arena, TorchRL's multi-agent layout.
 
 Each of the ``B`` scenes holds two agents on a cylinder arena centred at the origin
 (top at ``arena_height``, radius ``U(arena_radius)`` drawn at every control start).
@@ -99,9 +99,9 @@ class AntsSumo(BatchedSceneEnv):
         morphology: a preset name or ``Morphology`` for both agents, a pair of them, or
             ``B`` pairs; restored on every reset.
         max_nodes: padded node count ``N`` per agent.
-        timestep: physics timestep (s; SPEC §7: 0.003).
-        frame_skip: physics substeps per control step (SPEC §7: 5).
-        max_steps: control steps before the episode ends in a draw (SPEC §7: 500).
+        timestep: physics timestep (s; the paper's code: 0.003).
+        frame_skip: physics substeps per control step (the paper's code: 5).
+        max_steps: control steps before the episode ends in a draw (paper §4.2: 500).
         arena_radius: ``(low, high)`` of the uniform ring radius drawn per episode.
         arena_height: height of the arena top (m).
         fall_height: an agent is out when its torso is below ``arena_height + fall_height``.

@@ -1,4 +1,4 @@
-"""Ants Sumo outcome and reward terms as batched tensor functions (paper App. E.2; SPEC §7).
+"""Ants Sumo outcome and reward terms as batched tensor functions (paper §4.1, App. E.1; docs/design.md §6).
 
 Everything here is a fixed set of tensor ops over ``[B, 2, ...]`` (two agents per
 scene, agent dim 1), with no physics: ``AntsSumo`` feeds it the gathered state and the
@@ -9,7 +9,7 @@ leaves the ring (horizontal distance from the arena centre ``> radius``) or fall
 ``arena_height + fall_height``. If exactly one agent is out, it loses and the other
 wins; if both are out in the same step, or the time limit is reached with neither
 out, it is a draw for both (never a double win: CompetEvo paid both agents the win in
-that case, SPEC §9.6).
+that case, docs/design.md §9).
 
 Reward terms per agent (each written under its own key):
 
@@ -57,7 +57,7 @@ class Outcome(enum.IntEnum):
 
 @dataclass(frozen=True)
 class SumoRewardWeights:
-    """Reward constants (SPEC §7, CompetEvo's ``RoboSumoEvoEnv``).
+    """Reward constants (paper App. E.1, CompetEvo's ``RoboSumoEvoEnv``).
 
     Attributes:
         win_reward: paid to the winner.
@@ -91,7 +91,7 @@ def is_out(root: torch.Tensor, radius: torch.Tensor, arena_height: float, fall_h
         root: ``[B, 2, 3]`` root positions, world frame, arena centre at ``x = y = 0``.
         radius: ``[B]`` arena radius of each scene.
         arena_height: height of the arena top.
-        fall_height: lowest allowed torso height above the arena top (SPEC §7: 0.29).
+        fall_height: lowest allowed torso height above the arena top (the paper's code: 0.29).
     """
     horizontal = root[..., :2].norm(dim=-1)
     return (horizontal > radius.unsqueeze(-1)) | (root[..., 2] < arena_height + fall_height)
