@@ -276,7 +276,7 @@ def make_ray_collector(cfg: Config, policy, iterations: int, device: torch.devic
         ImportError: naming ``pip install equievo[ray]`` when ray is not installed.
     """
     try:
-        import ray  # noqa: F401  (optional: the ray extra)
+        import ray  # noqa: F401  (here, not at the top: ray is optional, the ray extra)
     except ImportError as error:
         raise ImportError(RAY_MISSING) from error
     c = cfg.collector
@@ -394,7 +394,7 @@ class RayTaskCollector(RayCollector):
         """TorchRL's batches; a worker that dies (``RayActorError``) stops the collection with
         a :class:`CollectorWorkerError` naming it (no replacement worker: the batch is lost,
         and the run continues from its last checkpoint with ``resume=auto``)."""
-        from ray.exceptions import RayActorError  # optional dependency (the ray extra)
+        from ray.exceptions import RayActorError  # here, not at the top: ray is optional (the ray extra)
 
         try:
             yield from super().iterator()
@@ -418,7 +418,9 @@ def _weight_sync_timeout(timeout: datetime.timedelta) -> Iterator[None]:
     this timeout, so every later push keeps it; the workers' own waits are on keys the
     driver has already written by the time they look.
     """
-    from torchrl.weight_update import _ray as torchrl_ray_sync  # private: no public setting in 0.14.1
+    # A private module (0.14.1 has no public setting for the timeout), imported here so that a torchrl
+    # without it breaks only the Ray weight sync, not every import of equievo.collectors.
+    from torchrl.weight_update import _ray as torchrl_ray_sync
 
     previous = torchrl_ray_sync._DIST_TIMEOUT
     torchrl_ray_sync._DIST_TIMEOUT = max(previous, timeout)

@@ -15,6 +15,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import imageio.v2 as imageio
 import mujoco
 import numpy as np
 import torch
@@ -250,8 +251,6 @@ def save_video(frames: list[np.ndarray], path: str | Path, fps: int = 30) -> Pat
     Raises:
         ValueError: if ``frames`` is empty.
     """
-    import imageio.v2 as imageio
-
     if not frames:
         raise ValueError("save_video: expected at least one frame, got none")
     path = Path(path)

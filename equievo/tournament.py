@@ -158,6 +158,8 @@ def markdown_table(result: Mapping) -> str:
 
 def heatmap(result: Mapping, path: str | Path) -> Path:
     """Writes the row player's win rate minus lose rate as a heat-map PNG (matplotlib, Agg)."""
+    # Here, not at the module's top: the headless backend is chosen just before pyplot is first
+    # imported, and only when a heat-map is drawn (importing equievo.tournament changes no backend).
     import matplotlib
 
     matplotlib.use("Agg")

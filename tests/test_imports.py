@@ -1,11 +1,50 @@
-"""The package layout: networks and losses import without MuJoCo or any env module."""
+"""The package layout: networks and losses import without MuJoCo or any env module; no deferred imports."""
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "equievo"
+#: Every import inside a function of ``equievo/``, each with its reason in a comment beside it:
+#: ray is optional (the ray extra), the torchrl module is private, matplotlib's backend is set
+#: just before pyplot is imported. An import deferred only to dodge an import circle is not one.
+DEFERRED_IMPORTS = {
+    ("collectors.py", "ray"),
+    ("collectors.py", "ray.exceptions"),
+    ("collectors.py", "torchrl.weight_update"),
+    ("tournament.py", "matplotlib"),
+    ("tournament.py", "matplotlib.pyplot"),
+}
+
+
+def _function_imports(root: Path) -> set[tuple[str, str]]:
+    """``(file relative to root, module)`` of every import statement inside a function."""
+    found = set()
+    for path in sorted(root.rglob("*.py")):
+        for function in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(function, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(function):
+                if isinstance(node, ast.Import):
+                    found |= {(path.relative_to(root).as_posix(), alias.name) for alias in node.names}
+                elif isinstance(node, ast.ImportFrom):
+                    found.add((path.relative_to(root).as_posix(), "." * node.level + (node.module or "")))
+    return found
+
+
+def test_function_level_imports_are_only_the_listed_ones():
+    assert _function_imports(PACKAGE) == DEFERRED_IMPORTS
+
+
+def test_a_new_function_level_import_is_found(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "m.py").write_text("import os\n\n\nclass A:\n    def f(self):\n        from equievo import keys\n")
+    assert _function_imports(tmp_path) == {("sub/m.py", "equievo")}  # the module-level import is not one
 
 
 def _run(code: str) -> subprocess.CompletedProcess:
