@@ -60,7 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
-from equievo.analysis import AGGREGATE, Run, RunGroup, group_runs
+from equievo.analysis import AGGREGATE, Run, RunGroup, group_runs, run_record
 from equievo.analysis.figures import output_paths, plot_groups
 from equievo.analysis.names import method_label
 from equievo.analysis.runs import AXES
@@ -300,9 +300,29 @@ def table(exp: Experiment, args: dict[str, str]) -> dict:
                      **{name: {"mean": Summary.of(v).mean, "std": Summary.of(v).std, "values": v}
                         for name, v in found.items() if name not in ("seeds", "frames")}})
     outcome, reason = verdict(summaries, exp.ordering, len(seeds)) if exp.ordering else ("not at this budget", "pictures")
+    _, _, variants = grid(exp, args)
+    records = [{"variant": v, **run_record(Run.read(d))} for v in variants for s in seeds
+               if ((d := run_dir(exp, args, v, s)) / "config.json").exists()]
     return {"experiment": exp.name, "figure": exp.figure, "preset": preset, "task": exp.task, "metric": key,
             "claim": exp.claim, "ordering": list(exp.ordering), "verdict": outcome, "reason": reason, "rows": rows,
-            "aggregate": AGGREGATE}
+            "aggregate": AGGREGATE, "runs": records}
+
+
+def _number(value, digits: int = 4) -> str:
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def runs_markdown(records: list[dict]) -> str:
+    """One line per run: its final deterministic evaluation, its body size, its training frames
+    and seconds, and the first frame and second at which a training episode reached a goal."""
+    lines = ["| run | eval return | eval goals | eval length | body nodes | frames | training s | first goal: frame, s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        goal = r["first_goal"]
+        first = "none" if goal is None else f"{goal['frames']:,.0f}, {goal['wall_s']:.0f}"
+        lines.append(f"| {r['run']} | {_number(r['return'])} | {_number(r['goals'], 3)} | {_number(r['length'])} | "
+                     f"{_number(r['nodes'], 3)} | {r['frames']:,.0f} | {r['wall_s']:.0f} | {first} |")
+    return "\n".join(lines)
 
 
 def markdown(result: dict, seeds: int) -> str:
@@ -322,6 +342,10 @@ def markdown(result: dict, seeds: int) -> str:
                      + " | ".join(cell(row, n) for n in names) + " |")
     lines += ["", f"± : {AGGREGATE}.", "", f"Claim: {result['claim']}", f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
               f"Verdict: **{result['verdict']}** ({result['reason']})", ""]
+    if result.get("runs"):
+        lines += ["Per run (eval: the final deterministic evaluation; first goal: the first iteration in which a "
+                  "training episode reached a goal, its frames and training seconds):", "",
+                  runs_markdown(result["runs"]), ""]
     return "\n".join(lines)
 
 

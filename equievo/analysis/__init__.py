@@ -13,6 +13,9 @@ One grouping and one aggregate for every tool that reads runs (``examples/plot.p
   :class:`equievo.configs.experiments.Summary`; ``±`` means that everywhere.
 - :func:`~equievo.analysis.curves.common_axis`: each group's seeds interpolated onto one
   shared grid of frames (or of wall-clock seconds) covering the range every seed reached.
+- :func:`~equievo.analysis.milestones.first_above`: the first iteration (its frames and
+  training seconds) at which a metric passed a level, e.g. the first training episode that
+  reached a goal; :func:`~equievo.analysis.milestones.run_record`: a run's line of a table.
 - :func:`~equievo.analysis.figures.plot_groups`: one panel per task, readable labels, a
   labelled band, the legend below each panel, PNG and PDF.
 """
@@ -20,21 +23,25 @@ One grouping and one aggregate for every tool that reads runs (``examples/plot.p
 from equievo.analysis.aggregate import AGGREGATE, mean_std
 from equievo.analysis.curves import common_axis, smooth
 from equievo.analysis.grouping import RunGroup, group_runs
+from equievo.analysis.milestones import Milestone, first_above, run_record
 from equievo.analysis.names import METHOD_NAMES, TASK_NAMES, metric_label
 from equievo.analysis.runs import Run, load_runs, read_series, run_series
 
 __all__ = [
     "AGGREGATE",
     "METHOD_NAMES",
+    "Milestone",
     "TASK_NAMES",
     "Run",
     "RunGroup",
     "common_axis",
+    "first_above",
     "group_runs",
     "load_runs",
     "mean_std",
     "metric_label",
     "read_series",
+    "run_record",
     "run_series",
     "smooth",
 ]

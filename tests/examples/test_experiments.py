@@ -298,3 +298,22 @@ def test_help_lists_every_key(capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert all(f"  {key}=" in out for key in experiments.ARGUMENTS) and "report" in out
+
+
+def test_table_lists_every_run_with_its_evaluation_and_first_goal(tmp_path):
+    for seed, goals in ((0, (0.0, 0.5)), (1, (0.0, 0.0))):
+        run = FIG4.run_dir("plain", seed, "tiny", tmp_path)
+        _fake_run(run, {"return_mean": 10.0 + seed, "goals_mean": 0.0, "length_mean": 50.0, "nodes": [9]})
+        config = {"seed": seed, "preset": "tiny", "task": {"name": "ant_navigation"}, "method": {"name": "plain"}}
+        (run / "config.json").write_text(json.dumps(config))
+        for series, values in (("train/goals_reached", goals), ("time/frames", (64, 128)),
+                               ("time/collect_s", (2.0, 3.0)), ("time/update_s", (0.0, 0.0))):
+            (run / "scalars" / series).parent.mkdir(parents=True, exist_ok=True)
+            (run / "scalars" / f"{series}.csv").write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(values)))
+    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny", "variants": "plain", "seeds": "0,1",
+            "out": str(tmp_path / "reports")}
+    text, result = experiments.write_table(FIG4, args)
+    assert [r["run"] for r in result["runs"]] == ["ant_navigation_plain_seed0", "ant_navigation_plain_seed1"]
+    assert result["runs"][0]["first_goal"]["frames"] == 128 and result["runs"][1]["first_goal"] is None
+    assert "| ant_navigation_plain_seed0 | 10 | 0 | 50 | 9 | 128 | 5 | 128, 5 |" in text
+    assert "| ant_navigation_plain_seed1 | 11 | 0 | 50 | 9 | 128 | 5 | none |" in text
