@@ -72,7 +72,8 @@ def run_record(run: Run) -> dict[str, Any]:
         ``run`` (directory name), ``seed``, ``finished``, the final deterministic
         evaluation's ``return``, ``goals``, ``length`` and ``nodes`` (means over its
         episodes; ``None`` until ``eval.json`` exists, or where an older ``eval.json``
-        lacks one), ``frames`` and ``wall_s`` of training so far, and ``first_goal`` (a :class:`Milestone` as a dict, or ``None``).
+        lacks one), ``frames`` and ``wall_s`` of training so far, and ``first_goal``
+        (a :class:`Milestone` as a dict, or ``None``).
     """
     result = run.result()
     frames = run_series(run, "time/frames", "iteration")
