@@ -43,12 +43,11 @@ from torchrl.collectors import Collector
 from torchrl.collectors.distributed import RayCollector
 from torchrl.envs import Compose, TransformedEnv
 
-from equievo.configs import Config, ConfigError
+from equievo.configs import AntsSumoConfig, Config, ConfigError, HumanoidNavigationConfig
 from equievo.envs.morphology.design_ops import AttributeBounds, HipTemplate
-from equievo.envs.registry import environment_class, get_environment
+from equievo.envs.registry import get_environment
 from equievo.envs.stages.design import AttributeStage, StructureStage
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
-from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.envs.tasks.sumo.outcome import SumoRewardWeights
 
 log = logging.getLogger(__name__)
@@ -82,15 +81,15 @@ def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = N
     """
     t = cfg.task
     evolve = cfg.method.evolve if evolve is None else evolve
-    env_class = environment_class(t.name)
     base = get_environment(t.name, **task_env_kwargs(cfg, num_envs, seed, evolve))
     bounds = AttributeBounds(
         bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-        size_scale=t.size_scale, gear_scale=t.gear_scale, frozen_nodes=tuple(t.frozen_nodes),
+        size_scale=t.size_scale, gear_scale=t.gear_scale,
+        frozen_nodes=tuple(t.frozen_nodes) if isinstance(t, HumanoidNavigationConfig) else (),
         freeze_first_child=bool(t.structure_rules()["freeze_first_child"]) and t.structure_steps > 0,
     )  # fmt: skip
     stages = []
-    if env_class is AntsSumo:
+    if isinstance(t, AntsSumoConfig):
         if evolve and t.attribute_steps > 0:
             stages.append(SumoAttributeStage(t.attribute_steps, mode=t.attribute_mode, bounds=bounds))
         return TransformedEnv(base, Compose(*stages))
@@ -105,61 +104,30 @@ def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = N
 
 
 def task_env_kwargs(cfg: Config, num_envs: int, seed: int, evolve: bool) -> dict[str, Any]:
-    """The constructor arguments of ``task.name``'s env from ``task.*``."""
+    """The constructor arguments of ``task.name``'s env: the task section's env fields by
+    name (:meth:`~equievo.configs.task.TaskConfig.env_arguments`; Ants Sumo's reward weights
+    as its ``SumoRewardWeights``), the morphology, the batch, the threads and the seed."""
     t = cfg.task
-    start = t.start_state()
-    common = {
+    kwargs = t.env_arguments()
+    weights = t.reward_weights() if isinstance(t, AntsSumoConfig) else None
+    # vocab-rename: begin (the env arguments named otherwise than the config's fields;
+    # vocab_rename.py renames the env side and removes this block)
+    renamed = {"max_control_steps": "max_steps", "init_noise": "start_noise", "healthy_z": "height_bounds",
+               "success_reward": "success_weight", "ctrl_cost_weight": "control_weight",
+               "survive_reward": "survive_weight", "forward_reward_weight": "forward_weight",
+               "contact_cost_weight": "contact_weight"}
+    kwargs = {renamed.get(name, name): value for name, value in kwargs.items()}
+    weights = None if weights is None else {renamed.get(name, name): value for name, value in weights.items()}
+    # vocab-rename: end
+    if weights is not None:
+        kwargs["weights"] = SumoRewardWeights(**weights)
+    return {
         "batch_size": [num_envs],
         "morphology": t.initial_morphology if evolve else t.fixed_morphology,
-        "max_nodes": t.max_nodes,
-        "timestep": t.timestep,
-        "frame_skip": t.frame_skip,
-        "friction_cone": t.friction_cone,
-        "max_steps": t.max_control_steps,
-    }
-    if environment_class(t.name) is AntsSumo:
-        weights = SumoRewardWeights(
-            win_reward=t.win_reward, lose_penalty=t.lose_penalty, draw_penalty=t.draw_penalty,
-            control_weight=t.ctrl_cost_weight, push_weight=t.push_weight, move_weight=t.move_weight,
-            survive_weight=t.survive_reward,
-        )  # fmt: skip
-        return {
-            **common,
-            "arena_radius": tuple(t.arena_radius),
-            "weights": weights,
-            "start_noise": start["init_noise"],
-            "start_height": start["start_height"],
-            "num_threads": cfg.collector.num_threads,
-            "seed": seed,
-        }
-    return {
-        **common,
-        "success_weight": t.success_reward,
-        "distance_weight": t.distance_weight,
-        "control_weight": t.ctrl_cost_weight,
-        "survive_weight": t.survive_reward,
-        "forward_weight": t.forward_reward_weight,
-        "goal_distance": tuple(t.goal_distance),
-        "goal_radius": t.goal_radius,
-        "height_bounds": tuple(t.healthy_z),
-        "start_height": start["start_height"],
-        "start_height_noise": start["start_height_noise"],
-        "start_noise": start["init_noise"],
+        **kwargs,
         "num_threads": cfg.collector.num_threads,
         "seed": seed,
-        **task_env_options(cfg),
     }
-
-
-def task_env_options(cfg: Config) -> dict:
-    """Constructor arguments only some task envs take (the contact term of Humanoid Navigation)."""
-    t = cfg.task
-    if t.name == "humanoid_navigation":
-        return {
-            "contact_weight": t.contact_cost_weight, "contact_cost_max": t.contact_cost_max, "time_base": t.time_base,
-            "ctrl_range": t.ctrl_range, "joint_damping": t.joint_damping, "joint_armature": t.joint_armature,
-        }  # fmt: skip
-    return {}
 
 
 @dataclasses.dataclass(frozen=True)

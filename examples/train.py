@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -39,6 +40,8 @@ from tqdm import tqdm
 from equievo.configs import (
     TWO_PLAYER_TASKS,
     Config,
+    ConfigError,
+    check_task_overrides,
     finished_run,
     read_hydra_run,
     read_run,
@@ -198,4 +201,8 @@ if __name__ == "__main__":
     paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")]
     os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, paths))
     register_configs()
+    try:  # a task field the chosen task lacks: name the task and its fields (Hydra names the class only)
+        check_task_overrides(sys.argv[1:], "train")
+    except ConfigError as error:
+        sys.exit(str(error))
     cli()

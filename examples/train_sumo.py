@@ -36,6 +36,7 @@ import dataclasses
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -44,7 +45,8 @@ import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from equievo.configs import Config, ConfigError, finished_run, read_hydra_run, read_run, register_configs
+from equievo.configs import (Config, ConfigError, check_task_overrides, finished_run, read_hydra_run, read_run,
+                             register_configs)
 from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
 from equievo.tournament import fixed_design
@@ -276,4 +278,8 @@ if __name__ == "__main__":
     paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")]
     os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, paths))
     register_configs()
+    try:  # a task field the chosen task lacks: name the task and its fields (Hydra names the class only)
+        check_task_overrides(sys.argv[1:], "train_sumo")
+    except ConfigError as error:
+        sys.exit(str(error))
     cli()

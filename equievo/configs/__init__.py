@@ -2,7 +2,8 @@
 
 - :mod:`~equievo.configs.schema` and :mod:`~equievo.configs.task`: the dataclasses, one
   per section (``task``, ``method``, ``network``, ``ppo``, ``collector``, ``selfplay``,
-  ``logging``), each field with its declared range (:mod:`~equievo.configs.fields`).
+  ``logging``; the ``task`` section one class per task family), each field with its
+  declared range (:mod:`~equievo.configs.fields`).
 - :mod:`~equievo.configs.groups`: the ``task`` / ``method`` / ``preset`` /
   ``opponent_method`` groups and the primary configs ``train`` and ``train_sumo``,
   registered in Hydra's ConfigStore.
@@ -16,6 +17,7 @@
 
 from equievo.configs.build import (
     auto_resume,
+    check_task_overrides,
     config_from_dict,
     finished_run,
     make_config,
@@ -40,30 +42,37 @@ from equievo.configs.schema import (
 from equievo.methods import METHODS
 from equievo.configs.task import (
     ATTRIBUTE_ONLY_TASKS,
-    CONTACT_TASKS,
     STARTS,
+    TASK_CONFIGS,
     TWO_PLAYER_TASKS,
+    AntsSumoConfig,
+    HumanoidNavigationConfig,
+    NavigationConfig,
     TaskConfig,
 )
 
 __all__ = [
     "ATTRIBUTE_ONLY_TASKS",
-    "CONTACT_TASKS",
     "METHODS",
     "PRESETS",
     "STARTS",
     "TASKS",
+    "TASK_CONFIGS",
     "TWO_PLAYER_TASKS",
+    "AntsSumoConfig",
     "CollectorConfig",
     "Config",
     "ConfigError",
+    "HumanoidNavigationConfig",
     "LoggingConfig",
     "MethodConfig",
+    "NavigationConfig",
     "NetworkConfig",
     "PPOConfig",
     "SelfPlayConfig",
     "TaskConfig",
     "auto_resume",
+    "check_task_overrides",
     "config_from_dict",
     "finished_run",
     "make_config",

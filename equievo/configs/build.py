@@ -30,8 +30,9 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from equievo.configs.fields import ConfigError
-from equievo.configs.groups import register_configs
+from equievo.configs.groups import PRIMARY_CONFIGS, register_configs, schema_node
 from equievo.configs.schema import Config
+from equievo.configs.task import TASK_CONFIGS, check_task_fields, task_fields
 from equievo.utils.checkpoint import load_checkpoint
 
 log = logging.getLogger(__name__)
@@ -63,6 +64,29 @@ def check_group_fields(overrides: Sequence[str]) -> None:
             raise ConfigError(f"{key}: set by the {group} group, use {group}=<name> instead, got {text!r}.")
 
 
+def check_task_overrides(overrides: Sequence[str], config_name: str = "train") -> None:
+    """Refuses a ``task.<field>`` override that the chosen task does not have.
+
+    The task is the last ``task=<name>`` of ``overrides``, else ``config_name``'s default
+    (:data:`~equievo.configs.groups.PRIMARY_CONFIGS`); an unknown task is left to Hydra,
+    which lists the valid ones.
+
+    Raises:
+        ConfigError: naming the field, the task and the fields it takes.
+    """
+    task = PRIMARY_CONFIGS.get(config_name)
+    fields = []
+    for text in overrides:
+        key, _, value = text.partition("=")
+        key = key.lstrip("+~")
+        if key == "task":
+            task = value
+        elif key.startswith("task.") and key.count(".") >= 1:
+            fields.append(key.split(".")[1])
+    if task in TASK_CONFIGS:
+        check_task_fields(task, fields)
+
+
 def to_config(node: DictConfig) -> Config:
     """The checked :class:`Config` of a composed ``DictConfig`` (runs every range check).
 
@@ -86,6 +110,7 @@ def compose_config(overrides: Sequence[str] = (), config_name: str = "train") ->
     """
     register_configs()
     check_group_fields(overrides)
+    check_task_overrides(overrides, config_name)
     try:
         if GlobalHydra.instance().is_initialized():  # inside a @hydra.main job
             return compose(config_name=config_name, overrides=list(overrides))
@@ -136,6 +161,17 @@ LEGACY_VALUES = MappingProxyType({
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).
 LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")})
+#: The task fields of the one ``TaskConfig`` that every task had before the per-task
+#: groups, with that class's defaults: a saved config holds all of them, and a field its
+#: task does not take is dropped when it has this value (the task never read it) and
+#: refused otherwise (:func:`drop_other_task_fields`).
+LEGACY_TASK_DEFAULTS: Mapping[str, Any] = MappingProxyType({
+    "goal_distance": (3.0, 4.0), "goal_radius": 0.5, "success_reward": 1000.0, "distance_weight": 10.0,
+    "forward_reward_weight": 0.0, "healthy_z": (0.28, 0.8), "contact_cost_weight": 0.0, "contact_cost_max": 10.0,
+    "time_base": "control", "ctrl_range": None, "joint_damping": 1.0, "joint_armature": 1.0, "frozen_nodes": (),
+    "arena_radius": (2.5, 4.5), "win_reward": 2000.0, "lose_penalty": 2000.0, "draw_penalty": 1000.0,
+    "push_weight": 10.0, "move_weight": 10.0, "dense_anneal_iterations": 0,
+})
 
 #: Top-level checkpoint keys each primary config's training script writes and resumes from.
 CHECKPOINT_KEYS = MappingProxyType(
@@ -147,10 +183,43 @@ CHECKPOINT_KEYS = MappingProxyType(
 )
 
 
+def _same(value: Any, default: Any) -> bool:
+    plain = tuple(value) if isinstance(value, (list, tuple)) else value
+    return plain == default and type(plain) is not bool
+
+
+def drop_other_task_fields(task: dict[str, Any]) -> dict[str, Any]:
+    """A saved ``task`` section without the fields its task does not take, where they hold
+    their old default (:data:`LEGACY_TASK_DEFAULTS`; each dropped one logged at debug).
+
+    Raises:
+        ConfigError: naming the field, the task, the old default and the saved value, for a
+            field of another task saved with another value (a setting the task never read).
+    """
+    name = task.get("name", "ant_navigation")
+    if name not in TASK_CONFIGS:
+        return task
+    known = task_fields(name)
+    out = {}
+    for field, value in task.items():
+        if field in known or field not in LEGACY_TASK_DEFAULTS:
+            out[field] = value  # an unknown field is refused by the schema
+        elif _same(value, LEGACY_TASK_DEFAULTS[field]):
+            log.debug("task.%s: task %r does not take it; the saved default %r dropped", field, name, value)
+        else:
+            raise ConfigError(f"task.{field}: the saved config's task {name!r} does not take it (its env never "
+                              f"read it), expected the old default {LEGACY_TASK_DEFAULTS[field]!r} or no value, "
+                              f"got {value!r}.")
+    return out
+
+
 def with_legacy_values(saved: Mapping[str, Any]) -> dict[str, Any]:
-    """A copy of a saved config dict with :data:`LEGACY_VALUES` filled in where absent and
-    the :data:`LEGACY_REMOVED` fields dropped."""
+    """A copy of a saved config dict with :data:`LEGACY_VALUES` filled in where absent, the
+    :data:`LEGACY_REMOVED` fields dropped and the other tasks' fields of the one old
+    ``TaskConfig`` dropped (:func:`drop_other_task_fields`)."""
     data = {k: dict(v) if isinstance(v, Mapping) else v for k, v in saved.items()}
+    if isinstance(data.get("task"), dict):
+        data["task"] = drop_other_task_fields(data["task"])
     for section, field in LEGACY_REMOVED:
         if isinstance(data.get(section), dict):
             data[section].pop(field, None)
@@ -170,11 +239,22 @@ def config_from_dict(data: Mapping[str, Any]) -> Config:
     Raises:
         ConfigError: on an unknown key or a bad value, naming it.
     """
+    return to_config(saved_node(data))
+
+
+def saved_node(saved: Mapping[str, Any]) -> DictConfig:
+    """The schema node of a saved config dict (:func:`with_legacy_values` applied), its task
+    section of the saved ``task.name``'s class.
+
+    Raises:
+        ConfigError: on an unknown task, key or a bad value, naming it.
+    """
+    data = with_legacy_values(saved)
+    task = data.get("task", {}).get("name", "ant_navigation") if isinstance(data.get("task"), dict) else None
     try:
-        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(with_legacy_values(data)))
+        return OmegaConf.merge(schema_node(task), OmegaConf.create(data))
     except OmegaConfBaseException as error:
         raise ConfigError(f"config: {error}") from error
-    return to_config(node)
 
 
 def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
@@ -203,6 +283,8 @@ def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
         if key in GROUPS:
             raise ConfigError(f"{key}: a resumed run keeps its task, method, preset and opponent; "
                               f"set fields instead (e.g. collector.iterations=60), got {text!r}.")
+        if key.startswith("task.") and key.count(".") >= 1:
+            check_task_fields(node.task.name, [key.split(".")[1]])
         if OmegaConf.select(node, key, default=_MISSING) is _MISSING:
             raise ConfigError(f"unknown config key {key!r} (from {text!r}).")
         try:
@@ -223,10 +305,7 @@ def resume_config(saved: Mapping[str, Any], overrides: Sequence[str] = (), resum
     Raises:
         ConfigError: on a group choice, an unknown key or a bad value.
     """
-    try:
-        node = OmegaConf.merge(OmegaConf.structured(Config), OmegaConf.create(with_legacy_values(saved)))
-    except OmegaConfBaseException as error:
-        raise ConfigError(f"config: {error}") from error
+    node = saved_node(saved)
     apply_overrides(node, [o for o in overrides if not o.startswith("resume=")])
     node.resume = resume
     return to_config(node)

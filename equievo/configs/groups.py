@@ -30,13 +30,13 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
 from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
 from equievo.configs.help import hydra_help_template
 from equievo.configs.schema import PRESET_NAMES, Config
-from equievo.configs.task import TASK_NAMES, TaskConfig
+from equievo.configs.task import TASK_CONFIGS, TASK_NAMES, AntsSumoConfig, HumanoidNavigationConfig, NavigationConfig
 from equievo.methods import METHOD_NAMES, METHODS
 
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
@@ -55,11 +55,30 @@ HYDRA_SETTINGS: Mapping[str, Any] = MappingProxyType({
 })
 
 
-def _ant_navigation() -> TaskConfig:
-    return TaskConfig(name="ant_navigation")
+def schema_node(task: str | None = None) -> DictConfig:
+    """The structured schema :class:`Config` as an OmegaConf node, its ``task`` section typed
+    as task ``task``'s class (:data:`~equievo.configs.task.TASK_CONFIGS`, at the class's
+    defaults) or, for ``None``, left missing for the ``task`` group to fill (the group's
+    node then sets the section's class).
+
+    Raises:
+        ConfigError: naming ``task.name`` for an unknown task.
+    """
+    node = OmegaConf.structured(Config)
+    if task is None:
+        node.task = MISSING
+    elif task in TASK_CONFIGS:
+        node.task = OmegaConf.structured(TASK_CONFIGS[task])
+    else:
+        raise ConfigError(f"task.name: expected one of {list(TASK_CONFIGS)}, got {task!r}.")
+    return node
 
 
-def _humanoid_navigation() -> TaskConfig:
+def _ant_navigation() -> NavigationConfig:
+    return NavigationConfig(name="ant_navigation")
+
+
+def _humanoid_navigation() -> HumanoidNavigationConfig:
     # SPEC §7, issues #10 and #18, as the paper's code (turn-to-goal-sgdevhuman-v0): the gym
     # humanoid (17 motors, ctrlrange +-0.4, torso root dropped from z 1.4, its band (1, 2));
     # attributes only (CompetEvo scaling: sizes 1 + 0.3 s, gears 1 + 0.15 s, arms unscaled);
@@ -68,7 +87,7 @@ def _humanoid_navigation() -> TaskConfig:
     # task.initial_morphology=humanoid task.fixed_morphology=humanoid task.frozen_nodes=[]
     # task.ctrl_range=null task.joint_damping=1 task.joint_armature=1 task.start=rest_pose
     # task.gear_scale=0.3 task.time_base=control (docs/design.md).
-    return TaskConfig(
+    return HumanoidNavigationConfig(
         name="humanoid_navigation", structure_steps=0, attribute_steps=1,
         initial_morphology="gym_humanoid", fixed_morphology="gym_humanoid",
         attribute_mode="competevo", size_scale=0.3, gear_scale=0.15,
@@ -80,14 +99,14 @@ def _humanoid_navigation() -> TaskConfig:
     )  # fmt: skip
 
 
-def _ants_sumo() -> TaskConfig:
+def _ants_sumo() -> AntsSumoConfig:
     # SPEC §7 and issue #10: 500 control steps, attributes only in CompetEvo's scaling form
     # (its sumo amplitudes: limbs within +-50%, gears within +-40% of the template), ring
     # radius U(2.5, 4.5); rewards win +2000, lose -2000, draw -1000, control 0.1, push 10,
     # move 10, survive 2; CompetEvo's dense-to-sparse annealing over 1000 iterations (its
     # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default); torsos
     # dropped from z 1.5 (the code's init_pos; issue 18).
-    return TaskConfig(
+    return AntsSumoConfig(
         name="ants_sumo", max_control_steps=500, structure_steps=0, attribute_steps=1,
         initial_morphology="ant", fixed_morphology="ant", attribute_mode="competevo",
         size_scale=0.5, gear_scale=0.4, ctrl_cost_weight=0.1, survive_reward=2.0,
@@ -95,7 +114,8 @@ def _ants_sumo() -> TaskConfig:
     )  # fmt: skip
 
 
-#: Task group: registry name -> task defaults. ``ants_sumo`` trains with
+#: Task group: registry name -> the task's defaults (an instance of its class,
+#: ``equievo.configs.task.TASK_CONFIGS``). ``ants_sumo`` trains with
 #: ``examples/train_sumo.py`` (``examples/train.py task=ants_sumo`` hands over to it).
 TASKS: Mapping[str, Callable[[], TaskConfig]] = MappingProxyType({
     "ant_navigation": _ant_navigation,
@@ -281,7 +301,7 @@ def register_configs(store: ConfigStore | None = None, force: bool = False) -> C
         OmegaConf.register_new_resolver(PAPER_ITERATIONS_RESOLVER, paper_iterations)
     if not force and all(f"{name}.yaml" in store.repo for name in PRIMARY_CONFIGS):
         return store
-    store.store(name=SCHEMA, node=Config)
+    store.store(name=SCHEMA, node=schema_node())
     for name in TASK_NAMES:
         store.store(group="task", name=name, node=TASKS[name]())
     for name in METHOD_NAMES:

@@ -2,8 +2,10 @@
 
 The help of a field is its ``help=`` in :func:`~equievo.configs.fields.setting` when given,
 else its entry in the ``Attributes:`` section of its dataclass's Google-style docstring
-(the one place the configs document their fields). :func:`config_help` renders the whole
-:class:`~equievo.configs.schema.Config` as text; the primary configs put it into Hydra's
+(the one place the configs document their fields; a subclass's section adds to its
+bases'). :func:`config_help` renders the whole :class:`~equievo.configs.schema.Config` as
+text, the ``task`` section's fields of every task class (:data:`~equievo.configs.task.TASK_CONFIGS`)
+included, each one a task alone takes marked with its tasks; the primary configs put it into Hydra's
 ``--help`` (``hydra.help.template``, :func:`hydra_help_template`).
 """
 
@@ -16,6 +18,7 @@ import textwrap
 from typing import Any
 
 from equievo.configs.schema import Config
+from equievo.configs.task import TASK_CONFIGS, TaskConfig
 
 _ATTRIBUTE = re.compile(r"^(\w+)(?: \([^)]*\))?: ?(.*)$")
 _RULE_TEXT = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
@@ -28,11 +31,20 @@ def plain_text(text: str) -> str:
 
 
 def docstring_attributes(cls: type) -> dict[str, str]:
-    """``{field: one-line help}`` from the ``Attributes:`` section of ``cls``'s docstring.
+    """``{field: one-line help}`` from the ``Attributes:`` sections of the docstrings of
+    ``cls`` and its bases (a subclass's entry wins).
 
     A description that runs over several indented lines is joined into one line.
     """
-    doc = inspect.getdoc(cls) or ""
+    out: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if klass is not object:
+            out.update(_own_attributes(klass))
+    return out
+
+
+def _own_attributes(cls: type) -> dict[str, str]:
+    doc = cls.__doc__ and inspect.cleandoc(cls.__doc__) or ""
     lines = doc.splitlines()
     try:
         start = next(i for i, line in enumerate(lines) if line.strip() == "Attributes:") + 1
@@ -81,15 +93,16 @@ def field_help(section: Any = None, prefix: str = "") -> list[tuple[str, str, st
     """``(dotted key, default, range, help)`` of every field of ``section`` and its sub-sections.
 
     Args:
-        section: a config dataclass instance (default: ``Config()``, every field's default).
+        section: a config dataclass instance (default: ``Config()``, every field's default),
+            or a config dataclass (its fields' declared defaults; no sub-sections).
         prefix: the dotted key of ``section`` (``""`` for the top level).
     """
     section = Config() if section is None else section
-    docs = docstring_attributes(type(section))
+    docs = docstring_attributes(section if isinstance(section, type) else type(section))
     rows: list[tuple[str, str, str, str]] = []
     nested = []
     for field in dataclasses.fields(section):
-        value = getattr(section, field.name)
+        value = field.default if isinstance(section, type) else getattr(section, field.name)
         key = f"{prefix}.{field.name}" if prefix else field.name
         if dataclasses.is_dataclass(value):
             nested.append((value, key))
@@ -97,8 +110,24 @@ def field_help(section: Any = None, prefix: str = "") -> list[tuple[str, str, st
         text = plain_text(field.metadata.get("help") or docs.get(field.name, ""))
         rows.append((key, _default(value), _rules(field.metadata), text))
     for value, key in nested:
-        rows.extend(field_help(value, key))
+        rows.extend(task_field_help(value, key) if isinstance(value, TaskConfig) else field_help(value, key))
     return rows
+
+
+def task_field_help(section: TaskConfig, prefix: str) -> list[tuple[str, str, str, str]]:
+    """:func:`field_help` of a task section, then the fields of the other task classes; the
+    help of a field that not every task takes starts with the tasks that do."""
+    rows = field_help(section, prefix)
+    have = {row[0] for row in rows}
+    for cls in dict.fromkeys(TASK_CONFIGS.values()):
+        rows.extend(row for row in field_help(cls, prefix) if row[0] not in have)
+        have = {row[0] for row in rows}
+    out = []
+    for key, default, rules, text in rows:
+        field = key.rsplit(".", 1)[1]
+        tasks = [name for name, cls in TASK_CONFIGS.items() if field in {f.name for f in dataclasses.fields(cls)}]
+        out.append((key, default, rules, text if len(tasks) == len(TASK_CONFIGS) else f"({', '.join(tasks)}) {text}"))
+    return out
 
 
 def config_help(width: int = 100) -> str:

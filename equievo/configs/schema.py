@@ -13,7 +13,7 @@ import dataclasses
 from typing import Any
 
 from equievo.configs.fields import ConfigError, check_section, setting
-from equievo.configs.task import TASK_ATTRIBUTE_LOG_STD, TASK_NAMES, TWO_PLAYER_TASKS, TaskConfig
+from equievo.configs.task import TASK_ATTRIBUTE_LOG_STD, TWO_PLAYER_TASKS, NavigationConfig, TaskConfig
 from equievo.methods import FRAMES, METHOD_NAMES, METHODS
 
 PRESET_NAMES: tuple[str, ...] = ("paper", "standard", "quick", "tiny")
@@ -319,7 +319,8 @@ class Config:
             A run stopped early writes ``checkpoints/last.pt`` and no ``eval.json``;
             resuming it gives bitwise the weights of the uninterrupted run, whose final
             evaluation happens once all ``collector.iterations`` are done.
-        task: the environment.
+        task: the environment: the chosen task's section (an instance of its class in
+            :data:`equievo.configs.task.TASK_CONFIGS`; Ant Navigation's by default).
         method: the method and its ablation switches.
         network: network sizes.
         ppo: PPO hyper-parameters.
@@ -333,7 +334,7 @@ class Config:
     device: str = "cpu"
     resume: str = ""
     chunk: int = setting(0, ge=0)
-    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    task: TaskConfig = dataclasses.field(default_factory=NavigationConfig)
     method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
     network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)

@@ -1,19 +1,28 @@
-"""The ``task`` section of the config: the environment, its reward and its design stages."""
+"""The ``task`` section of the config: one dataclass per task family.
+
+:class:`TaskConfig` holds what every task has (episode, physics, design stages, control
+start, the control and survive terms); :class:`NavigationConfig` (Ant Navigation) adds the
+goals and the navigation reward, :class:`HumanoidNavigationConfig` the humanoid's contact
+term and body settings, :class:`AntsSumoConfig` the arena and the match rewards.
+``task=<name>`` picks the class (:data:`TASK_CONFIGS`), so a field a task does not have is
+an unknown key for it (:func:`check_task_fields` names the task and the fields it takes).
+The fields a task's env constructor takes carry the constructor's argument names
+(:attr:`TaskConfig.ENV_FIELDS`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from types import MappingProxyType
+from typing import Any, ClassVar
 
 from equievo.configs.fields import ConfigError, check_section, setting
 from equievo.envs.morphology.presets import START_STRUCTURE_RULES
 
 #: The task registry's names (``task=<name>``; the group options in ``equievo.configs.groups``).
 TASK_NAMES: tuple[str, ...] = ("ant_navigation", "humanoid_navigation", "ants_sumo")
-#: Tasks whose reward has a contact-force term (``task.contact_cost_weight``).
-CONTACT_TASKS: frozenset[str] = frozenset({"humanoid_navigation"})
 #: Tasks without a structure stage (``task.structure_steps`` must be 0).
 ATTRIBUTE_ONLY_TASKS: frozenset[str] = frozenset({"humanoid_navigation", "ants_sumo"})
 #: Two-player tasks (``selfplay.*``; the env batch splits into one half per learning side).
@@ -49,19 +58,15 @@ TASK_ATTRIBUTE_LOG_STD: Mapping[str, float] = MappingProxyType({
     "ants_sumo": math.log(0.2),
 })
 
-#: Settings only Humanoid Navigation's env takes, with the value every other task must keep.
-HUMANOID_ONLY: Mapping[str, object] = MappingProxyType({
-    "time_base": "control", "ctrl_range": None, "joint_damping": 1.0, "joint_armature": 1.0, "frozen_nodes": (),
-})
-
 
 @dataclasses.dataclass
 class TaskConfig:
-    """The environment and its reward (SPEC §7); a task's registry entry sets defaults.
+    """What every task has: the episode, the physics, the design stages and the control start
+    (docs/design.md); a task's group (:data:`TASK_CONFIGS`) adds its own fields.
 
     Attributes:
-        name: the task's registry name (``task=<name>`` selects the group; see
-            :data:`TASK_NAMES`).
+        name: the task's registry name (``task=<name>`` selects the group and its class;
+            see :data:`TASK_NAMES`).
         max_nodes: padded node count ``N`` of every graph.
         max_control_steps: control steps per episode (1000 for navigation).
         timestep: physics timestep in seconds.
@@ -100,50 +105,25 @@ class TaskConfig:
             ``1 + size_scale * s``, ``s`` in [-1, 1] (Humanoid Navigation: 0.3).
         gear_scale: ``competevo`` mode: gears scale by ``1 + gear_scale * s``
             (Humanoid Navigation: 0.15, the paper's code's ``1 + 0.5 * 0.3 s``).
-        frozen_nodes: Humanoid Navigation: indices of the nodes the attribute stage never
-            edits (the paper's code leaves the gym humanoid's arms unscaled: the task's
-            default lists ``gym_humanoid``'s four arm nodes).
-        time_base: Humanoid Navigation: what the forward and distance terms divide a
-            step's displacement by: ``timestep`` (the paper's code: the physics
-            timestep) or ``control`` (the control step; every other task).
-        ctrl_range: Humanoid Navigation: motor ``ctrlrange`` half-width (the code: 0.4),
-            ``None`` for none.
-        joint_damping: Humanoid Navigation: damping of every hinge (``gym_humanoid``: 5).
-        joint_armature: Humanoid Navigation: armature of every hinge (``gym_humanoid``: 0.01).
         initial_morphology: morphology preset design stages start from: ``four_leg``
             (the paper's code) or ``atomic`` (the torso alone, the paper's text).
         fixed_morphology: morphology preset used by methods that do not evolve.
-        goal_distance: ``(low, high)`` of the uniform goal distance.
-        goal_radius: distance at which a goal counts as reached.
-        success_reward: reward for reaching a goal.
-        distance_weight: weight of the decrease in goal distance per second.
         ctrl_cost_weight: weight of the squared-action cost.
         survive_reward: reward per control step alive.
-        forward_reward_weight: weight of ``heading . velocity`` (0 disables; the
-            paper's forward-reward ablation uses 5).
-        healthy_z: ``(low, high)`` torso height bounds; leaving them terminates.
-        contact_cost_weight: weight of the summed squared external contact forces
-            (Humanoid Navigation only: 0.5e-6; other tasks have no contact term and
-            refuse a non-zero value).
-        contact_cost_max: cap of the contact cost (Humanoid Navigation).
         start: the named control start (:data:`STARTS`) that fills the three fields
             below where they are ``None``.
         start_height: root height at the start of control (m, absolute); a body is
-            always raised to clear both its rest height and ``healthy_z[0]``.
-        start_height_noise: half-width of the uniform noise on ``start_height``.
+            always raised to clear both its rest height and the task's ``healthy_z[0]``.
+        start_height_noise: half-width of the uniform noise on ``start_height``
+            (navigation tasks).
         init_noise: half-width of the uniform noise on the initial joint state.
-        arena_radius: Ants Sumo: ``(low, high)`` of the ring radius drawn per episode (m).
-        win_reward: Ants Sumo: paid to the winner (the sumo task reuses
-            ``ctrl_cost_weight`` and ``survive_reward`` for its control and survive terms).
-        lose_penalty: Ants Sumo: subtracted from the loser.
-        draw_penalty: Ants Sumo: subtracted from both agents on a draw or time limit.
-        push_weight: Ants Sumo: weight of ``-exp(-|p_opp|)``.
-        move_weight: Ants Sumo: weight of the velocity towards the opponent.
-        dense_anneal_iterations: Ants Sumo: CompetEvo's dense-to-sparse annealing: the
-            reward of iteration ``i`` (from 1) is ``alpha * dense + (1 - alpha) * sparse``
-            with ``alpha = max(1 - (i - 1) / dense_anneal_iterations, 0)``; 0 disables it
-            (the plain sum of every term).
     """
+
+    #: The fields the task's env constructor takes, under the same names (the start
+    #: fields resolved by :meth:`start_state`); a subclass extends it.
+    ENV_FIELDS: ClassVar[tuple[str, ...]] = (
+        "max_nodes", "timestep", "frame_skip", "friction_cone", "max_control_steps", "start_height", "init_noise",
+    )  # fmt: skip
 
     name: str = setting("ant_navigation", choices=TASK_NAMES)
     max_nodes: int = setting(32, ge=1)
@@ -167,56 +147,24 @@ class TaskConfig:
     attribute_mode: str = setting("transform2act", choices=("transform2act", "competevo"))
     size_scale: float = setting(0.5, ge=0, lt=1)
     gear_scale: float = setting(0.4, ge=0, lt=1)
-    frozen_nodes: tuple[int, ...] = setting((), ge=0)
-    time_base: str = setting("control", choices=("timestep", "control"))
-    ctrl_range: float | None = setting(None, gt=0)
-    joint_damping: float = setting(1.0, ge=0)
-    joint_armature: float = setting(1.0, ge=0)
     initial_morphology: str = setting("four_leg")
     fixed_morphology: str = setting("ant")
-    goal_distance: tuple[float, ...] = setting((3.0, 4.0), ge=0, length=2, order="<=")
-    goal_radius: float = setting(0.5, gt=0)
-    success_reward: float = setting(1000.0)
-    distance_weight: float = setting(10.0)
     ctrl_cost_weight: float = setting(0.01, ge=0)
     survive_reward: float = setting(1.0)
-    forward_reward_weight: float = setting(0.0)
-    healthy_z: tuple[float, ...] = setting((0.28, 0.8), length=2, order="<")
-    contact_cost_weight: float = setting(0.0, ge=0)
-    contact_cost_max: float = setting(10.0, ge=0)
     start: str = setting("paper_code", choices=tuple(STARTS))
     start_height: float | None = setting(None, ge=0)
     start_height_noise: float | None = setting(None, ge=0)
     init_noise: float | None = setting(None, ge=0)
-    arena_radius: tuple[float, ...] = setting((2.5, 4.5), gt=0, length=2, order="<=")
-    win_reward: float = setting(2000.0, ge=0)
-    lose_penalty: float = setting(2000.0, ge=0)
-    draw_penalty: float = setting(1000.0, ge=0)
-    push_weight: float = setting(10.0, ge=0)
-    move_weight: float = setting(10.0, ge=0)
-    dense_anneal_iterations: int = setting(0, ge=0)
 
     def __post_init__(self) -> None:
         check_section(self, "task")
-        checks = [
-            (self.contact_cost_weight == 0 or self.name in CONTACT_TASKS,
-             f"task.contact_cost_weight: only {sorted(CONTACT_TASKS)} have a contact term, "
-             f"expected 0 for task {self.name!r}, got {self.contact_cost_weight}."),
-            (self.structure_steps == 0 or self.name not in ATTRIBUTE_ONLY_TASKS,
-             f"task.structure_steps: task {self.name!r} evolves attributes only, expected 0, "
-             f"got {self.structure_steps}."),
-        ]  # fmt: skip
-        if self.name != "humanoid_navigation":
-            for field, default in HUMANOID_ONLY.items():
-                value = getattr(self, field)
-                checks.append((
-                    (tuple(value) if isinstance(value, (list, tuple)) else value) == default,
-                    f"task.{field}: only 'humanoid_navigation' takes it, expected {default!r} for task "
-                    f"{self.name!r}, got {value!r}.",
-                ))  # fmt: skip
-        for ok, message in checks:
-            if not ok:
-                raise ConfigError(message)
+        expected = TASK_CONFIGS.get(self.name)
+        if expected is not type(self):
+            raise ConfigError(f"task.name: task {self.name!r} takes {expected.__name__}, "
+                              f"got {type(self).__name__}.")
+        if self.structure_steps != 0 and self.name in ATTRIBUTE_ONLY_TASKS:
+            raise ConfigError(f"task.structure_steps: task {self.name!r} evolves attributes only, expected 0, "
+                              f"got {self.structure_steps}.")
 
     def structure_rules(self) -> dict[str, int]:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
@@ -233,3 +181,147 @@ class TaskConfig:
         """``start_height``, ``start_height_noise`` and ``init_noise``: explicit fields win over ``start``."""
         named = STARTS[self.start]
         return {name: named[name] if getattr(self, name) is None else getattr(self, name) for name in named}
+
+    def env_arguments(self) -> dict[str, Any]:
+        """The env constructor's arguments this section sets (:attr:`ENV_FIELDS`, by name).
+
+        The start fields are :meth:`start_state`'s; tuples stay tuples.
+        """
+        start = self.start_state()
+        return {name: start[name] if name in start else getattr(self, name) for name in self.ENV_FIELDS}
+
+
+@dataclasses.dataclass
+class NavigationConfig(TaskConfig):
+    """Ant Navigation (and the base of Humanoid Navigation): goals and the navigation reward.
+
+    Attributes:
+        goal_distance: ``(low, high)`` of the uniform goal distance.
+        goal_radius: distance at which a goal counts as reached.
+        success_reward: reward for reaching a goal.
+        distance_weight: weight of the decrease in goal distance per second.
+        forward_reward_weight: weight of ``heading . velocity`` (0 disables; the
+            paper's forward-reward ablation uses 5).
+        healthy_z: ``(low, high)`` torso height bounds; leaving them terminates.
+    """
+
+    ENV_FIELDS: ClassVar[tuple[str, ...]] = (
+        *TaskConfig.ENV_FIELDS, "start_height_noise", "goal_distance", "goal_radius", "success_reward",
+        "distance_weight", "ctrl_cost_weight", "survive_reward", "forward_reward_weight", "healthy_z",
+    )  # fmt: skip
+
+    goal_distance: tuple[float, ...] = setting((3.0, 4.0), ge=0, length=2, order="<=")
+    goal_radius: float = setting(0.5, gt=0)
+    success_reward: float = setting(1000.0)
+    distance_weight: float = setting(10.0)
+    forward_reward_weight: float = setting(0.0)
+    healthy_z: tuple[float, ...] = setting((0.28, 0.8), length=2, order="<")
+
+
+@dataclasses.dataclass
+class HumanoidNavigationConfig(NavigationConfig):
+    """Humanoid Navigation: the navigation fields, the contact term and the body settings.
+
+    The field defaults are the neutral values older checkpoints ran with (no contact term,
+    the control step as time base, no ctrl range); the ``humanoid_navigation`` group
+    (``equievo.configs.groups``) sets the paper's code's values.
+
+    Attributes:
+        contact_cost_weight: weight of the summed squared external contact forces (the
+            paper's code: 0.5e-6).
+        contact_cost_max: cap of the contact cost.
+        time_base: what the forward and distance terms divide a step's displacement by:
+            ``timestep`` (the paper's code: the physics timestep) or ``control`` (the
+            control step, as the other tasks).
+        ctrl_range: motor ``ctrlrange`` half-width (the code: 0.4), ``None`` for none.
+        joint_damping: damping of every hinge (``gym_humanoid``: 5).
+        joint_armature: armature of every hinge (``gym_humanoid``: 0.01).
+        frozen_nodes: indices of the nodes the attribute stage never edits (the paper's
+            code leaves the gym humanoid's arms unscaled: ``gym_humanoid``'s four arm nodes).
+    """
+
+    ENV_FIELDS: ClassVar[tuple[str, ...]] = (
+        *NavigationConfig.ENV_FIELDS, "contact_cost_weight", "contact_cost_max", "time_base", "ctrl_range",
+        "joint_damping", "joint_armature",
+    )  # fmt: skip
+
+    name: str = setting("humanoid_navigation", choices=TASK_NAMES)
+    contact_cost_weight: float = setting(0.0, ge=0)
+    contact_cost_max: float = setting(10.0, ge=0)
+    time_base: str = setting("control", choices=("timestep", "control"))
+    ctrl_range: float | None = setting(None, gt=0)
+    joint_damping: float = setting(1.0, ge=0)
+    joint_armature: float = setting(1.0, ge=0)
+    frozen_nodes: tuple[int, ...] = setting((), ge=0)
+
+
+@dataclasses.dataclass
+class AntsSumoConfig(TaskConfig):
+    """Ants Sumo: the ring and the match rewards (the control and survive terms are the
+    common ``ctrl_cost_weight`` and ``survive_reward``).
+
+    Attributes:
+        arena_radius: ``(low, high)`` of the ring radius drawn per episode (m).
+        win_reward: paid to the winner.
+        lose_penalty: subtracted from the loser.
+        draw_penalty: subtracted from both agents on a draw or time limit.
+        push_weight: weight of ``-exp(-|p_opp|)``.
+        move_weight: weight of the velocity towards the opponent.
+        dense_anneal_iterations: CompetEvo's dense-to-sparse annealing: the reward of
+            iteration ``i`` (from 1) is ``alpha * dense + (1 - alpha) * sparse`` with
+            ``alpha = max(1 - (i - 1) / dense_anneal_iterations, 0)``; 0 disables it (the
+            plain sum of every term).
+    """
+
+    ENV_FIELDS: ClassVar[tuple[str, ...]] = (*TaskConfig.ENV_FIELDS, "arena_radius")
+    #: The fields of the env's ``SumoRewardWeights``, under the same names.
+    REWARD_FIELDS: ClassVar[tuple[str, ...]] = (
+        "win_reward", "lose_penalty", "draw_penalty", "ctrl_cost_weight", "push_weight", "move_weight",
+        "survive_reward",
+    )  # fmt: skip
+
+    name: str = setting("ants_sumo", choices=TASK_NAMES)
+    arena_radius: tuple[float, ...] = setting((2.5, 4.5), gt=0, length=2, order="<=")
+    win_reward: float = setting(2000.0, ge=0)
+    lose_penalty: float = setting(2000.0, ge=0)
+    draw_penalty: float = setting(1000.0, ge=0)
+    push_weight: float = setting(10.0, ge=0)
+    move_weight: float = setting(10.0, ge=0)
+    dense_anneal_iterations: int = setting(0, ge=0)
+
+    def reward_weights(self) -> dict[str, float]:
+        """The env's reward weights (``SumoRewardWeights``' fields, by name)."""
+        return {name: getattr(self, name) for name in self.REWARD_FIELDS}
+
+
+#: Task name -> its config class (``task=<name>`` picks it).
+TASK_CONFIGS: Mapping[str, type[TaskConfig]] = MappingProxyType({
+    "ant_navigation": NavigationConfig,
+    "humanoid_navigation": HumanoidNavigationConfig,
+    "ants_sumo": AntsSumoConfig,
+})
+
+
+def task_fields(name: str) -> tuple[str, ...]:
+    """The fields task ``name`` takes, in their order.
+
+    Raises:
+        ConfigError: naming ``task.name`` when no task of that name exists.
+    """
+    if name not in TASK_CONFIGS:
+        raise ConfigError(f"task.name: expected one of {list(TASK_CONFIGS)}, got {name!r}.")
+    return tuple(f.name for f in dataclasses.fields(TASK_CONFIGS[name]))
+
+
+def check_task_fields(name: str, fields: Iterable[str]) -> None:
+    """Refuses a ``task.<field>`` that task ``name`` does not have.
+
+    Raises:
+        ConfigError: naming the field, the task and the fields it takes.
+    """
+    known = task_fields(name)
+    for field in fields:
+        if field not in known:
+            owners = [task for task in TASK_CONFIGS if field in task_fields(task)]
+            where = f" (a field of {owners})" if owners else ""
+            raise ConfigError(f"task.{field}: task {name!r} has no such field{where}; it takes {list(known)}.")

@@ -15,7 +15,7 @@ import torch
 
 from equievo.envs import AttributeStage, StructureStage
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
-from equievo.configs import CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, TaskConfig, make_config
+from equievo.configs import TASK_CONFIGS, CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, make_config
 
 import train  # noqa: E402  (examples/, see conftest.py)
 import utils_train  # noqa: E402
@@ -152,7 +152,7 @@ def test_selfplay_field_reaches_what_it_configures(field):
 
 
 def test_every_field_is_covered():
-    task = {f.name for f in dataclasses.fields(TaskConfig)}
+    task = {f.name for cls in TASK_CONFIGS.values() for f in dataclasses.fields(cls)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
     assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY) | {"opponent_draw"}
     assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE

@@ -69,6 +69,7 @@ def test_resume_through_the_command_line(sweep, tmp_path):
     [
         (["task=cartpole"], "Available options in 'task'"),
         (["task.goal_radius=nan"], "task.goal_radius: expected a finite number > 0, got nan"),
+        (["task=ants_sumo", "task.goal_radius=0.3"], "task.goal_radius: task 'ants_sumo' has no such field"),
     ],
 )
 def test_command_line_errors_name_the_choice_or_key(args, message, tmp_path):

@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 
 from equievo.configs import METHODS, PRESETS, TASKS, config_from_dict, make_config
+from equievo.configs.build import LEGACY_TASK_DEFAULTS
+from equievo.configs.task import task_fields
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
 # a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
@@ -65,7 +67,16 @@ def _without_removed(config: dict) -> dict:
         config[section].pop(field, None)
     for (section, field), convert in CHANGED_FIELDS.items():
         config[section][field] = convert(config[section][field])
-    return config
+    return {**config, "task": _own_task_fields(config["task"])}
+
+
+def _own_task_fields(task: dict) -> dict:
+    """An old task section without the fields its task does not take (checked at their old defaults)."""
+    own = task_fields(task["name"])
+    for field in set(task) - set(own):
+        old = task[field]
+        assert (tuple(old) if isinstance(old, list) else old) == LEGACY_TASK_DEFAULTS[field], f"task.{field}"
+    return {field: value for field, value in task.items() if field in own}
 
 
 def test_the_fixture_covers_every_combination():
@@ -82,8 +93,9 @@ def test_resolved_config_equals_the_old_one(combination):
     for (section, field), default in NEW_FIELDS.items():
         assert (data[section] if section else data).pop(field) == default, f"{section}.{field}"
     for field, default in NEW_TASK_FIELDS.items():
-        value = data["task"].pop(field)
-        assert value == changed["config"]["task"].pop(field, default), f"task.{field}"
+        old = changed["config"]["task"].pop(field, default)
+        if field in data["task"]:
+            assert data["task"].pop(field) == old, f"task.{field}"
     assert data == _without_removed(changed["config"])
     assert cfg.task.structure_rules() == changed["structure_rules"]
     assert cfg.task.start_state() == changed["start_state"]
