@@ -94,10 +94,11 @@ class AntNavigation(NavigationTask):
         start_noise: float = 0.0,
         **kwargs,
     ):
-        weights = reward_weights(
-            success_weight=success_weight, distance_weight=distance_weight, control_weight=control_weight,
-            survive_weight=survive_weight, forward_weight=forward_weight,
-        )  # fmt: skip
+        weights = reward_weights({
+            "success": ("success_weight", success_weight), "distance": ("distance_weight", distance_weight),
+            "control": ("control_weight", control_weight), "survive": ("survive_weight", survive_weight),
+            "forward": ("forward_weight", forward_weight),
+        })  # fmt: skip
         super().__init__(
             batch_size, morphology, weights=weights, goals=GoalProcess(goal_distance, goal_radius),
             height_bounds=height_bounds, start_height=start_height, start_noise=start_noise, **kwargs,

@@ -17,6 +17,7 @@ A vertical x axis (horizontal norm at most ``HORIZONTAL_EPS``) has no heading an
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
@@ -93,22 +94,23 @@ def heading_velocity(rotation: torch.Tensor, velocity: torch.Tensor) -> torch.Te
     return (heading * velocity[..., :2]).sum(dim=-1)
 
 
-def reward_weights(**weights: float) -> dict[str, float]:
-    """Checks reward weights given as ``<term>_weight=value`` and keys them by term.
+def reward_weights(terms: Mapping[str, tuple[str, float]]) -> dict[str, float]:
+    """Checks reward weights given as ``{term: (argument, value)}`` and keys them by term.
 
     Args:
-        **weights: one finite float per reward term, named ``<term>_weight``.
+        terms: one entry per reward term: the env argument that set it (named in the
+            error) and its value, a finite float.
 
     Returns:
-        ``{term: weight}`` (the ``_weight`` suffix dropped).
+        ``{term: weight}``.
 
     Raises:
         ValueError: a weight is not finite (names the argument).
     """
-    for name, value in weights.items():
+    for argument, value in terms.values():
         if not math.isfinite(value):
-            raise ValueError(f"argument {name!r}: expected a finite float, got {value!r}")
-    return {name.removesuffix("_weight"): float(value) for name, value in weights.items()}
+            raise ValueError(f"argument {argument!r}: expected a finite float, got {value!r}")
+    return {term: float(value) for term, (_, value) in terms.items()}
 
 
 __all__ = ["GoalProcess", "HORIZONTAL_EPS", "heading_velocity", "horizontal_distance", "reward_weights"]

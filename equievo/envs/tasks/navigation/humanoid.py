@@ -149,10 +149,11 @@ class HumanoidNavigation(NavigationTask):
         scene_options: SceneOptions | None = None,
         **kwargs,
     ):
-        weights = reward_weights(
-            success_weight=success_weight, forward_weight=forward_weight, distance_weight=distance_weight,
-            control_weight=control_weight, contact_weight=contact_weight, survive_weight=survive_weight,
-        )  # fmt: skip
+        weights = reward_weights({
+            "success": ("success_weight", success_weight), "forward": ("forward_weight", forward_weight),
+            "distance": ("distance_weight", distance_weight), "control": ("control_weight", control_weight),
+            "contact": ("contact_weight", contact_weight), "survive": ("survive_weight", survive_weight),
+        })  # fmt: skip
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
         self.contact_cost_max = float(contact_cost_max)
