@@ -20,12 +20,12 @@ One grouping and one aggregate for every tool that reads runs (``examples/plot.p
 from equievo.analysis.aggregate import AGGREGATE, mean_std
 from equievo.analysis.curves import common_axis, smooth
 from equievo.analysis.grouping import RunGroup, group_runs
-from equievo.analysis.names import METHOD_NAMES, TASK_NAMES, metric_label
+from equievo.analysis.names import METHOD_LABELS, TASK_NAMES, metric_label
 from equievo.analysis.runs import Run, load_runs, read_series, run_series
 
 __all__ = [
     "AGGREGATE",
-    "METHOD_NAMES",
+    "METHOD_LABELS",
     "TASK_NAMES",
     "Run",
     "RunGroup",

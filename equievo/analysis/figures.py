@@ -20,12 +20,13 @@ from matplotlib.patches import Patch  # noqa: E402
 
 from equievo.analysis.curves import group_curve  # noqa: E402
 from equievo.analysis.grouping import RunGroup  # noqa: E402
-from equievo.analysis.names import AXIS_LABELS, METHOD_NAMES, metric_label, task_label  # noqa: E402
+from equievo.analysis.names import AXIS_LABELS, metric_label, task_label  # noqa: E402
+from equievo.methods import METHOD_LABELS, METHOD_NAMES  # noqa: E402
 from equievo.analysis.runs import AXES, Axis  # noqa: E402
 
 #: Fixed colours of the four methods (their other variants take the remaining ones).
-METHOD_COLORS = {METHOD_NAMES["plain"]: "tab:gray", METHOD_NAMES["equi"]: "tab:blue",
-                 METHOD_NAMES["evo"]: "tab:orange", METHOD_NAMES["equievo"]: "tab:red"}
+METHOD_COLORS = dict(zip((METHOD_LABELS[m] for m in METHOD_NAMES),
+                         ("tab:gray", "tab:blue", "tab:orange", "tab:red"), strict=True))
 _OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 _STYLES = ("-", "--", ":", "-.")
 #: Formats every figure is written in.

@@ -1,4 +1,5 @@
-"""Display names, declared once: tasks, methods and their switches, metrics, axes."""
+"""Display names, declared once: tasks, method switches, metrics, axes (the methods' and the
+frames' are ``equievo.methods``': ``METHOD_LABELS``, ``FRAME_SUFFIXES``)."""
 
 from __future__ import annotations
 
@@ -6,24 +7,14 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Any
 
+from equievo.methods import FRAME_SUFFIXES, METHOD_LABELS
+
 #: ``task.name`` -> its name in figures and tables.
 TASK_NAMES: Mapping[str, str] = MappingProxyType({
     "ant_navigation": "Ant Navigation",
     "humanoid_navigation": "Humanoid Navigation",
     "ants_sumo": "Ants Sumo",
 })  # fmt: skip
-
-#: ``method.name`` -> its name (the paper's EquiEvo, Evo, Equi; ``plain``, the fixed body
-#: without subequivariance, is the paper's "Ant" / "Humanoid").
-METHOD_NAMES: Mapping[str, str] = MappingProxyType({
-    "plain": "Plain",
-    "equi": "Equi",
-    "evo": "Evo",
-    "equievo": "EquiEvo",
-})  # fmt: skip
-
-#: ``method.frame`` values named in the paper's Fig. 7 (Evo+DN, Evo+HN).
-FRAME_SUFFIXES: Mapping[str, str] = MappingProxyType({"goal": "+DN", "heading": "+HN"})
 
 #: Method switches (``method.<name>`` true) -> the suffix of the method's display name.
 SWITCH_SUFFIXES: Mapping[str, str] = MappingProxyType({
@@ -70,7 +61,7 @@ def method_label(flat: Mapping[str, Any]) -> str:
     and plain; only the hand-crafted frames of Fig. 7 get a suffix.
     """
     name = str(flat.get("method.name", "?"))
-    label = METHOD_NAMES.get(name, name) + FRAME_SUFFIXES.get(str(flat.get("method.frame")), "")
+    label = METHOD_LABELS.get(name, name) + FRAME_SUFFIXES.get(str(flat.get("method.frame")), "")
     for switch, suffix in SWITCH_SUFFIXES.items():
         if flat.get(f"method.{switch}"):
             label += suffix
