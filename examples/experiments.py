@@ -373,7 +373,8 @@ def evolved_body(checkpoint_path: Path):
     from equievo import keys
     from equievo.configs import config_from_dict
     from equievo.evaluation import record_episode
-    from utils_train import make_env, make_networks
+    from equievo.policy_loading import make_networks
+    from utils_train import make_env
 
     checkpoint = load_checkpoint(checkpoint_path, required=("config", "actor"))
     cfg = config_from_dict(checkpoint["config"])

@@ -48,6 +48,7 @@ from equievo.configs import (
     register_configs,
 )
 from equievo.evaluation import evaluate_policy
+from equievo.policy_loading import make_networks
 from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
@@ -56,7 +57,7 @@ from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 from train_sumo import main as train_sumo_main
 from utils_train import (configure_torch, evaluate_during_training, log_episode_video, make_collector, make_env,
-                         make_networks, make_objective, optimise)
+                         make_objective, optimise)
 
 log = logging.getLogger("equievo.train")
 

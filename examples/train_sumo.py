@@ -49,6 +49,7 @@ from equievo.configs import (Config, ConfigError, check_task_overrides, finished
                              register_configs)
 from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
+from equievo.policy_loading import make_side_networks
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
 from equievo.utils.atomic import atomic_write_text
@@ -57,7 +58,7 @@ from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
-from utils_train import configure_torch, make_collector, make_env, make_objective, make_side_networks, optimise
+from utils_train import configure_torch, make_collector, make_env, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 

@@ -3,8 +3,9 @@
 ``train.py``, ``train_sumo.py``, ``evaluate.py``, ``tournament.py`` and ``experiments.py``
 import these from here (as TorchRL's sota-implementations share a ``utils_*.py``), not from
 each other. Every env is built through the task registry (``equievo.collectors.make_task_env``);
-the networks by the library's ``equievo.policy_loading.make_networks`` / ``make_side_networks``
-(re-exported here), which ``equievo.load_policy`` uses to rebuild a checkpoint's policy.
+the scripts build the networks with the library's ``equievo.policy_loading.make_networks`` /
+``make_side_networks`` (imported from there), which ``equievo.load_policy`` uses to rebuild a
+checkpoint's policy.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import Config
 from equievo.evaluation import evaluate_policy, record_episode
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update, standardise_advantage
-from equievo.policy_loading import lrf_options, make_networks, make_side_networks  # noqa: F401  (the scripts' names)
 from equievo.utils.checkpoint import get_rng_states, set_rng_states
 
 log = logging.getLogger("equievo.train")

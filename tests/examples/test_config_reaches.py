@@ -16,6 +16,7 @@ import torch
 from equievo.envs import AttributeStage, StructureStage
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.configs import TASK_CONFIGS, CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, make_config
+from equievo.policy_loading import make_networks
 
 import train  # noqa: E402  (examples/, see conftest.py)
 import utils_train  # noqa: E402
@@ -196,7 +197,7 @@ def test_contact_term_refused_where_the_task_has_none():
 def _objective(overrides):
     cfg = make_config(BASE + overrides)
     env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, critic = utils_train.make_networks(cfg, env)
+    actor, critic = make_networks(cfg, env)
     return utils_train.make_objective(cfg, actor, critic)
 
 
@@ -252,7 +253,7 @@ def test_update_field_reaches_the_loop(monkeypatch, field):
 def _collector_objects(overrides):
     cfg = make_config(BASE + overrides)
     env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, _ = utils_train.make_networks(cfg, env)
+    actor, _ = make_networks(cfg, env)
     collector = utils_train.make_collector(cfg, env, actor, cfg.collector.iterations)
     return cfg, env, collector
 
@@ -377,10 +378,10 @@ def test_collector_field_reaches_what_it_configures(field):
 def test_attribute_log_std_reaches_the_actor():
     cfg = make_config(BASE + ["network.attribute_log_std=-1.5", "network.control_log_std=0.3"])
     env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-    actor, _ = utils_train.make_networks(cfg, env)
+    actor, _ = make_networks(cfg, env)
     torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, -1.5))
     torch.testing.assert_close(actor.control_log_std.detach(), torch.full_like(actor.control_log_std, 0.3))
-    default, _ = utils_train.make_networks(make_config(BASE), env)
+    default, _ = make_networks(make_config(BASE), env)
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
@@ -405,7 +406,7 @@ def test_lrf_fields_reach_both_frame_networks(role):
     def lrf(overrides):
         cfg = make_config(BASE + ["method=equievo"] + overrides)
         env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-        gnn = utils_train.make_networks(cfg, env)[role].frame.gnn
+        gnn = make_networks(cfg, env)[role].frame.gnn
         return len(gnn.layers), gnn.layers[0].vector_channels, gnn.layers[0].scalar_channels
 
     assert lrf([]) != (3, 5, 9)
@@ -441,7 +442,7 @@ def test_parity_reaches_both_networks(method):
     def pseudo(overrides):
         cfg = make_config(BASE + method + overrides)
         env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-        actor, critic = utils_train.make_networks(cfg, env)
+        actor, critic = make_networks(cfg, env)
         return [m.pseudo is not None for m in (actor, actor.frame, critic, critic.frame)]
 
     assert pseudo([]) == [True, True, True, True]
@@ -457,7 +458,7 @@ def test_network_field_reaches_the_modules(field):
     def built(overrides):
         cfg = make_config(BASE + overrides)
         env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
-        return get(*utils_train.make_networks(cfg, env))
+        return get(*make_networks(cfg, env))
 
     assert built([]) != pytest.approx(expected)
     assert built([f"network.{field}={text}"]) == pytest.approx(expected)

@@ -12,6 +12,7 @@ import torch
 from equievo import collectors, policy_loading
 from equievo.collectors import resolve_device
 from equievo.configs import ConfigError, config_from_dict, make_config
+from equievo.policy_loading import make_networks
 
 import utils_train  # noqa: E402  (examples/, see conftest.py)
 
@@ -32,7 +33,7 @@ def test_cuda_without_cuda_names_the_field(name):
         resolve_device(name)
     cfg = make_config(BASE + [f"device={name}"])
     with pytest.raises(ConfigError, match="^device:"):
-        utils_train.make_networks(cfg, utils_train.make_env(cfg, 2, 0))
+        make_networks(cfg, utils_train.make_env(cfg, 2, 0))
 
 
 @pytest.mark.parametrize("name", ["gpu", "meta", "cuda:x"])
@@ -48,14 +49,14 @@ def test_device_reaches_the_networks_and_the_collector(monkeypatch):
     monkeypatch.setattr(collectors, "Collector", lambda *args, **kwargs: seen.update(kwargs))
     cfg = make_config(BASE)
     env = utils_train.make_env(cfg, 2, 0)
-    actor, critic = utils_train.make_networks(cfg, env)
+    actor, critic = make_networks(cfg, env)
     utils_train.make_collector(cfg, env, actor, 1)
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"cpu"}
     assert seen["policy_device"] == seen["storing_device"] == torch.device("cpu")
 
     monkeypatch.setattr(utils_train, "resolve_device", lambda name: torch.device("meta"))  # the collector's
     monkeypatch.setattr(policy_loading, "resolve_device", lambda name: torch.device("meta"))  # the networks'
-    actor, critic = utils_train.make_networks(cfg, env)
+    actor, critic = make_networks(cfg, env)
     utils_train.make_collector(cfg, env, actor, 1)
     assert {p.device.type for p in [*actor.parameters(), *critic.parameters()]} == {"meta"}
     assert {b.device.type for b in actor.buffers()} == {"meta"}
@@ -66,7 +67,7 @@ def test_device_reaches_the_networks_and_the_collector(monkeypatch):
 def test_gae_constants_follow_the_critic():
     cfg = make_config(BASE)
     env = utils_train.make_env(cfg, 2, 0)
-    actor, critic = utils_train.make_networks(cfg, env)
+    actor, critic = make_networks(cfg, env)
     _, advantage, _ = utils_train.make_objective(cfg, actor, critic.to("meta"))
     assert advantage.gamma.device.type == "meta" and advantage.lmbda.device.type == "meta"
 

@@ -7,7 +7,9 @@ import torch
 import train  # noqa: E402  (examples/, see conftest.py)
 import train_sumo  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from utils_train import make_env, make_networks  # noqa: E402
+from utils_train import make_env  # noqa: E402
+
+from equievo.policy_loading import make_networks  # noqa: E402
 
 import equievo
 from equievo.configs import config_from_dict

@@ -19,6 +19,7 @@ from equievo import keys
 from equievo.collectors import TRAJ_IDS
 from equievo.configs import make_config
 from equievo.episode import Stage
+from equievo.policy_loading import make_networks
 
 import train  # noqa: E402  (examples/, see conftest.py)
 import utils_train  # noqa: E402
@@ -82,7 +83,7 @@ def ray_run(ray_cluster, tmp_path_factory):
 def _local_batch():
     cfg = make_config(RUN)
     env = utils_train.make_env(cfg, cfg.collector.num_envs, cfg.seed)
-    actor, _ = utils_train.make_networks(cfg, env)
+    actor, _ = make_networks(cfg, env)
     collector = utils_train.make_collector(cfg, env, actor, 1)
     batch = next(iter(collector))
     collector.shutdown()

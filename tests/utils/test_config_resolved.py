@@ -13,6 +13,7 @@ import pytest
 from equievo.configs import METHODS, PRESETS, TASKS, config_from_dict, make_config
 from equievo.configs.build import LEGACY_TASK_DEFAULTS
 from equievo.configs.task import task_fields
+from equievo.policy_loading import make_networks
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
 # a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
@@ -182,12 +183,12 @@ def test_a_checkpoint_of_the_running_experiments_loads_into_its_networks():
     cfg = config_from_dict(checkpoint["config"])
     assert cfg.network.parity == "paper"
     env = utils_train.make_env(cfg, 2, 0)
-    actor, critic = utils_train.make_networks(cfg, env)
+    actor, critic = make_networks(cfg, env)
     actor.load_state_dict(checkpoint["actor"])
     critic.load_state_dict(checkpoint["critic"])
     # negative control: the default (physical) networks read fewer frame inputs and refuse them
     cfg.network.parity = "physical"
-    physical_actor, _ = utils_train.make_networks(cfg, env)
+    physical_actor, _ = make_networks(cfg, env)
     with pytest.raises(RuntimeError, match="size mismatch"):
         physical_actor.load_state_dict(checkpoint["actor"])
     env.close()
