@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -39,12 +40,15 @@ from tqdm import tqdm
 from equievo.configs import (
     TWO_PLAYER_TASKS,
     Config,
+    ConfigError,
+    check_task_overrides,
     finished_run,
     read_hydra_run,
     read_run,
     register_configs,
 )
 from equievo.evaluation import evaluate_policy
+from equievo.policy_loading import make_networks
 from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
@@ -53,7 +57,7 @@ from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 from train_sumo import main as train_sumo_main
 from utils_train import (configure_torch, evaluate_during_training, log_episode_video, make_collector, make_env,
-                         make_networks, make_objective, optimise)
+                         make_objective, optimise)
 
 log = logging.getLogger("equievo.train")
 
@@ -198,4 +202,8 @@ if __name__ == "__main__":
     paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")]
     os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, paths))
     register_configs()
+    try:  # a task field the chosen task lacks: name the task and its fields (Hydra names the class only)
+        check_task_overrides(sys.argv[1:], "train")
+    except ConfigError as error:
+        sys.exit(str(error))
     cli()

@@ -36,6 +36,7 @@ import dataclasses
 import json
 import logging
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -44,9 +45,11 @@ import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
 
-from equievo.configs import Config, ConfigError, finished_run, read_hydra_run, read_run, register_configs
+from equievo.configs import (Config, ConfigError, check_task_overrides, finished_run, read_hydra_run, read_run,
+                             register_configs)
 from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
+from equievo.policy_loading import make_side_networks
 from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
 from equievo.utils.atomic import atomic_write_text
@@ -55,7 +58,7 @@ from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
-from utils_train import configure_torch, make_collector, make_env, make_objective, make_side_networks, optimise
+from utils_train import configure_torch, make_collector, make_env, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 
@@ -276,4 +279,8 @@ if __name__ == "__main__":
     paths = [str(Path(__file__).resolve().parent), os.environ.get("PYTHONPATH")]
     os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, paths))
     register_configs()
+    try:  # a task field the chosen task lacks: name the task and its fields (Hydra names the class only)
+        check_task_overrides(sys.argv[1:], "train_sumo")
+    except ConfigError as error:
+        sys.exit(str(error))
     cli()

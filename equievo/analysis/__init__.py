@@ -24,12 +24,12 @@ from equievo.analysis.aggregate import AGGREGATE, mean_std
 from equievo.analysis.curves import common_axis, smooth
 from equievo.analysis.grouping import RunGroup, group_runs
 from equievo.analysis.milestones import Milestone, first_above, run_record
-from equievo.analysis.names import METHOD_NAMES, TASK_NAMES, metric_label
+from equievo.analysis.names import METHOD_LABELS, TASK_NAMES, metric_label
 from equievo.analysis.runs import Run, load_runs, read_series, run_series
 
 __all__ = [
     "AGGREGATE",
-    "METHOD_NAMES",
+    "METHOD_LABELS",
     "Milestone",
     "TASK_NAMES",
     "Run",
