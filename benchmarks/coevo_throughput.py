@@ -6,7 +6,7 @@ includes the design steps (no physics) and the model rebuild at every control st
 Only control steps are counted, so the ratio to the plain ``AntNavigation`` (fixed
 ``ant`` body, same batch and episode length) is the cost of co-evolution per unit of
 experience. Terminations are disabled (wide height bounds) so every episode has
-``max_steps`` control steps in both envs and the comparison is not dominated by random
+``max_control_steps`` control steps in both envs and the comparison is not dominated by random
 bodies falling over; pass ``--height-bounds 0.28 0.8`` for the task's own bounds.
 
 A third env, ``fixed_evolved``, runs the bodies the co-evolution env ended with as fixed
@@ -128,8 +128,8 @@ def main() -> None:
     torch.set_num_threads(args.torch_threads)
     common = dict(
         batch_size=[args.batch],
-        max_steps=args.max_steps,
-        height_bounds=tuple(args.height_bounds),
+        max_control_steps=args.max_steps,
+        healthy_z=tuple(args.height_bounds),
         num_threads=args.threads,
         seed=0,
     )

@@ -164,7 +164,7 @@ def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from coevo_throughput import measure
 
-    common = dict(batch_size=[args.batch_size], max_steps=args.episode_steps, height_bounds=(-100.0, 100.0),
+    common = dict(batch_size=[args.batch_size], max_control_steps=args.episode_steps, healthy_z=(-100.0, 100.0),
                   num_threads=args.num_threads, frame_skip=args.frame_skip, timestep=args.timestep, seed=0)
     fixed = AntNavigation(morphology="ant", **common)
     coevo = TransformedEnv(AntNavigation(morphology="atomic", **common),

@@ -45,7 +45,7 @@ def measure_contact(env: HumanoidNavigation, repeats: int = 20) -> float:
 def run(batch_size: int, args: argparse.Namespace) -> dict[str, float]:
     """Env, raw and contact figures at one batch size."""
     bounds = (-100.0, 100.0) if args.no_terminate else (1.0, 2.0)
-    env = HumanoidNavigation(batch_size=[batch_size], num_threads=args.num_threads, height_bounds=bounds, seed=0)
+    env = HumanoidNavigation(batch_size=[batch_size], num_threads=args.num_threads, healthy_z=bounds, seed=0)
     env_rates, raw_rates = [], []
     for _ in range(args.repeats):
         env_rates.append(measure_env(env, args.steps, args.warmup))

@@ -111,15 +111,6 @@ def task_env_kwargs(cfg: Config, num_envs: int, seed: int, evolve: bool) -> dict
     t = cfg.task
     kwargs = t.env_arguments()
     weights = t.reward_weights() if isinstance(t, AntsSumoConfig) else None
-    # vocab-rename: begin (the env arguments named otherwise than the config's fields;
-    # vocab_rename.py renames the env side and removes this block)
-    renamed = {"max_control_steps": "max_steps", "init_noise": "start_noise", "healthy_z": "height_bounds",
-               "success_reward": "success_weight", "ctrl_cost_weight": "control_weight",
-               "survive_reward": "survive_weight", "forward_reward_weight": "forward_weight",
-               "contact_cost_weight": "contact_weight"}
-    kwargs = {renamed.get(name, name): value for name, value in kwargs.items()}
-    weights = None if weights is None else {renamed.get(name, name): value for name, value in weights.items()}
-    # vocab-rename: end
     if weights is not None:
         kwargs["weights"] = SumoRewardWeights(**weights)
     return {

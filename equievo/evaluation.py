@@ -39,7 +39,7 @@ def _step_limit(td: TensorDictBase, env: EnvBase, max_steps: int | None) -> int:
     if max_steps is not None:
         return max_steps
     design = td[keys.STRUCTURE_STEPS_LEFT].max() + td[keys.ATTRIBUTE_STEPS_LEFT].max()
-    return int(design) + _base_env(env).max_steps + 1
+    return int(design) + _base_env(env).max_control_steps + 1
 
 
 def _std(values: list[float]) -> float:
@@ -181,7 +181,7 @@ def record_episode(
         width: frame width in pixels (of each view).
         height: frame height in pixels.
         every: render every ``every``-th control step.
-        max_steps: step limit (default: design steps + the env's ``max_steps``).
+        max_steps: step limit (default: design steps + the env's ``max_control_steps``).
         on_design_step: optional callback ``(td, step)`` after each design step, e.g.
             to save a picture of the growing body.
         hold_frames: frames per design step (default :data:`DESIGN_HOLD_FRAMES`, 0.5 s

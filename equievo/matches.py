@@ -115,7 +115,7 @@ def play_matches(
         episodes: number of episodes; ``None``: one round (``B``).
         deterministic: mean actions (``ExplorationType.DETERMINISTIC``).
         max_steps: step limit per round; ``None``: the design steps of the reset
-            plus the env's ``max_steps`` plus one.
+            plus the env's ``max_control_steps`` plus one.
 
     Returns:
         A JSON-ready dict: ``episodes``, ``win_rate``, ``lose_rate``, ``draw_rate`` (of
@@ -135,7 +135,7 @@ def play_matches(
     with set_exploration_type(mode):
         while len(outcomes) < episodes:
             td = env.reset()
-            limit = max_steps if max_steps is not None else match_step_limit(td, base.max_steps)
+            limit = max_steps if max_steps is not None else match_step_limit(td, base.max_control_steps)
             finished = torch.zeros(batch, dtype=torch.bool)
             result = torch.zeros(batch, dtype=torch.int64)
             length = torch.zeros(batch, dtype=torch.int64)
@@ -209,7 +209,7 @@ def record_match(
     base = getattr(env, "base_env", env)
     frames = []
     td = env.reset()
-    limit = match_step_limit(td, base.max_steps)
+    limit = match_step_limit(td, base.max_control_steps)
     result = {"outcome": int(Outcome.RUNNING), "length": 0}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for step in range(limit):

@@ -16,7 +16,8 @@ STEPS = 8
 
 @pytest.fixture(scope="module")
 def env():
-    env = TransformedEnv(AntNavigation(batch_size=[1], morphology="atomic", max_steps=STEPS, seed=0, num_threads=1),
+    env = TransformedEnv(AntNavigation(batch_size=[1], morphology="atomic", max_control_steps=STEPS, seed=0,
+                                       num_threads=1),
                          Compose(StructureStage(5), AttributeStage(1)))
     yield env
     env.close()

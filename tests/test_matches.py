@@ -54,14 +54,14 @@ def test_decided_matches(pair, expected):
 
 
 def test_standing_still_until_the_time_limit_is_a_draw():
-    env = _env("ant", b=3, max_steps=6)
+    env = _env("ant", b=3, max_control_steps=6)
     result = play_matches(env, Still(), Still(), episodes=5)  # two rounds of 3
     assert result["episodes"] == 5 and result["draw_rate"] == 1.0 and result["lengths"] == [6] * 5
     env.close()
 
 
 def test_learned_policies_with_the_design_stage():
-    env = TransformedEnv(_env("ant", max_steps=10), SumoAttributeStage())
+    env = TransformedEnv(_env("ant", max_control_steps=10), SumoAttributeStage())
     torch.manual_seed(0)
     dims = env.base_env.graph_dims()
     a = make_actor(method="equievo", attribute_dim=5, **dims)
@@ -127,7 +127,7 @@ def test_match_step_limit_counts_both_design_counters():
 
 def test_record_match_and_play_matches_wait_out_the_structure_steps():
     # 3 structure + 1 attribute design steps, then 4 control steps standing still: a draw
-    env = TransformedEnv(_env("ant", max_steps=4), Compose(StructureCountdown(3), SumoAttributeStage()))
+    env = TransformedEnv(_env("ant", max_control_steps=4), Compose(StructureCountdown(3), SumoAttributeStage()))
     td = env.reset()
     assert td[keys.AGENT_STAGE].eq(int(Stage.STRUCTURE)).all()
     assert match_step_limit(td, 4) == 3 + 1 + 4 + 1

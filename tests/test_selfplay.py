@@ -137,7 +137,7 @@ def test_control_only_and_side_metrics():
 
 def test_policy_on_a_real_env_each_side_acts_with_its_own_weights():
     torch.manual_seed(0)
-    base = AntsSumo(batch_size=[4], max_nodes=14, max_steps=4, seed=0, num_threads=1)  # the 13-node ant
+    base = AntsSumo(batch_size=[4], max_nodes=14, max_control_steps=4, seed=0, num_threads=1)  # the 13-node ant
     env = TransformedEnv(base, SumoAttributeStage())
     dims = base.graph_dims()
     learners = [make_actor(method="equievo", attribute_dim=5, **dims) for _ in range(2)]
@@ -164,7 +164,7 @@ def test_policy_on_a_real_env_each_side_acts_with_its_own_weights():
 
 def test_a_non_evolving_side_keeps_the_template_body_in_an_evolving_arena():
     torch.manual_seed(0)
-    base = AntsSumo(batch_size=[4], max_nodes=14, max_steps=4, seed=0, num_threads=1)  # the 13-node ant
+    base = AntsSumo(batch_size=[4], max_nodes=14, max_control_steps=4, seed=0, num_threads=1)  # the 13-node ant
     env = TransformedEnv(base, SumoAttributeStage())
     dims = base.graph_dims()
     learners = [make_actor(method="equievo", attribute_dim=5, **dims), make_actor(method="plain", attribute_dim=5, **dims)]
@@ -193,7 +193,7 @@ def test_one_opponent_snapshot_per_episode_from_the_pool(design):
     from equievo.modules.factories import make_actor
 
     torch.manual_seed(0)
-    base = AntsSumo(batch_size=[16], max_nodes=14, max_steps=3, seed=0, num_threads=1)
+    base = AntsSumo(batch_size=[16], max_nodes=14, max_control_steps=3, seed=0, num_threads=1)
     env = TransformedEnv(base, SumoAttributeStage()) if design else base
     dims = base.graph_dims()
     a_dim = 5 if design else 0

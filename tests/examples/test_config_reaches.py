@@ -42,7 +42,7 @@ def _base(env):
 # field: (override text, getter of the built env, expected value read back)
 TASK = {
     "max_nodes": ("12", lambda e: _base(e).max_nodes, 12),
-    "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
+    "max_control_steps": ("7", lambda e: _base(e).max_control_steps, 7),
     "timestep": ("0.004", lambda e: _base(e).scene_options.timestep, 0.004),
     "frame_skip": ("3", lambda e: _base(e).frame_skip, 3),
     "friction_cone": ("elliptic", lambda e: _base(e).scene_options.friction_cone, "elliptic"),
@@ -70,7 +70,7 @@ TASK = {
     "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights["control"], 0.5),
     "survive_reward": ("3", lambda e: _base(e).weights["survive"], 3.0),
     "forward_reward_weight": ("5", lambda e: _base(e).weights["forward"], 5.0),
-    "healthy_z": ("[0.2,0.9]", lambda e: _base(e).height_bounds, (0.2, 0.9)),
+    "healthy_z": ("[0.2,0.9]", lambda e: _base(e).healthy_z, (0.2, 0.9)),
     # the start fields: read from 4096 start states the built env draws (mean root height,
     # half the height range, largest hinge noise); tests/envs/tasks/test_control_start.py checks
     # that a reset puts such draws into MjData
@@ -101,10 +101,10 @@ SUMO_TASK = {
     "draw_penalty": ("7", lambda e: _base(e).weights.draw_penalty, 7.0),
     "push_weight": ("8", lambda e: _base(e).weights.push_weight, 8.0),
     "move_weight": ("9", lambda e: _base(e).weights.move_weight, 9.0),
-    "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights.control_weight, 0.5),
-    "survive_reward": ("3", lambda e: _base(e).weights.survive_weight, 3.0),
-    "init_noise": ("0.2", lambda e: _base(e).start_noise, 0.2),
-    "max_control_steps": ("7", lambda e: _base(e).max_steps, 7),
+    "ctrl_cost_weight": ("0.5", lambda e: _base(e).weights.ctrl_cost_weight, 0.5),
+    "survive_reward": ("3", lambda e: _base(e).weights.survive_reward, 3.0),
+    "init_noise": ("0.2", lambda e: _base(e).init_noise, 0.2),
+    "max_control_steps": ("7", lambda e: _base(e).max_control_steps, 7),
     "friction_cone": ("elliptic", lambda e: _base(e).friction_cone, "elliptic"),
     "size_scale": ("0.2", lambda e: _stage(e, SumoAttributeStage).bounds.size_scale, 0.2),
     "gear_scale": ("0.1", lambda e: _stage(e, SumoAttributeStage).bounds.gear_scale, 0.1),

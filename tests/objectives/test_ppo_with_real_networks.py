@@ -20,7 +20,7 @@ from equievo.utils import EpisodeStatistics
 def test_collect_gae_update_with_coevolution_networks():
     torch.manual_seed(0)
     env = TransformedEnv(
-        AntNavigation(batch_size=[2], morphology="atomic", max_nodes=8, max_steps=6, seed=0),
+        AntNavigation(batch_size=[2], morphology="atomic", max_nodes=8, max_control_steps=6, seed=0),
         Compose(StructureStage(2, max_depth=2), AttributeStage(1)),
     )
     small = dict(control_hidden=(8,), structure_hidden=(8,), attribute_hidden=(8,))

@@ -3,7 +3,7 @@
 Its counter logic is ``equievo.envs.stages.design_stage.DesignStage``'s (docs/design.md §3);
 the edits, rules and masks are ``equievo.envs.morphology.design_ops``'. At its first reset
 it refuses a start body and rules whose grown bodies cannot start inside the task's
-``height_bounds`` (``check_start_heights``, from ``grown_rest_heights``).
+``healthy_z`` (``check_start_heights``, from ``grown_rest_heights``).
 """
 
 from __future__ import annotations
@@ -41,23 +41,23 @@ def grown_rest_heights(morphology: TensorDictBase, stage: StructureStage) -> tor
 
 def check_start_heights(stage: StructureStage, morphology: TensorDictBase, task) -> None:
     """Refuses a start body and structure rules whose grown bodies cannot start inside the
-    task's ``height_bounds`` (their episodes would end at the first control step).
+    task's ``healthy_z`` (their episodes would end at the first control step).
 
     A task env starts control with the root at least ``start_lift`` above the body's rest
-    height; above ``height_bounds[1]`` it terminates at once. E.g. ``AntNavigation``'s
+    height; above ``healthy_z[1]`` it terminates at once. E.g. ``AntNavigation``'s
     default body is the fixed ``ant``, whose ankles slope down: grown legs copy the slope
-    and rest at about 0.95 m, above the 0.8 m bound. Tasks without ``height_bounds`` (any
+    and rest at about 0.95 m, above the 0.8 m bound. Tasks without ``healthy_z`` (any
     env that does not bound the root height) are not checked.
 
     Args:
         stage: the structure stage (its ``n_steps``, ``limits`` and ``hip``).
         morphology: the start bodies, ``[B]``.
-        task: the base env (``height_bounds``, ``start_lift`` read when present), or ``None``.
+        task: the base env (``healthy_z``, ``start_lift`` read when present), or ``None``.
 
     Raises:
         ValueError: naming the start body, the rules and the bound.
     """
-    bounds = getattr(task, "height_bounds", None)
+    bounds = getattr(task, "healthy_z", None)
     if bounds is None:
         return
     high, lift = float(bounds[1]), float(getattr(task, "start_lift", 0.0))
@@ -72,10 +72,10 @@ def check_start_heights(stage: StructureStage, morphology: TensorDictBase, task)
         f"{body.rest_height():.2f} m) under the rules n_steps={stage.n_steps}, max_depth={limits.max_depth}, "
         f"max_children={limits.max_children}, root_max_children={limits.root_max_children}, "
         f"min_remove_depth={limits.min_remove_depth} grows bodies that rest at up to {float(heights[worst]):.2f} m; "
-        f"with start_lift={lift} they start above {type(task).__name__}'s height_bounds[1]={high} m and their "
+        f"with start_lift={lift} they start above {type(task).__name__}'s healthy_z[1]={high} m and their "
         f"episodes end at the first control step. Expected a design start such as morphology='four_leg' with "
         f"root_max_children=0, min_remove_depth=2 (the paper's code) or morphology='atomic' with the defaults "
-        f"(equievo.envs.morphology.presets.START_STRUCTURE_RULES), or a higher height_bounds."
+        f"(equievo.envs.morphology.presets.START_STRUCTURE_RULES), or a higher healthy_z."
     )
 
 

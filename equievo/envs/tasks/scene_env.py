@@ -102,7 +102,7 @@ class BatchedSceneEnv(EnvBase):
         max_nodes: int,
         timestep: float,
         frame_skip: int,
-        max_steps: int,
+        max_control_steps: int,
         device: str | torch.device,
         seed: int | None,
     ):
@@ -113,14 +113,14 @@ class BatchedSceneEnv(EnvBase):
             max_nodes: padded node count ``N`` (per agent).
             timestep: physics timestep (s).
             frame_skip: physics substeps per control step.
-            max_steps: control steps before the episode ends.
+            max_control_steps: control steps before the episode ends.
             device: device of the output tensors (physics runs on the CPU).
             seed: seed of the env's ``torch.Generator``; ``None``: non-deterministic.
         """
         super().__init__(device=device, batch_size=batch_size)
         self.max_nodes = max_nodes
         self.frame_skip = frame_skip
-        self.max_steps = max_steps
+        self.max_control_steps = max_control_steps
         self.control_dt = timestep * frame_skip
         self._rng = torch.Generator()
         self._set_seed(seed)

@@ -12,15 +12,15 @@ A task subclass sets ``reward_terms`` and overrides the hooks:
 
 * ``_task_scene_options(options)``: task objects in the scene (goal marker, arena).
 * ``_sample_start(ids)``: start root position, yaw and hinge noise (default:
-  ``U(-start_xy_range, start_xy_range)`` xy, uniform yaw, ``U(-start_noise, start_noise)``
+  ``U(-start_xy_range, start_xy_range)`` xy, uniform yaw, ``U(-init_noise, init_noise)``
   on hinge positions and velocities, root height ``start_height`` plus
   ``U(-start_height_noise, start_height_noise)``). ``_start_control`` then raises the
-  root to at least ``max(rest height, height_bounds[0]) + start_lift``, so no body starts
+  root to at least ``max(rest height, healthy_z[0]) + start_lift``, so no body starts
   in the floor or below its own lower termination bound.
 * ``_reset_task(ids, state)``: task state at the start of a control episode (goal).
 * ``_task_rewards(state, action, stepped)``: reward terms ``{name: [B]}``.
 * ``_task_termination(state)``: terminated mask and ``EndReason`` (default: torso height
-  outside ``height_bounds``).
+  outside ``healthy_z``).
 * ``_target_position()``: ``[B, 3]`` world target read into the observation.
 * ``_task_state_specs()`` / ``_task_state()``: the per-episode task state under
   ``keys.TASK`` (default: ``keys.TARGET``, the world goal) as specs and as the env's
@@ -91,9 +91,9 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         max_nodes: padded node count ``N``.
         timestep: physics timestep (s).
         frame_skip: physics substeps per control step.
-        max_steps: control steps before truncation.
-        height_bounds: ``(low, high)`` root height outside which an episode terminates.
-        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        max_control_steps: control steps before truncation.
+        healthy_z: ``(low, high)`` root height outside which an episode terminates.
+        init_noise: half-width of the uniform noise on hinge positions and velocities.
         start_xy_range: half-width of the uniform start position in x and y.
         start_height: root height at the start of control (m, absolute; 0.75 is the
             paper's code's registered start position; Transform2Act uses 0.4).
@@ -121,9 +121,9 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         max_nodes: int = 32,
         timestep: float = 0.003,
         frame_skip: int = 5,
-        max_steps: int = 1000,
-        height_bounds: tuple[float, float] = (0.28, 0.8),
-        start_noise: float = 0.1,
+        max_control_steps: int = 1000,
+        healthy_z: tuple[float, float] = (0.28, 0.8),
+        init_noise: float = 0.1,
         start_xy_range: float = 1.0,
         start_height: float = 0.75,
         start_height_noise: float = 0.0,
@@ -139,23 +139,24 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         check_positive("max_nodes", max_nodes, integer=True)
         check_positive("timestep", timestep)
         check_positive("frame_skip", frame_skip, integer=True)
-        check_positive("max_steps", max_steps, integer=True)
-        low, high = (float(v) for v in height_bounds)
+        check_positive("max_control_steps", max_control_steps, integer=True)
+        low, high = (float(v) for v in healthy_z)
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
-            raise ValueError(f"argument 'height_bounds': expected finite (low, high) with low < high, got {height_bounds}")
+            raise ValueError(f"argument 'healthy_z': expected finite (low, high) with low < high, got {healthy_z}")
         check_nonnegative(
-            start_noise=start_noise, start_xy_range=start_xy_range, start_height=start_height,
+            init_noise=init_noise, start_xy_range=start_xy_range, start_height=start_height,
             start_height_noise=start_height_noise, start_lift=start_lift,
         )  # fmt: skip
         if num_threads is not None:
             check_positive("num_threads", num_threads, integer=True)
         super().__init__(
-            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
+            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip,
+            max_control_steps=max_control_steps,
             device=device, seed=seed,
         )  # fmt: skip
         b = batch_size[0]
-        self.height_bounds = (low, high)
-        self.start_noise = float(start_noise)
+        self.healthy_z = (low, high)
+        self.init_noise = float(init_noise)
         self.start_xy_range = float(start_xy_range)
         self.start_height = float(start_height)
         self.start_height_noise = float(start_height_noise)
@@ -203,8 +204,8 @@ class MorphologyTaskEnv(BatchedSceneEnv):
             "z": self.start_height
             + (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * self.start_height_noise,
             "yaw": (torch.rand(count, generator=g, dtype=torch.float64) * 2 - 1) * math.pi,
-            "qpos": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
-            "qvel": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.start_noise,
+            "qpos": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.init_noise,
+            "qvel": (torch.rand(count, n, 3, generator=g, dtype=torch.float64) * 2 - 1) * self.init_noise,
         }
 
     def _reset_task(self, ids: torch.Tensor, state: BodyState) -> None:
@@ -215,9 +216,9 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         raise NotImplementedError
 
     def _task_termination(self, state: BodyState) -> tuple[torch.Tensor, torch.Tensor]:
-        """``[B]`` terminated mask and ``[B]`` ``EndReason``: torso height outside ``height_bounds``."""
+        """``[B]`` terminated mask and ``[B]`` ``EndReason``: torso height outside ``healthy_z``."""
         height = state.position[:, 0, 2]
-        out = (height < self.height_bounds[0]) | (height > self.height_bounds[1])
+        out = (height < self.healthy_z[0]) | (height > self.healthy_z[1])
         return out, torch.full_like(self._steps, int(EndReason.OUT_OF_BOUNDS))
 
     def _default_camera(self, index: int) -> int:
@@ -362,7 +363,7 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         draw = self._sample_start(len(ids))
         xy, z, yaw = draw["xy"].numpy(), draw["z"].numpy(), draw["yaw"].numpy()
         qnoise, vnoise = draw["qpos"].numpy(), draw["qvel"].numpy()
-        floor = self.height_bounds[0]
+        floor = self.healthy_z[0]
         for j, i in enumerate(ids):
             data, index = self._physics.datas[i], self._physics.indices[i]
             adr = index.root_qpos_adr
@@ -507,7 +508,7 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         terminated = non_finite | task_end | bad_action
         if compile_failed is not None:
             terminated = terminated | compile_failed
-        truncated = stepped & ~terminated & (self._steps >= self.max_steps)
+        truncated = stepped & ~terminated & (self._steps >= self.max_control_steps)
         self._end_reason.copy_(end_reasons(truncated, task_end, task_reason, non_finite, bad_action, compile_failed))
         stage = stage_from_counters(s_left, a_left)
         if compile_failed is not None:

@@ -123,7 +123,7 @@ def _zero_action_steps(env):
 
 
 def test_zero_action_torso_stays_in_the_band_as_long_as_the_code_body():
-    env = HumanoidNavigation(batch_size=[1], seed=0, num_threads=1, start_height=1.4, start_noise=0.0)
+    env = HumanoidNavigation(batch_size=[1], seed=0, num_threads=1, start_height=1.4, init_noise=0.0)
     steps = _zero_action_steps(env)
     env.close()
     # measured 43 against the code's 40; the old body (pelvis band, ctrlrange +-1) lasted 93

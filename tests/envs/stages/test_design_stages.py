@@ -195,7 +195,7 @@ def _ant_env(variant: str, batch: int = 3, **kwargs):
 
 @pytest.mark.parametrize("variant", ["both", "attribute", "none"])
 def test_ant_navigation_specs_and_timing(variant):
-    base, env = _ant_env(variant, max_steps=4, height_bounds=(-10.0, 10.0))
+    base, env = _ant_env(variant, max_control_steps=4, healthy_z=(-10.0, 10.0))
     check_env_specs(env, seed=0)
     expected = {"both": [0] * 5 + [1] + [2] * 4, "attribute": [1] + [2] * 4, "none": [2] * 4}[variant]
     torch.manual_seed(1)
@@ -239,7 +239,7 @@ def test_ant_navigation_reset_restores_initial_morphology():
 
 
 def test_ant_navigation_collector_through_stages():
-    _, env = _ant_env("both", batch=4, max_steps=6)
+    _, env = _ant_env("both", batch=4, max_control_steps=6)
     collector = Collector(env, None, frames_per_batch=4 * 15, total_frames=4 * 30, auto_register_policy_transforms=False)
     stages = set()
     for batch in collector:

@@ -125,7 +125,8 @@ def test_random_episodes_through_ant_navigation():
     from equievo.envs.tasks.navigation.ant import AntNavigation
 
     batch, episode = 16, 5 + 1 + 3
-    base = AntNavigation(batch_size=[batch], morphology="atomic", max_nodes=N, max_steps=3, seed=0, num_threads=1)
+    base = AntNavigation(batch_size=[batch], morphology="atomic", max_nodes=N, max_control_steps=3, seed=0,
+                         num_threads=1)
     env = TransformedEnv(base, Compose(StructureStage(5, **LIMITS), AttributeStage(1, edit_range=True)))
     env.set_seed(0)
     collector = Collector(
@@ -184,7 +185,7 @@ def test_random_designs_start_control_standing_clear():
         reached += int(control.sum())
         height = _start_heights(base)
         rest = torch.tensor([i.rest_height for i in base._physics.indices])
-        low = base.height_bounds[0]
+        low = base.healthy_z[0]
         assert (height > low).all() and (height >= rest + base.start_lift - 1e-9).all()
         margins.append(float((height - low).min()))
         nodes.append(td[keys.NODE_MASK].sum(-1).float())
@@ -200,7 +201,7 @@ def test_random_designs_start_control_standing_clear():
 def test_start_is_raised_above_rest_height_and_lower_bound():
     """3D bone edits (the option) make tall bodies: the start never puts one in the floor."""
     env, base, td = _design_to_control("atomic", 64, 2, bone=(-0.5, 0.5), bone_plane="xyz")
-    height, low = _start_heights(base), base.height_bounds[0]
+    height, low = _start_heights(base), base.healthy_z[0]
     rest = torch.tensor([i.rest_height for i in base._physics.indices], dtype=torch.float64)
     assert bool((rest > base.start_height).any()), "some design should be taller than the start height"
     torch.testing.assert_close(height, torch.clamp(rest + base.start_lift, min=base.start_height))

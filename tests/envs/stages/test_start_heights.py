@@ -21,7 +21,7 @@ def test_the_fixed_ant_with_design_stages_is_refused_naming_body_rules_and_bound
     env = TransformedEnv(AntNavigation(batch_size=[2], morphology="ant_no_aux", seed=0, num_threads=1),
                          Compose(StructureStage(5), AttributeStage(1)))
     with pytest.raises(ValueError, match=r"(?s)start body of element 0 \(9 nodes.*root_max_children=4, "
-                                         r"min_remove_depth=1.*rest at up to 0\.9\d m.*height_bounds\[1\]=0\.8"):
+                                         r"min_remove_depth=1.*rest at up to 0\.9\d m.*healthy_z\[1\]=0\.8"):
         env.reset()
     env.close()
 
@@ -37,7 +37,7 @@ def test_the_paper_combinations_start_inside_the_bounds(start):
 
 def test_grown_rest_height_bounds_random_designs():
     # the grow-every-node design reaches lowest: random designs of the same rules rest no higher
-    base = AntNavigation(batch_size=[8], morphology="ant_no_aux", seed=3, num_threads=1, height_bounds=(0.28, 5.0))
+    base = AntNavigation(batch_size=[8], morphology="ant_no_aux", seed=3, num_threads=1, healthy_z=(0.28, 5.0))
     stage = StructureStage(5)
     env = TransformedEnv(base, Compose(stage, AttributeStage(1)))
     td = env.reset()

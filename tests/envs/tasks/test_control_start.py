@@ -1,6 +1,6 @@
 """The control start that a reset really draws: root height and hinge noise in MjData.
 
-``start_height``, ``start_height_noise`` and ``start_noise`` are read back from the
+``start_height``, ``start_height_noise`` and ``init_noise`` are read back from the
 drawn state (``qpos``/``qvel`` of every element after ``reset``), not from the
 constructor attributes, each with a negative control: zero noise gives one height and
 no hinge spread.
@@ -63,14 +63,14 @@ def test_root_starts_at_start_height(height):
 def test_start_below_the_rest_height_is_raised_to_one_height():
     # transform2act's 0.4 +- 0.1 lies below the ant's rest height plus start_lift
     env = _env()
-    floor = max(env._physics.indices[0].rest_height, env.height_bounds[0]) + env.start_lift
+    floor = max(env._physics.indices[0].rest_height, env.healthy_z[0]) + env.start_lift
     env.close()
     heights, _, _ = _drawn_starts(start_height=0.4, start_height_noise=0.1)
     assert np.allclose(heights, floor, rtol=0, atol=1e-12)
 
 
 def test_joint_noise_spreads_over_start_noise():
-    qpos, qvel = _drawn_starts(start_noise=0.2)[1:]
+    qpos, qvel = _drawn_starts(init_noise=0.2)[1:]
     for values in (qpos, qvel):
         assert values.shape == (RESETS * B, 8)
         assert np.abs(values).max() <= 0.2 + 1e-12
@@ -81,5 +81,5 @@ def test_joint_noise_spreads_over_start_noise():
 
 
 def test_zero_joint_noise_gives_no_spread():
-    qpos, qvel = _drawn_starts(start_noise=0.0)[1:]
+    qpos, qvel = _drawn_starts(init_noise=0.0)[1:]
     assert not qpos.any() and not qvel.any()

@@ -114,7 +114,7 @@ def test_spare_limit_and_forget():
 
 
 def _coevo(spare_datas):
-    env = AntNavigation(batch_size=[6], morphology="atomic", max_steps=4, seed=11, num_threads=2)
+    env = AntNavigation(batch_size=[6], morphology="atomic", max_control_steps=4, seed=11, num_threads=2)
     env._physics.spare_datas = spare_datas
     return TransformedEnv(env, Compose(StructureStage(2), AttributeStage(1)))
 

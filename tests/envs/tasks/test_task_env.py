@@ -100,7 +100,7 @@ def test_distance_reward_follows_the_tensordict_goal_and_distance(cls):
 
 @pytest.mark.parametrize("cls", NAVIGATION)
 def test_truncation_follows_the_tensordict_step_count(cls):
-    (edited_env, twin_env), (edited, twin) = _twins(cls, max_steps=50)
+    (edited_env, twin_env), (edited, twin) = _twins(cls, max_control_steps=50)
     edited.set(keys.CONTROL_STEPS, torch.tensor([[49], [0]]))
     out, ref = edited_env.step(edited)["next"], twin_env.step(twin)["next"]
     assert out[keys.TRUNCATED][:, 0].tolist() == [True, False]

@@ -2,16 +2,16 @@
 
 Each element starts at a random position and yaw and must reach a goal drawn at a
 horizontal distance ``U(goal_distance)`` in a random direction from its root. Reaching
-it (horizontal distance below ``goal_radius``) pays ``success_weight`` and draws a new
+it (horizontal distance below ``goal_radius``) pays ``success_reward`` and draws a new
 goal from the current root position. Reward terms, each also written under
 ``(keys.REWARD_TERMS, name)``:
 
-* ``success``: ``success_weight`` on the step a goal is reached;
+* ``success``: ``success_reward`` on the step a goal is reached;
 * ``distance``: ``distance_weight * (d_prev - d) / dt``, the decrease of the horizontal
   distance to the goal per second of control time (``dt = timestep * frame_skip``);
-* ``control``: ``-control_weight * sum(a^2)`` over the actuated hinges;
-* ``survive``: ``survive_weight`` per control step;
-* ``forward``: ``forward_weight * heading . velocity`` with ``heading`` the root's x
+* ``control``: ``-ctrl_cost_weight * sum(a^2)`` over the actuated hinges;
+* ``survive``: ``survive_reward`` per control step;
+* ``forward``: ``forward_reward_weight * heading . velocity`` with ``heading`` the root's x
   axis projected onto the horizontal plane (unit; zero when the x axis is vertical) and
   ``velocity`` the root's world velocity (paper Fig. 9 uses weight 5; default 0).
   Why the default is 0: the paper's code's reward is ``5 * forward + 10 * distance
@@ -19,7 +19,7 @@ goal from the current root position. Reward terms, each also written under
   ``get_body_com("0")[:2]`` (``evo_ant_turn.py``), a view into MuJoCo's data taken
   without ``.copy()``, so after the physics step the "before" position has moved with
   the body and the difference is ``[0, 0]``. The forward-reward variant of Fig. 9
-  (``evo_ant_turn_fr.py``) differs only by that ``.copy()``; it is ``forward_weight=5``
+  (``evo_ant_turn_fr.py``) differs only by that ``.copy()``; it is ``forward_reward_weight=5``
   here. The distance term is not affected (its "before" distance is a float).
 
 Goals, horizontal distances and the heading velocity come from
@@ -27,7 +27,7 @@ Goals, horizontal distances and the heading velocity come from
 ``equievo.envs.tasks.navigation.task.NavigationTask``, both shared with Humanoid Navigation.
 
 An episode terminates when the state is non-finite or the torso height leaves
-``height_bounds`` and is truncated after ``max_steps`` control steps.
+``healthy_z`` and is truncated after ``max_control_steps`` control steps.
 """
 
 from __future__ import annotations
@@ -50,21 +50,21 @@ class AntNavigation(NavigationTask):
         batch_size: ``[B]``.
         morphology: ``"ant"`` (default), another preset name, a ``Morphology`` or a list
             of ``B`` of them.
-        success_weight: reward for reaching a goal.
+        success_reward: reward for reaching a goal.
         distance_weight: weight of the distance-decrease rate.
-        control_weight: weight of the squared-action cost.
-        survive_weight: reward per control step.
-        forward_weight: weight of the heading-velocity reward.
+        ctrl_cost_weight: weight of the squared-action cost.
+        survive_reward: reward per control step.
+        forward_reward_weight: weight of the heading-velocity reward.
         goal_distance: ``(low, high)`` horizontal distance of a new goal from the root.
         goal_radius: horizontal distance under which a goal counts as reached.
-        height_bounds: ``(low, high)`` torso height outside which the episode terminates.
+        healthy_z: ``(low, high)`` torso height outside which the episode terminates.
         start_height: root height at the start of control (m; the paper's code: 0.75,
             with no noise on the joints: the body is not reset after design).
-        start_noise: half-width of the uniform noise on hinge positions and velocities
+        init_noise: half-width of the uniform noise on hinge positions and velocities
             (Transform2Act: 0.1, with ``start_height=0.4, start_height_noise=0.1``).
         **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
             ``max_nodes`` (``N``, 32), ``timestep`` (0.003 s), ``frame_skip`` (5),
-            ``max_steps`` (control steps before truncation, 1000), ``num_threads``,
+            ``max_control_steps`` (control steps before truncation, 1000), ``num_threads``,
             ``device``, ``seed``, ``start_xy_range``, ``start_height_noise``,
             ``start_lift``, ``integrator``, ``scene_options``.
 
@@ -82,26 +82,26 @@ class AntNavigation(NavigationTask):
         batch_size: Sequence[int] | torch.Size = (1,),
         morphology: str | Morphology | Sequence[Morphology | str] = "ant",
         *,
-        success_weight: float = 1000.0,
+        success_reward: float = 1000.0,
         distance_weight: float = 10.0,
-        control_weight: float = 0.01,
-        survive_weight: float = 1.0,
-        forward_weight: float = 0.0,
+        ctrl_cost_weight: float = 0.01,
+        survive_reward: float = 1.0,
+        forward_reward_weight: float = 0.0,
         goal_distance: tuple[float, float] = (3.0, 4.0),
         goal_radius: float = 0.5,
-        height_bounds: tuple[float, float] = (0.28, 0.8),
+        healthy_z: tuple[float, float] = (0.28, 0.8),
         start_height: float = 0.75,
-        start_noise: float = 0.0,
+        init_noise: float = 0.0,
         **kwargs,
     ):
         weights = reward_weights({
-            "success": ("success_weight", success_weight), "distance": ("distance_weight", distance_weight),
-            "control": ("control_weight", control_weight), "survive": ("survive_weight", survive_weight),
-            "forward": ("forward_weight", forward_weight),
+            "success": ("success_reward", success_reward), "distance": ("distance_weight", distance_weight),
+            "control": ("ctrl_cost_weight", ctrl_cost_weight), "survive": ("survive_reward", survive_reward),
+            "forward": ("forward_reward_weight", forward_reward_weight),
         })  # fmt: skip
         super().__init__(
             batch_size, morphology, weights=weights, goals=GoalProcess(goal_distance, goal_radius),
-            height_bounds=height_bounds, start_height=start_height, start_noise=start_noise, **kwargs,
+            healthy_z=healthy_z, start_height=start_height, init_noise=init_noise, **kwargs,
         )  # fmt: skip
 
     def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:

@@ -7,8 +7,8 @@ process (``equievo.envs.tasks.navigation.goals``: a goal at horizontal distance 
 random direction, reached within 0.5 m, then a new one). Reward terms, each also written
 under ``(keys.REWARD_TERMS, name)``:
 
-* ``success``: ``success_weight`` on the step a goal is reached;
-* ``forward``: ``forward_weight * heading . velocity * dt / rate_dt``, heading the root's
+* ``success``: ``success_reward`` on the step a goal is reached;
+* ``forward``: ``forward_reward_weight * heading . velocity * dt / rate_dt``, heading the root's
   x axis made horizontal and unit, velocity the root's world velocity;
 * ``distance``: ``distance_weight * (d_prev - d) / rate_dt``, the decrease of the
   horizontal goal distance over the control step (``dt = timestep * frame_skip``).
@@ -17,13 +17,13 @@ under ``(keys.REWARD_TERMS, name)``:
   although a control step lasts 5 of them: effective weights 6.25 and 5 per m/s) or
   ``"control"`` (``dt``, 0.015 s: a rate per second, 5x weaker terms; equievo before
   issue 18);
-* ``control``: ``-control_weight * sum(a^2)`` over the actuated hinges;
-* ``contact``: ``-min(contact_weight * sum_b ||c_b||^2, contact_cost_max)`` with
+* ``control``: ``-ctrl_cost_weight * sum(a^2)`` over the actuated hinges;
+* ``contact``: ``-min(contact_cost_weight * sum_b ||c_b||^2, contact_cost_max)`` with
   ``c_b`` the 6-vector ``cfrc_ext`` (torque, force) of each of the agent's bodies. The
   squared norm of each 6-vector is invariant under rotations of the scene (its two
   3-vectors rotate together); an element-wise ``abs`` or ``clip`` of the components, as
   old gym humanoids did, is not;
-* ``survive``: ``survive_weight`` per control step.
+* ``survive``: ``survive_reward`` per control step.
 
 MuJoCo computes ``cfrc_ext`` only in ``mj_rnePostConstraint``, which ``mj_step`` skips
 without force sensors; this env calls it on every stepped element after the physics
@@ -33,11 +33,11 @@ of mass. It is one extra RNE pass per element and control step, run serially in 
 
 An episode terminates when the state is non-finite or the root (the torso of the
 default ``gym_humanoid``, the pelvis of the older ``humanoid``) height leaves
-``height_bounds`` and is truncated after ``max_steps`` control steps. The control start
+``healthy_z`` and is truncated after ``max_control_steps`` control steps. The control start
 is the base env's rule: the root at ``max(start_height, max(rest height,
-height_bounds[0]) + start_lift)`` (``task=humanoid_navigation`` passes
+healthy_z[0]) + start_lift)`` (``task=humanoid_navigation`` passes
 ``start_height=0``: the body stands on its rest pose, feet on the floor, raised by
-``start_lift``), with ``U(-start_noise, start_noise)`` on hinge positions and velocities.
+``start_lift``), with ``U(-init_noise, init_noise)`` on hinge positions and velocities.
 """
 
 from __future__ import annotations
@@ -88,17 +88,17 @@ class HumanoidNavigation(NavigationTask):
         morphology: ``"gym_humanoid"`` (default, 18 nodes), another preset name (the older
             ``"humanoid"``: use it with ``ctrl_range=None``, ``joint_damping=1``,
             ``joint_armature=1``, its old scene), a ``Morphology`` or a list of ``B`` of them.
-        success_weight: reward for reaching a goal.
-        forward_weight: weight of ``heading . velocity``.
+        success_reward: reward for reaching a goal.
+        forward_reward_weight: weight of ``heading . velocity``.
         distance_weight: weight of the distance-decrease rate.
-        control_weight: weight of the squared-action cost.
-        contact_weight: weight of the summed squared external contact forces.
+        ctrl_cost_weight: weight of the squared-action cost.
+        contact_cost_weight: weight of the summed squared external contact forces.
         contact_cost_max: cap of the contact cost.
-        survive_weight: reward per control step.
+        survive_reward: reward per control step.
         goal_distance: ``(low, high)`` horizontal distance of a new goal from the root.
         goal_radius: horizontal distance under which a goal counts as reached.
-        height_bounds: ``(low, high)`` root height outside which the episode terminates.
-        start_noise: half-width of the uniform noise on hinge positions and velocities
+        healthy_z: ``(low, high)`` root height outside which the episode terminates.
+        init_noise: half-width of the uniform noise on hinge positions and velocities
             (gymnasium's Humanoid: 0.01).
         density: limb density (kg/m^3); wins over ``scene_options.density``.
         time_base: ``"timestep"`` (the paper's code) or ``"control"``: what the forward
@@ -111,7 +111,7 @@ class HumanoidNavigation(NavigationTask):
             ``density``, ``ctrl_range``, ``joint_damping`` and ``joint_armature`` above win).
         **kwargs: further ``MorphologyTaskEnv`` arguments, with its defaults:
             ``max_nodes`` (``N``, 32), ``timestep`` (the paper's code: 0.003 s), ``frame_skip``
-            (the paper's code: 5), ``max_steps`` (control steps before truncation, 1000),
+            (the paper's code: 5), ``max_control_steps`` (control steps before truncation, 1000),
             ``start_lift`` (height added to the rest height, feet on the floor, at the
             start: 0.02), ``num_threads``, ``device``, ``seed``, ``start_xy_range``,
             ``integrator``.
@@ -130,17 +130,17 @@ class HumanoidNavigation(NavigationTask):
         batch_size: Sequence[int] | torch.Size = (1,),
         morphology: str | Morphology | Sequence[Morphology | str] = "gym_humanoid",
         *,
-        success_weight: float = 1000.0,
-        forward_weight: float = 1.25,
+        success_reward: float = 1000.0,
+        forward_reward_weight: float = 1.25,
         distance_weight: float = 1.0,
-        control_weight: float = 0.1,
-        contact_weight: float = 0.5e-6,
+        ctrl_cost_weight: float = 0.1,
+        contact_cost_weight: float = 0.5e-6,
         contact_cost_max: float = 10.0,
-        survive_weight: float = 5.0,
+        survive_reward: float = 5.0,
         goal_distance: tuple[float, float] = (3.0, 4.0),
         goal_radius: float = 0.5,
-        height_bounds: tuple[float, float] = (1.0, 2.0),
-        start_noise: float = 0.01,
+        healthy_z: tuple[float, float] = (1.0, 2.0),
+        init_noise: float = 0.01,
         density: float = HUMANOID_DENSITY,
         time_base: str = "timestep",
         ctrl_range: float | None = GYM_HUMANOID_CTRL_RANGE,
@@ -150,9 +150,9 @@ class HumanoidNavigation(NavigationTask):
         **kwargs,
     ):
         weights = reward_weights({
-            "success": ("success_weight", success_weight), "forward": ("forward_weight", forward_weight),
-            "distance": ("distance_weight", distance_weight), "control": ("control_weight", control_weight),
-            "contact": ("contact_weight", contact_weight), "survive": ("survive_weight", survive_weight),
+            "success": ("success_reward", success_reward), "forward": ("forward_reward_weight", forward_reward_weight),
+            "distance": ("distance_weight", distance_weight), "control": ("ctrl_cost_weight", ctrl_cost_weight),
+            "contact": ("contact_cost_weight", contact_cost_weight), "survive": ("survive_reward", survive_reward),
         })  # fmt: skip
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
@@ -167,8 +167,8 @@ class HumanoidNavigation(NavigationTask):
             joint_damping=float(joint_damping), joint_armature=float(joint_armature),
         )  # SceneOptions checks the values
         super().__init__(
-            batch_size, morphology, weights=weights, goals=goals, height_bounds=height_bounds,
-            start_noise=start_noise, scene_options=options, **kwargs,
+            batch_size, morphology, weights=weights, goals=goals, healthy_z=healthy_z,
+            init_noise=init_noise, scene_options=options, **kwargs,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ hooks

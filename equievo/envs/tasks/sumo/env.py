@@ -28,7 +28,7 @@ Start (CompetEvo's ``_reset_agents``, rotated): one agent at ``x ~ U(-R + gap,
 about the centre so the start distribution is itself rotation invariant; independent
 uniform yaws; roots at their rest height on the arena top plus ``start_lift``, or at
 ``start_height`` where that is higher (the paper's code: 1.5, a 1 m drop);
-``U(-start_noise, start_noise)`` on hinge positions and velocities.
+``U(-init_noise, init_noise)`` on hinge positions and velocities.
 
 State: ``body_state`` gathers both agents' per-node state in batched tensor ops
 (``equievo.envs.tasks.sumo.arena.PairTables``). What the step input carries back, the
@@ -101,7 +101,7 @@ class AntsSumo(BatchedSceneEnv):
         max_nodes: padded node count ``N`` per agent.
         timestep: physics timestep (s; the paper's code: 0.003).
         frame_skip: physics substeps per control step (the paper's code: 5).
-        max_steps: control steps before the episode ends in a draw (paper §4.2: 500).
+        max_control_steps: control steps before the episode ends in a draw (paper §4.2: 500).
         arena_radius: ``(low, high)`` of the uniform ring radius drawn per episode.
         arena_height: height of the arena top (m).
         fall_height: an agent is out when its torso is below ``arena_height + fall_height``.
@@ -112,7 +112,7 @@ class AntsSumo(BatchedSceneEnv):
         start_inner: smallest ``|x|`` of a start position before the random rotation.
         start_gap: margin from the ring edge of the start positions; ``None``:
             ``start_inner + arena_radius[0] / 2`` (CompetEvo).
-        start_noise: half-width of the uniform noise on hinge positions and velocities.
+        init_noise: half-width of the uniform noise on hinge positions and velocities.
         start_lift: height added to the rest height at the start.
         start_height: ``None``: roots start at their rest height on the arena top plus
             ``start_lift``; a height ``h`` (m, absolute): roots start at
@@ -150,7 +150,7 @@ class AntsSumo(BatchedSceneEnv):
         max_nodes: int = 32,
         timestep: float = 0.003,
         frame_skip: int = 5,
-        max_steps: int = 500,
+        max_control_steps: int = 500,
         arena_radius: tuple[float, float] = (2.5, 4.5),
         arena_height: float = 0.5,
         fall_height: float = 0.29,
@@ -158,7 +158,7 @@ class AntsSumo(BatchedSceneEnv):
         dense_weight: float | None = None,
         start_inner: float = 0.3,
         start_gap: float | None = None,
-        start_noise: float = 0.1,
+        init_noise: float = 0.1,
         start_lift: float = 0.02,
         start_height: float | None = None,
         integrator: str = "RK4",
@@ -170,7 +170,8 @@ class AntsSumo(BatchedSceneEnv):
         seed: int | None = None,
     ):
         batch_size = check_batch_size(batch_size)
-        for name, value in (("max_nodes", max_nodes), ("frame_skip", frame_skip), ("max_steps", max_steps)):
+        for name, value in (("max_nodes", max_nodes), ("frame_skip", frame_skip),
+                            ("max_control_steps", max_control_steps)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"argument {name!r}: expected a positive int, got {value!r}")
         low, high = (float(r) for r in arena_radius)
@@ -184,11 +185,12 @@ class AntsSumo(BatchedSceneEnv):
             )
         if friction_cone not in _CONES:
             raise ValueError(f"argument 'friction_cone': expected one of {sorted(_CONES)}, got {friction_cone!r}")
-        check_nonnegative(start_noise=start_noise, start_lift=start_lift, fall_height=fall_height)
+        check_nonnegative(init_noise=init_noise, start_lift=start_lift, fall_height=fall_height)
         if start_height is not None and not (math.isfinite(start_height) and start_height >= 0):
             raise ValueError(f"argument 'start_height': expected None or a finite value >= 0, got {start_height!r}")
         super().__init__(
-            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip, max_steps=max_steps,
+            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip,
+            max_control_steps=max_control_steps,
             device=device, seed=seed,
         )  # fmt: skip
         b = batch_size[0]
@@ -199,7 +201,7 @@ class AntsSumo(BatchedSceneEnv):
         self.dense_weight: float | None = None
         self.set_dense_weight(dense_weight)
         self.start_inner, self.start_gap = float(start_inner), gap
-        self.start_noise, self.start_lift = float(start_noise), float(start_lift)
+        self.init_noise, self.start_lift = float(init_noise), float(start_lift)
         self.start_height = None if start_height is None else float(start_height)
         self.friction_cone = friction_cone
         self.trim_padding = bool(trim_padding)
@@ -282,7 +284,7 @@ class AntsSumo(BatchedSceneEnv):
         px, py = xy[..., 0], xy[..., 1]
         yaw = 2 * math.pi * torch.rand(k, NUM_AGENTS, generator=g, dtype=torch.float64)
         n3 = self.max_nodes * 3
-        noise = self.start_noise * (2 * torch.rand(k, 2, NUM_AGENTS, n3, generator=g, dtype=torch.float64) - 1)
+        noise = self.init_noise * (2 * torch.rand(k, 2, NUM_AGENTS, n3, generator=g, dtype=torch.float64) - 1)
         for j, i in enumerate(ids):
             model, scene = self._models[i], self._scenes[i]
             set_arena_radius(model, scene, float(radius[j]))
@@ -519,7 +521,7 @@ class AntsSumo(BatchedSceneEnv):
         root = state.position[:, 0].view(b, NUM_AGENTS, 3)
         root_velocity = state.linear_velocity[:, 0].view(b, NUM_AGENTS, 3)
         out = is_out(root, self._radius, self.arena_height, self.fall_height) & valid.unsqueeze(-1)
-        time_up = valid & (self._steps >= self.max_steps)
+        time_up = valid & (self._steps >= self.max_control_steps)
         outcome = decide(out, time_up)
         terms = {**sparse_terms(outcome, self.weights), **dense_terms(root, root_velocity, ctrl.view(b, NUM_AGENTS, n, 3), self.weights)}
         terms = {name: torch.where(valid.unsqueeze(-1), value, 0.0) for name, value in terms.items()}

@@ -15,11 +15,11 @@ Reward terms per agent (each written under its own key):
 
 * sparse: ``win`` ``+win_reward``, ``lose`` ``-lose_penalty``, ``draw`` ``-draw_penalty``
   on the step the outcome is decided;
-* dense: ``control`` ``-control_weight * sum(a^2)`` over the agent's actuated hinges;
+* dense: ``control`` ``-ctrl_cost_weight * sum(a^2)`` over the agent's actuated hinges;
   ``push`` ``-push_weight * exp(-|p_opp|)`` with ``|p_opp|`` the opponent root's
   horizontal distance from the centre; ``move`` ``move_weight * max(v . u, 0)`` with
   ``v`` the agent root's horizontal velocity and ``u`` the horizontal unit vector from
-  the agent's root to the opponent's; ``survive`` ``+survive_weight`` per control step.
+  the agent's root to the opponent's; ``survive`` ``+survive_reward`` per control step.
 
 Every term is a function of distances, norms and dot products of horizontal vectors
 measured from the arena's centre axis, so it is invariant under rotations about that
@@ -63,19 +63,19 @@ class SumoRewardWeights:
         win_reward: paid to the winner.
         lose_penalty: subtracted from the loser.
         draw_penalty: subtracted from both agents on a draw.
-        control_weight: weight of ``sum(a^2)``.
+        ctrl_cost_weight: weight of ``sum(a^2)``.
         push_weight: weight of ``exp(-|p_opp|)``.
         move_weight: weight of the velocity towards the opponent.
-        survive_weight: paid per control step.
+        survive_reward: paid per control step.
     """
 
     win_reward: float = 2000.0
     lose_penalty: float = 2000.0
     draw_penalty: float = 1000.0
-    control_weight: float = 0.1
+    ctrl_cost_weight: float = 0.1
     push_weight: float = 10.0
     move_weight: float = 10.0
-    survive_weight: float = 2.0
+    survive_reward: float = 2.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -142,10 +142,10 @@ def dense_terms(
     unit = to_opp / to_opp.norm(dim=-1, keepdim=True).clamp_min(_EPS)
     towards = (root_velocity[..., :2] * unit).sum(-1)
     return {
-        "control": -weights.control_weight * action.flatten(2).square().sum(-1).float(),
+        "control": -weights.ctrl_cost_weight * action.flatten(2).square().sum(-1).float(),
         "push": (-weights.push_weight * torch.exp(-p_opp.norm(dim=-1))).float(),
         "move": (weights.move_weight * towards.clamp_min(0.0)).float(),
-        "survive": torch.full(p.shape[:-1], weights.survive_weight, dtype=torch.float32),
+        "survive": torch.full(p.shape[:-1], weights.survive_reward, dtype=torch.float32),
     }
 
 

@@ -48,12 +48,12 @@ def test_check_env_specs(b):
         ({"max_nodes": 0}, "max_nodes"),
         ({"timestep": -1.0}, "timestep"),
         ({"frame_skip": 0}, "frame_skip"),
-        ({"max_steps": 0}, "max_steps"),
+        ({"max_control_steps": 0}, "max_control_steps"),
         ({"goal_distance": (4.0, 3.0)}, "goal_distance"),
         ({"goal_radius": 0.0}, "goal_radius"),
-        ({"height_bounds": (0.8, 0.2)}, "height_bounds"),
-        ({"start_noise": -0.1}, "start_noise"),
-        ({"success_weight": float("nan")}, "success_weight"),
+        ({"healthy_z": (0.8, 0.2)}, "healthy_z"),
+        ({"init_noise": -0.1}, "init_noise"),
+        ({"success_reward": float("nan")}, "success_reward"),
         ({"morphology": ["ant"]}, "morphology"),
         ({"morphology": 3}, "morphology"),
         ({"num_threads": 0}, "num_threads"),
@@ -111,7 +111,7 @@ def test_partial_reset_only_restarts_masked_elements():
 
 
 def test_reward_terms_sum_to_reward_and_forward_weight():
-    env = _env(2, forward_weight=5.0)
+    env = _env(2, forward_reward_weight=5.0)
     td = env.reset()
     for action in _random_actions(6, 2, seed=1):
         out, td = _step(env, td, action)
@@ -152,7 +152,7 @@ def test_terminates_outside_height_bounds():
 
 
 def test_truncates_at_max_steps():
-    env = _env(1, max_steps=3)
+    env = _env(1, max_control_steps=3)
     td = env.reset()
     for t in range(3):
         out, td = _step(env, td, torch.zeros(1, 32, 3))
@@ -256,7 +256,7 @@ def _quat_mul(a, b):
 
 
 def test_observation_rotates_with_the_scene():
-    env = _env(2, start_noise=0.0)
+    env = _env(2, init_noise=0.0)
     env.reset()
     rng = np.random.default_rng(0)
     quat = rng.normal(size=4)
@@ -300,7 +300,7 @@ def test_collector_with_random_policy():
 
 
 def test_rollout_50():
-    env = _env(2, max_steps=30)
+    env = _env(2, max_control_steps=30)
     td = env.rollout(50, break_when_any_done=False)
     assert td.shape == (2, 50)
     assert bool(td["next", keys.TRUNCATED].any())
@@ -361,7 +361,7 @@ def test_heading_channel_is_the_root_x_axis_in_world():
 
 
 def test_set_state_with_a_target_resets_the_previous_distance():
-    env = _env(1, start_noise=0.0)
+    env = _env(1, init_noise=0.0)
     env.reset()
     env.set_state(0, (0.0, 0.0, 0.75), (1.0, 0.0, 0.0, 0.0), target=(30.0, 40.0, 0.0))
     out, _ = _step(env, env.observe(), torch.zeros(1, 32, 3))
@@ -382,10 +382,10 @@ def test_control_starts_at_the_absolute_start_height():
     assert z == pytest.approx([0.75] * 8)
     env.close()
     # Transform2Act's start: 0.4 +- 0.1 with joint noise, never under the floor or the bound
-    env = _env(64, morphology="four_leg", start_height=0.4, start_height_noise=0.1, start_noise=0.1)
+    env = _env(64, morphology="four_leg", start_height=0.4, start_height_noise=0.1, init_noise=0.1)
     env.reset()
     z = torch.tensor([float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices)])
-    floor = max(env._physics.indices[0].rest_height, env.height_bounds[0]) + env.start_lift
+    floor = max(env._physics.indices[0].rest_height, env.healthy_z[0]) + env.start_lift
     assert z.min() >= floor - 1e-9 and z.max() <= 0.5 + 1e-9 and z.std() > 0.01
     assert bool((z > floor + 1e-6).any())
     joints = np.concatenate([d.qpos[7:] for d in env._physics.datas])
@@ -403,7 +403,7 @@ def test_forward_term_is_zero_for_a_vertical_heading():
     from equievo.envs.tasks.navigation.goals import HORIZONTAL_EPS
     from equievo.envs.morphology.observation import BodyState
 
-    env = _env(2, forward_weight=5.0)
+    env = _env(2, forward_reward_weight=5.0)
     env.reset()
     n = env.max_nodes
     lean = 0.5 * HORIZONTAL_EPS

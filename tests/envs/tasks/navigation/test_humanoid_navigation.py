@@ -53,10 +53,10 @@ def test_check_env_specs(b):
 
 def test_defaults_follow_spec():
     env = _env(1)
-    assert env.control_dt == pytest.approx(0.015) and env.frame_skip == 5 and env.max_steps == 1000
+    assert env.control_dt == pytest.approx(0.015) and env.frame_skip == 5 and env.max_control_steps == 1000
     model = env._physics.models[0]
     assert model.opt.timestep == pytest.approx(0.003)
-    assert env.height_bounds == (1.0, 2.0)
+    assert env.healthy_z == (1.0, 2.0)
     assert env.goals == GoalProcess((3.0, 4.0), 0.5)
     assert env.weights == {
         "success": 1000.0, "forward": 1.25, "distance": 1.0, "control": 0.1, "contact": 0.5e-6, "survive": 5.0
@@ -76,13 +76,13 @@ def test_defaults_follow_spec():
     [
         ({"goal_distance": (4.0, 3.0)}, "goal_distance"),
         ({"goal_radius": 0.0}, "goal_radius"),
-        ({"contact_weight": float("inf")}, "contact_weight"),
+        ({"contact_cost_weight": float("inf")}, "contact_cost_weight"),
         ({"contact_cost_max": -1.0}, "contact_cost_max"),
-        ({"forward_weight": float("nan")}, "forward_weight"),
+        ({"forward_reward_weight": float("nan")}, "forward_reward_weight"),
         ({"density": 0.0}, "density"),
         ({"time_base": "second"}, "time_base"),
         ({"ctrl_range": 0.0}, "ctrl_range"),
-        ({"height_bounds": (2.0, 1.0)}, "height_bounds"),
+        ({"healthy_z": (2.0, 1.0)}, "healthy_z"),
     ],
 )
 def test_invalid_arguments(kwargs, field):
@@ -91,7 +91,7 @@ def test_invalid_arguments(kwargs, field):
 
 
 def test_collector_with_competevo_attribute_stage():
-    base = _env(2, max_steps=20)
+    base = _env(2, max_control_steps=20)
     env = TransformedEnv(base, AttributeStage(1, mode="competevo"))
     check_env_specs(env, seed=0)
     template = base._initial_td.clone()
@@ -183,7 +183,7 @@ def test_every_reward_term_against_mjdata(time_base):
 
 
 def test_contact_cost_is_capped():
-    env = _env(1, contact_weight=1.0)
+    env = _env(1, contact_cost_weight=1.0)
     td = env.reset()
     for _ in range(10):
         out, td = _step(env, td, torch.zeros(1, N, 3))
@@ -229,7 +229,7 @@ def test_terminates_outside_height_bounds(height, ends):
 
 
 def test_truncates_at_max_steps():
-    env = _env(1, max_steps=3)
+    env = _env(1, max_control_steps=3)
     td = env.reset()
     for _ in range(3):
         out, td = _step(env, td, torch.zeros(1, N, 3))
@@ -314,10 +314,10 @@ def test_start_stands_on_the_floor_above_the_lower_bound():
             model, data, index = env._physics.models[i], env._physics.datas[i], env._physics.indices[i]
             root_z = data.xpos[index.root_body_id, 2]
             lowest = root_z - kinematic_rest_height(model, data, index)
-            assert root_z >= env.height_bounds[0]
+            assert root_z >= env.healthy_z[0]
             assert 0.0 <= lowest <= 0.05  # not in the floor, not dropped from high
             assert all(data.contact[k].dist >= -1e-9 for k in range(data.ncon))
-    assert preset("humanoid").rest_height() > env.height_bounds[0]
+    assert preset("humanoid").rest_height() > env.healthy_z[0]
     env.close()
 
 

@@ -90,7 +90,7 @@ def test_multi_agent_layout():
 
 def test_defaults_follow_spec():
     env = _env(1)
-    assert env.control_dt == pytest.approx(0.015) and env.frame_skip == 5 and env.max_steps == 500
+    assert env.control_dt == pytest.approx(0.015) and env.frame_skip == 5 and env.max_control_steps == 500
     assert env.arena_radius == (2.5, 4.5) and env.arena_height == 0.5 and env.fall_height == 0.29
     assert env.weights == SumoRewardWeights(2000.0, 2000.0, 1000.0, 0.1, 10.0, 10.0, 2.0)
     model, _, scene = env.scene(0)
@@ -104,7 +104,7 @@ def test_defaults_follow_spec():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        dict(arena_radius=(3.0, 2.0)), dict(max_steps=0), dict(start_inner=2.0), dict(dense_weight=1.5),
+        dict(arena_radius=(3.0, 2.0)), dict(max_control_steps=0), dict(start_inner=2.0), dict(dense_weight=1.5),
         dict(friction_cone="round"),
     ],
 )
@@ -178,7 +178,7 @@ def test_start_layout_opposite_sides_inside_the_ring():
 
 
 def test_start_state_on_the_arena_with_random_yaws():
-    env = _env(3, start_noise=0.0)
+    env = _env(3, init_noise=0.0)
     env.reset()
     yaws = []
     for i in range(3):
@@ -197,7 +197,7 @@ def test_start_height_drops_the_agents_as_the_code():
     """The paper's code registers both torsos at z 1.5 (1 m above the arena top); task=ants_sumo does the same."""
     from equievo.configs import make_config
 
-    env = _env(2, start_noise=0.0, start_height=1.5)
+    env = _env(2, init_noise=0.0, start_height=1.5)
     env.reset()
     for i in range(2):
         _, data, scene = env.scene(i)
@@ -254,7 +254,7 @@ def test_every_reward_term_against_mjdata():
 
 
 def test_dense_weight_anneals_dense_against_sparse():
-    env = _env(1, max_steps=1)
+    env = _env(1, max_control_steps=1)
     td = env.reset()
     action = torch.full((1, 2, N, 3), 0.5)
     plain = _step(env, td, action)
@@ -326,7 +326,7 @@ def test_every_outcome_against_mjdata():
 
 
 def test_time_limit_is_a_draw_and_a_last_step_loss_is_not():
-    env = _env(2, max_steps=3)
+    env = _env(2, max_control_steps=3)
     env.reset()
     _standing_pair(env, 0, (-1.0, 0.0), (1.0, 0.0))
     _standing_pair(env, 1, (-1.0, 0.0), (1.0, 0.0))
@@ -391,7 +391,7 @@ def test_same_seed_same_rollout():
 
 # ---------------------------------------------------------------------------- design stage, collector
 def test_attribute_stage_edits_each_agent_and_the_match_uses_it():
-    env = TransformedEnv(_env(2, start_noise=0.0), SumoAttributeStage())
+    env = TransformedEnv(_env(2, init_noise=0.0), SumoAttributeStage())
     td = env.reset()
     assert td[keys.AGENT_STAGE].tolist() == [[int(Stage.ATTRIBUTE)] * 2] * 2
     # design steps observe the rest pose: no velocities, no opponent, no radius
@@ -432,7 +432,7 @@ def _policies(env, method="equievo"):
 
 
 def test_collector_and_gae_with_the_agents_group():
-    base = _env(2, max_steps=8)
+    base = _env(2, max_control_steps=8)
     env = TransformedEnv(base, SumoAttributeStage())
     actor, critic = _policies(base)
     collector = Collector(
@@ -534,7 +534,7 @@ def test_sumo_arena_radius_follows_the_tensordict():
 
 
 def test_sumo_draw_follows_the_tensordict_step_count():
-    (edited_env, twin_env), (edited, twin) = _sumo_twins(max_steps=50)
+    (edited_env, twin_env), (edited, twin) = _sumo_twins(max_control_steps=50)
     steps = edited[keys.AGENT_CONTROL_STEPS].clone()
     steps[0] = 49
     edited.set(keys.AGENT_CONTROL_STEPS, steps)
