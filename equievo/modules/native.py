@@ -4,7 +4,7 @@ The subequivariant function multiplies, for every edge, a ``3 x k`` basis by its
 (the Gram triangle, then ``sign(x) log(1 + |x|)``) and by a ``k x m`` coefficient
 matrix. With ``k = m = 16`` and a contraction over 3 rows these are tens of thousands
 of tiny matrices per call, where the BLAS's batched GEMM spends most of its time
-outside arithmetic (issue 17: about 1-2 GFLOP/s). Three kernels keep each edge in
+outside arithmetic (issue 17: about 1-2 GFLOP/s). Five kernels keep each edge in
 registers instead:
 
 - ``gram_slog``: the upper triangle of ``B^T B``, its signed log and the slope
@@ -12,7 +12,12 @@ registers instead:
 - ``gram_slog_backward``: ``B (D + D^T)`` with ``D`` the triangle's gradient times
   the slope;
 - ``basis_outer``: ``B^T G`` (``[E, 3, k] x [E, 3, m]``), the coefficients' gradient of
-  ``B @ coeff``.
+  ``B @ coeff``;
+- ``basis_apply``: ``B @ C`` (``[E, 3, k] x [E, k, m]``), the vector output of Eq. 2;
+- ``basis_grad``: ``G @ C^T`` (``[E, 3, m] x [E, k, m]``), its basis gradient. These two
+  keep each edge's ``3 x m`` accumulators in registers (the inner loops are inlined with
+  ``k = m = 16`` constant); measured 4x faster than MKL's batched GEMM at ``k = m = 16``
+  and 20-50x at the input embedding's ``k = 6`` (issue 17, second pass).
 
 They are compiled once with the system C compiler (``$CC``, ``cc`` or ``gcc``; ``-O3
 -march=native -ffast-math``, the latter so that gcc calls glibc's vector ``log1p``;
@@ -122,6 +127,44 @@ void basis_outer_##S(const T* restrict b, const T* restrict g, T* restrict out, 
       for (int64_t j = 0; j < m; ++j) oi[j] = x0 * ge[j] + x1 * ge[m + j] + x2 * ge[2 * m + j]; \
     }                                                                                      \
   }                                                                                        \
+}                                                                                          \
+/* o = b @ c for one edge: b [3, k], c [k, m] -> [3, m] (inlined with constant k, m below) */ \
+static inline void apply_one_##S(const T* restrict b, const T* restrict c, T* restrict o, int64_t k, int64_t m) { \
+  for (int64_t j = 0; j < m; ++j) { o[j] = 0; o[m + j] = 0; o[2 * m + j] = 0; }           \
+  for (int64_t i = 0; i < k; ++i) {                                                        \
+    T x0 = b[i], x1 = b[k + i], x2 = b[2 * k + i]; const T* ci = c + i * m;                \
+    _Pragma("omp simd")                                                                    \
+    for (int64_t j = 0; j < m; ++j) { o[j] += x0 * ci[j]; o[m + j] += x1 * ci[j]; o[2 * m + j] += x2 * ci[j]; } \
+  }                                                                                        \
+}                                                                                          \
+/* out[e] = b[e] @ c[e]: [E, 3, k] x [E, k, m] -> [E, 3, m] (the vector output of Eq. 2) */ \
+void basis_apply_##S(const T* restrict b, const T* restrict c, T* restrict out, int64_t n, int64_t k, int64_t m) { \
+  if (k == 16 && m == 16) {                                                                \
+    for (int64_t e = 0; e < n; ++e) apply_one_##S(b + e * 48, c + e * 256, out + e * 48, 16, 16); \
+  } else if (m == 16) {                                                                    \
+    for (int64_t e = 0; e < n; ++e) apply_one_##S(b + e * 3 * k, c + e * k * 16, out + e * 48, k, 16); \
+  } else {                                                                                 \
+    for (int64_t e = 0; e < n; ++e) apply_one_##S(b + e * 3 * k, c + e * k * m, out + e * 3 * m, k, m); \
+  }                                                                                        \
+}                                                                                          \
+/* o = g @ c^T for one edge: g [3, m], c [k, m] -> [3, k] */                               \
+static inline void basis_grad_one_##S(const T* restrict g, const T* restrict c, T* restrict o, int64_t k, int64_t m) { \
+  for (int64_t i = 0; i < k; ++i) {                                                        \
+    const T* ci = c + i * m; T s0 = 0, s1 = 0, s2 = 0;                                     \
+    _Pragma("omp simd reduction(+:s0,s1,s2)")                                              \
+    for (int64_t j = 0; j < m; ++j) { s0 += g[j] * ci[j]; s1 += g[m + j] * ci[j]; s2 += g[2 * m + j] * ci[j]; } \
+    o[i] = s0; o[k + i] = s1; o[2 * k + i] = s2;                                           \
+  }                                                                                        \
+}                                                                                          \
+/* out[e] = g[e] @ c[e]^T: [E, 3, m] x [E, k, m] -> [E, 3, k] (the basis gradient of b @ c) */ \
+void basis_grad_##S(const T* restrict g, const T* restrict c, T* restrict out, int64_t n, int64_t k, int64_t m) { \
+  if (k == 16 && m == 16) {                                                                \
+    for (int64_t e = 0; e < n; ++e) basis_grad_one_##S(g + e * 48, c + e * 256, out + e * 48, 16, 16); \
+  } else if (m == 16) {                                                                    \
+    for (int64_t e = 0; e < n; ++e) basis_grad_one_##S(g + e * 48, c + e * k * 16, out + e * 3 * k, k, 16); \
+  } else {                                                                                 \
+    for (int64_t e = 0; e < n; ++e) basis_grad_one_##S(g + e * 3 * m, c + e * k * m, out + e * 3 * k, k, m); \
+  }                                                                                        \
 }
 DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
@@ -181,6 +224,8 @@ def _build() -> ctypes.CDLL | None:
         getattr(lib, f"gram_slog_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64]
         getattr(lib, f"gram_slog_backward_{suffix}").argtypes = [ptr, ptr, ptr, ptr, i64, i64]
         getattr(lib, f"basis_outer_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
+        getattr(lib, f"basis_apply_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
+        getattr(lib, f"basis_grad_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
     return lib
 
 
@@ -327,4 +372,49 @@ def basis_outer(basis: torch.Tensor, grad: torch.Tensor) -> torch.Tensor | None:
     item = basis.element_size()
     _run(getattr(lib, f"basis_outer_{_suffix(basis)}"), n,
          [(basis.data_ptr(), 3 * k * item), (grad.data_ptr(), 3 * m * item), (out.data_ptr(), k * m * item)], k, m)
+    return out
+
+
+def _small_products(a: torch.Tensor, c: torch.Tensor, a_width: int) -> tuple[ctypes.CDLL, int, int, int] | None:
+    """Checks ``a [E, 3, a_width]`` and ``c [E, k, m]``; returns ``(library, E, k, m)`` or ``None``."""
+    if a.ndim != 3 or c.ndim != 3 or a.shape[1] != 3 or a.shape[0] != c.shape[0]:
+        return None
+    if a.shape[2] != a_width:
+        return None
+    lib = _usable(a, c)
+    if lib is None:
+        return None
+    return lib, c.shape[0], c.shape[1], c.shape[2]
+
+
+def basis_apply(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None:
+    """``basis @ coeff`` per row, ``[E, 3, k] x [E, k, m] -> [E, 3, m]``; ``None``: not applicable."""
+    if coeff.ndim != 3 or basis.ndim != 3:
+        return None
+    found = _small_products(basis, coeff, coeff.shape[1])
+    if found is None:
+        return None
+    lib, n, k, m = found
+    basis, coeff = basis.contiguous(), coeff.contiguous()
+    out = basis.new_empty(n, 3, m)
+    item = basis.element_size()
+    _run(getattr(lib, f"basis_apply_{_suffix(basis)}"), n,
+         [(basis.data_ptr(), 3 * k * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * m * item)], k, m)
+    return out
+
+
+def basis_grad(grad: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None:
+    """``grad @ coeff^T`` per row, ``[E, 3, m] x [E, k, m] -> [E, 3, k]`` (the basis gradient of
+    ``basis @ coeff``); ``None``: not applicable."""
+    if coeff.ndim != 3 or grad.ndim != 3:
+        return None
+    found = _small_products(grad, coeff, coeff.shape[2])
+    if found is None:
+        return None
+    lib, n, k, m = found
+    grad, coeff = grad.contiguous(), coeff.contiguous()
+    out = grad.new_empty(n, 3, k)
+    item = grad.element_size()
+    _run(getattr(lib, f"basis_grad_{_suffix(grad)}"), n,
+         [(grad.data_ptr(), 3 * m * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * k * item)], k, m)
     return out

@@ -113,20 +113,26 @@ class _GramTriangle(torch.autograd.Function):
 
 
 class _ApplyBasis(torch.autograd.Function):
-    """``basis @ coeff`` (``[E, 3, k] x [E, k, m]``) whose coefficient gradient ``basis^T @ grad``
-    (a contraction over 3, where the batched GEMM is slowest) runs in the C kernel."""
+    """``basis @ coeff`` (``[E, 3, k] x [E, k, m]``) on the C kernels of ``equievo.modules.native``:
+    the product, its basis gradient ``grad @ coeff^T`` and its coefficient gradient
+    ``basis^T @ grad`` (a contraction over 3, where the batched GEMM is slowest); each falls back
+    to ``matmul`` where a kernel does not apply."""
 
     @staticmethod
     def forward(ctx, basis, coeff):
         ctx.save_for_backward(basis, coeff)
-        return basis @ coeff
+        out = native.basis_apply(basis, coeff)
+        return basis @ coeff if out is None else out
 
     @staticmethod
     def backward(ctx, grad):
         basis, coeff = ctx.saved_tensors
         need_basis, need_coeff = ctx.needs_input_grad
-        grad_basis = grad @ coeff.transpose(-1, -2) if need_basis else None
-        grad_coeff = None
+        grad_basis = grad_coeff = None
+        if need_basis:
+            grad_basis = native.basis_grad(grad, coeff)
+            if grad_basis is None:
+                grad_basis = grad @ coeff.transpose(-1, -2)
         if need_coeff:
             grad_coeff = native.basis_outer(basis, grad)
             if grad_coeff is None:
@@ -137,16 +143,22 @@ class _ApplyBasis(torch.autograd.Function):
 def apply_basis(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor:
     """``basis @ coeff``, the vector output of Eq. 2, for ``[..., 3, k]`` and ``[..., k, m]`` of equal leading dims.
 
-    With a graph to build, the coefficient gradient runs in the C kernel of
-    ``equievo.modules.native`` where it applies (same numbers as ``matmul``'s backward,
-    tested in float64); otherwise this is ``matmul``.
+    The product and its gradients run in the C kernels of ``equievo.modules.native``
+    where they apply (same numbers as ``matmul`` and its backward, tested in float64);
+    otherwise this is ``matmul``.
     """
     lead = basis.shape[:-2]
-    if (basis.shape[-2] != 3 or coeff.shape[:-2] != lead or not native.is_enabled()
-            or not (torch.is_grad_enabled() and (basis.requires_grad or coeff.requires_grad))):
+    if basis.shape[-2] != 3 or coeff.shape[:-2] != lead or not native.is_enabled():
         return basis @ coeff
     k, m = basis.shape[-1], coeff.shape[-1]
-    return _ApplyBasis.apply(basis.reshape(-1, 3, k), coeff.reshape(-1, k, m)).reshape(*lead, 3, m)
+    flat_basis, flat_coeff = basis.reshape(-1, 3, k), coeff.reshape(-1, k, m)
+    if torch.is_grad_enabled() and (basis.requires_grad or coeff.requires_grad):
+        out = _ApplyBasis.apply(flat_basis, flat_coeff)
+    else:  # no graph to build (inference, GAE): the kernel alone
+        out = native.basis_apply(flat_basis, flat_coeff)
+        if out is None:
+            return basis @ coeff
+    return out.reshape(*lead, 3, m)
 
 
 def gram_triangle(basis: torch.Tensor, width: int | None = None) -> torch.Tensor:

@@ -162,3 +162,81 @@ def test_loading_the_kernels_keeps_denormals():
     assert native.library() is not None
     tiny32, tiny64 = torch.tensor([1e-40], dtype=torch.float32), torch.tensor([1e-310], dtype=torch.float64)
     assert (tiny32 * 1.0).item() != 0.0 and (tiny64 * 1.0).item() != 0.0
+
+
+@pytest.mark.parametrize(("k", "m"), [(1, 1), (6, 16), (16, 16), (16, 7), (5, 3)])
+def test_basis_apply_and_basis_grad_match_bmm(k, m):
+    # (16, 16) and (k, 16) run the kernels' constant-size loops, the others the general one
+    gen = torch.Generator().manual_seed(5)
+    basis = torch.randn(40, 3, k, generator=gen, dtype=torch.float64)
+    coeff = torch.randn(40, k, m, generator=gen, dtype=torch.float64)
+    grad = torch.randn(40, 3, m, generator=gen, dtype=torch.float64)
+    torch.testing.assert_close(native.basis_apply(basis, coeff), torch.bmm(basis, coeff), **TOL)
+    torch.testing.assert_close(native.basis_grad(grad, coeff), torch.bmm(grad, coeff.transpose(1, 2)), **TOL)
+    # non-contiguous inputs are made contiguous, not misread
+    torch.testing.assert_close(native.basis_apply(basis, coeff.transpose(1, 2).contiguous().transpose(1, 2)),
+                               torch.bmm(basis, coeff), **TOL)
+    assert native.basis_apply(basis[:, :2], coeff) is None  # not 3-vectors
+    assert native.basis_apply(basis, coeff[:-1]) is None  # row counts differ
+    assert native.basis_grad(grad[:, :2], coeff) is None
+
+
+def test_basis_apply_float32_at_its_precision():
+    gen = torch.Generator().manual_seed(6)
+    basis, coeff = torch.randn(500, 3, 16, generator=gen), torch.randn(500, 16, 16, generator=gen)
+    grad = torch.randn(500, 3, 16, generator=gen)
+    torch.testing.assert_close(native.basis_apply(basis, coeff), (basis.double() @ coeff.double()).float(),
+                               atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(native.basis_grad(grad, coeff),
+                               (grad.double() @ coeff.double().transpose(1, 2)).float(), atol=1e-5, rtol=1e-5)
+
+
+def test_basis_products_split_over_threads_match_one_call():
+    gen = torch.Generator().manual_seed(7)
+    n = native.SPLIT_MIN_ROWS * 2 + 3
+    basis, coeff = torch.randn(n, 3, 16, generator=gen), torch.randn(n, 16, 16, generator=gen)
+    grad = torch.randn(n, 3, 16, generator=gen)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = native.basis_apply(basis, coeff), native.basis_grad(grad, coeff)
+        torch.set_num_threads(3)
+        split = native.basis_apply(basis, coeff), native.basis_grad(grad, coeff)
+    finally:
+        torch.set_num_threads(before)
+    assert all(torch.equal(a, b) for a, b in zip(one, split))
+
+
+@pytest.mark.parametrize("mode", ["no_grad", "inference_mode"])
+def test_apply_basis_without_a_graph_runs_the_kernel(monkeypatch, mode):
+    calls = []
+    kernel = native.basis_apply
+
+    def counted(basis, coeff):
+        calls.append(basis.shape)
+        return kernel(basis, coeff)
+
+    monkeypatch.setattr(native, "basis_apply", counted)
+    gen = torch.Generator().manual_seed(8)
+    basis = torch.randn(2, 7, 3, 6, generator=gen, dtype=torch.float64)
+    coeff = torch.randn(2, 7, 6, 16, generator=gen, dtype=torch.float64)
+    with getattr(torch, mode)():
+        out = apply_basis(basis, coeff)
+    torch.testing.assert_close(out, basis @ coeff, **TOL)
+    assert calls == [torch.Size([14, 3, 6])]
+    with native.disabled():
+        torch.testing.assert_close(apply_basis(basis, coeff), basis @ coeff, **TOL)
+    assert len(calls) == 1
+
+
+def test_apply_basis_gradients_through_the_kernels_with_one_input_constant():
+    gen = torch.Generator().manual_seed(9)
+    basis = torch.randn(11, 3, 16, generator=gen, dtype=torch.float64)
+    coeff = torch.randn(11, 16, 16, generator=gen, dtype=torch.float64)
+    weight = torch.randn(11, 3, 16, generator=gen, dtype=torch.float64)
+    for grad_of in ("basis", "coeff"):
+        b = basis.clone().requires_grad_(grad_of == "basis")
+        c = coeff.clone().requires_grad_(grad_of == "coeff")
+        (fast,) = torch.autograd.grad((apply_basis(b, c) * weight).sum(), b if grad_of == "basis" else c)
+        target = weight @ coeff.transpose(1, 2) if grad_of == "basis" else basis.transpose(1, 2) @ weight
+        torch.testing.assert_close(fast, target, **TOL)
