@@ -239,6 +239,11 @@ class StageHeads(TensorDictModuleBase):
         if bool(is_stage.all()):
             return head(inputs, num_nodes)
         index = is_stage.nonzero().squeeze(-1)
+        if index.numel() == 0 and not torch.is_grad_enabled():
+            # no sample of this stage and no graph (the collector's call): the head's outputs are the
+            # neutral values. With a graph the head runs on the empty batch, so that its parameters
+            # get zero gradients (not None) as before.
+            return tuple(t.clone(memory_format=torch.contiguous_format) for t in neutral)
         sub = select_samples(inputs, index)
         if self.trim_padding:
             sub = trim_padding(sub)

@@ -362,3 +362,21 @@ def test_custom_policy_satisfies_contract():
         assert theirs.get(key).shape == ours.get(key).shape and theirs.get(key).dtype == ours.get(key).dtype
     unused = ~(td.get(keys.ACTUATOR_MASK) & td.get(keys.NODE_MASK)[..., None])
     assert (theirs.get(keys.ACTION)[unused] == 0).all() and theirs.get(keys.ACTION)[~unused].abs().sum() > 0
+
+
+@pytest.mark.parametrize("no_graph", [torch.no_grad, torch.inference_mode])
+def test_a_stage_without_samples_skips_its_head_without_a_graph(monkeypatch, no_graph):
+    # control and attribute samples only: the structure head has no sample
+    actor = build_actor("equievo")
+    stage_heads = actor.module[0]
+    td = _graph(stage=torch.tensor([2, 1, 2, 2, 1, 2, 2, 2]))
+    with_graph = stage_heads.distribution_params(td.clone())  # grad enabled: the head runs on 0 samples
+    calls = []
+    forward_packed = stage_heads.structure_gnn.forward_packed
+    monkeypatch.setattr(stage_heads.structure_gnn, "forward_packed", lambda *a: calls.append(1) or forward_packed(*a))
+    with no_graph():
+        without = stage_heads.distribution_params(td.clone())
+    assert calls == []
+    for key, value in with_graph.items():
+        assert torch.equal(without[key], value.detach()), key
+    assert without[keys.LOC].data_ptr() != without[keys.STRUCTURE_LOGITS].data_ptr()
