@@ -39,7 +39,7 @@ def run_iteration(method: str, args: argparse.Namespace) -> dict[str, float]:
         start = time.perf_counter()
         batch, collect_s = pipe.collect(args.collect_threads)
         gae_s = pipe.advantage(batch, args.update_threads)
-        update_s = pipe.update(batch, args.epochs, args.update_threads)
+        update_s = pipe.update(batch, args.epochs, args.update_threads, critic_thread=args.critic_thread)
         flat = batch.reshape(-1)
         with torch.no_grad():
             pipe.actor.update_normalizer(flat)
@@ -62,6 +62,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--collect-threads", type=int, default=1, help="torch threads during collection")
     parser.add_argument("--update-threads", type=int, default=2, help="torch threads of GAE and the update")
     parser.add_argument("--methods", nargs="+", default=["equievo", "plain"], choices=["plain", "equievo"])
+    parser.add_argument("--critic-thread", action="store_true",
+                        help="update with ppo_update(critic_thread=True): the critic's term in a worker thread")
     args = parser.parse_args(argv)
     if args.frames % args.envs:
         parser.error(f"--frames: expected a multiple of --envs ({args.envs}), got {args.frames}")
@@ -78,7 +80,8 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         torch.set_num_threads(threads_before)
     print(f"one iteration: {args.frames} frames ({args.envs} envs), GAE, {args.epochs} epochs of minibatch "
           f"{min(args.minibatch, args.frames)}; physics {args.threads} threads, collection "
-          f"{args.collect_threads} / update {args.update_threads} torch thread(s)")
+          f"{args.collect_threads} / update {args.update_threads} torch thread(s)"
+          + ("; the critic's term in a worker thread" if args.critic_thread else ""))
     print(f"{'method':10s} {'collect s':>10s} {'fps':>7s} {'GAE s':>7s} {'update s':>9s} {'iteration s':>12s}")
     for m, r in results.items():
         print(f"{m:10s} {r['collect_s']:10.1f} {r['frames'] / r['collect_s']:7.0f} {r['gae_s']:7.1f}"

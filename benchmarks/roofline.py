@@ -18,6 +18,10 @@ fixed body for plain), runs GAE, then on one minibatch of ``--minibatch`` sample
 - times the same step and call with the C kernels of ``equievo.modules.native`` off
   (the plain torch ops), alternating with the calls with them on, for the speed-up
   within one run (plain uses no kernel: its two columns show the noise);
+- times, on 2 or more threads, the same step as ``ppo_update`` runs it with
+  ``critic_thread=True`` (the critic's term forward and backward in a worker thread beside
+  the actor's, one torch thread each), alternating with the plain step
+  (``ppo_update`` with learning rate 0, so the weights stay);
 - measures, in the same process and at the same thread count, the fp32 peak of a
   ``2048 x 2048`` GEMM (``torch.mm``, median of ``--gemm-repeats``),
 
@@ -46,6 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_throughput import Pipeline  # noqa: E402
 
 from equievo.modules import native  # noqa: E402
+from equievo.objectives import ppo_update  # noqa: E402
 
 
 def median_seconds(fn, repeats: int, warmup: int = 1) -> float:
@@ -76,6 +81,19 @@ def interleaved_medians(fn, repeats: int) -> tuple[float, float]:
     finally:
         native.set_enabled(True)
     return statistics.median(times[True]), statistics.median(times[False])
+
+
+def alternated_medians(fns: dict, repeats: int) -> dict[str, float]:
+    """Median wall times of each of ``fns``, called in turn ``repeats`` times (after one warm-up each)."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for fn in fns.values():
+        fn()
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def gemm_peak(size: int, repeats: int) -> float:
@@ -143,6 +161,13 @@ def measure(method: str, args: argparse.Namespace) -> dict[str, float]:
         else:  # the same step on the plain torch ops, interleaved with the kernels' in one run
             res[f"step_s@{t}"], res[f"step_plain_ops_s@{t}"] = interleaved_medians(step, args.repeats)
             res[f"policy_s@{t}"], res[f"policy_plain_ops_s@{t}"] = interleaved_medians(policy, args.policy_repeats)
+        if t >= 2 and hasattr(loss, "critic_loss"):
+            still = (torch.optim.SGD(pipe.actor.parameters(), lr=0.0), torch.optim.SGD(pipe.critic.parameters(), lr=0.0))
+            split = alternated_medians({
+                "plain": lambda: ppo_update(loss, minibatch, still, None),
+                "critic_thread": lambda: ppo_update(loss, minibatch, still, None, critic_thread=True),
+            }, args.repeats)  # fmt: skip
+            res[f"update_s@{t}"], res[f"update_critic_thread_s@{t}"] = split["plain"], split["critic_thread"]
         res[f"peak_after@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
     return res
 
@@ -202,6 +227,11 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
                 print(f"{t:7d} threads, same run without the C kernels: step {r[f'step_plain_ops_s@{t}'] * 1e3:.1f} ms "
                       f"({r[f'step_plain_ops_s@{t}'] / r[f'step_s@{t}']:.2f}x the time), policy "
                       f"{r[f'policy_plain_ops_s@{t}'] * 1e3:.2f} ms ({r[f'policy_plain_ops_s@{t}'] / r[f'policy_s@{t}']:.2f}x)")
+        for t in args.threads:
+            if f"update_critic_thread_s@{t}" in r:
+                print(f"{t:7d} threads, ppo_update step: {r[f'update_s@{t}'] * 1e3:.1f} ms; with the critic in a thread "
+                      f"{r[f'update_critic_thread_s@{t}'] * 1e3:.1f} ms "
+                      f"({r[f'update_critic_thread_s@{t}'] / r[f'update_s@{t}']:.2f}x the time)")
     return results
 
 

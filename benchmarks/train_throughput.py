@@ -88,14 +88,16 @@ class Pipeline:
             self.gae(batch)
         return time.perf_counter() - start
 
-    def update(self, batch, epochs: int, torch_threads: int) -> float:
-        """``epochs`` epochs of PPO minibatches on a batch with advantages; returns seconds."""
+    def update(self, batch, epochs: int, torch_threads: int, critic_thread: bool = False) -> float:
+        """``epochs`` epochs of PPO minibatches on a batch with advantages; returns seconds
+        (``critic_thread``: ``ppo_update``'s critic term in a worker thread)."""
         torch.set_num_threads(torch_threads)
         start = time.perf_counter()
         flat = batch.reshape(-1)
         for _ in range(epochs):
             for idx in torch.randperm(flat.numel()).split(self.minibatch):
-                ppo_update(self.loss, flat[idx], self.optimizers, self.cfg.ppo.max_grad_norm)
+                ppo_update(self.loss, flat[idx], self.optimizers, self.cfg.ppo.max_grad_norm,
+                           critic_thread=critic_thread)
         return time.perf_counter() - start
 
     def close(self):

@@ -8,13 +8,20 @@ by the caller, instead of poisoning the parameters.
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
 import math
+import os
 
 import torch
 from tensordict import TensorDictBase
 
+from equievo import keys
+
 logger = logging.getLogger(__name__)
+
+#: The one worker thread of ``ppo_update(critic_thread=True)`` (created on first use, per process).
+_critic_worker: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
 
 
 def make_optimizers(
@@ -101,6 +108,7 @@ def ppo_update(
     optimizers: tuple[torch.optim.Optimizer, ...],
     max_grad_norm: float | None = 40.0,
     names: tuple[str, ...] = ("policy", "value"),
+    critic_thread: bool = False,
 ) -> tuple[TensorDictBase, bool]:
     """One guarded gradient step on a minibatch.
 
@@ -109,12 +117,21 @@ def ppo_update(
     gradients to ``max_grad_norm`` and steps every optimiser. A skipped step is logged
     as a warning and leaves the parameters and the optimiser states unchanged.
 
+    With ``critic_thread`` (a loss with ``critic_loss``, e.g. ``CoEvolutionPPOLoss``,
+    whose actor and critic share no parameter) the critic's term runs forward and
+    backward in a worker thread while this thread runs the actor's terms, each on one
+    torch thread (restored afterwards): two cores used by two independent graphs instead
+    of intra-op threads on their thin products. The gradients, the step and the loss
+    entries are the same as without it (tested in float64); the critic's entries come
+    last in the returned TensorDict.
+
     Args:
         loss_module: e.g. :class:`~equievo.objectives.CoEvolutionPPOLoss`.
         minibatch: the loss input.
         optimizers: the optimisers to step (policy and value).
         max_grad_norm: per-optimiser global norm clip; ``None`` disables clipping.
         names: one name per optimiser, used for the ``grad_norm_<name>`` entries.
+        critic_thread: run the critic's term beside the actor's (above).
 
     Returns:
         ``(loss_td, applied)``: the detached loss output with ``grad_norm_<name>``
@@ -128,13 +145,19 @@ def ppo_update(
         raise ValueError(
             f"names: expected one name per optimiser ({len(optimizers)}), got {list(names)}."
         )
-    loss_td = loss_module(minibatch)
-    for opt in optimizers:
-        opt.zero_grad(set_to_none=True)
-    applied = is_finite_loss(loss_td)
+    if critic_thread:
+        for opt in optimizers:
+            opt.zero_grad(set_to_none=True)
+        loss_td, applied = _backward_beside_critic(loss_module, minibatch)
+    else:
+        loss_td = loss_module(minibatch)
+        for opt in optimizers:
+            opt.zero_grad(set_to_none=True)
+        applied = is_finite_loss(loss_td)
+        if applied:
+            total_loss(loss_td).backward()
     norms = [torch.tensor(math.nan) for _ in optimizers]
     if applied:
-        total_loss(loss_td).backward()
         if max_grad_norm is not None:
             norms = [clip_grad_norm(opt, max_grad_norm) for opt in optimizers]
             applied = all(bool(torch.isfinite(n)) for n in norms)
@@ -152,3 +175,50 @@ def ppo_update(
     for name, norm in zip(names, norms):
         loss_td.set(f"grad_norm_{name}", norm.detach().to(torch.float32))
     return loss_td, applied
+
+
+def _critic_step(loss_module: torch.nn.Module, minibatch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The worker's part: the critic's term, back-propagated when finite."""
+    torch.set_num_threads(1)
+    with torch.enable_grad():
+        loss, clip_fraction = loss_module.critic_loss(minibatch)
+        if bool(torch.isfinite(loss).all()) and loss.requires_grad:
+            loss.backward()
+    return loss, clip_fraction
+
+
+def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictBase) -> tuple[TensorDictBase, bool]:
+    """The loss forward and backward with the critic's term in the worker thread.
+
+    Returns:
+        ``(loss_td, finite)``: the loss entries (the critic's last) and whether every
+        ``loss_*`` entry is finite (only then were the gradients back-propagated).
+    """
+    if not hasattr(loss_module, "critic_loss"):
+        raise TypeError(
+            f"ppo_update(critic_thread=True): the loss module needs a critic_loss method "
+            f"(CoEvolutionPPOLoss), got {type(loss_module).__name__}."
+        )
+    worker = _critic_worker.get(os.getpid())
+    if worker is None:  # a forked child has none of its parent's threads
+        worker = _critic_worker[os.getpid()] = concurrent.futures.ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="equievo-critic"
+        )
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        future = worker.submit(_critic_step, loss_module, minibatch.clone(False))
+        try:
+            loss_td = loss_module(minibatch, critic=False)
+            actor_finite = is_finite_loss(loss_td)
+            if actor_finite:
+                total_loss(loss_td).backward()
+        finally:
+            concurrent.futures.wait([future])
+        loss_critic, clip_fraction = future.result()
+    finally:
+        torch.set_num_threads(threads)
+    loss_td.set(keys.LOSS_CRITIC, loss_critic)
+    if clip_fraction is not None:
+        loss_td.set(keys.VALUE_CLIP_FRACTION, clip_fraction)
+    return loss_td, actor_finite and bool(torch.isfinite(loss_critic).all())

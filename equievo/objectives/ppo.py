@@ -290,7 +290,22 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
             )
         return stage
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def critic_loss(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The critic's term alone: ``(loss_critic, value clip fraction or None)``.
+
+        The same numbers as the ``keys.LOSS_CRITIC`` and ``keys.VALUE_CLIP_FRACTION`` entries
+        of ``forward``, which calls it; it reads only the critic's inputs and the value
+        target, so it can run beside the actor's terms (``ppo_update(critic_thread=True)``).
+
+        Args:
+            tensordict: a minibatch of any batch shape with the value target.
+        """
+        flat = tensordict.reshape(-1)
+        self._checked(flat, "value_target", self.tensor_keys.value_target, trailing_one=True)
+        loss_critic, value_clip_fraction, _ = self.loss_critic(flat)
+        return loss_critic.mean() * (1.0 if self._has_critic else 0.0), value_clip_fraction
+
+    def forward(self, tensordict: TensorDictBase, critic: bool = True) -> TensorDictBase:
         """Computes the losses and diagnostics on a minibatch.
 
         Args:
@@ -298,9 +313,13 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
                 value estimator computes it, which needs ``"next"``), the value target,
                 the stored log-probabilities and samples, the stage and whatever the
                 actor and the critic read.
+            critic: compute the critic's term (``keys.LOSS_CRITIC``,
+                ``keys.VALUE_CLIP_FRACTION``); ``False`` leaves both out (a caller that
+                computes ``critic_loss`` itself, e.g. in another thread).
 
         Returns:
-            A TensorDict with no batch dimension holding ``out_keys``.
+            A TensorDict with no batch dimension holding ``out_keys`` (less the critic's
+            entries with ``critic=False``).
         """
         tk = self.tensor_keys
         tensordict = tensordict.clone(False)
@@ -332,8 +351,10 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
         entropy = _per_sample(self._get_entropy(dist, adv_shape=advantage.shape[:-1]), size)
 
         out = TensorDict({keys.LOSS_OBJECTIVE: -surrogate.mean()}, batch_size=[], device=surrogate.device)
-        loss_critic, value_clip_fraction, _ = self.loss_critic(flat)
-        out.set(keys.LOSS_CRITIC, loss_critic.mean() * (1.0 if self._has_critic else 0.0))
+        value_clip_fraction = None
+        if critic:
+            loss_critic, value_clip_fraction = self.critic_loss(flat)
+            out.set(keys.LOSS_CRITIC, loss_critic)
         coef = self.entropy_coef.to(device=entropy.device, dtype=entropy.dtype)[stage]
         if self._has_entropy_bonus:
             out.set(keys.LOSS_ENTROPY, -(coef * entropy).mean())

@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from equievo import keys
+from equievo.modules import make_actor, make_critic
 from equievo.objectives import (
     CoEvolutionPPOLoss,
     clip_grad_norm,
@@ -17,6 +18,7 @@ from equievo.objectives import (
     ppo_update,
     total_loss,
 )
+from equievo.testing import random_graph_batch
 
 
 def snapshot(module):
@@ -89,3 +91,72 @@ def test_ppo_update_skips_non_finite_loss(actor, critic, batch, caplog):
     assert all(torch.equal(a, b) for a, b in zip(critic_before, snapshot(critic)))
     assert all(not opt.state for opt in optimizers)
     assert torch.isnan(out["grad_norm_policy"])
+
+
+def _real_update_setup(seed: int = 0):
+    """equievo's own networks (packed, C kernels) in float64 on a batch of mixed stages."""
+    torch.manual_seed(seed)
+    s, c, a, n = 6, 8, 5, 8
+    actor = make_actor(method="equievo", num_scalars=s, num_vectors=c, attribute_dim=a, max_nodes=n).double()
+    critic = make_critic(method="equievo", num_scalars=s, num_vectors=c).double()
+    gen = torch.Generator().manual_seed(seed)
+    stage = torch.tensor([0, 1, 2, 2, 2, 1, 2, 2, 0, 2, 2, 2])
+    td = random_graph_batch(12, n, s, c, a, stage=stage, generator=gen, dtype=torch.float64)
+    with torch.no_grad():
+        actor(td)
+    td.set(keys.ADVANTAGE, torch.randn(12, 1, generator=gen, dtype=torch.float64))
+    td.set(keys.VALUE_TARGET, torch.randn(12, 1, generator=gen, dtype=torch.float64))
+    return actor, critic, td
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_ppo_update_with_the_critic_in_a_thread_matches_one_thread(threads):
+    runs = []
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        for critic_thread in (False, True):
+            actor, critic, td = _real_update_setup()
+            loss = CoEvolutionPPOLoss(actor, critic, entropy_coef=0.01)
+            # SGD: the step is the (clipped) gradient itself, so equal parameters mean equal gradients
+            optimizers = (torch.optim.SGD(actor.parameters(), lr=0.1), torch.optim.SGD(critic.parameters(), lr=0.1))
+            out, applied = ppo_update(loss, td, optimizers, max_grad_norm=0.5, critic_thread=critic_thread)
+            assert applied
+            assert torch.get_num_threads() == threads  # restored
+            runs.append((out, snapshot(actor), snapshot(critic)))
+    finally:
+        torch.set_num_threads(before)
+    (plain, actor_a, critic_a), (threaded, actor_b, critic_b) = runs
+    assert set(plain.keys()) == set(threaded.keys())
+    for key in plain.keys():
+        torch.testing.assert_close(threaded[key], plain[key], atol=1e-12, rtol=1e-10, msg=key)
+    assert len(actor_a) == len(actor_b) and len(critic_a) == len(critic_b)
+    for x, y in zip(actor_a + critic_a, actor_b + critic_b):
+        torch.testing.assert_close(y, x, atol=1e-12, rtol=1e-10)
+    # the step moved both networks (so the comparison above compares real updates)
+    actor0, critic0, _ = _real_update_setup()
+    assert any(not torch.equal(x, y) for x, y in zip(snapshot(actor0), actor_a))
+    assert any(not torch.equal(x, y) for x, y in zip(snapshot(critic0), critic_a))
+
+
+def test_ppo_update_with_the_critic_in_a_thread_skips_a_non_finite_critic_loss(caplog):
+    actor, critic, td = _real_update_setup()
+    td[keys.VALUE_TARGET][0] = float("nan")
+    loss = CoEvolutionPPOLoss(actor, critic)
+    optimizers = make_optimizers(actor, critic, policy_lr=1e-2, value_lr=1e-2)
+    actor_before, critic_before = snapshot(actor), snapshot(critic)
+    with caplog.at_level(logging.WARNING, logger="equievo.objectives.optim"):
+        out, applied = ppo_update(loss, td, optimizers, critic_thread=True)
+    assert not applied and "non-finite loss" in caplog.text
+    assert torch.isnan(out[keys.LOSS_CRITIC])
+    assert all(torch.equal(a, b) for a, b in zip(actor_before + critic_before, snapshot(actor) + snapshot(critic)))
+    assert all(p.grad is None for p in [*actor.parameters(), *critic.parameters()])
+
+
+def test_ppo_update_with_the_critic_in_a_thread_needs_a_critic_loss(actor, critic, batch):
+    class NoCriticLoss(torch.nn.Module):
+        def forward(self, td):
+            return TensorDict({"loss_x": torch.zeros(())}, [])
+
+    with pytest.raises(TypeError, match="critic_loss"):
+        ppo_update(NoCriticLoss(), batch, make_optimizers(actor, critic), critic_thread=True)
