@@ -15,6 +15,8 @@ import os
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs.utils import set_exploration_type
+from torchrl.modules.tensordict_module.rnn import set_recurrent_mode
 
 from equievo import keys
 
@@ -206,6 +208,13 @@ def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictB
         )
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    # TorchRL's loss methods enter process-wide contexts (the sampling mode, the recurrent
+    # mode) and restore the value they found on exit; from two threads at once the last
+    # restore could leave the inner value behind. Entered here first, every inner enter and
+    # exit of both threads finds and restores this same value.
+    modes = (set_exploration_type(getattr(loss_module, "deterministic_sampling_mode", None)), set_recurrent_mode(True))
+    for mode in modes:
+        mode.__enter__()
     try:
         future = worker.submit(_critic_step, loss_module, minibatch.clone(False))
         try:
@@ -217,6 +226,8 @@ def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictB
             concurrent.futures.wait([future])
         loss_critic, clip_fraction = future.result()
     finally:
+        for mode in reversed(modes):
+            mode.__exit__(None, None, None)
         torch.set_num_threads(threads)
     loss_td.set(keys.LOSS_CRITIC, loss_critic)
     if clip_fraction is not None:

@@ -160,3 +160,49 @@ def test_ppo_update_with_the_critic_in_a_thread_needs_a_critic_loss(actor, criti
 
     with pytest.raises(TypeError, match="critic_loss"):
         ppo_update(NoCriticLoss(), batch, make_optimizers(actor, critic), critic_thread=True)
+
+
+def test_ppo_update_with_the_critic_in_a_thread_leaves_the_sampling_mode_as_it_was(monkeypatch):
+    # Forces the interleaving that leaked TorchRL's process-wide sampling mode: the worker enters
+    # its loss context after the main thread entered its own, and leaves it after the main left.
+    import threading
+
+    from tensordict.nn.probabilistic import interaction_type
+
+    from equievo.objectives import optim
+
+    actor, critic, td = _real_update_setup()
+    loss = CoEvolutionPPOLoss(actor, critic)
+    main_in, worker_in, main_out = threading.Event(), threading.Event(), threading.Event()
+    critic_loss = loss.critic_loss
+
+    def late_critic_loss(minibatch):
+        assert main_in.wait(timeout=30)  # the main thread is inside its loss context
+        return critic_loss(minibatch)
+
+    def critic_forward(module, args):  # inside the worker's loss context
+        worker_in.set()
+        assert main_out.wait(timeout=30)
+
+    def actor_forward(module, args):
+        main_in.set()
+        assert worker_in.wait(timeout=30)
+
+    finite = optim.is_finite_loss
+
+    def finite_then_release(loss_td):
+        main_out.set()  # the main thread's loss forward (and its context) has returned
+        return finite(loss_td)
+
+    critic_hook = critic.register_forward_pre_hook(critic_forward)
+    actor_hook = actor.module[0].register_forward_pre_hook(actor_forward)  # StageHeads: get_dist calls it
+    monkeypatch.setattr(optim, "is_finite_loss", finite_then_release)
+    monkeypatch.setattr(loss, "critic_loss", late_critic_loss)
+    before = interaction_type()
+    try:
+        _, applied = ppo_update(loss, td, make_optimizers(actor, critic), critic_thread=True)
+    finally:
+        critic_hook.remove()
+        actor_hook.remove()
+    assert applied and main_in.is_set() and worker_in.is_set() and main_out.is_set()
+    assert interaction_type() == before
