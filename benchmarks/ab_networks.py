@@ -43,8 +43,9 @@ from train_throughput import Pipeline  # noqa: E402
 
 def export_base(commit: str, into: Path) -> None:
     """Writes ``commit``'s ``equievo`` package to ``into/equievo_base`` with its imports renamed."""
-    data = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "equievo"], check=True,
-                          capture_output=True).stdout
+    data = subprocess.run(
+        ["git", "-C", str(ROOT), "archive", commit, "equievo"], check=True, capture_output=True
+    ).stdout
     with tarfile.open(fileobj=BytesIO(data)) as tar:
         tar.extractall(into, filter="data")
     (into / "equievo").rename(into / "equievo_base")
@@ -63,10 +64,14 @@ def base_frame(frame, mp_module):
     embed, layer = gnn.embed, gnn.layers[0]
     hidden = tuple(m.out_features for m in list(layer.phi.mlp)[:-1] if isinstance(m, torch.nn.Linear))
     base_gnn = mp_module.SubequivariantGNN(
-        embed.in_vectors, embed.mlp[0].in_features - embed.num_gram, layer.vector_channels,
-        layer.scalar_channels, len(gnn.layers), hidden,
+        embed.in_vectors,
+        embed.mlp[0].in_features - embed.num_gram,
+        layer.vector_channels,
+        layer.scalar_channels,
+        len(gnn.layers),
+        hidden,
         layer.phi.basis_width if layer.phi.mix is not None else None,
-    )  # fmt: skip
+    )
     base_gnn.load_state_dict(gnn.state_dict())
     out = copy.deepcopy(frame)
     out.gnn = base_gnn.to(next(gnn.parameters()).dtype)
@@ -131,8 +136,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                 return a(observation.clone(False))
 
         calls = {}
-        hooks = [m.frame.register_forward_pre_hook(lambda mod, a, kw, n=n: calls.__setitem__(n, (a, kw)),
-                                                   with_kwargs=True) for n, m in (("actor", actor), ("critic", critic))]
+        hooks = [
+            m.frame.register_forward_pre_hook(lambda mod, a, kw, n=n: calls.__setitem__(n, (a, kw)), with_kwargs=True)
+            for n, m in (("actor", actor), ("critic", critic))
+        ]
         new_out, old_out = step(loss), step(old_loss)
         for h in hooks:
             h.remove()
@@ -140,31 +147,44 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         diffs = {k: (new_out[k] - old_out[k]).detach().abs().item() for k in new_out.keys() if k.startswith("loss_")}
         print("largest loss difference after - before:", diffs)
         ratios = {}
-        for name, new_frame, old_frame in (("actor LRF fwd+bwd", actor.frame, old_loss.actor_network.frame),
-                                           ("critic LRF fwd+bwd", critic.frame, old_loss.critic_network.frame)):
+        for name, new_frame, old_frame in (
+            ("actor LRF fwd+bwd", actor.frame, old_loss.actor_network.frame),
+            ("critic LRF fwd+bwd", critic.frame, old_loss.critic_network.frame),
+        ):
             a, kw = calls["actor" if "actor" in name else "critic"]
             kw_old = kw
 
-            def fwd_bwd(frame, kwargs):
+            def fwd_bwd(frame, kwargs, a=a):
                 out = frame(*a, **kwargs)
                 (out * torch.linspace(-1, 1, out.numel(), dtype=out.dtype).reshape(out.shape)).sum().backward()
 
             delta = (new_frame(*a, **kw) - old_frame(*a, **kw_old)).detach().abs()
             diff = float(delta.max()) if delta.numel() else 0.0
-            t = interleaved({"before": lambda: fwd_bwd(old_frame, kw_old), "after": lambda: fwd_bwd(new_frame, kw)},
-                            args.repeats)
+            t = interleaved(
+                {
+                    "before": lambda old_frame=old_frame, kw_old=kw_old: fwd_bwd(old_frame, kw_old),
+                    "after": lambda new_frame=new_frame, kw=kw: fwd_bwd(new_frame, kw),
+                },
+                args.repeats,
+            )
             ratios[name] = t["after"] / t["before"]
-            print(f"{name:22s} before {t['before'] * 1e3:8.1f} ms  after {t['after'] * 1e3:8.1f} ms  "
-                  f"ratio {ratios[name]:.3f}  (max diff {diff:.1e})")
+            print(
+                f"{name:22s} before {t['before'] * 1e3:8.1f} ms  after {t['after'] * 1e3:8.1f} ms  "
+                f"ratio {ratios[name]:.3f}  (max diff {diff:.1e})"
+            )
         t = interleaved({"before": lambda: step(old_loss), "after": lambda: step(loss)}, args.repeats)
         ratios["PPO step"] = t["after"] / t["before"]
-        print(f"{'PPO step fwd+bwd':22s} before {t['before'] * 1e3:8.1f} ms  after {t['after'] * 1e3:8.1f} ms  "
-              f"ratio {ratios['PPO step']:.3f}")
+        print(
+            f"{'PPO step fwd+bwd':22s} before {t['before'] * 1e3:8.1f} ms  after {t['after'] * 1e3:8.1f} ms  "
+            f"ratio {ratios['PPO step']:.3f}"
+        )
         old_actor = old_loss.actor_network
         t = interleaved({"before": lambda: policy(old_actor), "after": lambda: policy(actor)}, 6 * args.repeats)
         ratios["policy call"] = t["after"] / t["before"]
-        print(f"{'policy call B=' + str(observation.numel()):22s} before {t['before'] * 1e3:8.2f} ms  after "
-              f"{t['after'] * 1e3:8.2f} ms  ratio {ratios['policy call']:.3f}")
+        print(
+            f"{'policy call B=' + str(observation.numel()):22s} before {t['before'] * 1e3:8.2f} ms  after "
+            f"{t['after'] * 1e3:8.2f} ms  ratio {ratios['policy call']:.3f}"
+        )
     finally:
         torch.set_num_threads(threads)
         tmp.cleanup()

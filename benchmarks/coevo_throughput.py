@@ -37,10 +37,10 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, TransformedEnv
 
 from equievo import keys
-from equievo.envs.tasks.navigation.ant import AntNavigation
-from equievo.episode import Stage
 from equievo.envs.stages.attribute import AttributeStage
 from equievo.envs.stages.structure import StructureStage
+from equievo.envs.tasks.navigation.ant import AntNavigation
+from equievo.episode import Stage
 
 logger = logging.getLogger("coevo_throughput")
 
@@ -96,7 +96,10 @@ def measure_collector(env, steps_per_batch: int, batches: int) -> list[float]:
     """
     frames_per_batch = steps_per_batch * env.batch_size[0]
     collector = Collector(
-        env, None, frames_per_batch=frames_per_batch, total_frames=frames_per_batch * (batches + 1),
+        env,
+        None,
+        frames_per_batch=frames_per_batch,
+        total_frames=frames_per_batch * (batches + 1),
         auto_register_policy_transforms=False,
     )
     rates = []
@@ -120,8 +123,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--height-bounds", type=float, nargs=2, default=(-100.0, 100.0))
     parser.add_argument("--start", default="atomic", help="start morphology of the co-evolution env")
-    parser.add_argument("--collector", type=int, default=0, metavar="T",
-                        help="time a Collector with the random policy, T steps per batch, --rounds batches")
+    parser.add_argument(
+        "--collector",
+        type=int,
+        default=0,
+        metavar="T",
+        help="time a Collector with the random policy, T steps per batch, --rounds batches",
+    )
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.manual_seed(0)
@@ -134,7 +142,9 @@ def main() -> None:
         seed=0,
     )
     if args.collector:
-        env = TransformedEnv(AntNavigation(morphology=args.start, **common), Compose(StructureStage(5), AttributeStage(1)))
+        env = TransformedEnv(
+            AntNavigation(morphology=args.start, **common), Compose(StructureStage(5), AttributeStage(1))
+        )
         rates = measure_collector(env, args.collector, args.rounds)
         logger.info(json.dumps({"collector_frames_per_s": median_of(rates), "rounds": rates, "config": vars(args)}))
         env.close()

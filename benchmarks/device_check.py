@@ -82,8 +82,15 @@ def main(argv: list[str] | None = None) -> dict:
     train.make_networks, train.make_collector, utils_train.ppo_update = networks, collector, update
     try:
         with tempfile.TemporaryDirectory() as out:
-            result = train.main(["preset=tiny", f"method={args.method}", f"device={args.device}",
-                                 "collector.iterations=2", f"logging.output_dir={out}"])
+            result = train.main(
+                [
+                    "preset=tiny",
+                    f"method={args.method}",
+                    f"device={args.device}",
+                    "collector.iterations=2",
+                    f"logging.output_dir={out}",
+                ]
+            )
             ckpt = load_checkpoint(Path(result["run_dir"]) / "checkpoints" / "last.pt")
     finally:
         train.make_networks, train.make_collector, utils_train.ppo_update = make_networks, make_collector, ppo_update
@@ -91,9 +98,11 @@ def main(argv: list[str] | None = None) -> dict:
     assert all(t.device.type == "cpu" for t in ckpt["actor"].values()), "checkpoint: expected to load on the CPU"
     assert result["eval"]["episodes"] >= 1
     where = torch.cuda.get_device_name(device) if device.type == "cuda" else "the CPU"
-    print(f"device check passed on {where}: {seen['batches']} batches, "
-          f"{seen['losses']} gradient steps on {device}; env on the CPU; eval return "
-          f"{result['eval']['return_mean']:.2f}")
+    print(
+        f"device check passed on {where}: {seen['batches']} batches, "
+        f"{seen['losses']} gradient steps on {device}; env on the CPU; eval return "
+        f"{result['eval']['return_mean']:.2f}"
+    )
     return seen
 
 

@@ -9,7 +9,8 @@ Each measurement is one function returning control steps per second (batch eleme
 times control steps, per wall-clock second), so further sections (e.g. design stages)
 can be added beside them. Beside the wall-clock rates the script prints the CPU time
 (all threads of this process) per batch step of both loops: on a machine shared with
-other work their ratio moves much less than the wall-clock one. ``raw`` steps the very models of the env's elements with the
+other work their ratio moves much less than the wall-clock one. ``raw`` steps the very models
+of the env's elements with the
 same integrator, timestep, frame_skip, thread count and batching method (thread pool
 over ``mj_step(m, d, nstep=frame_skip)``), setting controls only: no kinematics
 refresh, no gather, no observation, no TensorDict.
@@ -24,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from equievo import keys
 from torchrl.envs import Compose, TransformedEnv
 
+from equievo import keys
 from equievo.envs import AntNavigation, AttributeStage, StructureStage
 from equievo.envs.scene.physics import BatchedPhysics
 
@@ -148,9 +148,13 @@ def measure_interleaved(env: AntNavigation, chunks: int, steps: int, warmup: int
             physics.step(active, copy_out=False)
         raw_rates.append(b * steps / (time.perf_counter() - start))
     physics.close()
-    ratios = [e / r for e, r in zip(env_rates, raw_rates)]
-    return {"env": float(np.median(env_rates)), "raw": float(np.median(raw_rates)),
-            "ratio": float(np.median(ratios)), "ratio_quartiles": [float(q) for q in np.quantile(ratios, [0.25, 0.75])]}
+    ratios = [e / r for e, r in zip(env_rates, raw_rates, strict=True)]
+    return {
+        "env": float(np.median(env_rates)),
+        "raw": float(np.median(raw_rates)),
+        "ratio": float(np.median(ratios)),
+        "ratio_quartiles": [float(q) for q in np.quantile(ratios, [0.25, 0.75])],
+    }
 
 
 def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
@@ -164,11 +168,17 @@ def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from coevo_throughput import measure
 
-    common = dict(batch_size=[args.batch_size], max_control_steps=args.episode_steps, healthy_z=(-100.0, 100.0),
-                  num_threads=args.num_threads, frame_skip=args.frame_skip, timestep=args.timestep, seed=0)
+    common = dict(
+        batch_size=[args.batch_size],
+        max_control_steps=args.episode_steps,
+        healthy_z=(-100.0, 100.0),
+        num_threads=args.num_threads,
+        frame_skip=args.frame_skip,
+        timestep=args.timestep,
+        seed=0,
+    )
     fixed = AntNavigation(morphology="ant", **common)
-    coevo = TransformedEnv(AntNavigation(morphology="atomic", **common),
-                           Compose(StructureStage(5), AttributeStage(1)))
+    coevo = TransformedEnv(AntNavigation(morphology="atomic", **common), Compose(StructureStage(5), AttributeStage(1)))
     rates = {"fixed": [], "coevo": []}
     frames = {"fixed": [], "coevo": []}
     state = {"fixed": None, "coevo": None}
@@ -180,7 +190,7 @@ def measure_coevo(args: argparse.Namespace) -> dict[str, float]:
     fixed.close()
     coevo.close()
     out = {name: float(np.median(r)) for name, r in rates.items()}
-    out["ratio"] = float(np.median([c / f for c, f in zip(rates["coevo"], rates["fixed"])]))
+    out["ratio"] = float(np.median([c / f for c, f in zip(rates["coevo"], rates["fixed"], strict=True)]))
     out["coevo_frames"] = float(np.median(frames["coevo"]))
     return out
 
@@ -191,8 +201,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3, help="alternating env/raw runs; medians reported")
-    parser.add_argument("--chunks", type=int, default=0,
-                        help="also alternate env and raw in this many pairs of --chunk-steps steps (median pair ratio)")
+    parser.add_argument(
+        "--chunks",
+        type=int,
+        default=0,
+        help="also alternate env and raw in this many pairs of --chunk-steps steps (median pair ratio)",
+    )
     parser.add_argument("--chunk-steps", type=int, default=20)
     parser.add_argument("--num-threads", type=int, default=None)
     parser.add_argument("--frame-skip", type=int, default=5)
@@ -254,8 +268,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         )
     if not args.no_coevo:
         coevo = measure_coevo(args)
-        result.update({"coevo": coevo["coevo"], "fixed": coevo["fixed"], "coevo_ratio": coevo["ratio"],
-                       "coevo_frames": coevo["coevo_frames"]})
+        result.update(
+            {
+                "coevo": coevo["coevo"],
+                "fixed": coevo["fixed"],
+                "coevo_ratio": coevo["ratio"],
+                "coevo_frames": coevo["coevo_frames"],
+            }
+        )
         print(
             f"co-evolution (5 structure + 1 attribute steps, {args.episode_steps}-step episodes, rebuilds included): "
             f"{coevo['coevo']:.0f} control steps/s ({coevo['coevo_frames']:.0f} frames/s with design steps) "

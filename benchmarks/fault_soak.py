@@ -44,15 +44,21 @@ sys.path.insert(0, str(ROOT / "examples"))
 sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
-
 import train  # noqa: E402
+
 from equievo.configs import make_config  # noqa: E402
 from equievo.utils.atomic import TMP_SUFFIX, WRITE_DELAY_ENV  # noqa: E402
 from equievo.utils.checkpoint import load_checkpoint  # noqa: E402
 
 #: The run every attempt trains (tiny preset, a checkpoint every iteration).
-BASE = ["preset=tiny", "collector.num_threads=1", "collector.torch_threads=1", "ppo.update_threads=1",
-        "logging.checkpoint_every=1", "logging.progress_bar=false"]
+BASE = [
+    "preset=tiny",
+    "collector.num_threads=1",
+    "collector.torch_threads=1",
+    "ppo.update_threads=1",
+    "logging.checkpoint_every=1",
+    "logging.progress_bar=false",
+]
 #: Result keys of the final evaluation that measure time, not the policy.
 TIMING_KEYS = ("time", "fps", "seconds", "wall")
 
@@ -67,8 +73,9 @@ def _child(argv: list[str], log_path: Path, delay: float) -> None:
         os.environ[WRITE_DELAY_ENV] = str(delay)
         import logging
 
-        logging.basicConfig(level=logging.INFO, stream=sys.stderr, force=True,
-                            format="%(asctime)s %(name)s %(levelname)s %(message)s")
+        logging.basicConfig(
+            level=logging.INFO, stream=sys.stderr, force=True, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+        )
         train.main(argv)
     except BaseException:  # noqa: BLE001  (the parent reads the log)
         traceback.print_exc()
@@ -138,7 +145,7 @@ def _equal(a, b, where: str = "") -> list[str]:
     if isinstance(a, (list, tuple)):
         if not isinstance(b, (list, tuple)) or len(a) != len(b):
             return [where + " (length)"]
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _equal(x, y, f"{where}[{i}]")]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True)) for d in _equal(x, y, f"{where}[{i}]")]
     return [] if a == b else [where]
 
 
@@ -163,8 +170,16 @@ def compare_runs(reference: Path, killed: Path) -> list[str]:
     return diffs
 
 
-def soak(out: Path, kills: int = 20, iterations: int = 12, seed: int = 0, delay: float = 0.1,
-         in_write_share: float = 0.4, method: str = "equievo", max_attempts: int | None = None) -> dict:
+def soak(
+    out: Path,
+    kills: int = 20,
+    iterations: int = 12,
+    seed: int = 0,
+    delay: float = 0.1,
+    in_write_share: float = 0.4,
+    method: str = "equievo",
+    max_attempts: int | None = None,
+) -> dict:
     """Runs the reference, then the killed run; returns the summary (see the module docstring)."""
     t0 = time.perf_counter()
     rng = random.Random(seed)
@@ -187,10 +202,20 @@ def soak(out: Path, kills: int = 20, iterations: int = 12, seed: int = 0, delay:
     per_iteration = (final - first) / max(iterations - 1, 1)
     span = max(0.5, first + 3 * per_iteration)
 
-    summary = {"kills_tried": 0, "kills_landed": 0, "kills_in_write": 0, "kills_random": 0,
-               "attempts": 0, "resumed": 0, "unreadable_checkpoints": 0, "problems": [],
-               "lock_takeovers": 0, "temporaries_left_by_kills": 0, "reference_s": round(reference_s, 2),
-               "kill_span_s": round(span, 2)}
+    summary = {
+        "kills_tried": 0,
+        "kills_landed": 0,
+        "kills_in_write": 0,
+        "kills_random": 0,
+        "attempts": 0,
+        "resumed": 0,
+        "unreadable_checkpoints": 0,
+        "problems": [],
+        "lock_takeovers": 0,
+        "temporaries_left_by_kills": 0,
+        "reference_s": round(reference_s, 2),
+        "kill_span_s": round(span, 2),
+    }
     max_attempts = max_attempts or 4 * kills + 10
     finished = False
     while summary["attempts"] < max_attempts:

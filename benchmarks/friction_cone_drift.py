@@ -65,8 +65,10 @@ def main(argv: list[str] | None = None) -> dict:
     for cone in ("pyramidal", "elliptic"):
         runs = [drift(cone, s) for s in range(seeds)]
         result[cone] = {
-            h: {k: {"median": float(np.median([r[h][k] for r in runs])), "max": float(max(r[h][k] for r in runs))}
-                for k in runs[0][h]}
+            h: {
+                k: {"median": float(np.median([r[h][k] for r in runs])), "max": float(max(r[h][k] for r in runs))}
+                for k in runs[0][h]
+            }
             for h in HORIZONS
         }
     print(json.dumps(result, indent=1))

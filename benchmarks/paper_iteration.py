@@ -6,7 +6,8 @@ Usage::
     python benchmarks/paper_iteration.py --frames 400 --envs 4 --epochs 1   # smoke size
 
 Builds each method as ``examples/train.py`` does with ``preset=paper`` (Ant Navigation,
-40 envs (T = 1250 >= 1000 control + 6 design steps, as ``preset=paper``), 1000 control steps per episode, minibatch 2048, 10 epochs), then runs one
+40 envs (T = 1250 >= 1000 control + 6 design steps, as ``preset=paper``), 1000 control steps
+per episode, minibatch 2048, 10 epochs), then runs one
 iteration: collect ``--frames`` frames with the method's own policy, GAE, ``--epochs``
 epochs of PPO minibatches, and the normaliser updates. Prints the wall time of each
 part, the equievo iteration's ratio to the paper code's iteration on this machine
@@ -47,8 +48,13 @@ def run_iteration(method: str, args: argparse.Namespace) -> dict[str, float]:
         total_s = time.perf_counter() - start
     finally:
         pipe.close()
-    return {"frames": float(batch.numel()), "collect_s": collect_s, "gae_s": gae_s, "update_s": update_s,
-            "iteration_s": total_s}
+    return {
+        "frames": float(batch.numel()),
+        "collect_s": collect_s,
+        "gae_s": gae_s,
+        "update_s": update_s,
+        "iteration_s": total_s,
+    }
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -62,8 +68,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--collect-threads", type=int, default=1, help="torch threads during collection")
     parser.add_argument("--update-threads", type=int, default=2, help="torch threads of GAE and the update")
     parser.add_argument("--methods", nargs="+", default=["equievo", "plain"], choices=["plain", "equievo"])
-    parser.add_argument("--critic-thread", action="store_true",
-                        help="update with ppo_update(critic_thread=True): the critic's term in a worker thread")
+    parser.add_argument(
+        "--critic-thread",
+        action="store_true",
+        help="update with ppo_update(critic_thread=True): the critic's term in a worker thread",
+    )
     args = parser.parse_args(argv)
     if args.frames % args.envs:
         parser.error(f"--frames: expected a multiple of --envs ({args.envs}), got {args.frames}")
@@ -78,19 +87,25 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         results = {m: run_iteration(m, args) for m in args.methods}
     finally:
         torch.set_num_threads(threads_before)
-    print(f"one iteration: {args.frames} frames ({args.envs} envs), GAE, {args.epochs} epochs of minibatch "
-          f"{min(args.minibatch, args.frames)}; physics {args.threads} threads, collection "
-          f"{args.collect_threads} / update {args.update_threads} torch thread(s)"
-          + ("; the critic's term in a worker thread" if args.critic_thread else ""))
+    print(
+        f"one iteration: {args.frames} frames ({args.envs} envs), GAE, {args.epochs} epochs of minibatch "
+        f"{min(args.minibatch, args.frames)}; physics {args.threads} threads, collection "
+        f"{args.collect_threads} / update {args.update_threads} torch thread(s)"
+        + ("; the critic's term in a worker thread" if args.critic_thread else "")
+    )
     print(f"{'method':10s} {'collect s':>10s} {'fps':>7s} {'GAE s':>7s} {'update s':>9s} {'iteration s':>12s}")
     for m, r in results.items():
-        print(f"{m:10s} {r['collect_s']:10.1f} {r['frames'] / r['collect_s']:7.0f} {r['gae_s']:7.1f}"
-              f" {r['update_s']:9.1f} {r['iteration_s']:12.1f}")
+        print(
+            f"{m:10s} {r['collect_s']:10.1f} {r['frames'] / r['collect_s']:7.0f} {r['gae_s']:7.1f}"
+            f" {r['update_s']:9.1f} {r['iteration_s']:12.1f}"
+        )
     if "equievo" in results:
         eq = results["equievo"]["iteration_s"]
         scale = 50_000 / args.frames
-        print(f"equievo / paper code ({PAPER_CODE_S:.0f} s): {eq / PAPER_CODE_S:.3f}x"
-              + ("" if scale == 1 else f" (this run has {args.frames} frames, not 50,000)"))
+        print(
+            f"equievo / paper code ({PAPER_CODE_S:.0f} s): {eq / PAPER_CODE_S:.3f}x"
+            + ("" if scale == 1 else f" (this run has {args.frames} frames, not 50,000)")
+        )
         if "plain" in results:
             print(f"equievo / plain: {eq / results['plain']['iteration_s']:.2f}x")
     return results

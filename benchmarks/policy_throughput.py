@@ -30,7 +30,9 @@ from equievo.testing import random_graph_batch
 logger = logging.getLogger("policy_throughput")
 S, C, A = 26, 8, 5  # the AntNavigation layout (equievo.envs.morphology.observation)
 CASES = {
-    "plain": dict(method="plain", plain_network="gnn"),  # the graph networks without a frame (the baseline of the ratios)
+    "plain": dict(
+        method="plain", plain_network="gnn"
+    ),  # the graph networks without a frame (the baseline of the ratios)
     "evo+goal": dict(method="evo", frame="goal"),
     "evo+heading": dict(method="evo", frame="heading", heading_channel=1),
     "equievo": dict(method="equievo"),
@@ -50,7 +52,13 @@ def _median_time(fn, repeats: int, warmup: int) -> float:
 
 
 def measure(
-    name: str, kwargs: dict, scenes: int, nodes: int, minibatch: int, repeats: int, warmup: int,
+    name: str,
+    kwargs: dict,
+    scenes: int,
+    nodes: int,
+    minibatch: int,
+    repeats: int,
+    warmup: int,
     real_nodes: int | None = None,
 ) -> dict:
     """Times one method's networks.
@@ -138,12 +146,17 @@ def main(argv: list[str] | None = None) -> dict[str, dict]:
             res[metric + "_ratio"] = res[metric] / base[metric]
         lines.append(
             f"{name:<16}"
-            + "".join(f"{res[m] * 1e3:9.2f} ms x{res[m + '_ratio']:5.2f}" for m in ("actor_fwd", "critic_fwd", "train_step"))
+            + "".join(
+                f"{res[m] * 1e3:9.2f} ms x{res[m + '_ratio']:5.2f}" for m in ("actor_fwd", "critic_fwd", "train_step")
+            )
         )
     logger.info(
         "policy throughput (%s, real nodes %s, %d threads)\n%s",
-        sizes, args.real_nodes or sizes["nodes"], torch.get_num_threads(), "\n".join(lines),
-    )  # fmt: skip
+        sizes,
+        args.real_nodes or sizes["nodes"],
+        torch.get_num_threads(),
+        "\n".join(lines),
+    )
     return results
 
 

@@ -148,8 +148,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         res["policy"] = _median(policy, args.policy_repeats)
         res["policy_lrf"] = _median(policy_lrf, args.policy_repeats) if policy_frame else 0.0
         n_control = actor_call[0][0].shape[0]
-        print(f"equievo, minibatch {minibatch.numel()} ({n_control} control samples), 1 torch thread, "
-              f"medians of {args.repeats}")
+        print(
+            f"equievo, minibatch {minibatch.numel()} ({n_control} control samples), 1 torch thread, "
+            f"medians of {args.repeats}"
+        )
         print(f"{'PPO step component (fwd + bwd)':34s} {'ms':>8s} {'share':>7s}")
         for name in ("actor_lrf", "critic_lrf", "other", "step"):
             print(f"{name:34s} {res[name] * 1e3:8.1f} {res[name] / res['step']:6.1%}")

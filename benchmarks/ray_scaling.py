@@ -63,12 +63,19 @@ class PolicyOrRandom(nn.Module):
 
 
 def config(args: argparse.Namespace, kind: str, workers: int):
-    return make_config([
-        "preset=quick", "method=equievo", f"collector.num_envs={args.num_envs}",
-        f"collector.frames_per_batch={args.num_envs * args.steps}", "collector.num_threads=1",
-        "collector.torch_threads=1", f"collector.kind={kind}", f"collector.workers={workers}",
-        f"ppo.minibatch_size={min(2048, args.num_envs * args.steps)}",
-    ])  # fmt: skip
+    return make_config(
+        [
+            "preset=quick",
+            "method=equievo",
+            f"collector.num_envs={args.num_envs}",
+            f"collector.frames_per_batch={args.num_envs * args.steps}",
+            "collector.num_threads=1",
+            "collector.torch_threads=1",
+            f"collector.kind={kind}",
+            f"collector.workers={workers}",
+            f"ppo.minibatch_size={min(2048, args.num_envs * args.steps)}",
+        ]
+    )
 
 
 def measure(collector, policy: PolicyOrRandom, args: argparse.Namespace) -> dict:
@@ -87,8 +94,12 @@ def measure(collector, policy: PolicyOrRandom, args: argparse.Namespace) -> dict
                 pushes.append(t1 - t0)
                 batches.append(t2 - t1)
         frames = batch.numel()
-        out[mode] = {"batch_s": statistics.median(batches), "fps": frames / statistics.median(batches),
-                     "push_s": statistics.median(pushes), "frames": frames}
+        out[mode] = {
+            "batch_s": statistics.median(batches),
+            "fps": frames / statistics.median(batches),
+            "push_s": statistics.median(pushes),
+            "frames": frames,
+        }
     return out
 
 
@@ -137,8 +148,9 @@ def main(argv: list[str] | None = None) -> dict:
         for kind, workers in [("local", 1)] + [("ray", w) for w in args.workers]:
             if kind == "ray" and not ray.is_initialized():  # after local: Ray's idle workers start with it
                 t0 = time.perf_counter()
-                ray.init(num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False,
-                         configure_logging=False)
+                ray.init(
+                    num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False, configure_logging=False
+                )
                 results["ray_init_s"] = time.perf_counter() - t0
             name = "local" if kind == "local" else f"ray-{workers}"
             cfg = config(args, kind, workers)
@@ -149,9 +161,15 @@ def main(argv: list[str] | None = None) -> dict:
             collector.shutdown()
             r["startup_s"] = start
             results["setups"][name] = r
-            print(f"{name:8s} start {start:6.1f} s | " + " | ".join(
-                f"{m}: {r[m]['fps']:7.0f} frames/s ({r[m]['batch_s']:.3f} s/batch, push {r[m]['push_s'] * 1e3:.0f} ms)"
-                for m in ("equievo", "random")), flush=True)  # fmt: skip
+            print(
+                f"{name:8s} start {start:6.1f} s | "
+                + " | ".join(
+                    f"{m}: {r[m]['fps']:7.0f} frames/s ({r[m]['batch_s']:.3f} s/batch, "
+                    f"push {r[m]['push_s'] * 1e3:.0f} ms)"
+                    for m in ("equievo", "random")
+                ),
+                flush=True,
+            )
             if args.json:  # kept after every setup
                 args.json.write_text(json.dumps(results, indent=2))
     finally:
@@ -159,15 +177,23 @@ def main(argv: list[str] | None = None) -> dict:
     local = results["setups"]["local"]
     print("\nratios to local (frames/s):")
     for name, r in results["setups"].items():
-        print(f"  {name:8s} equievo {r['equievo']['fps'] / local['equievo']['fps']:.2f}x   "
-              f"random {r['random']['fps'] / local['random']['fps']:.2f}x")
+        print(
+            f"  {name:8s} equievo {r['equievo']['fps'] / local['equievo']['fps']:.2f}x   "
+            f"random {r['random']['fps'] / local['random']['fps']:.2f}x"
+        )
     if "ray-1" in results["setups"]:
         one = results["setups"]["ray-1"]
-        results["overhead_s"] = {m: one[m]["batch_s"] + one[m]["push_s"] - local[m]["batch_s"] - local[m]["push_s"]
-                                 for m in ("equievo", "random")}
-        print("overhead per batch, ray-1 vs local (batch + push): " + ", ".join(
-            f"{m} {v * 1e3:+.0f} ms ({v / (local[m]['batch_s'] + local[m]['push_s']) * 100:+.0f}%)"
-            for m, v in results["overhead_s"].items()))  # fmt: skip
+        results["overhead_s"] = {
+            m: one[m]["batch_s"] + one[m]["push_s"] - local[m]["batch_s"] - local[m]["push_s"]
+            for m in ("equievo", "random")
+        }
+        print(
+            "overhead per batch, ray-1 vs local (batch + push): "
+            + ", ".join(
+                f"{m} {v * 1e3:+.0f} ms ({v / (local[m]['batch_s'] + local[m]['push_s']) * 100:+.0f}%)"
+                for m, v in results["overhead_s"].items()
+            )
+        )
     print(f"Ray init {results.get('ray_init_s', float('nan')):.1f} s")
     if args.figure:
         plot(results, args.figure)
@@ -188,10 +214,10 @@ def plot(results: dict, path: Path) -> None:
 
     names = list(results["setups"])
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    for ax, mode in zip(axes, ("equievo", "random")):
+    for ax, mode in zip(axes, ("equievo", "random"), strict=True):
         fps = [results["setups"][n][mode]["fps"] for n in names]
         bars = ax.bar(names, fps, color=["0.5"] + ["C0"] * (len(names) - 1))
-        for bar, value in zip(bars, fps):
+        for bar, value in zip(bars, fps, strict=True):
             ax.annotate(f"{value / fps[0]:.2f}x", (bar.get_x() + bar.get_width() / 2, value), ha="center", va="bottom")
         ax.set_title(f"{mode} policy")
         ax.set_ylabel("frames / s")

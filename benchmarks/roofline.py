@@ -162,11 +162,17 @@ def measure(method: str, args: argparse.Namespace) -> dict[str, float]:
             res[f"step_s@{t}"], res[f"step_plain_ops_s@{t}"] = interleaved_medians(step, args.repeats)
             res[f"policy_s@{t}"], res[f"policy_plain_ops_s@{t}"] = interleaved_medians(policy, args.policy_repeats)
         if t >= 2 and hasattr(loss, "critic_loss"):
-            still = (torch.optim.SGD(pipe.actor.parameters(), lr=0.0), torch.optim.SGD(pipe.critic.parameters(), lr=0.0))
-            split = alternated_medians({
-                "plain": lambda: ppo_update(loss, minibatch, still, None),
-                "critic_thread": lambda: ppo_update(loss, minibatch, still, None, critic_thread=True),
-            }, args.repeats)  # fmt: skip
+            still = (
+                torch.optim.SGD(pipe.actor.parameters(), lr=0.0),
+                torch.optim.SGD(pipe.critic.parameters(), lr=0.0),
+            )
+            split = alternated_medians(
+                {
+                    "plain": lambda still=still: ppo_update(loss, minibatch, still, None),
+                    "critic_thread": lambda still=still: ppo_update(loss, minibatch, still, None, critic_thread=True),
+                },
+                args.repeats,
+            )
             res[f"update_s@{t}"], res[f"update_critic_thread_s@{t}"] = split["plain"], split["critic_thread"]
         res[f"peak_after@{t}"] = gemm_peak(args.gemm_size, args.gemm_repeats)
     return res
@@ -206,32 +212,46 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         torch.set_num_threads(threads_before)
         native.set_enabled(True)
     kernels = "C kernels " + ("on" if native.library() is not None else "off (plain torch ops)")
-    print(f"{kernels}; B={args.batch}, T={args.steps}, minibatch {args.minibatch}; medians of {args.repeats} PPO steps, "
-          f"{args.policy_repeats} policy calls; sgemm {args.gemm_size}^2 measured before and after each")
+    print(
+        f"{kernels}; B={args.batch}, T={args.steps}, minibatch {args.minibatch}; medians of {args.repeats} PPO steps, "
+        f"{args.policy_repeats} policy calls; sgemm {args.gemm_size}^2 measured before and after each"
+    )
     for m, r in results.items():
-        ops = ", ".join(f"{k[len('step_gflop_'):]} {v:.2f}" for k, v in sorted(r.items())
-                        if k.startswith("step_gflop_"))
-        print(f"\n{m}: PPO step {r['step_gflop']:.2f} GFLOP ({ops}); policy call (B={r['policy_batch']:.0f}) "
-              f"{r['policy_gflop'] * 1e3:.1f} MFLOP")
-        print(f"{'threads':>7s} {'sgemm GFLOP/s':>14s} {'step ms':>9s} {'GFLOP/s':>8s} {'of peak':>8s}"
-              f" {'policy ms':>10s} {'GFLOP/s':>8s} {'of peak':>8s}")
+        ops = ", ".join(
+            f"{k[len('step_gflop_') :]} {v:.2f}" for k, v in sorted(r.items()) if k.startswith("step_gflop_")
+        )
+        print(
+            f"\n{m}: PPO step {r['step_gflop']:.2f} GFLOP ({ops}); policy call (B={r['policy_batch']:.0f}) "
+            f"{r['policy_gflop'] * 1e3:.1f} MFLOP"
+        )
+        print(
+            f"{'threads':>7s} {'sgemm GFLOP/s':>14s} {'step ms':>9s} {'GFLOP/s':>8s} {'of peak':>8s}"
+            f" {'policy ms':>10s} {'GFLOP/s':>8s} {'of peak':>8s}"
+        )
         for t in args.threads:
             peak = max(r[f"peak@{t}"], r[f"peak_after@{t}"])
             step_rate = r["step_gflop"] / r[f"step_s@{t}"]
             pol_rate = r["policy_gflop"] / r[f"policy_s@{t}"]
             r[f"step_fraction@{t}"], r[f"policy_fraction@{t}"] = step_rate / peak, pol_rate / peak
-            print(f"{t:7d} {peak:14.1f} {r[f'step_s@{t}'] * 1e3:9.1f} {step_rate:8.1f} {step_rate / peak:8.1%}"
-                  f" {r[f'policy_s@{t}'] * 1e3:10.2f} {pol_rate:8.1f} {pol_rate / peak:8.1%}")
+            print(
+                f"{t:7d} {peak:14.1f} {r[f'step_s@{t}'] * 1e3:9.1f} {step_rate:8.1f} {step_rate / peak:8.1%}"
+                f" {r[f'policy_s@{t}'] * 1e3:10.2f} {pol_rate:8.1f} {pol_rate / peak:8.1%}"
+            )
         for t in args.threads:
             if f"step_plain_ops_s@{t}" in r:
-                print(f"{t:7d} threads, same run without the C kernels: step {r[f'step_plain_ops_s@{t}'] * 1e3:.1f} ms "
-                      f"({r[f'step_plain_ops_s@{t}'] / r[f'step_s@{t}']:.2f}x the time), policy "
-                      f"{r[f'policy_plain_ops_s@{t}'] * 1e3:.2f} ms ({r[f'policy_plain_ops_s@{t}'] / r[f'policy_s@{t}']:.2f}x)")
+                print(
+                    f"{t:7d} threads, same run without the C kernels: step {r[f'step_plain_ops_s@{t}'] * 1e3:.1f} ms "
+                    f"({r[f'step_plain_ops_s@{t}'] / r[f'step_s@{t}']:.2f}x the time), policy "
+                    f"{r[f'policy_plain_ops_s@{t}'] * 1e3:.2f} ms "
+                    f"({r[f'policy_plain_ops_s@{t}'] / r[f'policy_s@{t}']:.2f}x)"
+                )
         for t in args.threads:
             if f"update_critic_thread_s@{t}" in r:
-                print(f"{t:7d} threads, ppo_update step: {r[f'update_s@{t}'] * 1e3:.1f} ms; with the critic in a thread "
-                      f"{r[f'update_critic_thread_s@{t}'] * 1e3:.1f} ms "
-                      f"({r[f'update_critic_thread_s@{t}'] / r[f'update_s@{t}']:.2f}x the time)")
+                print(
+                    f"{t:7d} threads, ppo_update step: {r[f'update_s@{t}'] * 1e3:.1f} ms; with the critic in a thread "
+                    f"{r[f'update_critic_thread_s@{t}'] * 1e3:.1f} ms "
+                    f"({r[f'update_critic_thread_s@{t}'] / r[f'update_s@{t}']:.2f}x the time)"
+                )
     return results
 
 

@@ -40,8 +40,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import env_throughput  # noqa: E402
 import train  # noqa: E402
 
-from equievo.objectives import ppo_update  # noqa: E402
 from equievo.configs import make_config  # noqa: E402
+from equievo.objectives import ppo_update  # noqa: E402
 
 METHODS = ("plain", "equi", "evo", "equievo")
 
@@ -57,12 +57,25 @@ class Pipeline:
         overrides applied first (e.g. a preset).
     """
 
-    def __init__(self, method: str, num_envs: int, steps: int, minibatch: int, max_steps: int | None,
-                 physics_threads: int, extra: tuple[str, ...] = ()):
+    def __init__(
+        self,
+        method: str,
+        num_envs: int,
+        steps: int,
+        minibatch: int,
+        max_steps: int | None,
+        physics_threads: int,
+        extra: tuple[str, ...] = (),
+    ):
         frames = num_envs * steps
-        overrides = [*extra, f"method={method}", f"collector.num_envs={num_envs}",
-                     f"collector.frames_per_batch={frames}", f"ppo.minibatch_size={min(minibatch, frames)}",
-                     f"collector.num_threads={physics_threads}"]
+        overrides = [
+            *extra,
+            f"method={method}",
+            f"collector.num_envs={num_envs}",
+            f"collector.frames_per_batch={frames}",
+            f"ppo.minibatch_size={min(minibatch, frames)}",
+            f"collector.num_threads={physics_threads}",
+        ]
         if max_steps is not None:
             overrides.append(f"task.max_control_steps={max_steps}")
         self.cfg = make_config(overrides)
@@ -96,8 +109,9 @@ class Pipeline:
         flat = batch.reshape(-1)
         for _ in range(epochs):
             for idx in torch.randperm(flat.numel()).split(self.minibatch):
-                ppo_update(self.loss, flat[idx], self.optimizers, self.cfg.ppo.max_grad_norm,
-                           critic_thread=critic_thread)
+                ppo_update(
+                    self.loss, flat[idx], self.optimizers, self.cfg.ppo.max_grad_norm, critic_thread=critic_thread
+                )
         return time.perf_counter() - start
 
     def close(self):
@@ -115,8 +129,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="physics threads")
     parser.add_argument("--collect-threads", type=int, default=1, help="torch threads during collection")
-    parser.add_argument("--update-threads", type=int, nargs="+", default=[1, 2],
-                        help="torch thread counts GAE and the update are timed with")
+    parser.add_argument(
+        "--update-threads",
+        type=int,
+        nargs="+",
+        default=[1, 2],
+        help="torch thread counts GAE and the update are timed with",
+    )
     parser.add_argument("--methods", nargs="+", default=["plain", "equievo"], choices=METHODS)
     parser.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
     args = parser.parse_args(argv)
@@ -136,8 +155,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     """
     args = parse_args(argv)
     threads_before = torch.get_num_threads()
-    pipelines = {m: Pipeline(m, args.batch, args.steps, args.minibatch, args.max_steps, args.threads)
-                 for m in args.methods}
+    pipelines = {
+        m: Pipeline(m, args.batch, args.steps, args.minibatch, args.max_steps, args.threads) for m in args.methods
+    }
     frames = args.batch * args.steps
     times = {m: {} for m in args.methods}
     for p in pipelines.values():  # warm-up
@@ -154,9 +174,18 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     torch.set_num_threads(threads_before)
     for p in pipelines.values():
         p.close()
-    raw_env = train.make_env(make_config(["method=plain", f"collector.num_envs={args.batch}",
-                                         f"collector.frames_per_batch={args.batch}", "ppo.minibatch_size=1"]),
-                             args.batch, 0)
+    raw_env = train.make_env(
+        make_config(
+            [
+                "method=plain",
+                f"collector.num_envs={args.batch}",
+                f"collector.frames_per_batch={args.batch}",
+                "ppo.minibatch_size=1",
+            ]
+        ),
+        args.batch,
+        0,
+    )
     raw_fps = env_throughput.measure_raw(raw_env.base_env, max(args.steps, 20), 5)
     raw_env.close()
 
@@ -171,26 +200,33 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
         r["iteration_s"] = min(r[f"iteration_s@{t}"] for t in args.update_threads)
         results[m] = r
     base = results.get("plain")
-    print(f"B={args.batch}, T={args.steps} ({frames} frames), minibatch {min(args.minibatch, frames)}, "
-          f"{args.epochs} epochs, median of {args.rounds} rounds; raw physics {raw_fps:.0f} control steps/s")
-    print(f"thread split: physics {args.threads} threads, collection {args.collect_threads} torch thread(s), "
-          f"GAE + update {' / '.join(map(str, args.update_threads))} torch thread(s) (each timed)")
-    header = (f"{'method':10s} {'upd thr':>7s} {'collect s':>10s} {'fps':>7s} {'GAE s':>7s} {'update s':>9s}"
-              f" {'samples/s':>10s} {'iteration s':>12s} {'iter/plain':>11s}")
+    print(
+        f"B={args.batch}, T={args.steps} ({frames} frames), minibatch {min(args.minibatch, frames)}, "
+        f"{args.epochs} epochs, median of {args.rounds} rounds; raw physics {raw_fps:.0f} control steps/s"
+    )
+    print(
+        f"thread split: physics {args.threads} threads, collection {args.collect_threads} torch thread(s), "
+        f"GAE + update {' / '.join(map(str, args.update_threads))} torch thread(s) (each timed)"
+    )
+    header = (
+        f"{'method':10s} {'upd thr':>7s} {'collect s':>10s} {'fps':>7s} {'GAE s':>7s} {'update s':>9s}"
+        f" {'samples/s':>10s} {'iteration s':>12s} {'iter/plain':>11s}"
+    )
     print(header)
     for m, r in results.items():
         for t in args.update_threads:
             ratio = r[f"iteration_s@{t}"] / base[f"iteration_s@{t}"] if base else float("nan")
-            print(f"{m:10s} {t:7d} {r['collect_s']:10.2f} {r['collect_fps']:7.0f} {r[f'gae_s@{t}']:7.2f}"
-                  f" {r[f'update_s@{t}']:9.2f} {r[f'update_sps@{t}']:10.0f} {r[f'iteration_s@{t}']:12.2f}"
-                  f" {ratio:10.2f}x")
+            print(
+                f"{m:10s} {t:7d} {r['collect_s']:10.2f} {r['collect_fps']:7.0f} {r[f'gae_s@{t}']:7.2f}"
+                f" {r[f'update_s@{t}']:9.2f} {r[f'update_sps@{t}']:10.0f} {r[f'iteration_s@{t}']:12.2f}"
+                f" {ratio:10.2f}x"
+            )
     if base:
         for m, r in results.items():
             if m != "plain":
                 print(f"{m}/plain, best thread count each: {r['iteration_s'] / base['iteration_s']:.2f}x")
     results["raw_fps"] = {"control_steps_per_s": raw_fps}
-    results["threads"] = {"physics": args.threads, "collect": args.collect_threads,
-                          "update": list(args.update_threads)}
+    results["threads"] = {"physics": args.threads, "collect": args.collect_threads, "update": list(args.update_threads)}
     return results
 
 

@@ -124,7 +124,6 @@ def channel_parity(
     return tuple(scalars), tuple(vectors)
 
 
-
 __all__ = [
     "NUM_SCALARS",
     "NUM_VECTORS",

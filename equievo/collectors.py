@@ -84,11 +84,15 @@ def make_task_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = N
     evolve = cfg.method.evolve if evolve is None else evolve
     base = get_environment(t.name, **task_env_kwargs(cfg, num_envs, seed, evolve))
     bounds = AttributeBounds(
-        bone=tuple(t.bone_bound), bone_plane=t.bone_plane, radius=tuple(t.radius_bounds), gear=tuple(t.gear_bounds),
-        size_scale=t.size_scale, gear_scale=t.gear_scale,
+        bone=tuple(t.bone_bound),
+        bone_plane=t.bone_plane,
+        radius=tuple(t.radius_bounds),
+        gear=tuple(t.gear_bounds),
+        size_scale=t.size_scale,
+        gear_scale=t.gear_scale,
         frozen_nodes=tuple(t.frozen_nodes) if isinstance(t, HumanoidNavigationConfig) else (),
         freeze_first_child=bool(t.structure_rules()["freeze_first_child"]) and t.structure_steps > 0,
-    )  # fmt: skip
+    )
     stages = []
     if isinstance(t, AntsSumoConfig):
         if evolve and t.attribute_steps > 0:
@@ -148,7 +152,10 @@ class TaskEnvFactory:
 def worker_seeds(seed: int, workers: int) -> list[int]:
     """Distinct env seeds of ``workers`` remote workers, spawned from the run's ``seed``
     (NumPy's ``SeedSequence``: independent streams, the same for the same ``seed``)."""
-    return [int(child.generate_state(1, np.uint64)[0] >> np.uint64(1)) for child in np.random.SeedSequence(seed).spawn(workers)]
+    return [
+        int(child.generate_state(1, np.uint64)[0] >> np.uint64(1))
+        for child in np.random.SeedSequence(seed).spawn(workers)
+    ]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -171,8 +178,9 @@ def resolve_device(name: str) -> torch.device:
     if device.type == "cuda":
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if device.index is not None and device.index >= count or count == 0:
-            raise ConfigError(f"device: {name!r} asked for, but this machine has {count} CUDA devices; "
-                              f"use device=cpu or device=auto.")
+            raise ConfigError(
+                f"device: {name!r} asked for, but this machine has {count} CUDA devices; use device=cpu or device=auto."
+            )
     elif device.type != "cpu":
         raise ConfigError(f"device: expected 'cpu', 'auto', 'cuda' or 'cuda:<index>', got {name!r}.")
     return device
@@ -241,8 +249,14 @@ def make_ray_collector(cfg: Config, policy, iterations: int, device: torch.devic
     c = cfg.collector
     per_worker = c.num_envs // c.workers
     factories = [TaskEnvFactory(cfg, per_worker, s, seed_process=True) for s in worker_seeds(cfg.seed, c.workers)]
-    log.info("Ray collector: %d workers x %d envs x %d steps, %s CPUs each, address %r", c.workers, per_worker,
-             c.frames_per_env, c.worker_cpus, c.ray_address or "local")
+    log.info(
+        "Ray collector: %d workers x %d envs x %d steps, %s CPUs each, address %r",
+        c.workers,
+        per_worker,
+        c.frames_per_env,
+        c.worker_cpus,
+        c.ray_address or "local",
+    )
     return RayTaskCollector(
         factories,
         policy,
@@ -284,8 +298,10 @@ def dead_worker_message(workers: list, error: BaseException) -> str:
     index = ids.index(actor_id) if actor_id in ids else None
     which = f"worker {index} of {len(workers)}" if index is not None else f"a worker of {len(workers)}"
     reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-    return (f"Ray collector {which} (actor {actor_id}) died during collection: {reason} The batch is lost and "
-            "no worker replaces it: the run stops here; continue it from its last checkpoint with resume=auto.")
+    return (
+        f"Ray collector {which} (actor {actor_id}) died during collection: {reason} The batch is lost and "
+        "no worker replaces it: the run stops here; continue it from its last checkpoint with resume=auto."
+    )
 
 
 class RayTaskCollector(RayCollector):
@@ -322,11 +338,19 @@ class RayTaskCollector(RayCollector):
         self._trained_policy = policy
         self._storing = torch.device(device)
         with _weight_sync_timeout(WEIGHT_SYNC_TIMEOUT):
-            self._start(create_env_fn, policy, frames_per_batch, total_frames, reset_at_each_iter,
-                        ray_init_config, remote_configs)
+            self._start(
+                create_env_fn,
+                policy,
+                frames_per_batch,
+                total_frames,
+                reset_at_each_iter,
+                ray_init_config,
+                remote_configs,
+            )
 
-    def _start(self, create_env_fn, policy, frames_per_batch, total_frames, reset_at_each_iter,
-               ray_init_config, remote_configs) -> None:
+    def _start(
+        self, create_env_fn, policy, frames_per_batch, total_frames, reset_at_each_iter, ray_init_config, remote_configs
+    ) -> None:
         """TorchRL's construction (workers, weight-sync group), then the first weight push."""
         super().__init__(
             create_env_fn,

@@ -30,9 +30,7 @@ class EndReason(enum.IntEnum):
     NON_FINITE_ACTION = 5
 
 
-def stage_from_counters(
-    structure_steps_left: torch.Tensor, attribute_steps_left: torch.Tensor
-) -> torch.Tensor:
+def stage_from_counters(structure_steps_left: torch.Tensor, attribute_steps_left: torch.Tensor) -> torch.Tensor:
     """Derives the stage id from the two design counters (docs/design.md §3).
 
     Args:

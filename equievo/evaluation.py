@@ -147,7 +147,7 @@ def _pad_to(frame: np.ndarray, width: int) -> np.ndarray:
     """``frame`` centred on a ``width``-wide grey canvas (the design frames of ``view="both"``)."""
     canvas = np.full((frame.shape[0], width, 3), 64, dtype=np.uint8)
     left = (width - frame.shape[1]) // 2
-    canvas[:, left:left + frame.shape[1]] = frame
+    canvas[:, left : left + frame.shape[1]] = frame
     return canvas
 
 

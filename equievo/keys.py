@@ -38,7 +38,10 @@ STAGE: NestedKey = (DESIGN, "stage")  # [B] int64, see equievo.episode.Stage
 STRUCTURE_STEPS_LEFT: NestedKey = (DESIGN, "structure_steps_left")  # [B] int64
 ATTRIBUTE_STEPS_LEFT: NestedKey = (DESIGN, "attribute_steps_left")  # [B] int64
 STRUCTURE_ACTION: NestedKey = (DESIGN, "structure_action")  # [B, N] int64 in {0,1,2}
-STRUCTURE_MASK: NestedKey = (DESIGN, "structure_mask")  # [B, N, 3] bool, the choices sampled from (valid ones if masked)
+STRUCTURE_MASK: NestedKey = (
+    DESIGN,
+    "structure_mask",
+)  # [B, N, 3] bool, the choices sampled from (valid ones if masked)
 ATTRIBUTE_ACTION: NestedKey = (DESIGN, "attribute_action")  # [B, N, A] in [-1, 1]
 ATTRIBUTE_MASK: NestedKey = (DESIGN, "attribute_mask")  # [B, N, A] bool, entries that change the body
 INVALID_ACTIONS: NestedKey = (DESIGN, "invalid_actions")  # [B] int64, episode count

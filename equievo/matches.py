@@ -26,8 +26,8 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
-from equievo.episode import Stage
 from equievo.envs.tasks.sumo.outcome import Outcome
+from equievo.episode import Stage
 
 logger = logging.getLogger(__name__)
 
@@ -51,7 +51,9 @@ class AgentPolicies(TensorDictModuleBase):
         self.agent_modules = nn.ModuleList(modules)
         self.group_key = group_key
         self.in_keys = [(group_key, *(k if isinstance(k, tuple) else (k,))) for k in getattr(modules[0], "in_keys", [])]
-        self.out_keys = [(group_key, *(k if isinstance(k, tuple) else (k,))) for k in getattr(modules[0], "out_keys", [])]
+        self.out_keys = [
+            (group_key, *(k if isinstance(k, tuple) else (k,))) for k in getattr(modules[0], "out_keys", [])
+        ]
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Runs the module(s) on ``td[group_key]`` and writes their outputs there."""
@@ -68,7 +70,7 @@ class AgentPolicies(TensorDictModuleBase):
         before = set(group.keys(True, True))
         outs = [module(group[:, m].clone()) for m, module in enumerate(self.agent_modules)]
         written = None
-        for module, out in zip(self.agent_modules, outs):
+        for module, out in zip(self.agent_modules, outs, strict=True):
             present = set(out.keys(True, True))
             declared = {k for k in getattr(module, "out_keys", []) if k in present}
             mine = declared | (present - before)
@@ -212,7 +214,7 @@ def record_match(
     limit = match_step_limit(td, base.max_control_steps)
     result = {"outcome": int(Outcome.RUNNING), "length": 0}
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for step in range(limit):
+        for _ in range(limit):
             control = bool((td[keys.AGENT_STAGE][index] == int(Stage.CONTROL)).all())
             if control and result["length"] % every == 0:
                 frames.append(base.render(index, width=width, height=height))

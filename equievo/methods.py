@@ -21,15 +21,19 @@ METHOD_NAMES: tuple[str, ...] = get_args(Method)
 #: The frames of the networks: the learned LRF, the goal direction, the heading, none.
 FRAMES: tuple[str, ...] = get_args(Frame)
 #: Method name -> the method fields it sets (the ablation switches stay user-settable).
-METHODS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
-    "plain": MappingProxyType({"name": "plain", "evolve": False, "frame": "none"}),
-    "equi": MappingProxyType({"name": "equi", "evolve": False, "frame": "learned"}),
-    "evo": MappingProxyType({"name": "evo", "evolve": True, "frame": "none"}),
-    "equievo": MappingProxyType({"name": "equievo", "evolve": True, "frame": "learned"}),
-})  # fmt: skip
+METHODS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        "plain": MappingProxyType({"name": "plain", "evolve": False, "frame": "none"}),
+        "equi": MappingProxyType({"name": "equi", "evolve": False, "frame": "learned"}),
+        "evo": MappingProxyType({"name": "evo", "evolve": True, "frame": "none"}),
+        "equievo": MappingProxyType({"name": "equievo", "evolve": True, "frame": "learned"}),
+    }
+)
 #: Method name -> its display name in figures and tables (the paper's EquiEvo, Evo, Equi;
 #: ``plain``, the fixed body without subequivariance, is the paper's "Ant" / "Humanoid").
-METHOD_LABELS: Mapping[str, str] = MappingProxyType(dict(zip(METHOD_NAMES, ("Plain", "Equi", "Evo", "EquiEvo"))))
+METHOD_LABELS: Mapping[str, str] = MappingProxyType(
+    dict(zip(METHOD_NAMES, ("Plain", "Equi", "Evo", "EquiEvo"), strict=True))
+)
 #: The hand-crafted frames (paper Fig. 7) -> the suffix of a method's display name (Evo+DN,
 #: Evo+HN); the learned frame is the method's own and ``none`` the default, without one.
 FRAME_SUFFIXES: Mapping[str, str] = MappingProxyType({"goal": "+DN", "heading": "+HN"})

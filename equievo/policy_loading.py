@@ -217,5 +217,14 @@ def load_policy(
     return LoadedPolicy(actors, critics, methods, cfg, int(state.get("iteration", 0)))
 
 
-__all__ = ["CheckpointKindError", "GRAPH_DIMS", "LoadedPolicy", "checkpoint_methods", "load_policy",
-           "lrf_options", "make_networks", "make_side_networks", "side_graph_dims"]
+__all__ = [
+    "CheckpointKindError",
+    "GRAPH_DIMS",
+    "LoadedPolicy",
+    "checkpoint_methods",
+    "load_policy",
+    "lrf_options",
+    "make_networks",
+    "make_side_networks",
+    "side_graph_dims",
+]

@@ -42,8 +42,8 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from equievo import keys
-from equievo.episode import Stage
 from equievo.envs.tasks.sumo.outcome import Outcome
+from equievo.episode import Stage
 
 NUM_SIDES = 2
 
@@ -131,7 +131,9 @@ def _module_names(module: nn.Module, state: Mapping[str, torch.Tensor]) -> dict[
     for key, value in state.items():
         name = key if key in names else f"module.0.{key}"
         if name not in names:
-            raise KeyError(f"opponent snapshot: entry {key!r} matches no parameter or buffer of {type(module).__name__}")
+            raise KeyError(
+                f"opponent snapshot: entry {key!r} matches no parameter or buffer of {type(module).__name__}"
+            )
         out[name] = value
     return out
 

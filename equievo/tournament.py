@@ -133,12 +133,22 @@ def run_tournament(players: Sequence[Player], make_env: Callable[[bool], object]
     try:
         for i, a in enumerate(players):
             for j, b in enumerate(players):
-                result = play_matches(env, fixed_design(a.actor, a.evolves or not evolve),
-                                      fixed_design(b.actor, b.evolves or not evolve), episodes)
+                result = play_matches(
+                    env,
+                    fixed_design(a.actor, a.evolves or not evolve),
+                    fixed_design(b.actor, b.evolves or not evolve),
+                    episodes,
+                )
                 for name in table:
                     table[name][i][j] = result[name]
-                logger.info("%s vs %s: win %.2f lose %.2f draw %.2f", a.name, b.name,
-                            result["win_rate"], result["lose_rate"], result["draw_rate"])
+                logger.info(
+                    "%s vs %s: win %.2f lose %.2f draw %.2f",
+                    a.name,
+                    b.name,
+                    result["win_rate"],
+                    result["lose_rate"],
+                    result["draw_rate"],
+                )
     finally:
         env.close()
     return {"players": [p.name for p in players], "episodes": int(episodes), **table}
@@ -177,8 +187,8 @@ def heatmap(result: Mapping, path: str | Path) -> Path:
     ax.set_ylabel("row player (agent 0)")
     for i in range(len(names)):
         for j in range(len(names)):
-            w, l, d = (result[r][i][j] for r in RATES)
-            ax.text(j, i, f"{w:.2f}/{l:.2f}/{d:.2f}", ha="center", va="center", fontsize=7)
+            win, lose, draw = (result[r][i][j] for r in RATES)
+            ax.text(j, i, f"{win:.2f}/{lose:.2f}/{draw:.2f}", ha="center", va="center", fontsize=7)
     fig.colorbar(image, ax=ax, label="win rate - lose rate (row)")
     ax.set_title(f"Ants Sumo: row's win/lose/draw, {result['episodes']} episodes per cell", fontsize=9)
     fig.tight_layout()
@@ -200,5 +210,15 @@ def write_results(result: Mapping, out_dir: str | Path) -> dict[str, Path]:
     return paths
 
 
-__all__ = ["Player", "RATES", "ZeroAttributeAction", "fixed_design", "heatmap", "load_player",
-           "markdown_table", "parse_player", "run_tournament", "write_results"]
+__all__ = [
+    "Player",
+    "RATES",
+    "ZeroAttributeAction",
+    "fixed_design",
+    "heatmap",
+    "load_player",
+    "markdown_table",
+    "parse_player",
+    "run_tournament",
+    "write_results",
+]

@@ -31,16 +31,16 @@ import sys
 from pathlib import Path
 
 import imageio.v2 as imageio
+from tournament import main as tournament
+from utils_train import make_env
 
 from equievo import keys
+from equievo.configs import config_from_dict
 from equievo.envs import Morphology
 from equievo.evaluation import DESIGN_HOLD_FRAMES, evaluate_policy, record_episode, save_video
 from equievo.policy_loading import load_policy
 from equievo.utils.checkpoint import load_checkpoint
-from equievo.configs import config_from_dict
 from equievo.utils.cli import help_text, parse_key_values, wants_help
-from tournament import main as tournament
-from utils_train import make_env
 
 log = logging.getLogger("equievo.evaluate")
 
@@ -78,8 +78,15 @@ def main(argv: list[str]) -> dict:
     out = Path(args["out"]) if args["out"] else ckpt_path.parent.parent / "eval"
     out.mkdir(parents=True, exist_ok=True)
     if "actors" in checkpoint:  # a train_sumo.py checkpoint: its two sides play (examples/tournament.py)
-        return tournament([f"checkpoints={ckpt_path},{ckpt_path}:1", f"episodes={args['episodes']}",
-                           f"seed={args['seed']}", f"video={args['video']}", f"out={out}"])
+        return tournament(
+            [
+                f"checkpoints={ckpt_path},{ckpt_path}:1",
+                f"episodes={args['episodes']}",
+                f"seed={args['seed']}",
+                f"video={args['video']}",
+                f"out={out}",
+            ]
+        )
 
     # ---- the trained actor, rebuilt from the checkpoint's config (equievo.load_policy) --------
     env = make_env(cfg, int(args["episodes"]), int(args["seed"]))
@@ -101,8 +108,9 @@ def main(argv: list[str]) -> dict:
             image = base.render_morphology(td[keys.MORPHOLOGY][0], width=480, height=360)
             imageio.imwrite(out / f"design_step_{step:02d}.png", image)
 
-        frames, last = record_episode(film_env, actor, on_design_step=picture, hold_frames=int(args["hold_frames"]),
-                                      view=args["view"])
+        frames, last = record_episode(
+            film_env, actor, on_design_step=picture, hold_frames=int(args["hold_frames"]), view=args["view"]
+        )
         result["video"] = str(save_video(frames, out / "episode.mp4", fps=30))
         body = Morphology.from_tensordict(last[keys.MORPHOLOGY][0])
         imageio.imwrite(out / "morphology.png", base.render_morphology(body, width=480, height=360))

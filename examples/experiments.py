@@ -62,7 +62,6 @@ import numpy as np
 
 from equievo.analysis import AGGREGATE, Run, RunGroup, group_runs, run_record
 from equievo.analysis.figures import output_paths, plot_groups
-from equievo.analysis.names import method_label
 from equievo.analysis.runs import AXES
 from equievo.configs import make_config, run_state
 from equievo.configs.experiments import DEFAULT_ROOT, EXPERIMENTS, Experiment, Summary, get_experiment, verdict
@@ -90,16 +89,24 @@ ARGUMENTS = {
     "out": ("", "table: directory (default <store>/reports); plot: figure directory (default <store>/reports/figures)"),
 }
 DEFAULTS = {k: d for k, (d, _) in ARGUMENTS.items()}
-USAGE = (f"usage: experiments.py {{{'|'.join(COMMANDS)}}} [experiment] [key=value ...]  "
-         f"(report: an experiment or all; experiments: {', '.join(EXPERIMENTS)})")
+USAGE = (
+    f"usage: experiments.py {{{'|'.join(COMMANDS)}}} [experiment] [key=value ...]  "
+    f"(report: an experiment or all; experiments: {', '.join(EXPERIMENTS)})"
+)
 
 
 def parse(argv: list[str]) -> tuple[str, Experiment | None, dict[str, str], list[str]]:
     """``(command, experiment, arguments, overrides for the training script)``; ``report all``
     gives no experiment."""
     if wants_help(argv):
-        print(help_text(USAGE, ARGUMENTS, "Any other key=value with a dot goes to the training script as a Hydra "
-                                          "override (collector.num_threads=1, hydra.launcher.timeout_min=600)."))
+        print(
+            help_text(
+                USAGE,
+                ARGUMENTS,
+                "Any other key=value with a dot goes to the training script as a Hydra "
+                "override (collector.num_threads=1, hydra.launcher.timeout_min=600).",
+            )
+        )
         raise SystemExit(0)
     if not argv or argv[0] not in COMMANDS:
         raise SystemExit(USAGE)
@@ -153,8 +160,16 @@ def run_status(exp: Experiment, variant: str, seed: int, args: dict[str, str], o
     state = run_state(directory)
     run_overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]  # the launcher's, not the run's
     planned = make_config([*exp.overrides(variant, seed, preset, root), *run_overrides], exp.script).collector
-    row = {"run": directory.name, "variant": variant, "seed": seed, "state": state, "iteration": 0, "frames": 0,
-           "iterations": planned.iterations, "budget_frames": planned.total_frames}
+    row = {
+        "run": directory.name,
+        "variant": variant,
+        "seed": seed,
+        "state": state,
+        "iteration": 0,
+        "frames": 0,
+        "iterations": planned.iterations,
+        "budget_frames": planned.total_frames,
+    }
     if state == "done":
         result = json.loads((directory / "eval.json").read_text())
         row.update(iteration=result.get("iteration", 0), frames=result.get("frames", 0))
@@ -170,10 +185,15 @@ def status(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
 
 
 def status_lines(exp: Experiment, rows: list[dict]) -> str:
-    lines = [f"{exp.name} ({exp.figure}): {sum(r['state'] == 'done' for r in rows)}/{len(rows)} runs done",
-             "| run | state | iteration | frames |", "|---|---|---|---|"]
-    lines += [f"| {r['run']} | {r['state']} | {r['iteration']}/{r['iterations']} | {r['frames']}/{r['budget_frames']} |"
-              for r in rows]
+    lines = [
+        f"{exp.name} ({exp.figure}): {sum(r['state'] == 'done' for r in rows)}/{len(rows)} runs done",
+        "| run | state | iteration | frames |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['run']} | {r['state']} | {r['iteration']}/{r['iterations']} | {r['frames']}/{r['budget_frames']} |"
+        for r in rows
+    ]
     return "\n".join(lines)
 
 
@@ -183,10 +203,18 @@ def status_lines(exp: Experiment, rows: list[dict]) -> str:
 def sweep_command(exp: Experiment, args: dict[str, str], overrides=()) -> list[str]:
     """The training script's ``--multirun`` command line of the grid."""
     preset, seeds, variants = grid(exp, args)
-    command = [sys.executable, str(EXAMPLES / f"{exp.script}.py"), "--multirun",
-               f"variant={','.join(variants)}", f"seed={','.join(map(str, seeds))}", f"task={exp.task}",
-               f"preset={preset}", f"logging.output_dir={store_dir(exp, args)}", "resume=auto",
-               f"chunk={int(args['chunk'])}"]  # fmt: skip
+    command = [
+        sys.executable,
+        str(EXAMPLES / f"{exp.script}.py"),
+        "--multirun",
+        f"variant={','.join(variants)}",
+        f"seed={','.join(map(str, seeds))}",
+        f"task={exp.task}",
+        f"preset={preset}",
+        f"logging.output_dir={store_dir(exp, args)}",
+        "resume=auto",
+        f"chunk={int(args['chunk'])}",
+    ]
     if args["launcher"] != "basic":
         command.append(f"hydra/launcher={args['launcher']}")
     return [*command, *overrides]
@@ -194,7 +222,9 @@ def sweep_command(exp: Experiment, args: dict[str, str], overrides=()) -> list[s
 
 def run(exp: Experiment, args: dict[str, str], overrides=()) -> list[dict]:
     """Sweeps the grid (``rounds`` times at most, while runs are unfinished); returns the status."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(EXAMPLES.parent), os.environ.get("PYTHONPATH")])))
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(EXAMPLES.parent), os.environ.get("PYTHONPATH")]))
+    )
     for round_ in range(max(1, int(args["rounds"]))):
         if all(r["state"] == "done" for r in status(exp, args, overrides)):
             break
@@ -253,7 +283,9 @@ def measurements(exp: Experiment, args: dict[str, str]) -> dict[str, dict[str, l
                 if not path.exists() or variant not in json.loads(names.read_text()):
                     continue
                 index = json.loads(names.read_text()).index(variant)
-                values[variant].setdefault("win_rate", []).append(tournament_win_rate(json.loads(path.read_text()), index))
+                values[variant].setdefault("win_rate", []).append(
+                    tournament_win_rate(json.loads(path.read_text()), index)
+                )
             else:
                 values[variant].setdefault("return", []).append(result["return_mean"])
                 values[variant].setdefault("goals", []).append(result["goals_mean"])
@@ -271,15 +303,18 @@ def variant_groups(exp: Experiment, args: dict[str, str]) -> dict[str, RunGroup]
             other overrides under the variant's names), naming the groups.
     """
     _, seeds, variants = grid(exp, args)
-    found = {v: [Run.read(d) for s in seeds if ((d := run_dir(exp, args, v, s)) / "config.json").exists()]
-             for v in variants}
+    found = {
+        v: [Run.read(d) for s in seeds if ((d := run_dir(exp, args, v, s)) / "config.json").exists()] for v in variants
+    }
     groups = group_runs([r for runs in found.values() for r in runs])
     result = {}
     for variant, runs in found.items():
         mine = [g for g in groups if any(r.path in {m.path for m in g.runs} for r in runs)]
         if len(mine) > 1:
-            raise SystemExit(f"experiments.py: the runs of variant {variant!r} are {len(mine)} different "
-                             f"configurations, expected one: {[(g.label, [str(r.path) for r in g.runs]) for g in mine]}")
+            raise SystemExit(
+                f"experiments.py: the runs of variant {variant!r} are {len(mine)} different "
+                f"configurations, expected one: {[(g.label, [str(r.path) for r in g.runs]) for g in mine]}"
+            )
         if mine:
             result[variant] = mine[0]
     return result
@@ -295,17 +330,43 @@ def table(exp: Experiment, args: dict[str, str]) -> dict:
     for variant, found in values.items():
         summary = Summary.of(found.get(key, []))
         summaries[variant] = summary
-        rows.append({"variant": variant, "label": labels.get(variant, variant), "seeds_done": found["seeds"],
-                     "frames": sorted(set(found.get("frames", []))),
-                     **{name: {"mean": Summary.of(v).mean, "std": Summary.of(v).std, "values": v}
-                        for name, v in found.items() if name not in ("seeds", "frames")}})
-    outcome, reason = verdict(summaries, exp.ordering, len(seeds)) if exp.ordering else ("not at this budget", "pictures")
+        rows.append(
+            {
+                "variant": variant,
+                "label": labels.get(variant, variant),
+                "seeds_done": found["seeds"],
+                "frames": sorted(set(found.get("frames", []))),
+                **{
+                    name: {"mean": Summary.of(v).mean, "std": Summary.of(v).std, "values": v}
+                    for name, v in found.items()
+                    if name not in ("seeds", "frames")
+                },
+            }
+        )
+    outcome, reason = (
+        verdict(summaries, exp.ordering, len(seeds)) if exp.ordering else ("not at this budget", "pictures")
+    )
     _, _, variants = grid(exp, args)
-    records = [{"variant": v, **run_record(Run.read(d))} for v in variants for s in seeds
-               if ((d := run_dir(exp, args, v, s)) / "config.json").exists()]
-    return {"experiment": exp.name, "figure": exp.figure, "preset": preset, "task": exp.task, "metric": key,
-            "claim": exp.claim, "ordering": list(exp.ordering), "verdict": outcome, "reason": reason, "rows": rows,
-            "aggregate": AGGREGATE, "runs": records}
+    records = [
+        {"variant": v, **run_record(Run.read(d))}
+        for v in variants
+        for s in seeds
+        if ((d := run_dir(exp, args, v, s)) / "config.json").exists()
+    ]
+    return {
+        "experiment": exp.name,
+        "figure": exp.figure,
+        "preset": preset,
+        "task": exp.task,
+        "metric": key,
+        "claim": exp.claim,
+        "ordering": list(exp.ordering),
+        "verdict": outcome,
+        "reason": reason,
+        "rows": rows,
+        "aggregate": AGGREGATE,
+        "runs": records,
+    }
 
 
 def _number(value, digits: int = 4) -> str:
@@ -315,37 +376,63 @@ def _number(value, digits: int = 4) -> str:
 def runs_markdown(records: list[dict]) -> str:
     """One line per run: its final deterministic evaluation, its body size, its training frames
     and seconds, and the first frame and second at which a training episode reached a goal."""
-    lines = ["| run | eval return | eval goals | eval length | body nodes | frames | training s | first goal: frame, s |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| run | eval return | eval goals | eval length | body nodes | frames | training s | first goal: frame, s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in records:
         goal = r["first_goal"]
         first = "none" if goal is None else f"{goal['frames']:,.0f}, {goal['wall_s']:.0f}"
-        lines.append(f"| {r['run']} | {_number(r['return'])} | {_number(r['goals'], 3)} | {_number(r['length'])} | "
-                     f"{_number(r['nodes'], 3)} | {r['frames']:,.0f} | {r['wall_s']:.0f} | {first} |")
+        lines.append(
+            f"| {r['run']} | {_number(r['return'])} | {_number(r['goals'], 3)} | {_number(r['length'])} | "
+            f"{_number(r['nodes'], 3)} | {r['frames']:,.0f} | {r['wall_s']:.0f} | {first} |"
+        )
     return "\n".join(lines)
 
 
 def markdown(result: dict, seeds: int) -> str:
     """The table as markdown (std: sample standard deviation over the finished seeds)."""
+
     def cell(row, name):
         if name not in row:
             return "-"
-        return f"{row[name]['mean']:.4g} ± {row[name]['std']:.3g}" if len(row[name]["values"]) > 1 else \
-            f"{row[name]['mean']:.4g}"
+        return (
+            f"{row[name]['mean']:.4g} ± {row[name]['std']:.3g}"
+            if len(row[name]["values"]) > 1
+            else f"{row[name]['mean']:.4g}"
+        )
+
     names = ["win_rate"] if result["metric"] == "win_rate" else ["return", "goals"]
-    lines = [f"### {result['experiment']} ({result['figure']}, {result['task']}, preset {result['preset']})", "",
-             "| variant | method | seeds done | frames per run | " + " | ".join(f"{n} (mean ± std)" for n in names)
-             + " |", "|---" * (4 + len(names)) + "|"]
+    lines = [
+        f"### {result['experiment']} ({result['figure']}, {result['task']}, preset {result['preset']})",
+        "",
+        "| variant | method | seeds done | frames per run | " + " | ".join(f"{n} (mean ± std)" for n in names) + " |",
+        "|---" * (4 + len(names)) + "|",
+    ]
     for row in result["rows"]:
         frames = ", ".join(f"{f:,}" for f in row["frames"]) or "-"
-        lines.append(f"| {row['variant']} | {row.get('label', row['variant'])} | {len(row['seeds_done'])}/{seeds} | {frames} | "
-                     + " | ".join(cell(row, n) for n in names) + " |")
-    lines += ["", f"± : {AGGREGATE}.", "", f"Claim: {result['claim']}", f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
-              f"Verdict: **{result['verdict']}** ({result['reason']})", ""]
+        lines.append(
+            f"| {row['variant']} | {row.get('label', row['variant'])} | {len(row['seeds_done'])}/{seeds} | {frames} | "
+            + " | ".join(cell(row, n) for n in names)
+            + " |"
+        )
+    lines += [
+        "",
+        f"± : {AGGREGATE}.",
+        "",
+        f"Claim: {result['claim']}",
+        f"Claimed order: {' > '.join(result['ordering']) or '(none)'}",
+        f"Verdict: **{result['verdict']}** ({result['reason']})",
+        "",
+    ]
     if result.get("runs"):
-        lines += ["Per run (eval: the final deterministic evaluation; first goal: the first iteration in which a "
-                  "training episode reached a goal, its frames and training seconds):", "",
-                  runs_markdown(result["runs"]), ""]
+        lines += [
+            "Per run (eval: the final deterministic evaluation; first goal: the first iteration in which a "
+            "training episode reached a goal, its frames and training seconds):",
+            "",
+            runs_markdown(result["runs"]),
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -377,8 +464,14 @@ def plot_curves(exp: Experiment, args: dict[str, str]) -> Path:
         raise SystemExit(f"experiments.py: x: expected one of {list(AXES)}, got {args['x']!r}")
     out = figure_dir(exp, args) / f"{exp.name}_{args['metric'].replace('/', '_')}.png"
     try:
-        return plot_groups(groups, args["metric"], out, axis=args["x"], window=int(args["smooth"]),
-                           title=f"{exp.name} ({exp.figure}, preset {preset})")[0]
+        return plot_groups(
+            groups,
+            args["metric"],
+            out,
+            axis=args["x"],
+            window=int(args["smooth"]),
+            title=f"{exp.name} ({exp.figure}, preset {preset})",
+        )[0]
     except ValueError as error:
         raise SystemExit(f"experiments.py plot: no run of {exp.name} logged {args['metric']!r} yet ({error})") from None
 
@@ -394,11 +487,12 @@ def checkpoint_at(directory: Path, fraction: float) -> Path | None:
 
 def evolved_body(checkpoint_path: Path):
     """The body a checkpoint's actor designs with mean actions (seed 12345), as an RGB picture."""
+    from utils_train import make_env
+
     from equievo import keys
     from equievo.configs import config_from_dict
     from equievo.evaluation import record_episode
     from equievo.policy_loading import make_networks
-    from utils_train import make_env
 
     checkpoint = load_checkpoint(checkpoint_path, required=("config", "actor"))
     cfg = config_from_dict(checkpoint["config"])
@@ -444,10 +538,15 @@ def plot_morphologies(exp: Experiment, args: dict[str, str], fractions=(0.25, 0.
 
 def claims_markdown(results: list[dict], skipped: dict[str, str]) -> str:
     """One row per experiment: the paper's claim, the measured means and the verdict."""
-    lines = ["# The paper's claims at this budget", "",
-             f"Final deterministic evaluation (sumo: tournament win rate), {AGGREGATE}. Written by "
-             "`python examples/experiments.py report all`; per-experiment tables in `<experiment>.md`.", "",
-             "| experiment | paper | claim | result | verdict |", "|---|---|---|---|---|"]
+    lines = [
+        "# The paper's claims at this budget",
+        "",
+        f"Final deterministic evaluation (sumo: tournament win rate), {AGGREGATE}. Written by "
+        "`python examples/experiments.py report all`; per-experiment tables in `<experiment>.md`.",
+        "",
+        "| experiment | paper | claim | result | verdict |",
+        "|---|---|---|---|---|",
+    ]
     for r in results:
         cells = []
         for row in r["rows"]:
@@ -458,10 +557,14 @@ def claims_markdown(results: list[dict], skipped: dict[str, str]) -> str:
             cells.append(f"{row.get('label', row['variant'])} {found['mean']:.4g}{spread} (n={len(found['values'])})")
         frames = sorted({f for row in r["rows"] for f in row["frames"]})
         budget = f"; {', '.join(f'{f:,}' for f in frames)} frames per run" if frames else ""
-        lines.append(f"| `{r['experiment']}` | {r['figure']} | {r['claim']} | {'; '.join(cells) or '-'}{budget} | "
-                     f"**{r['verdict']}** ({r['reason']}) |")
-    lines += [f"| `{name}` | {get_experiment(name).figure} | {get_experiment(name).claim} | - | {why} |"
-              for name, why in skipped.items()]
+        lines.append(
+            f"| `{r['experiment']}` | {r['figure']} | {r['claim']} | {'; '.join(cells) or '-'}{budget} | "
+            f"**{r['verdict']}** ({r['reason']}) |"
+        )
+    lines += [
+        f"| `{name}` | {get_experiment(name).figure} | {get_experiment(name).claim} | - | {why} |"
+        for name, why in skipped.items()
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -498,8 +601,10 @@ def main(argv: list[str]) -> object:
     if command == "report":
         return report(exp, args)
     if command == "list":
-        return "\n".join(f"{e.name}: {e.figure}, {e.script} {e.task}, variants {', '.join(e.variants)}; "
-                         f"claim: {e.claim}" for e in EXPERIMENTS.values())
+        return "\n".join(
+            f"{e.name}: {e.figure}, {e.script} {e.task}, variants {', '.join(e.variants)}; claim: {e.claim}"
+            for e in EXPERIMENTS.values()
+        )
     if command == "status":
         return status_lines(exp, status(exp, args, overrides))
     if command == "run":

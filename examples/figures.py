@@ -29,12 +29,24 @@ from equievo.utils.cli import help_text, parse_key_values, wants_help
 FIGURES = {
     "standard_episode_return": (["standard"], "train/episode_return", "frames", "standard preset, 737,280 frames"),
     "standard_episode_length": (["standard"], "train/episode_length", "frames", "standard preset, 737,280 frames"),
-    "standard_both_episode_return": (["standard", "standard_equievo"], "train/episode_return", "frames",
-                                     "standard preset, 737,280 frames"),
-    "standard_both_episode_length": (["standard", "standard_equievo"], "train/episode_length", "frames",
-                                     "standard preset, 737,280 frames"),
-    "standard_both_episode_return_wall": (["standard", "standard_equievo"], "train/episode_return", "wall",
-                                          "standard preset, against training time (shared 2-core machine)"),
+    "standard_both_episode_return": (
+        ["standard", "standard_equievo"],
+        "train/episode_return",
+        "frames",
+        "standard preset, 737,280 frames",
+    ),
+    "standard_both_episode_length": (
+        ["standard", "standard_equievo"],
+        "train/episode_length",
+        "frames",
+        "standard preset, 737,280 frames",
+    ),
+    "standard_both_episode_return_wall": (
+        ["standard", "standard_equievo"],
+        "train/episode_return",
+        "wall",
+        "standard preset, against training time (shared 2-core machine)",
+    ),
     "humanoid_quick_episode_length": (["quick_humanoid"], "train/episode_length", "frames", "quick preset"),
 }
 #: The experiment suite's store, under root.
@@ -62,7 +74,9 @@ def main(argv: list[str]) -> list[Path]:
     written.append(heatmap(tournament, output_paths(out / "sumo_quick_tournament.png")[0]))
     import experiments  # examples/experiments.py
 
-    report = experiments.main(["report", "all", f"store={root / SUITE_STORE}", f"out={out}", f"smooth={args['smooth']}"])
+    report = experiments.main(
+        ["report", "all", f"store={root / SUITE_STORE}", f"out={out}", f"smooth={args['smooth']}"]
+    )
     return written + [Path(line) for line in report.splitlines() if ": " not in line]
 
 

@@ -51,8 +51,7 @@ def main(argv: list[str]) -> list[Path]:
     groups = group_runs(load_runs(stores))
     out = Path(args["out"]) if args["out"] else stores[0] / (args["metric"].replace("/", "_") + ".png")
     try:
-        return plot_groups(groups, args["metric"], out, axis=args["x"], window=int(args["smooth"]),
-                           title=args["title"])
+        return plot_groups(groups, args["metric"], out, axis=args["x"], window=int(args["smooth"]), title=args["title"])
     except ValueError as error:
         raise SystemExit(f"plot.py: {error} (root={args['root']})") from None
 

@@ -29,8 +29,10 @@ from equievo.utils.cli import help_text, parse_key_values, wants_help
 
 ARGUMENTS = {
     "root": ("outputs", "run store(s): a directory of run directories, or several separated by commas"),
-    "metrics": ("train/episode_return,train/episode_length,train/goals_reached,design/node_count",
-                "comma-separated logged metrics (scalars/<metric>.csv)"),
+    "metrics": (
+        "train/episode_return,train/episode_length,train/goals_reached,design/node_count",
+        "comma-separated logged metrics (scalars/<metric>.csv)",
+    ),
     "every": ("5", "print every every-th iteration (the first and the last always)"),
 }
 USAGE = "usage: summarize.py [key=value ...]"
@@ -47,13 +49,13 @@ def iteration_table(group: RunGroup, metrics: list[str], every: int) -> list[str
         found = group_curve(group.runs, metric, "frames")
         if found is not None:
             grid, mean, std, n = found
-            columns[metric] = {float(f): (m, s) for f, m, s in zip(grid, mean, std)}
+            columns[metric] = {float(f): (m, s) for f, m, s in zip(grid, mean, std, strict=True)}
     if not columns:
         return None
     first = next(iter(columns))
     frames = sorted(columns[first])
     x, steps = run_series(group.runs[0], "time/frames", "iteration")[::-1]  # frames -> iteration
-    iteration = dict(zip(x.tolist(), steps.astype(int).tolist()))
+    iteration = dict(zip(x.tolist(), steps.astype(int).tolist(), strict=True))
     lines = ["| iteration | frames | " + " | ".join(columns) + " |", "|---" * (len(columns) + 2) + "|"]
     for i in sorted({0, len(frames) - 1, *range(every - 1, len(frames), every)}):
         f = frames[i]
@@ -71,17 +73,23 @@ def evaluation_line(group: RunGroup) -> str | None:
     if all("win_rate" in r for r in results):  # a train_sumo.py match series, side 0 vs side 1
         methods = results[0].get("methods", ["?", "?"])
         rates = {k: [r[k] for r in results] for k in ("win_rate", "lose_rate", "draw_rate")}
-        return (f"final match series ({n} seeds, {results[0]['episodes']} matches each, side 0 {methods[0]} vs "
-                f"side 1 {methods[1]}): "
-                + "; ".join(f"{k.split('_')[0]} rate per seed {[round(x, 2) for x in v]}, mean "
-                            f"{format_mean_std(v, 2)}" for k, v in rates.items()))
+        return (
+            f"final match series ({n} seeds, {results[0]['episodes']} matches each, side 0 {methods[0]} vs "
+            f"side 1 {methods[1]}): "
+            + "; ".join(
+                f"{k.split('_')[0]} rate per seed {[round(x, 2) for x in v]}, mean {format_mean_std(v, 2)}"
+                for k, v in rates.items()
+            )
+        )
     ret = [r["return_mean"] for r in results]
     goals = [r["goals_mean"] for r in results]
     length = [r.get("length_mean", float("nan")) for r in results]
-    return (f"final evaluation ({n} seeds, {results[0]['episodes']} episodes each): "
-            f"return per seed {[round(x, 1) for x in ret]}, mean {format_mean_std(ret, 1)}; "
-            f"goals per episode per seed {[round(x, 2) for x in goals]}, mean {format_mean_std(goals, 2)}; "
-            f"episode length per seed {[round(x, 1) for x in length]}")
+    return (
+        f"final evaluation ({n} seeds, {results[0]['episodes']} episodes each): "
+        f"return per seed {[round(x, 1) for x in ret]}, mean {format_mean_std(ret, 1)}; "
+        f"goals per episode per seed {[round(x, 2) for x in goals]}, mean {format_mean_std(goals, 2)}; "
+        f"episode length per seed {[round(x, 1) for x in length]}"
+    )
 
 
 def main(argv: list[str]) -> str:
@@ -101,8 +109,11 @@ def main(argv: list[str]) -> str:
         seeds = len(group.runs)
         out += [f"### {group.title} ({seeds} seed{'s' if seeds != 1 else ''}: {group.seeds})", "", *lines, ""]
         for seed, extra in group.duplicates.items():
-            out += [f"duplicate: seed {seed} also in {', '.join(str(r.path) for r in extra)} (counted once, "
-                    f"from {next(r.path for r in group.runs if r.seed == seed)})", ""]
+            out += [
+                f"duplicate: seed {seed} also in {', '.join(str(r.path) for r in extra)} (counted once, "
+                f"from {next(r.path for r in group.runs if r.seed == seed)})",
+                "",
+            ]
         line = evaluation_line(group)
         if line:
             out += [line, ""]

@@ -25,13 +25,13 @@ import sys
 from pathlib import Path
 
 import torch
+from utils_train import make_env
 
+from equievo.configs import config_from_dict
 from equievo.evaluation import save_video
 from equievo.matches import record_match
 from equievo.tournament import fixed_design, load_player, run_tournament, write_results
-from equievo.configs import config_from_dict
 from equievo.utils.cli import help_text, parse_key_values, wants_help
-from utils_train import make_env
 
 log = logging.getLogger("equievo.tournament")
 
@@ -79,8 +79,9 @@ def main(argv: list[str]) -> dict:
         evolve = a.evolves or b.evolves
         env = make_env(cfg, 1, seed, evolve)
         try:
-            frames, match = record_match(env, fixed_design(a.actor, a.evolves or not evolve),
-                                         fixed_design(b.actor, b.evolves or not evolve))
+            frames, match = record_match(
+                env, fixed_design(a.actor, a.evolves or not evolve), fixed_design(b.actor, b.evolves or not evolve)
+            )
             paths["video"] = str(save_video(frames, Path(args["out"]) / "match.mp4"))
             paths["video_outcome"] = match
         except Exception as error:  # rendering needs a GL backend; the tables stand without it

@@ -36,6 +36,16 @@ import hydra
 import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
+from train_sumo import main as train_sumo_main
+from utils_train import (
+    configure_torch,
+    evaluate_during_training,
+    log_episode_video,
+    make_collector,
+    make_env,
+    make_objective,
+    optimise,
+)
 
 from equievo.configs import (
     TWO_PLAYER_TASKS,
@@ -55,9 +65,6 @@ from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
 from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
-from train_sumo import main as train_sumo_main
-from utils_train import (configure_torch, evaluate_during_training, log_episode_video, make_collector, make_env,
-                         make_objective, optimise)
 
 log = logging.getLogger("equievo.train")
 
@@ -96,14 +103,16 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     if checkpoint:
         actor.load_state_dict(checkpoint["actor"])
         critic.load_state_dict(checkpoint["critic"])
-        for opt, state in zip(optimizers, checkpoint["optimizers"]):
+        for opt, state in zip(optimizers, checkpoint["optimizers"], strict=True):
             opt.load_state_dict(state)
         start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
         log.info("resumed %s at iteration %d", cfg.resume, start_iteration)
     remaining = c.iterations - start_iteration
     if remaining < 0:  # 0: a finished checkpoint, only its final evaluation is (re)done
-        raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
-                         f"expected at least that, got {c.iterations}.")
+        raise ValueError(
+            f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
+            f"expected at least that, got {c.iterations}."
+        )
     iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
 
     # ---- collector ------------------------------------------------------------------
@@ -113,10 +122,17 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
         # the next batch then draws exactly what the uninterrupted run drew.
         set_rng_states(checkpoint["rng"])
         env.base_env.generator.set_state(checkpoint["env_rng"])
-    logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
-                         project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
-                         config=cfg.to_dict(), group=cfg.logging.wandb_group, tags=cfg.logging.wandb_tags,
-                         entity=cfg.logging.wandb_entity)
+    logger = make_logger(
+        cfg.logging.backend,
+        cfg.run_name,
+        cfg.logging.output_dir,
+        project=cfg.logging.wandb_project,
+        offline=cfg.logging.wandb_offline,
+        config=cfg.to_dict(),
+        group=cfg.logging.wandb_group,
+        tags=cfg.logging.wandb_tags,
+        entity=cfg.logging.wandb_entity,
+    )
     bar = tqdm(total=iterations, disable=not cfg.logging.progress_bar, desc=cfg.run_name, unit="it")
 
     def state(iteration: int) -> dict:
@@ -158,8 +174,11 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
         metrics["time/frames"] = float(frames)
         log_metrics(logger, metrics, iteration)
         bar.update(1)
-        bar.set_postfix(frames=frames, ret=f"{metrics.get('train/episode_return', float('nan')):.1f}",
-                        fps=f"{metrics.get('time/fps', 0.0):.0f}")
+        bar.set_postfix(
+            frames=frames,
+            ret=f"{metrics.get('train/episode_return', float('nan')):.1f}",
+            fps=f"{metrics.get('time/fps', 0.0):.0f}",
+        )
         if iteration % cfg.logging.checkpoint_every == 0 or iteration == c.iterations:
             save_checkpoint(ckpt_dir / f"iter_{iteration:04d}.pt", state(iteration))
         if iteration % cfg.logging.checkpoint_every == 0 or offset + 1 == iterations:

@@ -44,21 +44,28 @@ import hydra
 import torch
 from omegaconf import DictConfig
 from tqdm import tqdm
+from utils_train import configure_torch, make_collector, make_env, make_objective, optimise
 
-from equievo.configs import (Config, ConfigError, check_task_overrides, finished_run, read_hydra_run, read_run,
-                             register_configs)
+from equievo.configs import (
+    Config,
+    ConfigError,
+    check_task_overrides,
+    finished_run,
+    read_hydra_run,
+    read_run,
+    register_configs,
+)
 from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
 from equievo.policy_loading import make_side_networks
-from equievo.tournament import fixed_design
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
+from equievo.tournament import fixed_design
 from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
 from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
-from utils_train import configure_torch, make_collector, make_env, make_objective, optimise
 
 log = logging.getLogger("equievo.train_sumo")
 
@@ -96,11 +103,14 @@ def check_task(cfg: Config) -> Config:
     if cfg.collector.kind != "local":  # the dense weight and the opponents are set on this process's env
         raise ConfigError(f"collector.kind: Ants Sumo collects locally, expected 'local', got {cfg.collector.kind!r}.")
     if cfg.logging.eval_every:  # train.py's periodic evaluation; Sumo's evaluation is its final match series
-        raise ConfigError(f"logging.eval_every: Ants Sumo evaluates by its final matches, expected 0, "
-                          f"got {cfg.logging.eval_every}.")
+        raise ConfigError(
+            f"logging.eval_every: Ants Sumo evaluates by its final matches, expected 0, got {cfg.logging.eval_every}."
+        )
     if cfg.logging.log_video:
-        raise ConfigError("logging.log_video: Ants Sumo films its matches with examples/tournament.py video=true, "
-                          "expected false, got true.")
+        raise ConfigError(
+            "logging.log_video: Ants Sumo films its matches with examples/tournament.py video=true, "
+            "expected false, got true."
+        )
     return cfg
 
 
@@ -137,7 +147,11 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     for method in methods:
         actor, critic = make_side_networks(cfg, method, env)
         loss_module, advantage, opts = make_objective(cfg, actor, critic)
-        for items, item in zip((actors, critics, losses, advantages, optimizers), (actor, critic, loss_module, advantage, opts)):
+        for items, item in zip(
+            (actors, critics, losses, advantages, optimizers),
+            (actor, critic, loss_module, advantage, opts),
+            strict=True,
+        ):
             items.append(item)
     opponents = [copy.deepcopy(actor) for actor in actors]
     for opponent in opponents:
@@ -148,7 +162,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
         for k in range(NUM_SIDES):
             actors[k].load_state_dict(checkpoint["actors"][k])
             critics[k].load_state_dict(checkpoint["critics"][k])
-            for opt, state in zip(optimizers[k], checkpoint["optimizers"][k]):
+            for opt, state in zip(optimizers[k], checkpoint["optimizers"][k], strict=True):
                 opt.load_state_dict(state)
         pool.load_state_dict(checkpoint["pool"])
         start_iteration, frames = checkpoint["iteration"], checkpoint["frames"]
@@ -158,8 +172,10 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
             pool.add(k, actors[k].state_dict(), 0)
     remaining = c.iterations - start_iteration
     if remaining < 0:  # 0: a finished checkpoint, only its final matches are (re)played
-        raise ValueError(f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
-                         f"expected at least that, got {c.iterations}.")
+        raise ValueError(
+            f"collector.iterations: the checkpoint is at iteration {start_iteration}, "
+            f"expected at least that, got {c.iterations}."
+        )
     iterations = min(remaining, cfg.chunk or remaining)  # this invocation's (chunk=N: at most N)
     per_episode = cfg.selfplay.opponent_draw == "episode"
     policy = SelfPlayPolicy(actors, opponents, [m.evolve for m in methods], pool=pool if per_episode else None)
@@ -169,10 +185,17 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     if checkpoint:
         set_rng_states(checkpoint["rng"])
         env.base_env.generator.set_state(checkpoint["env_rng"])
-    logger = make_logger(cfg.logging.backend, cfg.run_name, cfg.logging.output_dir,
-                         project=cfg.logging.wandb_project, offline=cfg.logging.wandb_offline,
-                         config=cfg.to_dict(), group=cfg.logging.wandb_group, tags=cfg.logging.wandb_tags,
-                         entity=cfg.logging.wandb_entity)
+    logger = make_logger(
+        cfg.logging.backend,
+        cfg.run_name,
+        cfg.logging.output_dir,
+        project=cfg.logging.wandb_project,
+        offline=cfg.logging.wandb_offline,
+        config=cfg.to_dict(),
+        group=cfg.logging.wandb_group,
+        tags=cfg.logging.wandb_tags,
+        entity=cfg.logging.wandb_entity,
+    )
     bar = tqdm(total=iterations, disable=not cfg.logging.progress_bar, desc=cfg.run_name, unit="it")
     drawn = [0, 0]
 
@@ -253,15 +276,25 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
 
     # ---- final deterministic matches: side 0 (agent 0) against side 1 ----------------
     eval_env = make_env(cfg, 2 * max(1, (cfg.logging.eval_episodes + 1) // 2), cfg.seed + 10_000, evolve)
-    result = play_matches(eval_env, fixed_design(actors[0], methods[0].evolve or not evolve),
-                          fixed_design(actors[1], methods[1].evolve or not evolve), cfg.logging.eval_episodes)
+    result = play_matches(
+        eval_env,
+        fixed_design(actors[0], methods[0].evolve or not evolve),
+        fixed_design(actors[1], methods[1].evolve or not evolve),
+        cfg.logging.eval_episodes,
+    )
     result.update(iteration=c.iterations, frames=frames, run=cfg.run_name, methods=[m.name for m in methods])
     log_metrics(logger, {f"eval/side0_{k}": result[k] for k in ("win_rate", "lose_rate", "draw_rate")}, c.iterations)
     atomic_write_text(run_dir / "eval.json", json.dumps(result, indent=2))  # last: the run is done
     eval_env.close()
     env.close()
-    log.info("side 0 (%s) vs side 1 (%s): win %.2f lose %.2f draw %.2f", methods[0].name, methods[1].name,
-             result["win_rate"], result["lose_rate"], result["draw_rate"])
+    log.info(
+        "side 0 (%s) vs side 1 (%s): win %.2f lose %.2f draw %.2f",
+        methods[0].name,
+        methods[1].name,
+        result["win_rate"],
+        result["lose_rate"],
+        result["draw_rate"],
+    )
     return {"metrics": metrics, "eval": result, "run_dir": str(run_dir)}
 
 

@@ -86,7 +86,6 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     return loss_sums, n_steps, skipped
 
 
-
 def evaluate_during_training(cfg: Config, actor, iteration: int) -> dict[str, float]:
     """The ``logging.eval_every`` evaluation: ``logging.eval_episodes`` deterministic episodes
     (:func:`equievo.evaluation.evaluate_policy`) on an env of their own seed, as
@@ -118,5 +117,9 @@ def log_episode_video(cfg: Config, logger, actor, step: int, fps: int = 30) -> N
         try:
             sink.log_video("eval/video", video, step=step, fps=fps)
         except Exception as error:  # a backend's optional video dependency (moviepy, ...) missing
-            log.warning("logging.log_video: %s could not log the video (%s: %s)", type(sink).__name__,
-                        type(error).__name__, error)
+            log.warning(
+                "logging.log_video: %s could not log the video (%s: %s)",
+                type(sink).__name__,
+                type(error).__name__,
+                error,
+            )

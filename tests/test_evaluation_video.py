@@ -16,9 +16,10 @@ STEPS = 8
 
 @pytest.fixture(scope="module")
 def env():
-    env = TransformedEnv(AntNavigation(batch_size=[1], morphology="atomic", max_control_steps=STEPS, seed=0,
-                                       num_threads=1),
-                         Compose(StructureStage(5), AttributeStage(1)))
+    env = TransformedEnv(
+        AntNavigation(batch_size=[1], morphology="atomic", max_control_steps=STEPS, seed=0, num_threads=1),
+        Compose(StructureStage(5), AttributeStage(1)),
+    )
     yield env
     env.close()
 
@@ -35,7 +36,7 @@ def test_each_design_step_is_held_for_hold_frames(env, hold):
     design_steps = 6  # 5 structure + 1 attribute
     assert len(frames) == design_steps * hold + STEPS
     for k in range(design_steps):  # runs of identical frames, one run per design step
-        run = frames[k * hold:(k + 1) * hold]
+        run = frames[k * hold : (k + 1) * hold]
         assert all(np.array_equal(run[0], f) for f in run)
     assert DESIGN_HOLD_FRAMES == 15  # the default: 0.5 s at save_video's 30 fps
 

@@ -43,7 +43,9 @@ def test_function_level_imports_are_only_the_listed_ones():
 
 def test_a_new_function_level_import_is_found(tmp_path):
     (tmp_path / "sub").mkdir()
-    (tmp_path / "sub" / "m.py").write_text("import os\n\n\nclass A:\n    def f(self):\n        from equievo import keys\n")
+    (tmp_path / "sub" / "m.py").write_text(
+        "import os\n\n\nclass A:\n    def f(self):\n        from equievo import keys\n"
+    )
     assert _function_imports(tmp_path) == {("sub/m.py", "equievo")}  # the module-level import is not one
 
 
@@ -51,7 +53,9 @@ def _run(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("package", ["equievo.modules", "equievo.objectives", "equievo.utils", "equievo.episode", "equievo.testing"])
+@pytest.mark.parametrize(
+    "package", ["equievo.modules", "equievo.objectives", "equievo.utils", "equievo.episode", "equievo.testing"]
+)
 def test_imports_without_mujoco(package):
     # sys.modules["mujoco"] = None makes every `import mujoco` raise ImportError, so this
     # fails if `package` (or anything it imports from equievo) needs MuJoCo.

@@ -7,10 +7,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, Transform, TransformedEnv
 
 from equievo import keys
-from equievo.episode import Stage
-from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.envs.tasks.sumo.outcome import Outcome
+from equievo.episode import Stage
 from equievo.matches import AgentPolicies, match_step_limit, play_matches, record_match
 from equievo.modules import make_actor
 
@@ -118,8 +118,10 @@ class StructureCountdown(Transform):
 
 def test_match_step_limit_counts_both_design_counters():
     td = TensorDict(
-        {keys.AGENT_STRUCTURE_STEPS_LEFT: torch.tensor([[3, 1], [0, 0]]),
-         keys.AGENT_ATTRIBUTE_STEPS_LEFT: torch.tensor([[1, 1], [2, 0]])},
+        {
+            keys.AGENT_STRUCTURE_STEPS_LEFT: torch.tensor([[3, 1], [0, 0]]),
+            keys.AGENT_ATTRIBUTE_STEPS_LEFT: torch.tensor([[1, 1], [2, 0]]),
+        },
         batch_size=[2, 2],
     )
     assert match_step_limit(td, 10) == 3 + 2 + 10 + 1

@@ -11,10 +11,10 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import TransformedEnv
 
 from equievo import keys
-from equievo.episode import Stage
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.envs.tasks.sumo.env import AntsSumo
 from equievo.envs.tasks.sumo.outcome import Outcome
-from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.episode import Stage
 from equievo.modules import make_actor
 from equievo.selfplay import OpponentPool, SelfPlayPolicy, control_only, learner_rows, side_batch, side_metrics
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
@@ -151,8 +151,12 @@ def test_policy_on_a_real_env_each_side_acts_with_its_own_weights():
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = env.rollout(3, policy)
         group = td[keys.AGENTS]
-        for rows, slot, module in ((slice(0, 2), 0, learners[0]), (slice(0, 2), 1, opponents[1]),
-                                   (slice(2, 4), 0, opponents[0]), (slice(2, 4), 1, learners[1])):
+        for rows, slot, module in (
+            (slice(0, 2), 0, learners[0]),
+            (slice(0, 2), 1, opponents[1]),
+            (slice(2, 4), 0, opponents[0]),
+            (slice(2, 4), 1, learners[1]),
+        ):
             ref = module(group[rows, :, slot].reshape(-1).clone())
             acted = group[rows, :, slot].reshape(-1)[keys.ACTION]
             torch.testing.assert_close(acted, ref[keys.ACTION], rtol=1e-5, atol=1e-5)  # float32, other batch size
@@ -167,7 +171,10 @@ def test_a_non_evolving_side_keeps_the_template_body_in_an_evolving_arena():
     base = AntsSumo(batch_size=[4], max_nodes=14, max_control_steps=4, seed=0, num_threads=1)  # the 13-node ant
     env = TransformedEnv(base, SumoAttributeStage())
     dims = base.graph_dims()
-    learners = [make_actor(method="equievo", attribute_dim=5, **dims), make_actor(method="plain", attribute_dim=5, **dims)]
+    learners = [
+        make_actor(method="equievo", attribute_dim=5, **dims),
+        make_actor(method="plain", attribute_dim=5, **dims),
+    ]
     with torch.no_grad():  # a wide attribute distribution, so an unzeroed action would visibly edit the body
         for actor in learners:
             actor.attribute_log_std.fill_(0.0)
@@ -211,7 +218,7 @@ def test_one_opponent_snapshot_per_episode_from_the_pool(design):
     policy = SelfPlayPolicy(learners, opponents, [False, False], pool=pool)
 
     drawn = []
-    for episode in range(2):
+    for _ in range(2):
         td = env.reset()
         assigned = None
         for t in range(3 + design):

@@ -21,12 +21,13 @@ from matplotlib.patches import Patch  # noqa: E402
 from equievo.analysis.curves import group_curve  # noqa: E402
 from equievo.analysis.grouping import RunGroup  # noqa: E402
 from equievo.analysis.names import AXIS_LABELS, metric_label, task_label  # noqa: E402
-from equievo.methods import METHOD_LABELS, METHOD_NAMES  # noqa: E402
 from equievo.analysis.runs import AXES, Axis  # noqa: E402
+from equievo.methods import METHOD_LABELS, METHOD_NAMES  # noqa: E402
 
 #: Fixed colours of the four methods (their other variants take the remaining ones).
-METHOD_COLORS = dict(zip((METHOD_LABELS[m] for m in METHOD_NAMES),
-                         ("tab:gray", "tab:blue", "tab:orange", "tab:red"), strict=True))
+METHOD_COLORS = dict(
+    zip((METHOD_LABELS[m] for m in METHOD_NAMES), ("tab:gray", "tab:blue", "tab:orange", "tab:red"), strict=True)
+)
 _OTHER_COLORS = ("tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 _STYLES = ("-", "--", ":", "-.")
 #: Formats every figure is written in.
@@ -40,7 +41,10 @@ def line_styles(labels: Sequence[str]) -> dict[str, tuple[str, str]]:
         if label in METHOD_COLORS:
             styles[label] = (METHOD_COLORS[label], "-")
         else:
-            styles[label] = (_OTHER_COLORS[k % len(_OTHER_COLORS)], _STYLES[(k // len(_OTHER_COLORS) + 1) % len(_STYLES)])
+            styles[label] = (
+                _OTHER_COLORS[k % len(_OTHER_COLORS)],
+                _STYLES[(k // len(_OTHER_COLORS) + 1) % len(_STYLES)],
+            )
             k += 1
     return styles
 
@@ -88,7 +92,7 @@ def plot_groups(
     rows = max(sum(g.task == t for g, _ in curves) for t in tasks)
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.2 * len(tasks), 3.6 + 0.22 * rows), squeeze=False)
     scale = 60.0 if axis == "wall" else 1.0
-    for ax, task in zip(axes[0], tasks):
+    for ax, task in zip(axes[0], tasks, strict=True):
         banded = False
         for group, (grid, mean, std, n) in curves:
             if group.task != task:
@@ -110,8 +114,11 @@ def plot_groups(
             handles.append(Patch(color="0.6", alpha=0.35, linewidth=0))
             labels.append("shaded: ± 1 sample std over seeds")
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, fontsize=8, frameon=False)
-    notes = [f"mean over seeds (n per line); smoothed: trailing mean of {window} iterations" if window > 1
-             else "mean over seeds (n per line)"]
+    notes = [
+        f"mean over seeds (n per line); smoothed: trailing mean of {window} iterations"
+        if window > 1
+        else "mean over seeds (n per line)"
+    ]
     fig.suptitle(f"{title}\n{notes[0]}" if title else notes[0], fontsize=10)
     fig.tight_layout()
     paths = output_paths(out)

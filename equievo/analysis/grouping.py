@@ -30,12 +30,28 @@ log = logging.getLogger(__name__)
 
 #: Keys never compared: the replicate index and settings of where or how fast a run
 #: computes (threads, device, output paths, checkpoint cadence, progress bar, logger).
-IGNORED_KEYS: frozenset[str] = frozenset({
-    "seed", "resume", "chunk", "device", "collector.device", "collector.num_threads", "collector.torch_threads",
-    "ppo.update_threads", "logging.output_dir", "logging.exp_name", "logging.checkpoint_every",
-    "logging.progress_bar", "logging.backend", "logging.wandb_project", "logging.wandb_offline",
-    "logging.wandb_group", "logging.wandb_tags", "logging.wandb_entity",
-})  # fmt: skip
+IGNORED_KEYS: frozenset[str] = frozenset(
+    {
+        "seed",
+        "resume",
+        "chunk",
+        "device",
+        "collector.device",
+        "collector.num_threads",
+        "collector.torch_threads",
+        "ppo.update_threads",
+        "logging.output_dir",
+        "logging.exp_name",
+        "logging.checkpoint_every",
+        "logging.progress_bar",
+        "logging.backend",
+        "logging.wandb_project",
+        "logging.wandb_offline",
+        "logging.wandb_group",
+        "logging.wandb_tags",
+        "logging.wandb_entity",
+    }
+)
 #: Keys shown through the method's or the task's display name, not as ``key=value``.
 NAMED_KEYS: frozenset[str] = frozenset({"task.name", "selfplay.opponent_method", "task.forward_reward_weight"})
 #: Tasks with two learning sides: their label always names the opponent.
@@ -71,7 +87,7 @@ class RunGroup:
         return f"{task_label(self.task)}: {self.label}"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def task_default(task: str, key: str) -> Any:
     """A task's default value of ``task.<key>`` (``None`` if the task is not known here)."""
     try:
@@ -105,10 +121,21 @@ def _labels(task: str, settings: Sequence[Mapping[str, Any]]) -> list[str]:
         classes.setdefault((s.get("preset"), s.get("method.name")), []).append(i)
     # A key shown as key=value varies inside some (preset, method) class: a key that only
     # follows the preset or the method (the preset's sizes, evolve) is said by those.
-    shown = [k for k in varying if k not in NAMED_KEYS and k != "preset" and not k.startswith("method.")
-             and any(len({_value_text(settings[i].get(k)) for i in members}) > 1 for members in classes.values())]
-    method_other = [k for k in varying if k.startswith("method.") and k != "method.name"
-                    and not k.startswith(("method.frame", "method.equi_", "method.jsmlp", "method.evolve"))]
+    shown = [
+        k
+        for k in varying
+        if k not in NAMED_KEYS
+        and k != "preset"
+        and not k.startswith("method.")
+        and any(len({_value_text(settings[i].get(k)) for i in members}) > 1 for members in classes.values())
+    ]
+    method_other = [
+        k
+        for k in varying
+        if k.startswith("method.")
+        and k != "method.name"
+        and not k.startswith(("method.frame", "method.equi_", "method.jsmlp", "method.evolve"))
+    ]
     forward_default = task_default(task, "forward_reward_weight")
     labels = []
     for s in settings:
@@ -144,8 +171,9 @@ def group_runs(runs: Sequence[Run]) -> list[RunGroup]:
         for run in members:
             by_settings.setdefault(tuple((k, _value_text(run.flat[k])) for k in keys), []).append(run)
         settings = [{k: found[0].flat[k] for k in keys} for found in by_settings.values()]
-        for label, shared, found in sorted(zip(_labels(task, settings), settings, by_settings.values()),
-                                           key=lambda item: item[0]):
+        for label, shared, found in sorted(
+            zip(_labels(task, settings), settings, by_settings.values(), strict=True), key=lambda item: item[0]
+        ):
             kept: dict[int, Run] = {}
             duplicates: dict[int, list[Run]] = {}
             for run in found:
@@ -154,8 +182,21 @@ def group_runs(runs: Sequence[Run]) -> list[RunGroup]:
                 else:
                     kept[run.seed] = run
             for seed, extra in duplicates.items():
-                log.warning("%s: seed %d appears %d times (%s); counted once, from %s", task_label(task), seed,
-                            len(extra) + 1, ", ".join(str(r.path) for r in extra), kept[seed].path)
-            groups.append(RunGroup(task, label, shared, tuple(kept[s] for s in sorted(kept)),
-                                   {s: tuple(v) for s, v in duplicates.items()}))
+                log.warning(
+                    "%s: seed %d appears %d times (%s); counted once, from %s",
+                    task_label(task),
+                    seed,
+                    len(extra) + 1,
+                    ", ".join(str(r.path) for r in extra),
+                    kept[seed].path,
+                )
+            groups.append(
+                RunGroup(
+                    task,
+                    label,
+                    shared,
+                    tuple(kept[s] for s in sorted(kept)),
+                    {s: tuple(v) for s, v in duplicates.items()},
+                )
+            )
     return groups

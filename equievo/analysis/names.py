@@ -10,42 +10,50 @@ from typing import Any
 from equievo.methods import FRAME_SUFFIXES, METHOD_LABELS
 
 #: ``task.name`` -> its name in figures and tables.
-TASK_NAMES: Mapping[str, str] = MappingProxyType({
-    "ant_navigation": "Ant Navigation",
-    "humanoid_navigation": "Humanoid Navigation",
-    "ants_sumo": "Ants Sumo",
-})  # fmt: skip
+TASK_NAMES: Mapping[str, str] = MappingProxyType(
+    {
+        "ant_navigation": "Ant Navigation",
+        "humanoid_navigation": "Humanoid Navigation",
+        "ants_sumo": "Ants Sumo",
+    }
+)
 
 #: Method switches (``method.<name>`` true) -> the suffix of the method's display name.
-SWITCH_SUFFIXES: Mapping[str, str] = MappingProxyType({
-    "equi_actor_only": " (equivariant actor only)",
-    "equi_critic_only": " (equivariant critic only)",
-    "jsmlp": "+JSMLP",
-})  # fmt: skip
+SWITCH_SUFFIXES: Mapping[str, str] = MappingProxyType(
+    {
+        "equi_actor_only": " (equivariant actor only)",
+        "equi_critic_only": " (equivariant critic only)",
+        "jsmlp": "+JSMLP",
+    }
+)
 
 #: Logged metric -> axis label.
-METRIC_LABELS: Mapping[str, str] = MappingProxyType({
-    "train/episode_return": "training episode return",
-    "train/episode_length": "training episode length (control steps)",
-    "train/goals_reached": "goals reached per training episode",
-    "train/reward_distance": "distance reward per training episode",
-    "train/reward_forward": "forward reward per training episode",
-    "train/reward_per_step": "reward per step",
-    "train/side0_return": "side-0 training episode return",
-    "train/side1_return": "side-1 training episode return",
-    "train/side0_win_rate": "side-0 win rate (training matches)",
-    "design/node_count": "nodes of the designed bodies",
-    "design/gear": "mean gear of the designed bodies",
-    "design/limb_length": "mean limb length of the designed bodies (m)",
-    "eval/return_mean": "deterministic evaluation return",
-})  # fmt: skip
+METRIC_LABELS: Mapping[str, str] = MappingProxyType(
+    {
+        "train/episode_return": "training episode return",
+        "train/episode_length": "training episode length (control steps)",
+        "train/goals_reached": "goals reached per training episode",
+        "train/reward_distance": "distance reward per training episode",
+        "train/reward_forward": "forward reward per training episode",
+        "train/reward_per_step": "reward per step",
+        "train/side0_return": "side-0 training episode return",
+        "train/side1_return": "side-1 training episode return",
+        "train/side0_win_rate": "side-0 win rate (training matches)",
+        "design/node_count": "nodes of the designed bodies",
+        "design/gear": "mean gear of the designed bodies",
+        "design/limb_length": "mean limb length of the designed bodies (m)",
+        "eval/return_mean": "deterministic evaluation return",
+    }
+)
 
 #: Curve axis -> its label.
-AXIS_LABELS: Mapping[str, str] = MappingProxyType({
-    "frames": "frames collected",
-    "wall": "training wall-clock time (collect + update), minutes",
-    "iteration": "iteration",
-})  # fmt: skip
+AXIS_LABELS: Mapping[str, str] = MappingProxyType(
+    {
+        "frames": "frames collected",
+        "wall": "training wall-clock time (collect + update), minutes",
+        "iteration": "iteration",
+    }
+)
 
 
 def task_label(task: str) -> str:

@@ -158,7 +158,7 @@ def run_series(run: Run, metric: str, axis: Axis = "frames") -> tuple[np.ndarray
             raise ValueError(f"run {run.path}: axis 'wall' needs {part_path}, which does not exist.")
         for step, value in read_series(part_path).items():
             seconds[step] = seconds.get(step, 0.0) + value
-    elapsed = dict(zip(sorted(seconds), np.cumsum([seconds[s] for s in sorted(seconds)])))
+    elapsed = dict(zip(sorted(seconds), np.cumsum([seconds[s] for s in sorted(seconds)]), strict=True))
     missing = [s for s in steps if s not in elapsed]
     if missing:
         raise ValueError(f"run {run.path}: {metric} has iterations {missing[:5]} without time/collect_s.")

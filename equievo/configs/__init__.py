@@ -39,7 +39,6 @@ from equievo.configs.schema import (
     PPOConfig,
     SelfPlayConfig,
 )
-from equievo.methods import METHODS
 from equievo.configs.task import (
     ATTRIBUTE_ONLY_TASKS,
     STARTS,
@@ -50,6 +49,7 @@ from equievo.configs.task import (
     NavigationConfig,
     TaskConfig,
 )
+from equievo.methods import METHODS
 
 __all__ = [
     "ATTRIBUTE_ONLY_TASKS",

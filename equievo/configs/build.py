@@ -149,15 +149,17 @@ def make_config(overrides: Sequence[str] = (), config_name: str = "train") -> Co
 #: Fields added after checkpoints were already being written, whose default differs from
 #: what those checkpoints ran with: a saved config that lacks one gets this value, so a
 #: run resumes (or evaluates) with the networks it was trained with.
-LEGACY_VALUES = MappingProxyType({
-    ("network", "parity"): "paper",
-    ("task", "freeze_first_child"): False,  # issue 18: the first-child rule, now on with the four-leg start
-    ("task", "mask_structure_choices"): True,  # issue 18: unmasked structure choices, as the paper's code
-    ("network", "plain_network"): "gnn",  # issue 18: method=plain is an MLP, as the paper's code
-    ("selfplay", "side_samples"): "half",  # issue 18: each sumo side learns from a whole batch
-    ("selfplay", "opponent_draw"): "iteration",  # issue 18: one opponent per episode, as the paper's code
-    ("ppo", "advantage_scope"): "minibatch",  # issue 18: advantages standardised over the batch, as the code
-})
+LEGACY_VALUES = MappingProxyType(
+    {
+        ("network", "parity"): "paper",
+        ("task", "freeze_first_child"): False,  # issue 18: the first-child rule, now on with the four-leg start
+        ("task", "mask_structure_choices"): True,  # issue 18: unmasked structure choices, as the paper's code
+        ("network", "plain_network"): "gnn",  # issue 18: method=plain is an MLP, as the paper's code
+        ("selfplay", "side_samples"): "half",  # issue 18: each sumo side learns from a whole batch
+        ("selfplay", "opponent_draw"): "iteration",  # issue 18: one opponent per episode, as the paper's code
+        ("ppo", "advantage_scope"): "minibatch",  # issue 18: advantages standardised over the batch, as the code
+    }
+)
 #: Fields that older checkpoints hold and the schema no longer has: dropped when read
 #: (``collector.device``, which the top-level ``device`` replaced).
 LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")})
@@ -165,20 +167,47 @@ LEGACY_REMOVED: frozenset[tuple[str, str]] = frozenset({("collector", "device")}
 #: groups, with that class's defaults: a saved config holds all of them, and a field its
 #: task does not take is dropped when it has this value (the task never read it) and
 #: refused otherwise (:func:`drop_other_task_fields`).
-LEGACY_TASK_DEFAULTS: Mapping[str, Any] = MappingProxyType({
-    "goal_distance": (3.0, 4.0), "goal_radius": 0.5, "success_reward": 1000.0, "distance_weight": 10.0,
-    "forward_reward_weight": 0.0, "healthy_z": (0.28, 0.8), "contact_cost_weight": 0.0, "contact_cost_max": 10.0,
-    "time_base": "control", "ctrl_range": None, "joint_damping": 1.0, "joint_armature": 1.0, "frozen_nodes": (),
-    "arena_radius": (2.5, 4.5), "win_reward": 2000.0, "lose_penalty": 2000.0, "draw_penalty": 1000.0,
-    "push_weight": 10.0, "move_weight": 10.0, "dense_anneal_iterations": 0,
-})
+LEGACY_TASK_DEFAULTS: Mapping[str, Any] = MappingProxyType(
+    {
+        "goal_distance": (3.0, 4.0),
+        "goal_radius": 0.5,
+        "success_reward": 1000.0,
+        "distance_weight": 10.0,
+        "forward_reward_weight": 0.0,
+        "healthy_z": (0.28, 0.8),
+        "contact_cost_weight": 0.0,
+        "contact_cost_max": 10.0,
+        "time_base": "control",
+        "ctrl_range": None,
+        "joint_damping": 1.0,
+        "joint_armature": 1.0,
+        "frozen_nodes": (),
+        "arena_radius": (2.5, 4.5),
+        "win_reward": 2000.0,
+        "lose_penalty": 2000.0,
+        "draw_penalty": 1000.0,
+        "push_weight": 10.0,
+        "move_weight": 10.0,
+        "dense_anneal_iterations": 0,
+    }
+)
 
 #: Top-level checkpoint keys each primary config's training script writes and resumes from.
 CHECKPOINT_KEYS = MappingProxyType(
     {
         "train": ("actor", "critic", "optimizers", "rng", "env_rng", "iteration", "frames", "config"),
-        "train_sumo": ("actors", "critics", "optimizers", "pool", "methods", "rng", "env_rng",
-                       "iteration", "frames", "config"),
+        "train_sumo": (
+            "actors",
+            "critics",
+            "optimizers",
+            "pool",
+            "methods",
+            "rng",
+            "env_rng",
+            "iteration",
+            "frames",
+            "config",
+        ),
     }
 )
 
@@ -207,9 +236,11 @@ def drop_other_task_fields(task: dict[str, Any]) -> dict[str, Any]:
         elif _same(value, LEGACY_TASK_DEFAULTS[field]):
             log.debug("task.%s: task %r does not take it; the saved default %r dropped", field, name, value)
         else:
-            raise ConfigError(f"task.{field}: the saved config's task {name!r} does not take it (its env never "
-                              f"read it), expected the old default {LEGACY_TASK_DEFAULTS[field]!r} or no value, "
-                              f"got {value!r}.")
+            raise ConfigError(
+                f"task.{field}: the saved config's task {name!r} does not take it (its env never "
+                f"read it), expected the old default {LEGACY_TASK_DEFAULTS[field]!r} or no value, "
+                f"got {value!r}."
+            )
     return out
 
 
@@ -281,8 +312,10 @@ def apply_overrides(node: DictConfig, overrides: Sequence[str]) -> DictConfig:
             raise ConfigError(f"{text!r}: a resumed run takes plain key=value overrides only.")
         check_group_fields([text])
         if key in GROUPS:
-            raise ConfigError(f"{key}: a resumed run keeps its task, method, preset and opponent; "
-                              f"set fields instead (e.g. collector.iterations=60), got {text!r}.")
+            raise ConfigError(
+                f"{key}: a resumed run keeps its task, method, preset and opponent; "
+                f"set fields instead (e.g. collector.iterations=60), got {text!r}."
+            )
         if key.startswith("task.") and key.count(".") >= 1:
             check_task_fields(node.task.name, [key.split(".")[1]])
         if OmegaConf.select(node, key, default=_MISSING) is _MISSING:
@@ -405,10 +438,17 @@ def check_same_run(saved: Config, wanted: Config, path: str | Path) -> None:
         if key in skip or old.get(key) == new.get(key):
             continue
         if any(key == f or key.startswith(f"{f}.") for f in IDENTITY_FIELDS):
-            raise ConfigError(f"{key}: {path} holds another run, expected {new.get(key)!r} (the command "
-                              f"line's), got {old.get(key)!r} (the checkpoint's).")
-        log.warning("%s: the checkpoint %s has %r, the command line %r; resuming with the checkpoint's",
-                    key, path, old.get(key), new.get(key))
+            raise ConfigError(
+                f"{key}: {path} holds another run, expected {new.get(key)!r} (the command "
+                f"line's), got {old.get(key)!r} (the checkpoint's)."
+            )
+        log.warning(
+            "%s: the checkpoint %s has %r, the command line %r; resuming with the checkpoint's",
+            key,
+            path,
+            old.get(key),
+            new.get(key),
+        )
 
 
 def auto_resume(cfg: Config, config_name: str = "train") -> tuple[Config, dict | None]:

@@ -26,20 +26,22 @@ from equievo.configs.fields import ConfigError
 #: Variant name -> the overrides it adds to ``task=<task> seed=<k> preset=<preset>``.
 #: The forward-reward weight 5 is the paper code's (paper §4.4, Fig. 9; docs/design.md §9;
 #: ``task.forward_reward_weight``).
-VARIANTS: Mapping[str, tuple[str, ...]] = MappingProxyType({
-    "plain": ("method=plain",),
-    "equi": ("method=equi",),
-    "evo": ("method=evo",),
-    "equievo": ("method=equievo",),
-    "evo_dn": ("method=evo", "method.frame=goal"),
-    "evo_hn": ("method=evo", "method.frame=heading"),
-    "equievo_actor": ("method=equievo", "method.equi_actor_only=true"),
-    "equievo_critic": ("method=equievo", "method.equi_critic_only=true"),
-    "equievo_jsmlp": ("method=equievo", "method.jsmlp=true"),
-    "evo_jsmlp": ("method=evo", "method.jsmlp=true"),
-    "equievo_forward": ("method=equievo", "task.forward_reward_weight=5.0"),
-    "evo_forward": ("method=evo", "task.forward_reward_weight=5.0"),
-})  # fmt: skip
+VARIANTS: Mapping[str, tuple[str, ...]] = MappingProxyType(
+    {
+        "plain": ("method=plain",),
+        "equi": ("method=equi",),
+        "evo": ("method=evo",),
+        "equievo": ("method=equievo",),
+        "evo_dn": ("method=evo", "method.frame=goal"),
+        "evo_hn": ("method=evo", "method.frame=heading"),
+        "equievo_actor": ("method=equievo", "method.equi_actor_only=true"),
+        "equievo_critic": ("method=equievo", "method.equi_critic_only=true"),
+        "equievo_jsmlp": ("method=equievo", "method.jsmlp=true"),
+        "evo_jsmlp": ("method=evo", "method.jsmlp=true"),
+        "equievo_forward": ("method=equievo", "task.forward_reward_weight=5.0"),
+        "evo_forward": ("method=evo", "task.forward_reward_weight=5.0"),
+    }
+)
 
 Metric = Literal["eval_return", "win_rate", "morphology"]
 Verdict = Literal["reproduced", "contradicted", "not at this budget"]
@@ -99,58 +101,119 @@ class Experiment:
         """``<root>/<preset>/<run name>``."""
         return Path(root) / (preset or self.preset) / self.run_name(variant, seed)
 
-    def overrides(self, variant: str, seed: int, preset: str | None = None, root: str | Path = DEFAULT_ROOT) -> list[str]:
+    def overrides(
+        self, variant: str, seed: int, preset: str | None = None, root: str | Path = DEFAULT_ROOT
+    ) -> list[str]:
         """The training script's overrides of one run (as one command line, without Hydra's
         ``variant`` group): what ``variant=<name>`` in the sweep amounts to."""
         if variant not in self.variants:
             raise ConfigError(f"variant: {variant!r} is not a variant of {self.name}, expected one of {self.variants}.")
-        return [f"task={self.task}", f"preset={preset or self.preset}", f"seed={seed}", *VARIANTS[variant],
-                f"logging.output_dir={Path(root) / (preset or self.preset)}",
-                f"logging.exp_name={self.run_name(variant, seed)}"]  # fmt: skip
+        return [
+            f"task={self.task}",
+            f"preset={preset or self.preset}",
+            f"seed={seed}",
+            *VARIANTS[variant],
+            f"logging.output_dir={Path(root) / (preset or self.preset)}",
+            f"logging.exp_name={self.run_name(variant, seed)}",
+        ]
 
 
 #: Name -> experiment, in the paper's order.
-EXPERIMENTS: Mapping[str, Experiment] = MappingProxyType({e.name: e for e in (
-    Experiment(
-        "fig4_ant_navigation", "Fig. 4a", "train", "ant_navigation", ("plain", "equi", "evo", "equievo"),
-        "On Ant Navigation EquiEvoAnt > EvoAnt > EquiAnt > Ant (cumulative reward).",
-        ("equievo", "evo", "equi", "plain"), "eval_return"),
-    Experiment(
-        "fig4_humanoid_navigation", "Fig. 4b", "train", "humanoid_navigation", ("plain", "equi", "evo", "equievo"),
-        "On Humanoid Navigation EquiEvo beats the others: EquiEvo > Equi > Humanoid > EvoHumanoid.",
-        ("equievo", "equi", "plain", "evo"), "eval_return"),
-    Experiment(
-        "fig5_ants_sumo", "Fig. 5", "train_sumo", "ants_sumo", ("plain", "equi", "evo", "equievo"),
-        "EquiEvoAnt wins the sumo tournament; subequivariance matters more than evolution alone "
-        "(EquiAnt > EvoAnt). Each method trains in self-play, then all play a cross-method tournament.",
-        ("equievo", "equi", "evo"), "win_rate"),
-    Experiment(
-        "fig7_frames", "Fig. 7", "train", "ant_navigation", ("equievo", "evo_dn", "evo_hn", "evo"),
-        "The learned LRF beats the hand-crafted frames (Evo+DN: goal direction, Evo+HN: heading, the "
-        "vectors treated as scalars); on Ant Navigation DN beats HN. Evo (no frame) for reference.",
-        ("equievo", "evo_dn", "evo_hn"), "eval_return"),
-    Experiment(
-        "fig8_equi_parts", "Fig. 8", "train", "ant_navigation", ("equievo", "equievo_actor", "equievo_critic", "evo"),
-        "EquiEvo drops when either network loses subequivariance, more so without the actor's: "
-        "EquiEvo > EquiActor > EquiCritic. Evo for reference.",
-        ("equievo", "equievo_actor", "equievo_critic"), "eval_return"),
-    Experiment(
-        "fig9_forward_reward", "Fig. 9", "train", "ant_navigation", ("equievo_forward", "evo_forward", "equievo"),
-        "With the forward reward added (weight 5), EquiEvoAnt still beats EvoAnt. EquiEvo without it "
-        "for reference (another reward: not ordered).",
-        ("equievo_forward", "evo_forward"), "eval_return"),
-    Experiment(
-        "jsmlp", "App. E.3, Fig. 12", "train", "ant_navigation", ("equievo", "equievo_jsmlp", "evo", "evo_jsmlp"),
-        "Removing the joint-specific MLP helps: EquiEvo without JSMLP > with JSMLP (and beats every "
-        "variant); Evo with and without JSMLP for reference.",
-        ("equievo", "equievo_jsmlp"), "eval_return"),
-    Experiment(
-        "fig10_morphology", "Figs. 10-11", "train", "ant_navigation", ("evo", "equievo", "equievo_forward"),
-        "EquiEvoAnt evolves a radially symmetric body, EvoAnt an asymmetric, incomplete one; with the "
-        "forward reward the body turns laterally symmetric (stronger front legs). Pictures of the bodies at "
-        "25/50/75/100% of training, seeds 0 and 1.",
-        (), "morphology", seeds=(0, 1)),
-)})  # fmt: skip
+EXPERIMENTS: Mapping[str, Experiment] = MappingProxyType(
+    {
+        e.name: e
+        for e in (
+            Experiment(
+                "fig4_ant_navigation",
+                "Fig. 4a",
+                "train",
+                "ant_navigation",
+                ("plain", "equi", "evo", "equievo"),
+                "On Ant Navigation EquiEvoAnt > EvoAnt > EquiAnt > Ant (cumulative reward).",
+                ("equievo", "evo", "equi", "plain"),
+                "eval_return",
+            ),
+            Experiment(
+                "fig4_humanoid_navigation",
+                "Fig. 4b",
+                "train",
+                "humanoid_navigation",
+                ("plain", "equi", "evo", "equievo"),
+                "On Humanoid Navigation EquiEvo beats the others: EquiEvo > Equi > Humanoid > EvoHumanoid.",
+                ("equievo", "equi", "plain", "evo"),
+                "eval_return",
+            ),
+            Experiment(
+                "fig5_ants_sumo",
+                "Fig. 5",
+                "train_sumo",
+                "ants_sumo",
+                ("plain", "equi", "evo", "equievo"),
+                "EquiEvoAnt wins the sumo tournament; subequivariance matters more than evolution alone "
+                "(EquiAnt > EvoAnt). Each method trains in self-play, then all play a cross-method tournament.",
+                ("equievo", "equi", "evo"),
+                "win_rate",
+            ),
+            Experiment(
+                "fig7_frames",
+                "Fig. 7",
+                "train",
+                "ant_navigation",
+                ("equievo", "evo_dn", "evo_hn", "evo"),
+                "The learned LRF beats the hand-crafted frames (Evo+DN: goal direction, Evo+HN: heading, the "
+                "vectors treated as scalars); on Ant Navigation DN beats HN. Evo (no frame) for reference.",
+                ("equievo", "evo_dn", "evo_hn"),
+                "eval_return",
+            ),
+            Experiment(
+                "fig8_equi_parts",
+                "Fig. 8",
+                "train",
+                "ant_navigation",
+                ("equievo", "equievo_actor", "equievo_critic", "evo"),
+                "EquiEvo drops when either network loses subequivariance, more so without the actor's: "
+                "EquiEvo > EquiActor > EquiCritic. Evo for reference.",
+                ("equievo", "equievo_actor", "equievo_critic"),
+                "eval_return",
+            ),
+            Experiment(
+                "fig9_forward_reward",
+                "Fig. 9",
+                "train",
+                "ant_navigation",
+                ("equievo_forward", "evo_forward", "equievo"),
+                "With the forward reward added (weight 5), EquiEvoAnt still beats EvoAnt. EquiEvo without it "
+                "for reference (another reward: not ordered).",
+                ("equievo_forward", "evo_forward"),
+                "eval_return",
+            ),
+            Experiment(
+                "jsmlp",
+                "App. E.3, Fig. 12",
+                "train",
+                "ant_navigation",
+                ("equievo", "equievo_jsmlp", "evo", "evo_jsmlp"),
+                "Removing the joint-specific MLP helps: EquiEvo without JSMLP > with JSMLP (and beats every "
+                "variant); Evo with and without JSMLP for reference.",
+                ("equievo", "equievo_jsmlp"),
+                "eval_return",
+            ),
+            Experiment(
+                "fig10_morphology",
+                "Figs. 10-11",
+                "train",
+                "ant_navigation",
+                ("evo", "equievo", "equievo_forward"),
+                "EquiEvoAnt evolves a radially symmetric body, EvoAnt an asymmetric, incomplete one; with the "
+                "forward reward the body turns laterally symmetric (stronger front legs). Pictures of the bodies at "
+                "25/50/75/100% of training, seeds 0 and 1.",
+                (),
+                "morphology",
+                seeds=(0, 1),
+            ),
+        )
+    }
+)
 
 
 def get_experiment(name: str) -> Experiment:
@@ -220,7 +283,7 @@ def verdict(summaries: Mapping[str, Summary], ordering: Sequence[str], seeds: in
     if min(counts.values()) < 2:
         return "not at this budget", "fewer than 2 seeds per variant: no error bar"
     pairs = []
-    for a, b in zip(ordering, ordering[1:]):
+    for a, b in zip(ordering, ordering[1:], strict=True):
         d, s = summaries[a].mean - summaries[b].mean, max(summaries[a].stderr, summaries[b].stderr)
         pairs.append((a, b, d, s))
     reversed_ = [p for p in pairs if p[2] < -p[3]]

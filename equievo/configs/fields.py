@@ -52,8 +52,7 @@ def setting(
     Returns:
         A ``dataclasses.field``.
     """
-    rules = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "length": length, "order": order,
-             "help": help}
+    rules = {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "length": length, "order": order, "help": help}
     return dataclasses.field(default=default, metadata={k: v for k, v in rules.items() if v is not None})
 
 

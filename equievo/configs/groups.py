@@ -14,7 +14,8 @@ is, in order (each layer overrides the one before, command-line ``key=value`` la
 ``task=``, ``preset=``, ``method=`` and ``opponent_method=`` pick options of these
 groups; ``variant=<name>`` applies one of the experiment variants
 (:data:`equievo.configs.experiments.VARIANTS`: a method and its switches, and the run name
-``<task>_<variant>_seed<seed>``), so a sweep over ``variant=`` is an experiment's grid; Hydra lists the valid options of an unknown one. The primary configs also set
+``<task>_<variant>_seed<seed>``), so a sweep over ``variant=`` is an experiment's grid; Hydra
+lists the valid options of an unknown one. The primary configs also set
 Hydra itself: no change of working directory, no ``outputs/`` or ``.hydra`` directory
 (``hydra.run.dir=.``, ``hydra.output_subdir=null``), logs to stdout only; runs write
 where ``logging.output_dir`` says, and so does a sweep's ``multirun.yaml``; ``--help``
@@ -36,7 +37,14 @@ from equievo.configs.experiments import VARIANTS
 from equievo.configs.fields import ConfigError
 from equievo.configs.help import hydra_help_template
 from equievo.configs.schema import PRESET_NAMES, Config
-from equievo.configs.task import TASK_CONFIGS, TASK_NAMES, AntsSumoConfig, HumanoidNavigationConfig, NavigationConfig
+from equievo.configs.task import (
+    TASK_CONFIGS,
+    TASK_NAMES,
+    AntsSumoConfig,
+    HumanoidNavigationConfig,
+    NavigationConfig,
+    TaskConfig,
+)
 from equievo.methods import METHOD_NAMES, METHODS
 
 #: The name of the schema node (the dataclass :class:`Config`) in the ConfigStore.
@@ -47,12 +55,14 @@ PRIMARY_CONFIGS: Mapping[str, str] = MappingProxyType({"train": "ant_navigation"
 #: nothing of Hydra's for a run (no outputs/<date>/, no .hydra/, no <job>.log); a
 #: ``--multirun`` sweep leaves only Hydra's record of it, ``multirun.yaml``, in
 #: ``logging.output_dir`` beside its runs.
-HYDRA_SETTINGS: Mapping[str, Any] = MappingProxyType({
-    "run": {"dir": "."},
-    "sweep": {"dir": "${logging.output_dir}", "subdir": "."},
-    "output_subdir": None,
-    "job": {"chdir": False},
-})
+HYDRA_SETTINGS: Mapping[str, Any] = MappingProxyType(
+    {
+        "run": {"dir": "."},
+        "sweep": {"dir": "${logging.output_dir}", "subdir": "."},
+        "output_subdir": None,
+        "job": {"chdir": False},
+    }
+)
 
 
 def schema_node(task: str | None = None) -> DictConfig:
@@ -88,15 +98,30 @@ def _humanoid_navigation() -> HumanoidNavigationConfig:
     # task.ctrl_range=null task.joint_damping=1 task.joint_armature=1 task.start=rest_pose
     # task.gear_scale=0.3 task.time_base=control (docs/design.md).
     return HumanoidNavigationConfig(
-        name="humanoid_navigation", structure_steps=0, attribute_steps=1,
-        initial_morphology="gym_humanoid", fixed_morphology="gym_humanoid",
-        attribute_mode="competevo", size_scale=0.3, gear_scale=0.15,
+        name="humanoid_navigation",
+        structure_steps=0,
+        attribute_steps=1,
+        initial_morphology="gym_humanoid",
+        fixed_morphology="gym_humanoid",
+        attribute_mode="competevo",
+        size_scale=0.3,
+        gear_scale=0.15,
         # equievo.envs.morphology.gym_humanoid's arm nodes, ctrl range, damping and armature (literals: the
         # configs import no env module; tests/envs/test_gym_humanoid.py checks they agree)
-        frozen_nodes=(13, 14, 16, 17), time_base="timestep", ctrl_range=0.4, joint_damping=5.0, joint_armature=0.01,
-        distance_weight=1.0, ctrl_cost_weight=0.1, survive_reward=5.0, forward_reward_weight=1.25,
-        contact_cost_weight=0.5e-6, contact_cost_max=10.0, healthy_z=(1.0, 2.0), start="paper_code_humanoid",
-    )  # fmt: skip
+        frozen_nodes=(13, 14, 16, 17),
+        time_base="timestep",
+        ctrl_range=0.4,
+        joint_damping=5.0,
+        joint_armature=0.01,
+        distance_weight=1.0,
+        ctrl_cost_weight=0.1,
+        survive_reward=5.0,
+        forward_reward_weight=1.25,
+        contact_cost_weight=0.5e-6,
+        contact_cost_max=10.0,
+        healthy_z=(1.0, 2.0),
+        start="paper_code_humanoid",
+    )
 
 
 def _ants_sumo() -> AntsSumoConfig:
@@ -107,21 +132,33 @@ def _ants_sumo() -> AntsSumoConfig:
     # configs' termination_epoch); hinge noise +-0.1 at the start (the env's default); torsos
     # dropped from z 1.5 (the code's init_pos; issue 18).
     return AntsSumoConfig(
-        name="ants_sumo", max_control_steps=500, structure_steps=0, attribute_steps=1,
-        initial_morphology="ant", fixed_morphology="ant", attribute_mode="competevo",
-        size_scale=0.5, gear_scale=0.4, ctrl_cost_weight=0.1, survive_reward=2.0,
-        init_noise=0.1, dense_anneal_iterations=1000, start="paper_code_sumo",
-    )  # fmt: skip
+        name="ants_sumo",
+        max_control_steps=500,
+        structure_steps=0,
+        attribute_steps=1,
+        initial_morphology="ant",
+        fixed_morphology="ant",
+        attribute_mode="competevo",
+        size_scale=0.5,
+        gear_scale=0.4,
+        ctrl_cost_weight=0.1,
+        survive_reward=2.0,
+        init_noise=0.1,
+        dense_anneal_iterations=1000,
+        start="paper_code_sumo",
+    )
 
 
 #: Task group: registry name -> the task's defaults (an instance of its class,
 #: ``equievo.configs.task.TASK_CONFIGS``). ``ants_sumo`` trains with
 #: ``examples/train_sumo.py`` (``examples/train.py task=ants_sumo`` hands over to it).
-TASKS: Mapping[str, Callable[[], TaskConfig]] = MappingProxyType({
-    "ant_navigation": _ant_navigation,
-    "humanoid_navigation": _humanoid_navigation,
-    "ants_sumo": _ants_sumo,
-})
+TASKS: Mapping[str, Callable[[], TaskConfig]] = MappingProxyType(
+    {
+        "ant_navigation": _ant_navigation,
+        "humanoid_navigation": _humanoid_navigation,
+        "ants_sumo": _ants_sumo,
+    }
+)
 
 _TINY_WIDTHS = (8, 8)
 
@@ -129,83 +166,89 @@ _TINY_WIDTHS = (8, 8)
 #: ``paper`` and ``standard`` keep the task's own episode length (1000 control steps for
 #: navigation, 500 for Ants Sumo: the paper's); ``quick`` and ``tiny`` shorten every
 #: task's episodes to fit their budgets and do not claim to reproduce the paper.
-PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType({
-    # Paper Table 2 (Ant: 500 iterations of 50,000 steps). 40 envs: T = 1250 >= 1000
-    # control + 6 design steps, so every env completes a whole episode in each batch.
-    # Iterations per task (PAPER_ITERATIONS): paper §4.2 and its code's max_epoch_num,
-    # 2000 for Humanoid Navigation, 500 otherwise.
-    "paper": {
-        "collector.num_envs": 40,
-        "collector.frames_per_batch": 50_000,
-        "collector.iterations": "${equievo_paper_iterations:${task.name}}",
-        "ppo.minibatch_size": 2048,
-        "ppo.epochs": 10,
-    },
-    # Between quick and paper: plain in at most 60 minutes on this project's 2-core machine
-    # (shared, so timings vary ~2.5x with the load). Measured with this preset itself
-    # (`method=plain preset=standard collector.iterations=2`): 9.0-12.6 s collect +
-    # 17.6-18.8 s update = 27-31 s per iteration, so 45 iterations = 23 min. The slowest
-    # rate seen (`method=plain preset=quick` under load 6: 1.26 ms per frame collect,
-    # 0.82 ms per sample and epoch update) gives 16,384 x (1.26 + 4 x 0.82) ms = 74 s per
-    # iteration, 45 x 74 s = 56 min: inside 60 either way. 737k frames (3% of the paper's
-    # 25M). T = 16,384 / 16 = 1024 >= 1000 control + 6 design steps: each batch holds one
-    # whole episode per env. EquiEvo's update costs ~5x plain's per sample today (quick:
-    # ~4.6 ms per sample and epoch), so it needs the speed work to fit in 2 hours.
-    "standard": {
-        "collector.num_envs": 16,
-        "collector.frames_per_batch": 16_384,
-        "collector.iterations": 45,
-        "ppo.minibatch_size": 2048,
-        "ppo.epochs": 4,
-        "ppo.lr_policy": 1e-4,
-        "logging.checkpoint_every": 5,
-        "logging.eval_episodes": 3,
-    },
-    # `make train` (EquiEvo) under 10 minutes on 2 CPU cores, venv install included.
-    # Measured on a fresh clone (2026-12-16, after the packed networks): 6
-    # iterations of this batch with 2 epochs took 96 s with the final evaluation, so the
-    # preset now runs 15 iterations of 4 epochs (61,440 frames; see docs/results.md for
-    # its measured wall time). Episodes of 200 control steps (T = 256 >= 200 + 6 design
-    # steps): a smoke-sized run, not a reproduction.
-    "quick": {
-        "collector.num_envs": 16,
-        "collector.frames_per_batch": 4096,
-        "collector.iterations": 15,
-        "ppo.minibatch_size": 512,
-        "ppo.epochs": 4,
-        "ppo.lr_policy": 1e-4,
-        "task.max_control_steps": 200,
-        "logging.checkpoint_every": 5,
-        "logging.eval_episodes": 3,
-    },
-    # Smoke tests: a few hundred frames, two iterations, small networks.
-    "tiny": {
-        "collector.num_envs": 2,
-        "collector.frames_per_batch": 64,
-        "collector.iterations": 2,
-        "ppo.minibatch_size": 32,
-        "ppo.epochs": 1,
-        "task.max_control_steps": 20,
-        "task.max_nodes": 20,  # the humanoid has 18 nodes
-        "network.structure_hidden": _TINY_WIDTHS,
-        "network.attribute_hidden": _TINY_WIDTHS,
-        "network.control_hidden": _TINY_WIDTHS,
-        "network.vector_channels": (4, 4),
-        "network.scalar_channels": _TINY_WIDTHS,
-        "network.value_hidden": _TINY_WIDTHS,
-        "network.value_mlp": (16,),
-        "logging.checkpoint_every": 1,
-        "logging.eval_episodes": 1,
-        "logging.progress_bar": False,
-    },
-})
+PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        # Paper Table 2 (Ant: 500 iterations of 50,000 steps). 40 envs: T = 1250 >= 1000
+        # control + 6 design steps, so every env completes a whole episode in each batch.
+        # Iterations per task (PAPER_ITERATIONS): paper §4.2 and its code's max_epoch_num,
+        # 2000 for Humanoid Navigation, 500 otherwise.
+        "paper": {
+            "collector.num_envs": 40,
+            "collector.frames_per_batch": 50_000,
+            "collector.iterations": "${equievo_paper_iterations:${task.name}}",
+            "ppo.minibatch_size": 2048,
+            "ppo.epochs": 10,
+        },
+        # Between quick and paper: plain in at most 60 minutes on this project's 2-core machine
+        # (shared, so timings vary ~2.5x with the load). Measured with this preset itself
+        # (`method=plain preset=standard collector.iterations=2`): 9.0-12.6 s collect +
+        # 17.6-18.8 s update = 27-31 s per iteration, so 45 iterations = 23 min. The slowest
+        # rate seen (`method=plain preset=quick` under load 6: 1.26 ms per frame collect,
+        # 0.82 ms per sample and epoch update) gives 16,384 x (1.26 + 4 x 0.82) ms = 74 s per
+        # iteration, 45 x 74 s = 56 min: inside 60 either way. 737k frames (3% of the paper's
+        # 25M). T = 16,384 / 16 = 1024 >= 1000 control + 6 design steps: each batch holds one
+        # whole episode per env. EquiEvo's update costs ~5x plain's per sample today (quick:
+        # ~4.6 ms per sample and epoch), so it needs the speed work to fit in 2 hours.
+        "standard": {
+            "collector.num_envs": 16,
+            "collector.frames_per_batch": 16_384,
+            "collector.iterations": 45,
+            "ppo.minibatch_size": 2048,
+            "ppo.epochs": 4,
+            "ppo.lr_policy": 1e-4,
+            "logging.checkpoint_every": 5,
+            "logging.eval_episodes": 3,
+        },
+        # `make train` (EquiEvo) under 10 minutes on 2 CPU cores, venv install included.
+        # Measured on a fresh clone (2026-12-16, after the packed networks): 6
+        # iterations of this batch with 2 epochs took 96 s with the final evaluation, so the
+        # preset now runs 15 iterations of 4 epochs (61,440 frames; see docs/results.md for
+        # its measured wall time). Episodes of 200 control steps (T = 256 >= 200 + 6 design
+        # steps): a smoke-sized run, not a reproduction.
+        "quick": {
+            "collector.num_envs": 16,
+            "collector.frames_per_batch": 4096,
+            "collector.iterations": 15,
+            "ppo.minibatch_size": 512,
+            "ppo.epochs": 4,
+            "ppo.lr_policy": 1e-4,
+            "task.max_control_steps": 200,
+            "logging.checkpoint_every": 5,
+            "logging.eval_episodes": 3,
+        },
+        # Smoke tests: a few hundred frames, two iterations, small networks.
+        "tiny": {
+            "collector.num_envs": 2,
+            "collector.frames_per_batch": 64,
+            "collector.iterations": 2,
+            "ppo.minibatch_size": 32,
+            "ppo.epochs": 1,
+            "task.max_control_steps": 20,
+            "task.max_nodes": 20,  # the humanoid has 18 nodes
+            "network.structure_hidden": _TINY_WIDTHS,
+            "network.attribute_hidden": _TINY_WIDTHS,
+            "network.control_hidden": _TINY_WIDTHS,
+            "network.vector_channels": (4, 4),
+            "network.scalar_channels": _TINY_WIDTHS,
+            "network.value_hidden": _TINY_WIDTHS,
+            "network.value_mlp": (16,),
+            "logging.checkpoint_every": 1,
+            "logging.eval_episodes": 1,
+            "logging.progress_bar": False,
+        },
+    }
+)
 
 
 #: Task -> iterations of the ``paper`` preset: paper §4.2 and the code's configs'
 #: ``max_epoch_num`` (Ant Navigation 500, Humanoid Navigation 2000; Ants Sumo 500).
-PAPER_ITERATIONS: Mapping[str, int] = MappingProxyType({
-    "ant_navigation": 500, "humanoid_navigation": 2000, "ants_sumo": 500,
-})
+PAPER_ITERATIONS: Mapping[str, int] = MappingProxyType(
+    {
+        "ant_navigation": 500,
+        "humanoid_navigation": 2000,
+        "ants_sumo": 500,
+    }
+)
 #: The OmegaConf resolver the ``paper`` preset's ``collector.iterations`` calls with ``task.name``.
 PAPER_ITERATIONS_RESOLVER = "equievo_paper_iterations"
 
@@ -217,8 +260,10 @@ def paper_iterations(task: str) -> int:
         ConfigError: naming ``task.name`` when the task has no entry.
     """
     if task not in PAPER_ITERATIONS:
-        raise ConfigError(f"task.name: the paper preset has no iteration count for {task!r}, "
-                          f"expected one of {sorted(PAPER_ITERATIONS)}.")
+        raise ConfigError(
+            f"task.name: the paper preset has no iteration count for {task!r}, "
+            f"expected one of {sorted(PAPER_ITERATIONS)}."
+        )
     return PAPER_ITERATIONS[task]
 
 
@@ -273,8 +318,10 @@ def variant_node(name: str, overrides: Sequence[str]) -> dict[str, Any]:
             raise ConfigError(f"variant {name}: {override.input_line!r}, expected a plain key=value override.")
         if "." not in key:
             if key not in VARIANT_GROUPS:
-                raise ConfigError(f"variant {name}: {key}= may not be set by a variant, expected one of "
-                                  f"{VARIANT_GROUPS} or a field, got {override.input_line!r}.")
+                raise ConfigError(
+                    f"variant {name}: {key}= may not be set by a variant, expected one of "
+                    f"{VARIANT_GROUPS} or a field, got {override.input_line!r}."
+                )
             defaults.append({f"override /{key}": value})
             continue
         *sections, field = key.split(".")

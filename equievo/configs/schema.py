@@ -48,8 +48,10 @@ class MethodConfig:
         if self.equi_actor_only and self.equi_critic_only:
             raise ConfigError("method.equi_actor_only and method.equi_critic_only: at most one may be true.")
         if self.frame == "none" and (self.equi_actor_only or self.equi_critic_only):
-            raise ConfigError(f"method.equi_actor_only / equi_critic_only need a frame, got method.frame='none' "
-                              f"(method {self.name!r}).")
+            raise ConfigError(
+                f"method.equi_actor_only / equi_critic_only need a frame, got method.frame='none' "
+                f"(method {self.name!r})."
+            )
 
     @property
     def actor_frame(self) -> str:
@@ -188,11 +190,15 @@ class CollectorConfig:
     def __post_init__(self) -> None:
         check_section(self, "collector")
         if self.frames_per_batch % self.num_envs:
-            raise ConfigError(f"collector.frames_per_batch: expected a positive multiple of collector.num_envs "
-                              f"({self.num_envs}), got {self.frames_per_batch}.")
+            raise ConfigError(
+                f"collector.frames_per_batch: expected a positive multiple of collector.num_envs "
+                f"({self.num_envs}), got {self.frames_per_batch}."
+            )
         if self.kind == "ray" and self.num_envs % self.workers:
-            raise ConfigError(f"collector.num_envs: collector.kind='ray' splits the envs over collector.workers "
-                              f"({self.workers}), expected a multiple of it, got {self.num_envs}.")
+            raise ConfigError(
+                f"collector.num_envs: collector.kind='ray' splits the envs over collector.workers "
+                f"({self.workers}), expected a multiple of it, got {self.num_envs}."
+            )
 
     @property
     def frames_per_env(self) -> int:
@@ -290,8 +296,9 @@ class LoggingConfig:
         names = [self.backend] if isinstance(self.backend, str) else list(self.backend)
         unknown = [n for n in names if n not in LOGGER_BACKENDS]
         if unknown or not all(isinstance(n, str) for n in names):
-            raise ConfigError(f"logging.backend: expected one of {list(LOGGER_BACKENDS)} or a list of them, "
-                              f"got {self.backend!r}.")
+            raise ConfigError(
+                f"logging.backend: expected one of {list(LOGGER_BACKENDS)} or a list of them, got {self.backend!r}."
+            )
         self.backend = ("csv", *dict.fromkeys(n for n in names if n != "csv"))
         check_section(self, "logging")
 
@@ -346,16 +353,22 @@ class Config:
         check_section(self, "")
         c, p, t, m = self.collector, self.ppo, self.task, self.method
         checks = [
-            (p.minibatch_size <= c.frames_per_batch,
-             f"ppo.minibatch_size: expected in [1, collector.frames_per_batch={c.frames_per_batch}], "
-             f"got {p.minibatch_size}."),
-            (t.root_max_children != 0 or t.initial_morphology != "atomic" or not m.evolve or t.structure_steps == 0,
-             "task.root_max_children: the atomic start (task.initial_morphology='atomic') can only grow "
-             "from its root, expected > 0 or None, got 0."),
-            (t.name not in TWO_PLAYER_TASKS or c.num_envs % 2 == 0,
-             f"collector.num_envs: task {t.name!r} splits the envs into two halves (one per learning side), "
-             f"expected an even number, got {c.num_envs}."),
-        ]  # fmt: skip
+            (
+                p.minibatch_size <= c.frames_per_batch,
+                f"ppo.minibatch_size: expected in [1, collector.frames_per_batch={c.frames_per_batch}], "
+                f"got {p.minibatch_size}.",
+            ),
+            (
+                t.root_max_children != 0 or t.initial_morphology != "atomic" or not m.evolve or t.structure_steps == 0,
+                "task.root_max_children: the atomic start (task.initial_morphology='atomic') can only grow "
+                "from its root, expected > 0 or None, got 0.",
+            ),
+            (
+                t.name not in TWO_PLAYER_TASKS or c.num_envs % 2 == 0,
+                f"collector.num_envs: task {t.name!r} splits the envs into two halves (one per learning side), "
+                f"expected an even number, got {c.num_envs}.",
+            ),
+        ]
         for ok, message in checks:
             if not ok:
                 raise ConfigError(message)

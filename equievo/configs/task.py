@@ -32,31 +32,35 @@ TWO_PLAYER_TASKS: frozenset[str] = frozenset({"ants_sumo"})
 #: ``paper_code``: the paper's code registers the root at z = 0.75 and does not reset the
 #: body after the design steps (no joint noise); ``transform2act``: z = 0.4 +- 0.1 and
 #: +-0.1 uniform noise on joint positions and velocities.
-STARTS: Mapping[str, Mapping[str, float]] = MappingProxyType({
-    "paper_code": MappingProxyType({"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}),
-    "transform2act": MappingProxyType({"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1}),
-    # Humanoid Navigation: the body standing on its rest pose (raised by the env's
-    # start_lift clearance), +-0.01 joint noise as gymnasium's humanoid reset.
-    "rest_pose": MappingProxyType({"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01}),
-    # Humanoid Navigation as the paper's code: the gym humanoid's torso registered at z 1.4
-    # (0.107 m above its rest height, so it drops onto its feet), no joint noise (the model
-    # rebuilt after the design step starts at qpos0).
-    "paper_code_humanoid": MappingProxyType({"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}),
-    # Ants Sumo as the paper's code: torsos registered at z 1.5 (1 m above the arena top),
-    # +-0.1 hinge noise (CompetEvo's reset).
-    "paper_code_sumo": MappingProxyType({"start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1}),
-})
+STARTS: Mapping[str, Mapping[str, float]] = MappingProxyType(
+    {
+        "paper_code": MappingProxyType({"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}),
+        "transform2act": MappingProxyType({"start_height": 0.4, "start_height_noise": 0.1, "init_noise": 0.1}),
+        # Humanoid Navigation: the body standing on its rest pose (raised by the env's
+        # start_lift clearance), +-0.01 joint noise as gymnasium's humanoid reset.
+        "rest_pose": MappingProxyType({"start_height": 0.0, "start_height_noise": 0.0, "init_noise": 0.01}),
+        # Humanoid Navigation as the paper's code: the gym humanoid's torso registered at z 1.4
+        # (0.107 m above its rest height, so it drops onto its feet), no joint noise (the model
+        # rebuilt after the design step starts at qpos0).
+        "paper_code_humanoid": MappingProxyType({"start_height": 1.4, "start_height_noise": 0.0, "init_noise": 0.0}),
+        # Ants Sumo as the paper's code: torsos registered at z 1.5 (1 m above the arena top),
+        # +-0.1 hinge noise (CompetEvo's reset).
+        "paper_code_sumo": MappingProxyType({"start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1}),
+    }
+)
 
 #: Task -> the attribute Gaussian's initial log standard deviation when
 #: ``network.attribute_log_std`` is ``None``. Ant Navigation: -2.3 (sigma 0.1, both reference
 #: codebases). Humanoid Navigation and Ants Sumo: the paper's code's DevPolicy samples the
 #: scales from ``N(mean, exp(scale_log_std) / 5)`` with ``scale_log_std: 0``
 #: (``custom/models/dev_actor.py``): sigma 0.2, log 0.2 = -1.609.
-TASK_ATTRIBUTE_LOG_STD: Mapping[str, float] = MappingProxyType({
-    "ant_navigation": -2.3,
-    "humanoid_navigation": math.log(0.2),
-    "ants_sumo": math.log(0.2),
-})
+TASK_ATTRIBUTE_LOG_STD: Mapping[str, float] = MappingProxyType(
+    {
+        "ant_navigation": -2.3,
+        "humanoid_navigation": math.log(0.2),
+        "ants_sumo": math.log(0.2),
+    }
+)
 
 
 @dataclasses.dataclass
@@ -122,8 +126,14 @@ class TaskConfig:
     #: The fields the task's env constructor takes, under the same names (the start
     #: fields resolved by :meth:`start_state`); a subclass extends it.
     ENV_FIELDS: ClassVar[tuple[str, ...]] = (
-        "max_nodes", "timestep", "frame_skip", "friction_cone", "max_control_steps", "start_height", "init_noise",
-    )  # fmt: skip
+        "max_nodes",
+        "timestep",
+        "frame_skip",
+        "friction_cone",
+        "max_control_steps",
+        "start_height",
+        "init_noise",
+    )
 
     name: str = setting("ant_navigation", choices=TASK_NAMES)
     max_nodes: int = setting(32, ge=1)
@@ -160,11 +170,12 @@ class TaskConfig:
         check_section(self, "task")
         expected = TASK_CONFIGS.get(self.name)
         if expected is not type(self):
-            raise ConfigError(f"task.name: task {self.name!r} takes {expected.__name__}, "
-                              f"got {type(self).__name__}.")
+            raise ConfigError(f"task.name: task {self.name!r} takes {expected.__name__}, got {type(self).__name__}.")
         if self.structure_steps != 0 and self.name in ATTRIBUTE_ONLY_TASKS:
-            raise ConfigError(f"task.structure_steps: task {self.name!r} evolves attributes only, expected 0, "
-                              f"got {self.structure_steps}.")
+            raise ConfigError(
+                f"task.structure_steps: task {self.name!r} evolves attributes only, expected 0, "
+                f"got {self.structure_steps}."
+            )
 
     def structure_rules(self) -> dict[str, int]:
         """The structure stage's limits: explicit fields win, ``None`` takes the start's rule."""
@@ -206,9 +217,17 @@ class NavigationConfig(TaskConfig):
     """
 
     ENV_FIELDS: ClassVar[tuple[str, ...]] = (
-        *TaskConfig.ENV_FIELDS, "start_height_noise", "goal_distance", "goal_radius", "success_reward",
-        "distance_weight", "ctrl_cost_weight", "survive_reward", "forward_reward_weight", "healthy_z",
-    )  # fmt: skip
+        *TaskConfig.ENV_FIELDS,
+        "start_height_noise",
+        "goal_distance",
+        "goal_radius",
+        "success_reward",
+        "distance_weight",
+        "ctrl_cost_weight",
+        "survive_reward",
+        "forward_reward_weight",
+        "healthy_z",
+    )
 
     goal_distance: tuple[float, ...] = setting((3.0, 4.0), ge=0, length=2, order="<=")
     goal_radius: float = setting(0.5, gt=0)
@@ -241,9 +260,14 @@ class HumanoidNavigationConfig(NavigationConfig):
     """
 
     ENV_FIELDS: ClassVar[tuple[str, ...]] = (
-        *NavigationConfig.ENV_FIELDS, "contact_cost_weight", "contact_cost_max", "time_base", "ctrl_range",
-        "joint_damping", "joint_armature",
-    )  # fmt: skip
+        *NavigationConfig.ENV_FIELDS,
+        "contact_cost_weight",
+        "contact_cost_max",
+        "time_base",
+        "ctrl_range",
+        "joint_damping",
+        "joint_armature",
+    )
 
     name: str = setting("humanoid_navigation", choices=TASK_NAMES)
     contact_cost_weight: float = setting(0.0, ge=0)
@@ -276,9 +300,14 @@ class AntsSumoConfig(TaskConfig):
     ENV_FIELDS: ClassVar[tuple[str, ...]] = (*TaskConfig.ENV_FIELDS, "arena_radius")
     #: The fields of the env's ``SumoRewardWeights``, under the same names.
     REWARD_FIELDS: ClassVar[tuple[str, ...]] = (
-        "win_reward", "lose_penalty", "draw_penalty", "ctrl_cost_weight", "push_weight", "move_weight",
+        "win_reward",
+        "lose_penalty",
+        "draw_penalty",
+        "ctrl_cost_weight",
+        "push_weight",
+        "move_weight",
         "survive_reward",
-    )  # fmt: skip
+    )
 
     name: str = setting("ants_sumo", choices=TASK_NAMES)
     arena_radius: tuple[float, ...] = setting((2.5, 4.5), gt=0, length=2, order="<=")
@@ -295,11 +324,13 @@ class AntsSumoConfig(TaskConfig):
 
 
 #: Task name -> its config class (``task=<name>`` picks it).
-TASK_CONFIGS: Mapping[str, type[TaskConfig]] = MappingProxyType({
-    "ant_navigation": NavigationConfig,
-    "humanoid_navigation": HumanoidNavigationConfig,
-    "ants_sumo": AntsSumoConfig,
-})
+TASK_CONFIGS: Mapping[str, type[TaskConfig]] = MappingProxyType(
+    {
+        "ant_navigation": NavigationConfig,
+        "humanoid_navigation": HumanoidNavigationConfig,
+        "ants_sumo": AntsSumoConfig,
+    }
+)
 
 
 def task_fields(name: str) -> tuple[str, ...]:

@@ -57,7 +57,9 @@ def __getattr__(name: str):
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'equievo.envs' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module if module.startswith("equievo.") else f"equievo.envs.{module}"), name)
+    value = getattr(
+        importlib.import_module(module if module.startswith("equievo.") else f"equievo.envs.{module}"), name
+    )
     globals()[name] = value
     return value
 

@@ -18,8 +18,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-from equievo.envs.morphology.tree import Morphology
 from equievo.envs.morphology.presets import preset
+from equievo.envs.morphology.tree import Morphology
 
 
 def resolve_morphologies(morphology, batch: int) -> list[Morphology]:

@@ -41,13 +41,13 @@ from types import MappingProxyType
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
 from tensordict.nn import (
     InteractionType,
     ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
     TensorDictModuleBase,
 )
+from tensordict.utils import NestedKey
 from torch import distributions as D
 from torch import nn
 
@@ -73,12 +73,20 @@ from equievo.modules.packed import PackedGraph
 NUM_STRUCTURE_CHOICES = 3  # no-op, add child, remove
 HINGES = 3
 #: Where :func:`heads.stage_distribution` reads each argument.
-DISTRIBUTION_KEYS: Mapping[str, NestedKey] = MappingProxyType({
-    "loc": keys.LOC, "scale": keys.SCALE, "actuator_mask": keys.ACTUATOR_MASK,
-    "logits": keys.STRUCTURE_LOGITS, "structure_mask": keys.STRUCTURE_MASK,
-    "attribute_loc": keys.ATTRIBUTE_LOC, "attribute_scale": keys.ATTRIBUTE_SCALE,
-    "attribute_mask": keys.ATTRIBUTE_MASK, "node_mask": keys.NODE_MASK, "stage": keys.STAGE,
-})  # fmt: skip
+DISTRIBUTION_KEYS: Mapping[str, NestedKey] = MappingProxyType(
+    {
+        "loc": keys.LOC,
+        "scale": keys.SCALE,
+        "actuator_mask": keys.ACTUATOR_MASK,
+        "logits": keys.STRUCTURE_LOGITS,
+        "structure_mask": keys.STRUCTURE_MASK,
+        "attribute_loc": keys.ATTRIBUTE_LOC,
+        "attribute_scale": keys.ATTRIBUTE_SCALE,
+        "attribute_mask": keys.ATTRIBUTE_MASK,
+        "node_mask": keys.NODE_MASK,
+        "stage": keys.STAGE,
+    }
+)
 #: The heads' log-probability keys, in the order of ``heads.STAGE_SAMPLE_KEYS``.
 HEAD_LOG_PROB_KEYS = (keys.STRUCTURE_LOG_PROB, keys.ATTRIBUTE_LOG_PROB, keys.CONTROL_LOG_PROB)
 
@@ -146,12 +154,24 @@ class StageHeads(TensorDictModuleBase):
         super().__init__()
         self.pseudo = pseudo
         self.in_keys = [
-            keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
-            keys.NODE_MASK, keys.PARENT, keys.STAGE, keys.STRUCTURE_MASK,
-        ]  # fmt: skip
+            keys.NODE_SCALARS,
+            keys.NODE_VECTORS,
+            keys.NODE_POSITIONS,
+            keys.GRAVITY,
+            keys.GOAL,
+            keys.NODE_MASK,
+            keys.PARENT,
+            keys.STAGE,
+            keys.STRUCTURE_MASK,
+        ]
         self.out_keys = [
-            keys.LOC, keys.SCALE, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE, keys.LRF,
-        ]  # fmt: skip
+            keys.LOC,
+            keys.SCALE,
+            keys.STRUCTURE_LOGITS,
+            keys.ATTRIBUTE_LOC,
+            keys.ATTRIBUTE_SCALE,
+            keys.LRF,
+        ]
         self.attribute_dim = attribute_dim
         self.trim_padding = trim_padding
         self.packed = packed
@@ -205,9 +225,13 @@ class StageHeads(TensorDictModuleBase):
             attr_loc = loc.new_zeros(b, num_nodes, 0)
             attr_scale = loc.new_ones(b, num_nodes, 0)
         return {
-            keys.LOC: loc, keys.SCALE: scale, keys.STRUCTURE_LOGITS: logits,
-            keys.ATTRIBUTE_LOC: attr_loc, keys.ATTRIBUTE_SCALE: attr_scale, keys.LRF: frame,
-        }  # fmt: skip
+            keys.LOC: loc,
+            keys.SCALE: scale,
+            keys.STRUCTURE_LOGITS: logits,
+            keys.ATTRIBUTE_LOC: attr_loc,
+            keys.ATTRIBUTE_SCALE: attr_scale,
+            keys.LRF: frame,
+        }
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Writes the distribution parameters and the frame, shaped like ``td``'s batch.
@@ -248,14 +272,20 @@ class StageHeads(TensorDictModuleBase):
         if self.trim_padding:
             sub = trim_padding(sub)
         outs = head(sub, num_nodes)
-        return tuple(full.index_copy(0, index, out) for full, out in zip(neutral, outs))
+        return tuple(full.index_copy(0, index, out) for full, out in zip(neutral, outs, strict=True))
 
     def _control_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
         graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask) if self.packed else None
         frame = self.frame(
-            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
-            inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
-        )  # fmt: skip
+            inputs.vectors,
+            inputs.scalars,
+            inputs.positions,
+            inputs.gravity,
+            inputs.parent,
+            inputs.node_mask,
+            inputs.goal,
+            graph=graph,
+        )
         if graph is None:
             control = self.control_gnn(node_features(inputs, frame, self.pseudo), inputs.parent, inputs.node_mask)
             return self._node_output(self.control_out, control, inputs.node_mask, num_nodes), frame
@@ -325,7 +355,10 @@ class StageActions(TensorDictModuleBase):
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Writes the clamped actions and the summed log-probability into ``td``."""
-        for sample_key, action_key in ((keys.ACTION_SAMPLE, keys.ACTION), (keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_ACTION)):
+        for sample_key, action_key in (
+            (keys.ACTION_SAMPLE, keys.ACTION),
+            (keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_ACTION),
+        ):
             sample = td.get(sample_key)
             td.set(action_key, sample.clamp(-1.0, 1.0) if self.clamp else sample)
         head_lps = [td.get(key, None) for key in HEAD_LOG_PROB_KEYS]
@@ -396,7 +429,9 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
                 raise
             return getattr(self.networks, name)
 
-    def get_dist(self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs) -> D.Distribution:
+    def get_dist(
+        self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs
+    ) -> D.Distribution:
         """The heads' composite distribution for ``tensordict`` (nothing is sampled).
 
         Args:
@@ -423,10 +458,10 @@ def _network_state_dict_keys(module, state_dict, prefix, local_metadata) -> None
     """``module.0.frame.*`` -> ``frame.*``: the actor's state is its networks' state."""
     inner = prefix + "module.0."
     for key in [k for k in state_dict if k.startswith(inner)]:
-        state_dict[prefix + key[len(inner):]] = state_dict.pop(key)
+        state_dict[prefix + key[len(inner) :]] = state_dict.pop(key)
 
 
 def _sequence_state_dict_keys(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs):
     """``frame.*`` -> ``module.0.frame.*`` before loading (keys already under ``module.`` are kept)."""
     for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(prefix + "module.")]:
-        state_dict[prefix + "module.0." + key[len(prefix):]] = state_dict.pop(key)
+        state_dict[prefix + "module.0." + key[len(prefix) :]] = state_dict.pop(key)

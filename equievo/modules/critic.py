@@ -18,9 +18,9 @@ from torch import nn
 from equievo import keys
 from equievo.modules.graph_conv import GraphConvNet
 from equievo.modules.inputs import NUM_STAGES, node_features, packed_node_features, read_graph
-from equievo.modules.pseudo import PseudoChannels
 from equievo.modules.normalizer import GraphObsNormalizer
 from equievo.modules.packed import PackedGraph
+from equievo.modules.pseudo import PseudoChannels
 from equievo.modules.subequivariant import make_mlp
 
 
@@ -58,9 +58,15 @@ class CoEvolutionCritic(TensorDictModuleBase):
         super().__init__()
         self.pseudo = pseudo
         self.in_keys = [
-            keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
-            keys.NODE_MASK, keys.PARENT, keys.STAGE,
-        ]  # fmt: skip
+            keys.NODE_SCALARS,
+            keys.NODE_VECTORS,
+            keys.NODE_POSITIONS,
+            keys.GRAVITY,
+            keys.GOAL,
+            keys.NODE_MASK,
+            keys.PARENT,
+            keys.STAGE,
+        ]
         self.out_keys = [keys.STATE_VALUE]
         self.frame = frame
         self.normalizer = normalizer
@@ -82,16 +88,20 @@ class CoEvolutionCritic(TensorDictModuleBase):
         inputs = read_graph(td, self.normalizer, trim=self.trim_padding)
         graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask) if self.packed else None
         frame = self.frame(
-            inputs.vectors, inputs.scalars, inputs.positions, inputs.gravity,
-            inputs.parent, inputs.node_mask, inputs.goal, graph=graph,
-        )  # fmt: skip
+            inputs.vectors,
+            inputs.scalars,
+            inputs.positions,
+            inputs.gravity,
+            inputs.parent,
+            inputs.node_mask,
+            inputs.goal,
+            graph=graph,
+        )
         if graph is None:
             root = self.gnn(node_features(inputs, frame, self.pseudo), inputs.parent, inputs.node_mask)[:, 0]
         else:
             plan = graph.plan(len(self.gnn.layers), "root" if self.prune else "all")
-            h = self.gnn.forward_packed(
-                packed_node_features(inputs, frame, graph, plan.input_rows, self.pseudo), plan
-            )
+            h = self.gnn.forward_packed(packed_node_features(inputs, frame, graph, plan.input_rows, self.pseudo), plan)
             root = graph.at_roots(h, plan.output_rows)
         value = self.mlp(root)
         td.set(keys.STATE_VALUE, value.reshape(*td.batch_size, 1))

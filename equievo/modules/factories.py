@@ -123,7 +123,8 @@ def _heading_channel(env, heading_channel: int | None) -> int:
         return list(names).index("heading")
     logger.warning(
         "frame='heading': no 'heading' vector channel found (env.vector_channel_names); "
-        "using the root's linear velocity channel %d as the heading", VELOCITY_CHANNEL
+        "using the root's linear velocity channel %d as the heading",
+        VELOCITY_CHANNEL,
     )
     return VELOCITY_CHANNEL
 
@@ -163,7 +164,9 @@ def make_pseudo_channels(
         else:
             logger.info(
                 "parity='physical': a %d-scalar, %d-vector graph is narrower than the observation layout "
-                "and no parities were given; every channel is taken as true", num_scalars, num_vectors
+                "and no parities were given; every channel is taken as true",
+                num_scalars,
+                num_vectors,
             )
             default_s, default_v = (1,) * num_scalars, (1,) * num_vectors
         scalar_parity = default_s if scalar_parity is None else scalar_parity
@@ -323,19 +326,37 @@ def make_actor(
     if _flat_mlp(method, name, plain_network, jsmlp):
         normalizer = _normalizer(dims, None) if normalize else None
         return FlatMLPActor(
-            dims["num_scalars"], dims["num_vectors"], dims["max_nodes"],
-            init_log_std=kwargs.get("init_log_std", 0.0), normalizer=normalizer, attribute_dim=dims["attribute_dim"],
-        )  # fmt: skip
+            dims["num_scalars"],
+            dims["num_vectors"],
+            dims["max_nodes"],
+            init_log_std=kwargs.get("init_log_std", 0.0),
+            normalizer=normalizer,
+            attribute_dim=dims["attribute_dim"],
+        )
     pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
-        name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
-        lrf_vector_channels, lrf_scalar_channels, lrf_layers, pseudo=_copy(pseudo),
-    )  # fmt: skip
+        name,
+        dims["num_scalars"],
+        dims["num_vectors"],
+        env,
+        heading_channel,
+        lrf_vector_channels,
+        lrf_scalar_channels,
+        lrf_layers,
+        pseudo=_copy(pseudo),
+    )
     normalizer = _normalizer(dims, pseudo) if normalize else None
     return CoEvolutionActor(
-        dims["num_scalars"], dims["num_vectors"], dims["attribute_dim"], dims["max_nodes"],
-        frame_module, jsmlp=jsmlp, normalizer=normalizer, pseudo=pseudo, **kwargs,
-    )  # fmt: skip
+        dims["num_scalars"],
+        dims["num_vectors"],
+        dims["attribute_dim"],
+        dims["max_nodes"],
+        frame_module,
+        jsmlp=jsmlp,
+        normalizer=normalizer,
+        pseudo=pseudo,
+        **kwargs,
+    )
 
 
 def make_critic(
@@ -391,9 +412,16 @@ def make_critic(
         return FlatMLPCritic(dims["num_scalars"], dims["num_vectors"], dims["max_nodes"], normalizer=normalizer)
     pseudo = _pseudo_for(name, parity, dims, scalar_parity, vector_parity)
     frame_module = make_frame(
-        name, dims["num_scalars"], dims["num_vectors"], env, heading_channel,
-        lrf_vector_channels, lrf_scalar_channels, lrf_layers, pseudo=_copy(pseudo),
-    )  # fmt: skip
+        name,
+        dims["num_scalars"],
+        dims["num_vectors"],
+        env,
+        heading_channel,
+        lrf_vector_channels,
+        lrf_scalar_channels,
+        lrf_layers,
+        pseudo=_copy(pseudo),
+    )
     normalizer = _normalizer(dims, pseudo) if normalize else None
     return CoEvolutionCritic(
         dims["num_scalars"], dims["num_vectors"], frame_module, normalizer=normalizer, pseudo=pseudo, **kwargs

@@ -19,8 +19,12 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import InteractionType, ProbabilisticTensorDictModule, ProbabilisticTensorDictSequential
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import (
+    InteractionType,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModuleBase,
+)
 from torch import nn
 
 from equievo import keys
@@ -46,9 +50,16 @@ VALUE_HIDDEN = (64, 64, 64)
 OUTPUT_INIT_SCALE = 0.1
 
 _IN_KEYS = [
-    keys.NODE_SCALARS, keys.NODE_VECTORS, keys.NODE_POSITIONS, keys.GRAVITY, keys.GOAL,
-    keys.NODE_MASK, keys.PARENT, keys.STAGE, keys.STRUCTURE_MASK,
-]  # fmt: skip
+    keys.NODE_SCALARS,
+    keys.NODE_VECTORS,
+    keys.NODE_POSITIONS,
+    keys.GRAVITY,
+    keys.GOAL,
+    keys.NODE_MASK,
+    keys.PARENT,
+    keys.STAGE,
+    keys.STRUCTURE_MASK,
+]
 
 
 def tanh_mlp(in_features: int, hidden: tuple[int, ...], out_features: int) -> nn.Sequential:
@@ -103,8 +114,13 @@ class FlatMLPHeads(TensorDictModuleBase):
         super().__init__()
         self.in_keys = list(_IN_KEYS)
         self.out_keys = [
-            keys.LOC, keys.SCALE, keys.STRUCTURE_LOGITS, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE, keys.LRF,
-        ]  # fmt: skip
+            keys.LOC,
+            keys.SCALE,
+            keys.STRUCTURE_LOGITS,
+            keys.ATTRIBUTE_LOC,
+            keys.ATTRIBUTE_SCALE,
+            keys.LRF,
+        ]
         self.max_nodes = max_nodes
         self.attribute_dim = int(attribute_dim)
         self.normalizer = normalizer
@@ -126,13 +142,15 @@ class FlatMLPHeads(TensorDictModuleBase):
         valid = torch.ones(b, n, NUM_STRUCTURE_CHOICES, dtype=torch.bool, device=x.device) if valid is None else valid
         logits = heads.masked_logits(x.new_zeros(b, n, NUM_STRUCTURE_CHOICES), valid & node_mask[..., None])
         out = {
-            keys.LOC: loc, keys.SCALE: self.control_log_std.exp().expand_as(loc), keys.STRUCTURE_LOGITS: logits,
+            keys.LOC: loc,
+            keys.SCALE: self.control_log_std.exp().expand_as(loc),
+            keys.STRUCTURE_LOGITS: logits,
             keys.ATTRIBUTE_LOC: x.new_zeros(b, n, self.attribute_dim),
             keys.ATTRIBUTE_SCALE: (
                 self.attribute_log_std.exp().expand(b, n, -1) if self.attribute_dim else x.new_ones(b, n, 0)
             ),
             keys.LRF: torch.eye(3, dtype=x.dtype, device=x.device).expand(b, 3, 3),
-        }  # fmt: skip
+        }
         for key, value in out.items():
             td.set(key, value.reshape(*td.batch_size, *value.shape[1:]))
         return td

@@ -44,7 +44,9 @@ class FlatMLPCritic(TensorDictModuleBase):
         flat = td.reshape(-1) if td.batch_dims != 1 else td
         x, node_mask = flat_features(flat, self.normalizer)
         if node_mask.shape[1] != self.max_nodes:
-            raise ValueError(f"{keys.NODE_MASK}: expected {self.max_nodes} node rows (max_nodes), got {node_mask.shape[1]}")
+            raise ValueError(
+                f"{keys.NODE_MASK}: expected {self.max_nodes} node rows (max_nodes), got {node_mask.shape[1]}"
+            )
         td.set(keys.STATE_VALUE, self.mlp(x).reshape(*td.batch_size, 1))
         return td
 

@@ -140,9 +140,7 @@ def orthonormal_frame(
     return torch.stack([e1, e2, e3], dim=-1)
 
 
-def fallback_vectors(
-    vectors: torch.Tensor, positions: torch.Tensor, node_mask: torch.Tensor
-) -> torch.Tensor:
+def fallback_vectors(vectors: torch.Tensor, positions: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
     """Equivariant fallback candidates: the root's input vectors and the node positions' sum.
 
     Args:
@@ -257,9 +255,12 @@ class LocalReferenceFrame(nn.Module):
         plan = graph.plan(len(self.gnn.layers), "root" if self.prune else "all")
         rows = plan.input_rows
         z, _ = self.gnn.forward_packed(
-            graph.pack(vectors, rows), graph.pack(scalars, rows), graph.pack(positions, rows),
-            graph.per_node(gravity, rows), plan,
-        )  # fmt: skip
+            graph.pack(vectors, rows),
+            graph.pack(scalars, rows),
+            graph.pack(positions, rows),
+            graph.per_node(gravity, rows),
+            plan,
+        )
         return graph.at_roots(z, plan.output_rows)
 
     def forward(

@@ -72,7 +72,9 @@ class GraphConvNet(nn.Module):
     ) -> None:
         super().__init__()
         widths = (in_features, *hidden)
-        self.layers = nn.ModuleList(GraphConvLayer(a, b, activation) for a, b in zip(widths[:-1], widths[1:]))
+        self.layers = nn.ModuleList(
+            GraphConvLayer(a, b, activation) for a, b in zip(widths[:-1], widths[1:], strict=True)
+        )
         self.out_features = widths[-1]
 
     def forward(self, h: torch.Tensor, parent: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
@@ -100,7 +102,7 @@ class GraphConvNet(nn.Module):
         """
         if len(plan.levels) != len(self.layers):
             raise ValueError(f"GraphConvNet: plan has {len(plan.levels)} levels, expected {len(self.layers)}")
-        for layer, level in zip(self.layers, plan.levels):
+        for layer, level in zip(self.layers, plan.levels, strict=True):
             h = layer.forward_packed(h, level)
         return h
 
@@ -133,7 +135,7 @@ class JSMLP(nn.Module):
         super().__init__()
         widths = (in_features, *hidden, out_features)
         self.weights = nn.ParameterList(
-            nn.Parameter(torch.randn(num_nodes, a, b) / a**0.5) for a, b in zip(widths[:-1], widths[1:])
+            nn.Parameter(torch.randn(num_nodes, a, b) / a**0.5) for a, b in zip(widths[:-1], widths[1:], strict=True)
         )
         self.biases = nn.ParameterList(nn.Parameter(torch.zeros(num_nodes, b)) for b in widths[1:])
         self.acts = nn.ModuleList(activation() for _ in hidden)
@@ -147,7 +149,7 @@ class JSMLP(nn.Module):
         Returns:
             ``[B, N, out_features]``.
         """
-        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = torch.einsum("bni,nio->bno", h, w) + b
             if k < len(self.acts):
                 h = self.acts[k](h)

@@ -52,6 +52,10 @@ def _entry_mask(mask: torch.Tensor | None, shape: torch.Size, name: str) -> torc
         raise ValueError(f"{name}: expected shape {list(shape)}, got {list(mask.shape)}") from None
 
 
+#: The default ``sample_shape`` of :meth:`MaskedNormal.sample`: one sample.
+_NO_SHAPE = torch.Size()
+
+
 class MaskedNormal(D.Distribution):
     """Diagonal Gaussian whose entries outside ``mask`` are fixed zeros.
 
@@ -111,12 +115,12 @@ class MaskedNormal(D.Distribution):
     def variance(self) -> torch.Tensor:
         return self._masked(self.scale.square())
 
-    def rsample(self, sample_shape: torch.Size = torch.Size()) -> torch.Tensor:
+    def rsample(self, sample_shape: torch.Size = _NO_SHAPE) -> torch.Tensor:
         shape = self._extended_shape(torch.Size(sample_shape))
         eps = torch.randn(shape, dtype=self.loc.dtype, device=self.loc.device)
         return self._masked(self.loc + self.scale * eps)
 
-    def sample(self, sample_shape: torch.Size = torch.Size()) -> torch.Tensor:
+    def sample(self, sample_shape: torch.Size = _NO_SHAPE) -> torch.Tensor:
         with torch.no_grad():
             return self.rsample(sample_shape)
 

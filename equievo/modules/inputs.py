@@ -4,7 +4,8 @@
 optionally trimmed to the rows that hold real nodes (``trim_padding``; real nodes come
 first, docs/design.md §1, so every network runs on ``[:, :n]`` and pads its outputs
 back with ``pad_nodes``); ``select_samples`` picks a subset of the batch (the actor
-runs each head on its own stage's samples only); ``node_features`` builds the invariant per-node input of the topological GNNs:
+runs each head on its own stage's samples only); ``node_features`` builds the invariant
+per-node input of the topological GNNs:
 the node scalars, the node vectors projected into a frame (Eq. 12) and flattened,
 and a one-hot of the stage.
 
@@ -59,9 +60,7 @@ GRAPH_KEYS: dict[str, NestedKey] = {
 }
 
 
-def read_graph(
-    td: TensorDictBase, normalizer: torch.nn.Module | None = None, trim: bool = False
-) -> GraphInputs:
+def read_graph(td: TensorDictBase, normalizer: torch.nn.Module | None = None, trim: bool = False) -> GraphInputs:
     """Reads, (optionally) trims and (optionally) normalises the graph observation.
 
     Args:
@@ -86,9 +85,7 @@ def read_graph(
         values[name] = value
     inputs = GraphInputs(**values)
     if inputs.vectors.ndim != 4 or inputs.vectors.shape[-2] != 3:
-        raise ValueError(
-            f"{keys.NODE_VECTORS!r}: expected [B, N, 3, C], got {list(inputs.vectors.shape)}"
-        )
+        raise ValueError(f"{keys.NODE_VECTORS!r}: expected [B, N, 3, C], got {list(inputs.vectors.shape)}")
     if trim:
         inputs = trim_padding(inputs)
     if normalizer is not None:
@@ -133,9 +130,12 @@ def trim_padding(inputs: GraphInputs) -> GraphInputs:
     if n == inputs.node_mask.shape[-1] or inputs.node_mask.shape[0] == 0:
         return inputs
     return inputs._replace(
-        scalars=inputs.scalars[:, :n], vectors=inputs.vectors[:, :n], positions=inputs.positions[:, :n],
-        parent=inputs.parent[:, :n], node_mask=inputs.node_mask[:, :n],
-    )  # fmt: skip
+        scalars=inputs.scalars[:, :n],
+        vectors=inputs.vectors[:, :n],
+        positions=inputs.positions[:, :n],
+        parent=inputs.parent[:, :n],
+        node_mask=inputs.node_mask[:, :n],
+    )
 
 
 def pad_nodes(x: torch.Tensor, num_nodes: int) -> torch.Tensor:

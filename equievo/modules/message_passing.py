@@ -390,6 +390,6 @@ class SubequivariantGNN(nn.Module):
         if len(plan.levels) != len(self.layers):
             raise ValueError(f"SubequivariantGNN: plan has {len(plan.levels)} levels, expected {len(self.layers)}")
         z, h = self.embed(z, h, g)
-        for layer, level in zip(self.layers, plan.levels):
+        for layer, level in zip(self.layers, plan.levels, strict=True):
             z, h, p, g = layer.forward_packed(z, h, p, g, level)
         return z, h

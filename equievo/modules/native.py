@@ -197,8 +197,10 @@ def _cpu_key() -> str:
 def _build() -> ctypes.CDLL | None:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
-        logger.warning("equievo.modules.native: no C compiler (cc/gcc) found; the per-edge products of Eq. 2 "
-                       "run as plain torch ops (same numbers, slower)")
+        logger.warning(
+            "equievo.modules.native: no C compiler (cc/gcc) found; the per-edge products of Eq. 2 "
+            "run as plain torch ops (same numbers, slower)"
+        )
         return None
     key = "\n".join((_SOURCE, " ".join(_FLAGS), " ".join(_LIBS), "compile, then link", compiler, _cpu_key()))
     digest = hashlib.sha256(key.encode()).hexdigest()[:16]
@@ -208,13 +210,19 @@ def _build() -> ctypes.CDLL | None:
         with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
             source, obj, target = Path(tmp) / "kernels.c", Path(tmp) / "kernels.o", Path(tmp) / "kernels.so"
             source.write_text(_SOURCE)
-            for command in ([compiler, *_FLAGS, "-c", str(source), "-o", str(obj)],
-                            [compiler, "-shared", str(obj), "-o", str(target), *_LIBS]):
+            for command in (
+                [compiler, *_FLAGS, "-c", str(source), "-o", str(obj)],
+                [compiler, "-shared", str(obj), "-o", str(target), *_LIBS],
+            ):
                 result = subprocess.run(command, capture_output=True, text=True, check=False)
                 if result.returncode != 0:
-                    logger.warning("equievo.modules.native: building the C kernels (%s) failed (exit %d): %s; "
-                                   "using plain torch ops", " ".join(command), result.returncode,
-                                   result.stderr.strip()[-500:])
+                    logger.warning(
+                        "equievo.modules.native: building the C kernels (%s) failed (exit %d): %s; "
+                        "using plain torch ops",
+                        " ".join(command),
+                        result.returncode,
+                        result.stderr.strip()[-500:],
+                    )
                     return None
             os.replace(target, path)
         logger.info("equievo.modules.native: built %s", path)
@@ -291,8 +299,9 @@ def _run(fn, n: int, pointers: list[tuple[int, int]], *sizes: int) -> None:
     bounds = [n * t // threads for t in range(threads + 1)]
     futures = [
         _pool.submit(fn, *((addr + lo * row if addr else None) for addr, row in pointers), hi - lo, *sizes)
-        for lo, hi in itertools.pairwise(bounds) if hi > lo
-    ]  # fmt: skip
+        for lo, hi in itertools.pairwise(bounds)
+        if hi > lo
+    ]
     for future in futures:
         future.result()
 
@@ -323,10 +332,16 @@ def gram_slog(basis: torch.Tensor, with_slope: bool) -> tuple[torch.Tensor, torc
     out = basis.new_empty(n, nt)
     slope = basis.new_empty(n, nt) if with_slope else None
     item = basis.element_size()
-    _run(getattr(lib, f"gram_slog_{_suffix(basis)}"), n, [
-        (basis.data_ptr(), 3 * k * item), (out.data_ptr(), nt * item),
-        (slope.data_ptr() if slope is not None else 0, nt * item),
-    ], k)  # fmt: skip
+    _run(
+        getattr(lib, f"gram_slog_{_suffix(basis)}"),
+        n,
+        [
+            (basis.data_ptr(), 3 * k * item),
+            (out.data_ptr(), nt * item),
+            (slope.data_ptr() if slope is not None else 0, nt * item),
+        ],
+        k,
+    )
     return out, slope
 
 
@@ -349,10 +364,17 @@ def gram_slog_backward(basis: torch.Tensor, grad: torch.Tensor, slope: torch.Ten
     basis, grad, slope = basis.contiguous(), grad.contiguous(), slope.contiguous()
     out = torch.empty_like(basis)
     item = basis.element_size()
-    _run(getattr(lib, f"gram_slog_backward_{_suffix(basis)}"), basis.shape[0], [
-        (basis.data_ptr(), 3 * k * item), (grad.data_ptr(), nt * item), (slope.data_ptr(), nt * item),
-        (out.data_ptr(), 3 * k * item),
-    ], k)  # fmt: skip
+    _run(
+        getattr(lib, f"gram_slog_backward_{_suffix(basis)}"),
+        basis.shape[0],
+        [
+            (basis.data_ptr(), 3 * k * item),
+            (grad.data_ptr(), nt * item),
+            (slope.data_ptr(), nt * item),
+            (out.data_ptr(), 3 * k * item),
+        ],
+        k,
+    )
     return out
 
 
@@ -370,8 +392,13 @@ def basis_outer(basis: torch.Tensor, grad: torch.Tensor) -> torch.Tensor | None:
     (n, _, k), m = basis.shape, grad.shape[-1]
     out = basis.new_empty(n, k, m)
     item = basis.element_size()
-    _run(getattr(lib, f"basis_outer_{_suffix(basis)}"), n,
-         [(basis.data_ptr(), 3 * k * item), (grad.data_ptr(), 3 * m * item), (out.data_ptr(), k * m * item)], k, m)
+    _run(
+        getattr(lib, f"basis_outer_{_suffix(basis)}"),
+        n,
+        [(basis.data_ptr(), 3 * k * item), (grad.data_ptr(), 3 * m * item), (out.data_ptr(), k * m * item)],
+        k,
+        m,
+    )
     return out
 
 
@@ -398,8 +425,13 @@ def basis_apply(basis: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None
     basis, coeff = basis.contiguous(), coeff.contiguous()
     out = basis.new_empty(n, 3, m)
     item = basis.element_size()
-    _run(getattr(lib, f"basis_apply_{_suffix(basis)}"), n,
-         [(basis.data_ptr(), 3 * k * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * m * item)], k, m)
+    _run(
+        getattr(lib, f"basis_apply_{_suffix(basis)}"),
+        n,
+        [(basis.data_ptr(), 3 * k * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * m * item)],
+        k,
+        m,
+    )
     return out
 
 
@@ -415,6 +447,11 @@ def basis_grad(grad: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None:
     grad, coeff = grad.contiguous(), coeff.contiguous()
     out = grad.new_empty(n, 3, k)
     item = grad.element_size()
-    _run(getattr(lib, f"basis_grad_{_suffix(grad)}"), n,
-         [(grad.data_ptr(), 3 * m * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * k * item)], k, m)
+    _run(
+        getattr(lib, f"basis_grad_{_suffix(grad)}"),
+        n,
+        [(grad.data_ptr(), 3 * m * item), (coeff.data_ptr(), k * m * item), (out.data_ptr(), 3 * k * item)],
+        k,
+        m,
+    )
     return out

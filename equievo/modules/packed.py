@@ -194,10 +194,15 @@ class PackedGraph:
             k_in, k_out = num_layers - layer, num_layers - layer - 1
             used = within[k_out].index_select(0, dst)
             s, d = src[used], dst[used]
-            levels.append(GraphLevel(
-                local[k_in].index_select(0, rows[k_out]), local[k_in].index_select(0, s),
-                local[k_out].index_select(0, d), local[k_in].index_select(0, d), rows[k_out].numel(),
-            ))  # fmt: skip
+            levels.append(
+                GraphLevel(
+                    local[k_in].index_select(0, rows[k_out]),
+                    local[k_in].index_select(0, s),
+                    local[k_out].index_select(0, d),
+                    local[k_in].index_select(0, d),
+                    rows[k_out].numel(),
+                )
+            )
         return GraphPlan(rows[num_layers], tuple(levels), rows[0])
 
 

@@ -243,9 +243,7 @@ class SubequivariantFunction(nn.Module):
         self.register_buffer("_sym_index", sym_index, persistent=False)
         self.register_buffer("_diag_scale", sym_scale, persistent=False)
         self.num_gram = triu.numel()
-        self.mlp = make_mlp(
-            self.num_gram + in_scalars, hidden, width * out_vectors + out_scalars, activation
-        )
+        self.mlp = make_mlp(self.num_gram + in_scalars, hidden, width * out_vectors + out_scalars, activation)
         # Coefficients start at ~1/width so the output vectors start at the scale of one
         # input vector (a sum of ``width`` terms); keeps stacked layers well conditioned.
         last = self.mlp[-1]
@@ -333,9 +331,7 @@ class SubequivariantFunction(nn.Module):
         scalars = nn.functional.linear(x, last.weight[split:], last.bias[split:])
         return coeff.unflatten(-1, (self.basis_width, self.out_vectors)), scalars
 
-    def forward(
-        self, z: torch.Tensor, h: torch.Tensor, g: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, z: torch.Tensor, h: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Applies Eq. 2.
 
         Args:

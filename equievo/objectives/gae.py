@@ -71,8 +71,9 @@ class ReusedValueGAE(GAE):
             data = self._sanitize_next_obs_nan(data, in_keys)
             same = next_equals_root(data, in_keys)
         if same is None:
-            return super()._call_value_nets(data, params, next_params, single_call, value_key, detach_next,
-                                            vmap_randomness, value_net=value_net)
+            return super()._call_value_nets(
+                data, params, next_params, single_call, value_key, detach_next, vmap_randomness, value_net=value_net
+            )
         value = value_net(data.select(*in_keys, strict=False)).get(value_key)
         time, steps = data.ndim - 1, data.shape[-1] - 1
         need = torch.cat([~same, same.new_ones(*same.shape[:-1], 1)], dim=-1)  # [*B, T]

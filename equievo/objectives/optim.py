@@ -144,9 +144,7 @@ def ppo_update(
         ValueError: if ``names`` and ``optimizers`` differ in length.
     """
     if len(names) != len(optimizers):
-        raise ValueError(
-            f"names: expected one name per optimiser ({len(optimizers)}), got {list(names)}."
-        )
+        raise ValueError(f"names: expected one name per optimiser ({len(optimizers)}), got {list(names)}.")
     if critic_thread:
         for opt in optimizers:
             opt.zero_grad(set_to_none=True)
@@ -174,7 +172,7 @@ def ppo_update(
     for opt in optimizers:
         opt.zero_grad(set_to_none=True)
     loss_td = loss_td.detach()
-    for name, norm in zip(names, norms):
+    for name, norm in zip(names, norms, strict=True):
         loss_td.set(f"grad_norm_{name}", norm.detach().to(torch.float32))
     return loss_td, applied
 

@@ -42,8 +42,7 @@ def _entropy_coef_table(
         unknown = set(entropy_coef) - set(STAGE_NAMES)
         if unknown:
             raise ValueError(
-                f"entropy_coef: unknown stage name(s) {sorted(unknown)}; "
-                f"expected a subset of {list(STAGE_NAMES)}."
+                f"entropy_coef: unknown stage name(s) {sorted(unknown)}; expected a subset of {list(STAGE_NAMES)}."
             )
         values = [float(entropy_coef.get(name, 0.0)) for name in STAGE_NAMES]
     elif isinstance(entropy_coef, (int, float)):
@@ -52,8 +51,7 @@ def _entropy_coef_table(
         values = [float(v) for v in entropy_coef]
         if len(values) != len(STAGE_NAMES):
             raise ValueError(
-                f"entropy_coef: expected one value per stage {list(STAGE_NAMES)}, "
-                f"got {len(values)} values."
+                f"entropy_coef: expected one value per stage {list(STAGE_NAMES)}, got {len(values)} values."
             )
     return torch.tensor(values, dtype=torch.float32)
 
@@ -167,9 +165,7 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
         if not clip_epsilon > 0:
             raise ValueError(f"clip_epsilon: expected > 0, got {clip_epsilon}.")
         if loss_critic_type not in ("l2", "smooth_l1"):
-            raise ValueError(
-                f"loss_critic_type: expected 'l2' or 'smooth_l1', got {loss_critic_type!r}."
-            )
+            raise ValueError(f"loss_critic_type: expected 'l2' or 'smooth_l1', got {loss_critic_type!r}.")
         if clip_value is not None and not clip_value > 0:
             raise ValueError(f"clip_value: expected > 0 or None, got {clip_value}.")
         table = _entropy_coef_table(entropy_coef)
@@ -238,9 +234,7 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
             The loss itself; the estimator is ``self.value_estimator``.
         """
         if value_type not in (None, ValueEstimators.GAE):
-            raise NotImplementedError(
-                f"value_type: only ValueEstimators.GAE is supported, got {value_type}."
-            )
+            raise NotImplementedError(f"value_type: only ValueEstimators.GAE is supported, got {value_type}.")
         hyperparams.pop("device", None)  # LossModule.value_estimator passes it; GAE follows the critic
         tk = self.tensor_keys
         self._value_estimator = make_advantage_module(
@@ -260,9 +254,13 @@ class CoEvolutionPPOLoss(ClipPPOLoss):
         if estimator is not None:
             tk = self.tensor_keys
             estimator.set_keys(
-                advantage=tk.advantage, value_target=tk.value_target, value=tk.value,
-                reward=tk.reward, done=tk.done, terminated=tk.terminated,
-            )  # fmt: skip
+                advantage=tk.advantage,
+                value_target=tk.value_target,
+                value=tk.value,
+                reward=tk.reward,
+                done=tk.done,
+                terminated=tk.terminated,
+            )
 
     def _checked(self, tensordict: TensorDictBase, name: str, key: NestedKey, trailing_one: bool) -> torch.Tensor:
         """Reads ``key`` (the ``name`` key) from a flat batch, checking its shape."""

@@ -37,9 +37,9 @@ import torch
 from tensordict import TensorDict
 
 from equievo import keys
-from equievo.envs.scene.builder import AgentIndex, SceneOptions, compile_scene
-from equievo.envs.morphology.tree import Hinge, Morphology, Node
 from equievo.envs.morphology.observation import BodyState, graph_observation
+from equievo.envs.morphology.tree import Hinge, Morphology, Node
+from equievo.envs.scene.builder import AgentIndex, SceneOptions, compile_scene
 from equievo.episode import Stage
 
 BODY_MIRROR = np.diag([1.0, -1.0, 1.0])
@@ -276,6 +276,11 @@ def mirrored_observations(
 
 
 __all__ = [
-    "BODY_MIRROR", "body_state_of", "mirror_morphology", "mirror_state", "mirrored_observations",
-    "scene_observation", "vertical_mirror",
+    "BODY_MIRROR",
+    "body_state_of",
+    "mirror_morphology",
+    "mirror_state",
+    "mirrored_observations",
+    "scene_observation",
+    "vertical_mirror",
 ]

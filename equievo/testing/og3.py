@@ -242,7 +242,11 @@ def _as_tuple(x) -> tuple:
 
 def max_abs_difference(a, b) -> float:
     """Largest absolute difference between two outputs (tensor, tuple or TensorDict)."""
-    diffs = [(x.double() - y.double()).abs().max().item() for x, y in zip(_as_tuple(a), _as_tuple(b)) if x.numel()]
+    diffs = [
+        (x.double() - y.double()).abs().max().item()
+        for x, y in zip(_as_tuple(a), _as_tuple(b), strict=True)
+        if x.numel()
+    ]
     return max(diffs) if diffs else 0.0
 
 
@@ -302,8 +306,9 @@ def assert_equivariant(
     Raises:
         AssertionError: if it exceeds ``atol``.
     """
+
     def transform(xs, axes):
-        return tuple(x if a is None else rotate(x, rotation.to(x.dtype), a) for x, a in zip(xs, axes))
+        return tuple(x if a is None else rotate(x, rotation.to(x.dtype), a) for x, a in zip(xs, axes, strict=True))
 
     ref = transform(_as_tuple(fn(*inputs)), output_axes)
     out = _as_tuple(fn(*transform(inputs, input_axes)))

@@ -37,9 +37,9 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from equievo import keys
-from equievo.envs.scene.builder import compile_scene
-from equievo.envs.morphology.tree import Morphology, stack_morphologies
 from equievo.envs.morphology.presets import preset
+from equievo.envs.morphology.tree import Morphology, stack_morphologies
+from equievo.envs.scene.builder import compile_scene
 from equievo.episode import Stage, stage_from_counters
 
 

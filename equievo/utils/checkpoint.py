@@ -38,6 +38,7 @@ from equievo.utils.atomic import atomic_write_bytes
 
 logger = logging.getLogger(__name__)
 
+
 class CheckpointError(ValueError):
     """A checkpoint file that is empty, truncated, damaged, unsafe or incomplete."""
 
@@ -63,9 +64,7 @@ def check_weights_only_safe(obj: Any, where: str = "state") -> None:
     if isinstance(obj, Mapping):
         for key, value in obj.items():
             if not isinstance(key, (str, int)):
-                raise TypeError(
-                    f"{where}: checkpoint dict keys must be str or int, got {type(key).__name__}."
-                )
+                raise TypeError(f"{where}: checkpoint dict keys must be str or int, got {type(key).__name__}.")
             check_weights_only_safe(value, f"{where}[{key!r}]")
         return
     if isinstance(obj, (list, tuple)):
@@ -135,9 +134,7 @@ def verify_checkpoint_file(path: str | os.PathLike) -> None:
     except (zipfile.BadZipFile, OSError, EOFError) as err:  # damaged headers or directory
         raise CheckpointError(f"checkpoint {str(path)!r} is damaged: {err}.") from err
     if bad is not None:
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} is damaged: record {bad!r} fails its CRC-32 check."
-        )
+        raise CheckpointError(f"checkpoint {str(path)!r} is damaged: record {bad!r} fails its CRC-32 check.")
 
 
 #: How torch's weights_only unpickler names the global it refused: ``Unsupported global:
@@ -146,8 +143,16 @@ def verify_checkpoint_file(path: str | os.PathLike) -> None:
 _REFUSED_GLOBAL = re.compile(r"GLOBAL\s+([\w.]+)")
 #: Lines of torch's message that carry its advice (retry with ``weights_only=False``,
 #: allowlist the global), never repeated in equievo's messages.
-_ADVICE = ("weights_only", "Re-running", "add_safe_globals", "safe_globals", "trusted source",
-           "trust the source", "two options", "documentation of torch.load")
+_ADVICE = (
+    "weights_only",
+    "Re-running",
+    "add_safe_globals",
+    "safe_globals",
+    "trusted source",
+    "trust the source",
+    "two options",
+    "documentation of torch.load",
+)
 
 
 def _unsafe_reason(err: Exception) -> str:

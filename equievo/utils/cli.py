@@ -54,7 +54,9 @@ def parse_key_values(argv: Sequence[str], arguments: Arguments, script: str) -> 
     for item in argv:
         key, sep, value = item.partition("=")
         if not sep or key not in arguments:
-            raise SystemExit(f"{script}: unknown argument {item!r}; expected key=value with key in {sorted(arguments)}"
-                             " (--help lists them)")
+            raise SystemExit(
+                f"{script}: unknown argument {item!r}; expected key=value with key in {sorted(arguments)}"
+                " (--help lists them)"
+            )
         args[key] = value
     return args

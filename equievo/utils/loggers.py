@@ -38,8 +38,10 @@ def _installed(package: str) -> bool:
 
 def _require(package: str, backend: str) -> None:
     if not _installed(package):
-        raise ImportError(f"logging.backend={backend!r} needs the {package!r} package, which is not installed "
-                          f"(pip install {package}); expected it importable, got no module named {package!r}.")
+        raise ImportError(
+            f"logging.backend={backend!r} needs the {package!r} package, which is not installed "
+            f"(pip install {package}); expected it importable, got no module named {package!r}."
+        )
 
 
 def make_logger(
@@ -101,9 +103,16 @@ def make_logger(
     for name in extra:
         if name == "wandb":
             options = {"group": group or None, "tags": list(tags) or None, "entity": entity or None}
-            sinks.append(WandbLogger(exp_name=exp_name, offline=offline, save_dir=run_dir, project=project,
-                                     config=dict(config) if config is not None else None,
-                                     **{k: v for k, v in options.items() if v is not None}))
+            sinks.append(
+                WandbLogger(
+                    exp_name=exp_name,
+                    offline=offline,
+                    save_dir=run_dir,
+                    project=project,
+                    config=dict(config) if config is not None else None,
+                    **{k: v for k, v in options.items() if v is not None},
+                )
+            )
         else:
             sinks.append(TensorboardLogger(exp_name="tensorboard", log_dir=run_dir))
     result = FanoutLogger(sinks, exp_name, run_dir)

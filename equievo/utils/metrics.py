@@ -20,9 +20,7 @@ from equievo import keys
 from equievo.episode import Stage
 
 
-def _segment_sums(
-    values: torch.Tensor, done: torch.Tensor, carry: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _segment_sums(values: torch.Tensor, done: torch.Tensor, carry: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Sums ``values`` over the episodes of each row.
 
     Args:
@@ -134,8 +132,7 @@ class EpisodeStatistics:
         """
         if batch.batch_dims != 2 or batch.shape[0] != self.num_envs:
             raise ValueError(
-                f"EpisodeStatistics: expected a batch of shape [{self.num_envs}, T], "
-                f"got {list(batch.shape)}."
+                f"EpisodeStatistics: expected a batch of shape [{self.num_envs}, T], got {list(batch.shape)}."
             )
         done = self._next(batch, self.done_key).bool()
         reward = self._next(batch, self.reward_key).float()
@@ -161,9 +158,7 @@ class EpisodeStatistics:
             goals, _ = _segment_sums(goals_at_end, done, torch.zeros(self.num_envs, device=done.device))
         if returns.numel():
             metrics["train/episode_return"] = _mean(returns)
-            metrics["train/episode_return_std"] = (
-                float(returns.std()) if returns.numel() > 1 else 0.0
-            )
+            metrics["train/episode_return_std"] = float(returns.std()) if returns.numel() > 1 else 0.0
             metrics["train/episode_length"] = _mean(lengths)
             for name, sums in term_sums.items():
                 metrics[f"train/reward_{name}"] = _mean(sums)
@@ -173,13 +168,9 @@ class EpisodeStatistics:
         metrics.update(self._design_metrics(batch, in_control, done))
         return metrics
 
-    def _design_metrics(
-        self, batch: TensorDictBase, in_control: torch.Tensor, done: torch.Tensor
-    ) -> dict[str, float]:
+    def _design_metrics(self, batch: TensorDictBase, in_control: torch.Tensor, done: torch.Tensor) -> dict[str, float]:
         """Design statistics of the bodies whose control stage starts in the batch."""
-        previous = torch.cat(
-            [self._in_control.to(in_control.device)[:, None], (in_control & ~done)[:, :-1]], dim=1
-        )
+        previous = torch.cat([self._in_control.to(in_control.device)[:, None], (in_control & ~done)[:, :-1]], dim=1)
         entering = in_control & ~previous
         self._in_control = (in_control & ~done)[:, -1].clone()
         metrics = {"design/bodies": float(entering.sum())}

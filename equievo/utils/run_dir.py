@@ -146,7 +146,8 @@ def held_run(directory: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
     raise MixedRunError(
         f"run directory {str(directory)!r} holds files {names} but no readable config ({METADATA}, "
         f"checkpoints/last.pt or {CONFIG}); it is not this run's. Choose another logging.output_dir or "
-        "logging.exp_name, or delete the directory.")
+        "logging.exp_name, or delete the directory."
+    )
 
 
 def held_state(directory: Path) -> str | None:
@@ -181,15 +182,16 @@ def check_one_run(directory: str | os.PathLike, cfg: Config, checkpoint: Mapping
         raise MixedRunError(
             f"run directory {str(directory)!r} holds another run (config in {source}), which this run would mix "
             f"with; the configs differ in {len(diff)} fields: {fields}. Choose another logging.output_dir or "
-            "logging.exp_name, or delete the directory.")
+            "logging.exp_name, or delete the directory."
+        )
     state = held_state(directory)
     if state is not None:
         raise MixedRunError(
             f"run directory {str(directory)!r} already holds this run, {state}; starting it again would mix two "
             "runs' logs and checkpoints. Pass resume=auto to continue it (a finished run is skipped), "
-            "resume=<checkpoint> to continue from another checkpoint, or delete the directory.")
-    logger.warning("%s: the same run without checkpoints/last.pt (stopped before its first): restarting it",
-                   directory)
+            "resume=<checkpoint> to continue from another checkpoint, or delete the directory."
+        )
+    logger.warning("%s: the same run without checkpoints/last.pt (stopped before its first): restarting it", directory)
 
 
 def _csv_files(directory: Path) -> list[Path]:

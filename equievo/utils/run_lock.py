@@ -44,7 +44,7 @@ def holder_info() -> dict[str, Any]:
     return {
         "pid": os.getpid(),
         "host": socket.gethostname(),
-        "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": list(sys.argv),
     }
 
@@ -54,8 +54,10 @@ def describe_holder(info: dict[str, Any] | None) -> str:
     if not info:
         return "an unknown process (the lock file names none)"
     command = " ".join(str(a) for a in info.get("command", [])) or "?"
-    return (f"pid {info.get('pid', '?')} on host {info.get('host', '?')} since {info.get('started', '?')} "
-            f"(command: {command})")
+    return (
+        f"pid {info.get('pid', '?')} on host {info.get('host', '?')} since {info.get('started', '?')} "
+        f"(command: {command})"
+    )
 
 
 def _read_info(fd: int) -> dict[str, Any] | None:
@@ -97,7 +99,8 @@ class RunLock:
         if _HELD.get(key) == os.getpid():
             raise RunLockedError(
                 f"run directory {str(self.directory)!r} is already in use by this process (pid {os.getpid()}); "
-                "one process trains one run at a time.")
+                "one process trains one run at a time."
+            )
         self.directory.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -110,7 +113,8 @@ class RunLock:
             raise RunLockedError(
                 f"run directory {str(self.directory)!r} is in use: locked by {describe_holder(info)}. "
                 "Two processes may not write one run; wait for that one to end (or stop it), or choose "
-                "another logging.output_dir or logging.exp_name.") from None
+                "another logging.output_dir or logging.exp_name."
+            ) from None
         previous = _read_info(fd)
         mine = holder_info()
         data = json.dumps(mine).encode("utf-8")

@@ -24,8 +24,17 @@ import equievo
 
 #: Distributions whose versions each run records (absent ones are recorded as ``None``).
 PACKAGES: tuple[str, ...] = (
-    "equievo", "torch", "torchrl", "tensordict", "mujoco", "dm-control", "numpy", "hydra-core", "omegaconf",
-    "ray", "wandb",
+    "equievo",
+    "torch",
+    "torchrl",
+    "tensordict",
+    "mujoco",
+    "dm-control",
+    "numpy",
+    "hydra-core",
+    "omegaconf",
+    "ray",
+    "wandb",
 )
 #: Seconds a git query may take before the commit is recorded as unknown.
 GIT_TIMEOUT_S = 10.0
@@ -44,8 +53,9 @@ def package_versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str | No
 
 def _git(tree: Path, *args: str) -> str | None:
     try:
-        done = subprocess.run(["git", "-C", str(tree), *args], capture_output=True, text=True,
-                              timeout=GIT_TIMEOUT_S, check=False)
+        done = subprocess.run(
+            ["git", "-C", str(tree), *args], capture_output=True, text=True, timeout=GIT_TIMEOUT_S, check=False
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return done.stdout.strip() if done.returncode == 0 else None
@@ -70,7 +80,7 @@ def invocation_record(resumed_from: str = "", iteration: int = 0) -> dict[str, A
         iteration: the iteration it starts from.
     """
     return {
-        "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": [sys.executable, *sys.argv],
         "cwd": os.getcwd(),
         "host": socket.gethostname(),

@@ -6,18 +6,39 @@ import json
 from pathlib import Path
 
 
-def fake_run(root: Path, name: str, *, task: str = "ant_navigation", method: str = "plain", seed: int = 0,
-             preset: str = "quick", values=(1.0, 2.0, 3.0), frames=(10, 20, 30), seconds=(1.0, 1.0, 1.0),
-             metric: str = "train/episode_return", result: dict | None = None, **fields) -> Path:
+def fake_run(
+    root: Path,
+    name: str,
+    *,
+    task: str = "ant_navigation",
+    method: str = "plain",
+    seed: int = 0,
+    preset: str = "quick",
+    values=(1.0, 2.0, 3.0),
+    frames=(10, 20, 30),
+    seconds=(1.0, 1.0, 1.0),
+    metric: str = "train/episode_return",
+    result: dict | None = None,
+    **fields,
+) -> Path:
     """A run directory; ``fields`` are ``section__key=value`` config entries."""
-    config = {"seed": seed, "preset": preset, "task": {"name": task}, "method": {"name": method},
-              "logging": {"output_dir": str(root), "exp_name": name}}
+    config = {
+        "seed": seed,
+        "preset": preset,
+        "task": {"name": task},
+        "method": {"name": method},
+        "logging": {"output_dir": str(root), "exp_name": name},
+    }
     for key, value in fields.items():
         section, field = key.split("__")
         config.setdefault(section, {})[field] = value
     run = root / name
-    for series, data in ((metric, values), ("time/frames", frames), ("time/collect_s", seconds),
-                         ("time/update_s", [0.0] * len(seconds))):
+    for series, data in (
+        (metric, values),
+        ("time/frames", frames),
+        ("time/collect_s", seconds),
+        ("time/update_s", [0.0] * len(seconds)),
+    ):
         path = run / "scalars" / f"{series}.csv"
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(data)))

@@ -64,8 +64,7 @@ def test_figure_has_one_panel_per_task_in_png_and_pdf(tmp_path, monkeypatch):
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
-    paths = plot_groups(group_runs(load_runs(tmp_path / "runs")), "train/episode_return", tmp_path / "f.png",
-                        window=2)
+    paths = plot_groups(group_runs(load_runs(tmp_path / "runs")), "train/episode_return", tmp_path / "f.png", window=2)
     assert paths == [tmp_path / "f.png", tmp_path / "f.pdf"]
     assert paths[1].read_bytes()[:4] == b"%PDF" and paths[0].stat().st_size > 5000
     axes = saved[0].axes

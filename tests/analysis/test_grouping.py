@@ -30,12 +30,22 @@ def test_a_differing_override_splits_and_names_the_group(tmp_path):
     fake_run(tmp_path, "a", method="evo", method__frame="none", ppo__lr_policy=1e-4)
     fake_run(tmp_path, "b", method="evo", method__frame="goal", ppo__lr_policy=1e-4)
     fake_run(tmp_path, "c", method="evo", method__frame="none", ppo__lr_policy=3e-4)
-    fake_run(tmp_path, "d", method="evo", method__frame="none", ppo__lr_policy=3e-4, seed=1,
-             collector__num_threads=4, logging__checkpoint_every=1)  # where and how fast: same group
+    fake_run(
+        tmp_path,
+        "d",
+        method="evo",
+        method__frame="none",
+        ppo__lr_policy=3e-4,
+        seed=1,
+        collector__num_threads=4,
+        logging__checkpoint_every=1,
+    )  # where and how fast: same group
     titles = {t: g.seeds for t, g in groups_of(tmp_path).items()}
-    assert titles == {"Ant Navigation: Evo (ppo.lr_policy=0.0001)": [0],
-                      "Ant Navigation: Evo (ppo.lr_policy=0.0003)": [0, 1],
-                      "Ant Navigation: Evo+DN (ppo.lr_policy=0.0001)": [0]}
+    assert titles == {
+        "Ant Navigation: Evo (ppo.lr_policy=0.0001)": [0],
+        "Ant Navigation: Evo (ppo.lr_policy=0.0003)": [0, 1],
+        "Ant Navigation: Evo+DN (ppo.lr_policy=0.0001)": [0],
+    }
 
 
 def test_the_same_seed_twice_is_one_seed_and_flagged(tmp_path, caplog):
@@ -54,8 +64,11 @@ def test_humanoid_forward_label_only_off_the_task_default(tmp_path):
     fake_run(tmp_path, "default", task="humanoid_navigation", method="equievo", task__forward_reward_weight=1.25)
     fake_run(tmp_path, "five", task="humanoid_navigation", method="equievo", task__forward_reward_weight=5.0)
     fake_run(tmp_path, "ant", task="ant_navigation", method="equievo", task__forward_reward_weight=0.0)
-    assert sorted(groups_of(tmp_path)) == ["Ant Navigation: EquiEvo", "Humanoid Navigation: EquiEvo",
-                                           "Humanoid Navigation: EquiEvo, forward reward ×5"]
+    assert sorted(groups_of(tmp_path)) == [
+        "Ant Navigation: EquiEvo",
+        "Humanoid Navigation: EquiEvo",
+        "Humanoid Navigation: EquiEvo, forward reward ×5",
+    ]
     alone = tmp_path / "alone"
     fake_run(alone, "h", task="humanoid_navigation", method="plain", task__forward_reward_weight=1.25)
     assert list(groups_of(alone)) == ["Humanoid Navigation: Plain"]
@@ -64,8 +77,11 @@ def test_humanoid_forward_label_only_off_the_task_default(tmp_path):
 def test_sumo_groups_include_the_opponent(tmp_path):
     for opponent in ("plain", "equi", ""):
         fake_run(tmp_path, f"vs_{opponent}", task="ants_sumo", method="equievo", selfplay__opponent_method=opponent)
-    assert sorted(groups_of(tmp_path)) == ["Ants Sumo: EquiEvo vs Equi", "Ants Sumo: EquiEvo vs Plain",
-                                           "Ants Sumo: EquiEvo vs itself"]
+    assert sorted(groups_of(tmp_path)) == [
+        "Ants Sumo: EquiEvo vs Equi",
+        "Ants Sumo: EquiEvo vs Plain",
+        "Ants Sumo: EquiEvo vs itself",
+    ]
 
 
 def test_keys_missing_in_older_runs_are_not_compared(tmp_path):

@@ -7,8 +7,14 @@ import pytest
 from equievo.collectors import make_task_env
 from equievo.configs import make_config
 from equievo.configs.task import TASK_NAMES
-from equievo.envs import AntNavigation, AntsSumo, HumanoidNavigation, environment_class, environment_names
-from equievo.envs import register_environment
+from equievo.envs import (
+    AntNavigation,
+    AntsSumo,
+    HumanoidNavigation,
+    environment_class,
+    environment_names,
+    register_environment,
+)
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 
 

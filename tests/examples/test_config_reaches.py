@@ -12,15 +12,14 @@ import dataclasses
 
 import pytest
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
+import train_sumo  # noqa: E402
+import utils_train  # noqa: E402
 
+from equievo.configs import TASK_CONFIGS, CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, make_config
 from equievo.envs import AttributeStage, StructureStage
 from equievo.envs.stages.sumo_attribute import SumoAttributeStage
-from equievo.configs import TASK_CONFIGS, CollectorConfig, ConfigError, PPOConfig, SelfPlayConfig, make_config
 from equievo.policy_loading import make_networks
-
-import train  # noqa: E402  (examples/, see conftest.py)
-import utils_train  # noqa: E402
-import train_sumo  # noqa: E402
 
 BASE = ["preset=tiny", "collector.num_threads=1"]
 
@@ -77,7 +76,9 @@ TASK = {
     "start": ("transform2act", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.4),
     "start_height": ("0.6", lambda e: round(float(_base(e)._sample_start(4096)["z"].mean()), 2), 0.6),
     "start_height_noise": (
-        "0.05", lambda e: (lambda z: round(float(z.max() - z.min()) / 2, 2))(_base(e)._sample_start(4096)["z"]), 0.05
+        "0.05",
+        lambda e: (lambda z: round(float(z.max() - z.min()) / 2, 2))(_base(e)._sample_start(4096)["z"]),
+        0.05,
     ),
     "init_noise": ("0.2", lambda e: round(float(_base(e)._sample_start(4096)["qpos"].abs().max()), 2), 0.2),
 }
@@ -228,6 +229,7 @@ UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
 def _update_calls(monkeypatch, overrides):
     cfg = make_config(BASE + ["ppo.advantage_scope=minibatch"] + overrides)  # a bare tensor: no advantage to scale
     calls = []
+
     def record(loss, batch, optimizers, max_grad_norm):
         calls.append((batch.numel(), max_grad_norm))
         return {}, True
@@ -274,7 +276,9 @@ def test_advantage_standardisation_scope(monkeypatch):
         cfg = make_config(BASE + overrides)
         loss = _objective(overrides)[0]
         got = []
-        monkeypatch.setattr(utils_train, "ppo_update", lambda l, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1])
+        monkeypatch.setattr(
+            utils_train, "ppo_update", lambda loss, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1]
+        )
         adv = torch.arange(cfg.collector.frames_per_batch, dtype=torch.float32)[:, None] * 3.0 + 7.0
         flat = TensorDict({keys.ADVANTAGE: adv}, batch_size=[adv.shape[0]])
         train.optimise(cfg, None, None, flat)
@@ -302,8 +306,17 @@ def test_update_threads_reach_gae_and_the_epochs(monkeypatch, tmp_path, script):
     task = ["task=ants_sumo", "task.max_control_steps=8"] if script is train_sumo else []
     before = torch.get_num_threads()
     try:
-        script.main(BASE + task + ["ppo.update_threads=2", "collector.torch_threads=1", "collector.iterations=1",
-                                   "logging.eval_episodes=1", f"logging.output_dir={tmp_path}"])
+        script.main(
+            BASE
+            + task
+            + [
+                "ppo.update_threads=2",
+                "collector.torch_threads=1",
+                "collector.iterations=1",
+                "logging.eval_episodes=1",
+                f"logging.output_dir={tmp_path}",
+            ]
+        )
         after = torch.get_num_threads()
     finally:
         torch.set_num_threads(before)
@@ -385,7 +398,6 @@ def test_attribute_log_std_reaches_the_actor():
     torch.testing.assert_close(default.attribute_log_std.detach(), torch.full_like(default.attribute_log_std, -2.3))
 
 
-
 @pytest.mark.parametrize("task", ["humanoid_navigation", "ants_sumo"])
 def test_design_sigma_of_humanoid_and_sumo_is_the_codes(task):
     """The code's DevPolicy: N(mean, exp(scale_log_std = 0) / 5), sigma 0.2 (Ant keeps -2.3)."""
@@ -397,12 +409,15 @@ def test_design_sigma_of_humanoid_and_sumo_is_the_codes(task):
         actor, _ = train_sumo.make_side_networks(cfg, cfg.method, env)
     else:
         actor, _ = train.make_networks(cfg, train.make_env(cfg, cfg.collector.num_envs, 0))
-    torch.testing.assert_close(actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, math.log(0.2)))
+    torch.testing.assert_close(
+        actor.attribute_log_std.detach(), torch.full_like(actor.attribute_log_std, math.log(0.2))
+    )
 
 
 @pytest.mark.parametrize("role", [0, 1])
 def test_lrf_fields_reach_both_frame_networks(role):
     """network.vector_channels / scalar_channels (their length: the layer count) build the LRFs."""
+
     def lrf(overrides):
         cfg = make_config(BASE + ["method=equievo"] + overrides)
         env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)
@@ -432,13 +447,16 @@ COVERED_ELSEWHERE |= {"plain_network"}  # tests/examples/test_plain_network.py
 def test_every_network_field_is_covered():
     from equievo.configs import NetworkConfig
 
-    assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(NETWORK) | COVERED_ELSEWHERE | COVERED_ELSEWHERE_PARITY
+    assert {f.name for f in dataclasses.fields(NetworkConfig)} == set(
+        NETWORK
+    ) | COVERED_ELSEWHERE | COVERED_ELSEWHERE_PARITY
 
 
 @pytest.mark.parametrize("method", [["method=equievo"], ["method=evo", "method.frame=goal"]])
 def test_parity_reaches_both_networks(method):
     """network.parity: 'physical' (default) gives the actor, the critic and their frames the
     observation's pseudo channels; 'paper' gives none."""
+
     def pseudo(overrides):
         cfg = make_config(BASE + method + overrides)
         env = utils_train.make_env(cfg, cfg.collector.num_envs, 0)

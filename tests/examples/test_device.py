@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+import utils_train  # noqa: E402  (examples/, see conftest.py)
 
 from equievo import collectors, policy_loading
 from equievo.collectors import resolve_device
 from equievo.configs import ConfigError, config_from_dict, make_config
 from equievo.policy_loading import make_networks
-
-import utils_train  # noqa: E402  (examples/, see conftest.py)
 
 BASE = ["preset=tiny", "collector.num_threads=1"]
 

@@ -12,11 +12,11 @@ import importlib.util
 import json
 from pathlib import Path
 
+import experiments
 import pytest
 import torch
-
-import experiments
 import train
+
 from equievo.configs import ConfigError, make_config, run_state
 from equievo.configs.build import auto_resume, check_same_run
 from equievo.configs.experiments import EXPERIMENTS, VARIANTS, Experiment, Summary, get_experiment, verdict
@@ -34,8 +34,16 @@ def test_every_variant_builds_the_config_its_overrides_say(name, tmp_path):
     exp = EXPERIMENTS[name]
     for variant in exp.variants:
         explicit = make_config([*exp.overrides(variant, 1, "tiny", tmp_path)], exp.script)
-        swept = make_config([f"variant={variant}", f"task={exp.task}", "preset=tiny", "seed=1",
-                             f"logging.output_dir={tmp_path / 'tiny'}"], exp.script)
+        swept = make_config(
+            [
+                f"variant={variant}",
+                f"task={exp.task}",
+                "preset=tiny",
+                "seed=1",
+                f"logging.output_dir={tmp_path / 'tiny'}",
+            ],
+            exp.script,
+        )
         assert swept.to_dict() == explicit.to_dict()
         assert swept.run_name == exp.run_name(variant, 1) == f"{exp.task}_{variant}_seed1"
         assert exp.run_dir(variant, 1, "tiny", tmp_path) == tmp_path / "tiny" / swept.run_name
@@ -91,7 +99,9 @@ def test_verdict_with_runs_missing_is_not_at_this_budget():
     assert outcome == "not at this budget" and "b (2/3)" in reason
     assert verdict(_summaries(a=[1.0, 2.0, 3.0]), ("a", "b"), 3)[1].startswith("runs missing: b (0/3)")
     assert verdict(_summaries(a=[2.0], b=[1.0]), ("a", "b"), 1) == (
-        "not at this budget", "fewer than 2 seeds per variant: no error bar")
+        "not at this budget",
+        "fewer than 2 seeds per variant: no error bar",
+    )
 
 
 # ---- status and table on synthetic run directories ------------------------------------------
@@ -184,8 +194,14 @@ def sweeps(tmp_path_factory):
     run_dir = FIG4.run_dir("equievo", 0, "tiny", chunked)
     after_first = (run_state(run_dir), load_checkpoint(run_dir / "checkpoints" / "last.pt")["iteration"])
     experiments.main(chunk)
-    return {"straight": straight, "chunked": chunked, "chunk": chunk, "after_first": after_first,
-            "first_status": first, "finished": finished}
+    return {
+        "straight": straight,
+        "chunked": chunked,
+        "chunk": chunk,
+        "after_first": after_first,
+        "first_status": first,
+        "finished": finished,
+    }
 
 
 def test_chunked_run_equals_the_straight_run(sweeps):
@@ -229,8 +245,14 @@ def test_auto_resume_continues_a_run_started_by_hand(tmp_path, sweeps):
 
 def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
     exp = EXPERIMENTS["fig10_morphology"]
-    args = {**experiments.DEFAULTS, "root": str(sweeps["straight"]), "preset": "tiny", "seeds": "0",
-            "variants": "equievo", "out": str(tmp_path)}
+    args = {
+        **experiments.DEFAULTS,
+        "root": str(sweeps["straight"]),
+        "preset": "tiny",
+        "seeds": "0",
+        "variants": "equievo",
+        "out": str(tmp_path),
+    }
     path = experiments.plot_morphologies(exp, args, fractions=(0.5, 1.0))
     assert path == tmp_path / "fig10_morphology.png" and path.stat().st_size > 5000
     curve = experiments.plot_curves(FIG4, {**args, "variants": "equievo"})
@@ -240,11 +262,23 @@ def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
 # ---- the cluster path: Hydra's submitit launcher, locally -------------------------------------
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher is not installed (pip install -e '.[cluster]')")
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+    reason="hydra-submitit-launcher is not installed (pip install -e '.[cluster]')",
+)
 def test_submitit_local_launcher_runs_a_two_run_grid(tmp_path):
-    grid = ["fig4_ant_navigation", "variants=plain", "seeds=0,1", "preset=tiny", "collector.num_threads=1",
-            "collector.iterations=1", "task.max_control_steps=5", f"root={tmp_path}", "launcher=submitit_local", "hydra.launcher.timeout_min=10"]
+    grid = [
+        "fig4_ant_navigation",
+        "variants=plain",
+        "seeds=0,1",
+        "preset=tiny",
+        "collector.num_threads=1",
+        "collector.iterations=1",
+        "task.max_control_steps=5",
+        f"root={tmp_path}",
+        "launcher=submitit_local",
+        "hydra.launcher.timeout_min=10",
+    ]
     assert "2/2 runs done" in experiments.main(["run", *grid])
     for seed in (0, 1):
         result = json.loads((FIG4.run_dir("plain", seed, "tiny", tmp_path) / "eval.json").read_text())
@@ -261,13 +295,18 @@ def _store_run(store: Path, exp, variant: str, seed: int, preset: str, value: fl
 
     cfg = make_config([f"task={exp.task}", f"preset={preset}", f"seed={seed}", *VARIANTS[variant]])
     run = store / exp.run_name(variant, seed)
-    for name, rows in (("train/episode_return", [value, value + 1]), ("time/frames", [64, 128]),
-                       ("time/collect_s", [1.0, 1.0]), ("time/update_s", [1.0, 1.0])):
+    for name, rows in (
+        ("train/episode_return", [value, value + 1]),
+        ("time/frames", [64, 128]),
+        ("time/collect_s", [1.0, 1.0]),
+        ("time/update_s", [1.0, 1.0]),
+    ):
         (run / "scalars" / name).parent.mkdir(parents=True, exist_ok=True)
         (run / "scalars" / f"{name}.csv").write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(rows)))
     (run / "config.json").write_text(json.dumps(cfg.to_dict()))
-    (run / "eval.json").write_text(json.dumps({"iteration": 2, "frames": 128, "return_mean": value,
-                                               "goals_mean": 0.0, "episodes": 1}))
+    (run / "eval.json").write_text(
+        json.dumps({"iteration": 2, "frames": 128, "return_mean": value, "goals_mean": 0.0, "episodes": 1})
+    )
 
 
 def test_report_writes_tables_curves_and_the_claims_next_to_the_store(tmp_path):
@@ -306,12 +345,22 @@ def test_table_lists_every_run_with_its_evaluation_and_first_goal(tmp_path):
         _fake_run(run, {"return_mean": 10.0 + seed, "goals_mean": 0.0, "length_mean": 50.0, "nodes": [9]})
         config = {"seed": seed, "preset": "tiny", "task": {"name": "ant_navigation"}, "method": {"name": "plain"}}
         (run / "config.json").write_text(json.dumps(config))
-        for series, values in (("train/goals_reached", goals), ("time/frames", (64, 128)),
-                               ("time/collect_s", (2.0, 3.0)), ("time/update_s", (0.0, 0.0))):
+        for series, values in (
+            ("train/goals_reached", goals),
+            ("time/frames", (64, 128)),
+            ("time/collect_s", (2.0, 3.0)),
+            ("time/update_s", (0.0, 0.0)),
+        ):
             (run / "scalars" / series).parent.mkdir(parents=True, exist_ok=True)
             (run / "scalars" / f"{series}.csv").write_text("".join(f"{i + 1},{v}\n" for i, v in enumerate(values)))
-    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny", "variants": "plain", "seeds": "0,1",
-            "out": str(tmp_path / "reports")}
+    args = {
+        **experiments.DEFAULTS,
+        "root": str(tmp_path),
+        "preset": "tiny",
+        "variants": "plain",
+        "seeds": "0,1",
+        "out": str(tmp_path / "reports"),
+    }
     text, result = experiments.write_table(FIG4, args)
     assert [r["run"] for r in result["runs"]] == ["ant_navigation_plain_seed0", "ant_navigation_plain_seed1"]
     assert result["runs"][0]["first_goal"]["frames"] == 128 and result["runs"][1]["first_goal"] is None

@@ -9,11 +9,12 @@ import train_sumo  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from utils_train import make_env  # noqa: E402
 
-from equievo.policy_loading import make_networks  # noqa: E402
-
 import equievo
 from equievo.configs import config_from_dict
-from equievo.policy_loading import CheckpointKindError
+from equievo.policy_loading import (
+    CheckpointKindError,
+    make_networks,  # noqa: E402
+)
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
@@ -60,8 +61,9 @@ def test_tiny_checkpoint_loads_with_its_own_sizes_and_acts_as_trained(tiny_run):
         ours, theirs = _actions(policy.actor, td), _actions(trained, td)
         for key in theirs.keys(True, True):
             assert torch.equal(ours.get(key), theirs.get(key)), key
-        torch.testing.assert_close(policy.critic(td.clone())["state_value"], trained_critic(td.clone())["state_value"],
-                                   rtol=0, atol=0)
+        torch.testing.assert_close(
+            policy.critic(td.clone())["state_value"], trained_critic(td.clone())["state_value"], rtol=0, atol=0
+        )
         td = env.rand_step(theirs)["next"]
     env.close()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
 
 from equievo import keys
 from equievo.configs import make_config
@@ -13,8 +14,6 @@ from equievo.modules.critic import CoEvolutionCritic
 from equievo.modules.factories import make_actor, make_critic
 from equievo.modules.flat_mlp import FlatMLPActor, FlatMLPHeads
 from equievo.modules.flat_mlp_critic import FlatMLPCritic
-
-import train  # noqa: E402  (examples/, see conftest.py)
 
 
 def _batch(b=3):

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import pytest
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
+import utils_train  # noqa: E402
 from tensordict import TensorDict
 
 from equievo import keys
@@ -21,15 +23,18 @@ from equievo.configs import make_config
 from equievo.episode import Stage
 from equievo.policy_loading import make_networks
 
-import train  # noqa: E402  (examples/, see conftest.py)
-import utils_train  # noqa: E402
-
 ray = pytest.importorskip("ray")
 
 # 4 envs over 2 workers (2 each), T = 40 >= 6 design + 20 control steps: every env ends an
 # episode inside the batch and starts the next one.
-RUN = ["preset=tiny", "collector.num_threads=1", "collector.num_envs=4", "collector.frames_per_batch=160",
-       "ppo.minibatch_size=80", "collector.iterations=2"]
+RUN = [
+    "preset=tiny",
+    "collector.num_threads=1",
+    "collector.num_envs=4",
+    "collector.frames_per_batch=160",
+    "ppo.minibatch_size=80",
+    "collector.iterations=2",
+]
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,14 @@ SCRIPTS = ["evaluate", "experiments", "tournament", "plot", "summarize", "figure
 @pytest.mark.parametrize("script", SCRIPTS)
 def test_help_lists_every_key_with_its_help(script):
     module = __import__(script)
-    done = subprocess.run([sys.executable, str(ROOT / "examples" / f"{script}.py"), "--help"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300,
-                          env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / f"{script}.py"), "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+    )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert lines[0].startswith(f"usage: {script}.py")
@@ -34,9 +39,14 @@ def test_an_unknown_key_is_refused_naming_it(script):
 def test_train_help_lists_every_config_field_with_its_docstring_help():
     from equievo.configs.help import field_help
 
-    done = subprocess.run([sys.executable, str(ROOT / "examples" / "train.py"), "--help"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300,
-                          env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "train.py"), "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+    )
     assert done.returncode == 0, done.stderr
     text = done.stdout
     assert "== Configuration groups ==" in text and "preset: paper, quick, standard, tiny" in text
@@ -46,7 +56,7 @@ def test_train_help_lists_every_config_field_with_its_docstring_help():
     for key, default, _rules, help_ in rows:
         at = next((i for i, line in enumerate(lines) if line.startswith(f"  {key}={default}")), None)
         assert at is not None, key
-        assert " ".join(line.strip() for line in lines[at + 1:at + 4]).startswith(help_.split(" ")[0]), key
+        assert " ".join(line.strip() for line in lines[at + 1 : at + 4]).startswith(help_.split(" ")[0]), key
     # e.g. the docstring of PPOConfig's clip_epsilon, with its declared range
     assert "  ppo.clip_epsilon=0.2  (> 0)" in lines and lines[lines.index("  ppo.clip_epsilon=0.2  (> 0)") + 1].strip()
 
@@ -71,5 +81,7 @@ def test_setting_help_overrides_the_docstring():
         b: float = setting(0.5, help="from setting(help=...)")
 
     assert docstring_attributes(Section) == {"a": "from the docstring, over two lines.", "b": "not shown."}
-    assert field_help(Section(), "s") == [("s.a", "1", ">= 0", "from the docstring, over two lines."),
-                                          ("s.b", "0.5", "", "from setting(help=...)")]
+    assert field_help(Section(), "s") == [
+        ("s.a", "1", ">= 0", "from the docstring, over two lines."),
+        ("s.b", "0.5", "", "from setting(help=...)"),
+    ]

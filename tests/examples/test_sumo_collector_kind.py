@@ -1,10 +1,9 @@
 """Ants Sumo collects locally: its opponents and dense weight are set on the local env."""
 
 import pytest
+import train_sumo  # noqa: E402  (examples/, see conftest.py)
 
 from equievo.configs import ConfigError, make_config
-
-import train_sumo  # noqa: E402  (examples/, see conftest.py)
 
 
 def test_sumo_refuses_the_ray_collector():

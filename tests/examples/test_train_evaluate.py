@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import json
 
+import evaluate  # noqa: E402  (examples/, see conftest.py)
 import pytest
 import torch
-
-from equievo.utils.checkpoint import load_checkpoint
-from equievo.configs import ConfigError
-
-import evaluate  # noqa: E402  (examples/, see conftest.py)
 import train  # noqa: E402
+
+from equievo.configs import ConfigError
+from equievo.utils.checkpoint import load_checkpoint
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
 
@@ -149,13 +148,23 @@ def test_summarize_reads_sumo_match_series(tmp_path):
         run = tmp_path / f"sumo_seed{seed}"
         (run / "scalars" / "train").mkdir(parents=True)
         (run / "scalars" / "time").mkdir(parents=True)
-        (run / "config.json").write_text(json.dumps(
-            {"seed": seed, "task": {"name": "ants_sumo"}, "method": {"name": "equievo", "frame": "learned"},
-             "selfplay": {"opponent_method": "plain"}}))
+        (run / "config.json").write_text(
+            json.dumps(
+                {
+                    "seed": seed,
+                    "task": {"name": "ants_sumo"},
+                    "method": {"name": "equievo", "frame": "learned"},
+                    "selfplay": {"opponent_method": "plain"},
+                }
+            )
+        )
         (run / "scalars" / "train" / "side0_return.csv").write_text("1,10.0\n2,20.0\n")
         (run / "scalars" / "time" / "frames.csv").write_text("1,64\n2,128\n")
-        (run / "eval.json").write_text(json.dumps({"episodes": 4, "win_rate": win, "lose_rate": lose,
-                                                   "draw_rate": draw, "methods": ["equievo", "plain"]}))
+        (run / "eval.json").write_text(
+            json.dumps(
+                {"episodes": 4, "win_rate": win, "lose_rate": lose, "draw_rate": draw, "methods": ["equievo", "plain"]}
+            )
+        )
     text = summarize.main([f"root={tmp_path}", "every=1", "metrics=train/side0_return"])
     assert "### Ants Sumo: EquiEvo vs Plain (2 seeds: [0, 1])" in text
     assert "final match series (2 seeds, 4 matches each, side 0 equievo vs side 1 plain)" in text

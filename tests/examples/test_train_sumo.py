@@ -6,12 +6,11 @@ import json
 
 import pytest
 import torch
-
-from equievo.utils.checkpoint import load_checkpoint
-
 import tournament  # noqa: E402  (examples/, see conftest.py)
 import train  # noqa: E402
 import train_sumo  # noqa: E402
+
+from equievo.utils.checkpoint import load_checkpoint
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
 RUN = "ants_sumo_equievo_seed0"
@@ -21,7 +20,9 @@ MIXED = "ants_sumo_equievo_vs_plain_seed0"
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("sumo_runs")
-    same = train_sumo.main(TINY + [f"logging.output_dir={out}", "collector.iterations=4", "task.dense_anneal_iterations=2"])
+    same = train_sumo.main(
+        TINY + [f"logging.output_dir={out}", "collector.iterations=4", "task.dense_anneal_iterations=2"]
+    )
     mixed = train.main(TINY + ["task=ants_sumo", "opponent_method=plain", f"logging.output_dir={out}"])  # via train.py
     return out, same, mixed
 
@@ -42,15 +43,26 @@ def test_train_writes_logs_checkpoints_pool_and_eval(runs):
         assert all(torch.equal(last[n], ckpt["actors"][k][n]) for n in last)
     assert any(not torch.equal(ckpt["actors"][0][n], ckpt["actors"][1][n]) for n in ckpt["actors"][0])
     scalars = run / "scalars"
-    for metric in ("loss/side0_loss_objective", "loss/side1_loss_critic", "train/side0_win_rate",
-                   "train/side1_opponent_iteration", "train/dense_weight", "time/fps"):
+    for metric in (
+        "loss/side0_loss_objective",
+        "loss/side1_loss_critic",
+        "train/side0_win_rate",
+        "train/side1_opponent_iteration",
+        "train/dense_weight",
+        "time/fps",
+    ):
         assert (scalars / f"{metric}.csv").exists(), metric
     dense = [float(line.split(",")[-1]) for line in (scalars / "train" / "dense_weight.csv").read_text().split()]
     assert dense == [1.0, 0.5, 0.0, 0.0]  # annealed over 2 iterations
-    opponents = [float(line.split(",")[-1]) for line in (scalars / "train" / "side0_opponent_iteration.csv").read_text().split()]
+    opponents = [
+        float(line.split(",")[-1]) for line in (scalars / "train" / "side0_opponent_iteration.csv").read_text().split()
+    ]
     assert opponents[0] == 0.0 and all(0 <= o < i for i, o in enumerate(opponents, 1))
     evaluation = json.loads((run / "eval.json").read_text())
-    assert evaluation["episodes"] == 1 and evaluation["win_rate"] + evaluation["lose_rate"] + evaluation["draw_rate"] == 1.0
+    assert (
+        evaluation["episodes"] == 1
+        and evaluation["win_rate"] + evaluation["lose_rate"] + evaluation["draw_rate"] == 1.0
+    )
 
 
 def test_mixed_methods_train_side_by_side(runs):
@@ -105,8 +117,12 @@ def test_each_side_learns_from_a_whole_batch_or_half_of_one():
     from equievo.selfplay import side_batch
 
     cfg = make_config(TINY + ["task=ants_sumo"], config_name="train_sumo")
-    full, half = train_sumo.collection(cfg), train_sumo.collection(make_config(
-        TINY + ["task=ants_sumo", "selfplay.side_samples=half"], config_name="train_sumo"))
+    full, half = (
+        train_sumo.collection(cfg),
+        train_sumo.collection(
+            make_config(TINY + ["task=ants_sumo", "selfplay.side_samples=half"], config_name="train_sumo")
+        ),
+    )
     assert (full.collector.num_envs, full.collector.frames_per_batch) == (4, 128)
     assert (half.collector.num_envs, half.collector.frames_per_batch) == (2, 64)
     env = train_sumo.make_env(full, full.collector.num_envs, 0, evolve=True)
@@ -124,8 +140,9 @@ def test_evaluate_plays_a_sumo_checkpoints_two_sides(runs, tmp_path):
     import evaluate  # noqa: E402
 
     out, _, _ = runs
-    result = evaluate.main([f"checkpoint={out / MIXED / 'checkpoints' / 'last.pt'}", "episodes=2", "video=false",
-                            f"out={tmp_path}"])
+    result = evaluate.main(
+        [f"checkpoint={out / MIXED / 'checkpoints' / 'last.pt'}", "episodes=2", "video=false", f"out={tmp_path}"]
+    )
     names = result["result"]["players"]
     assert names[0].endswith(":0/equievo") and names[1].endswith(":1/plain")
     assert (tmp_path / "tournament.json").exists()

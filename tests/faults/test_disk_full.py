@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 import torch
-
 import train  # noqa: E402  (examples/, see conftest.py)
+
 from equievo.configs import make_config
 from equievo.utils import run_dir as rd
 from equievo.utils.atomic import TMP_SUFFIX, DiskFullError, atomic_write_text
@@ -33,8 +33,9 @@ def disk(tmp_path):
     mount.mkdir()
     if shutil.which("mount") is None:
         pytest.skip("no mount command to create a size-capped tmpfs")
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={SIZE}", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={SIZE}", "tmpfs", str(mount)], capture_output=True, text=True
+    )
     if done.returncode != 0:
         pytest.skip(f"cannot mount a size-capped tmpfs here: {done.stderr.strip() or done.returncode}")
     try:

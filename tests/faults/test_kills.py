@@ -20,12 +20,23 @@ KILLS = 20
 @pytest.mark.slow  # 21 forked attempts and a reference run: ~1.5-3.5 min on the shared 2-core machine
 def test_twenty_kills_resume_to_the_uninterrupted_run_bitwise(tmp_path):
     done = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "fault_soak.py"), f"kills={KILLS}", "iterations=8",
-         "method=plain", "delay=0.05", "seed=0", f"out={tmp_path}"],
-        capture_output=True, text=True, cwd=ROOT, timeout=1800,
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "fault_soak.py"),
+            f"kills={KILLS}",
+            "iterations=8",
+            "method=plain",
+            "delay=0.05",
+            "seed=0",
+            f"out={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=1800,
     )
     assert done.returncode == 0, done.stderr[-4000:]
-    summary = json.loads(done.stdout[done.stdout.index("{"):])
+    summary = json.loads(done.stdout[done.stdout.index("{") :])
     print(json.dumps(summary))  # the figures, in the test log
     assert summary["problems"] == [] and summary["unreadable_checkpoints"] == 0
     assert summary["kills_tried"] == KILLS

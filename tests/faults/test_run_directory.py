@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 import torch
-
 import train  # noqa: E402  (examples/, see conftest.py)
+
 from equievo.configs import make_config
 from equievo.utils import run_dir as rd
 from equievo.utils.run_lock import LOCK_NAME, RunLock, RunLockedError
@@ -60,15 +60,16 @@ def test_each_run_records_commit_packages_command_and_time(finished):
     assert metadata["run"] == run.name
     assert metadata["config"] == json.loads((run / "config.json").read_text())
     (entry,) = metadata["invocations"]
-    head = subprocess.run(["git", "-C", str(Path(train.__file__).parent), "rev-parse", "HEAD"],
-                          capture_output=True, text=True)
+    head = subprocess.run(
+        ["git", "-C", str(Path(train.__file__).parent), "rev-parse", "HEAD"], capture_output=True, text=True
+    )
     if head.returncode == 0:
         assert entry["git"]["commit"] == head.stdout.strip() and isinstance(entry["git"]["dirty"], bool)
     assert entry["packages"]["torch"] == torch.__version__
     assert entry["packages"]["torchrl"] and entry["packages"]["mujoco"] and entry["packages"]["python"]
     assert entry["command"] and entry["pid"] > 0 and entry["host"] == socket.gethostname()
     started = datetime.datetime.fromisoformat(entry["started"])
-    assert abs((datetime.datetime.now(datetime.timezone.utc) - started).total_seconds()) < 24 * 3600
+    assert abs((datetime.datetime.now(datetime.UTC) - started).total_seconds()) < 24 * 3600
     assert entry["resumed_from"] == "" and entry["start_iteration"] == 0
 
 
@@ -138,8 +139,10 @@ def test_logs_are_cut_back_to_the_checkpoint(tmp_path):
         f.write("3,0.125\n4,0.1")  # a row after the checkpoint, and one cut off by a kill
     other = tmp_path / "scalars" / "b.csv"
     other.write_text("3,1.0\n")  # a log first written after the checkpoint
-    assert rd.rewind_logs(tmp_path, {"iteration": 2, rd.LOG_SIZES_KEY: sizes}) == ["scalars/b.csv",
-                                                                                   "scalars/loss/a.csv"]
+    assert rd.rewind_logs(tmp_path, {"iteration": 2, rd.LOG_SIZES_KEY: sizes}) == [
+        "scalars/b.csv",
+        "scalars/loss/a.csv",
+    ]
     assert csv.read_text() == "1,0.5\n2,0.25\n" and other.read_text() == ""
     # a checkpoint without the sizes: rows of later steps and a cut-off row are dropped
     csv.write_text("1,0.5\n2,0.25\n3,0.125\n4,0.1")

@@ -11,10 +11,10 @@ import threading
 
 import pytest
 import torch
+import train  # noqa: E402  (examples/, see conftest.py)
 from torchrl.collectors import Collector
 from torchrl.envs import ParallelEnv
 
-import train  # noqa: E402  (examples/, see conftest.py)
 from equievo.collectors import TaskEnvFactory
 from equievo.configs import make_config
 from equievo.utils.checkpoint import load_checkpoint
@@ -46,8 +46,15 @@ def test_a_dead_parallel_env_worker_is_named():
 
 
 # 4 envs over 2 Ray workers (as tests/examples/test_ray_collector.py), 3 iterations.
-RAY_RUN = [*PLAIN, "collector.num_envs=4", "collector.frames_per_batch=160", "ppo.minibatch_size=80",
-           "collector.iterations=3", "collector.kind=ray", "collector.workers=2"]
+RAY_RUN = [
+    *PLAIN,
+    "collector.num_envs=4",
+    "collector.frames_per_batch=160",
+    "ppo.minibatch_size=80",
+    "collector.iterations=3",
+    "collector.kind=ray",
+    "collector.workers=2",
+]
 
 
 @pytest.fixture(scope="module")
@@ -97,5 +104,8 @@ def test_a_dead_ray_worker_is_named_and_the_run_resumes_from_its_checkpoint(ray_
     monkeypatch.setattr(train, "make_collector", original)
     result = train.main([*argv, "resume=auto"])
     assert result["eval"]["iteration"] == 3
-    assert [r.split(",")[0] for r in (run / "scalars" / "loss" / "loss_objective.csv").read_text().splitlines()] \
-        == ["1", "2", "3"]
+    assert [r.split(",")[0] for r in (run / "scalars" / "loss" / "loss_objective.csv").read_text().splitlines()] == [
+        "1",
+        "2",
+        "3",
+    ]

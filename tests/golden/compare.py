@@ -8,7 +8,6 @@ from pathlib import Path
 
 import torch
 
-
 #: Entries that differ between two runs of the same code: the global Python and numpy RNG
 #: states a checkpoint saves, which no script seeds (they start from OS entropy).
 UNSEEDED = ("/rng/python", "/rng/numpy")
@@ -19,9 +18,13 @@ def same(a, b, path: str, diffs: list[str]) -> None:
         return
     if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
         ok = (
-            isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype
-            and a.shape == b.shape and bool((a.view(-1).view(torch.uint8) == b.view(-1).view(torch.uint8)).all())
-            if a.dtype != torch.bool else torch.equal(a, b)
+            isinstance(a, torch.Tensor)
+            and isinstance(b, torch.Tensor)
+            and a.dtype == b.dtype
+            and a.shape == b.shape
+            and bool((a.view(-1).view(torch.uint8) == b.view(-1).view(torch.uint8)).all())
+            if a.dtype != torch.bool
+            else torch.equal(a, b)
         )
         if not ok:
             diffs.append(path)
@@ -32,7 +35,7 @@ def same(a, b, path: str, diffs: list[str]) -> None:
             else:
                 same(a[key], b[key], f"{path}/{key}", diffs)
     elif isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b):
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             same(x, y, f"{path}[{i}]", diffs)
     elif a != b:
         diffs.append(f"{path}: {a!r} != {b!r}"[:400])

@@ -22,13 +22,12 @@ import equievo  # noqa: E402
 
 assert Path(equievo.__file__).resolve().is_relative_to(ROOT.resolve()), equievo.__file__
 
-from equievo.configs import make_config  # noqa: E402
-from equievo.envs import Morphology, MorphologyError, preset  # noqa: E402
-
 # where the builders live (before and after the restructuring)
 import inspect  # noqa: E402
 
 from equievo.collectors import make_task_env  # noqa: E402
+from equievo.configs import make_config  # noqa: E402
+from equievo.envs import Morphology, preset  # noqa: E402
 
 if "evolve" in inspect.signature(make_task_env).parameters:
 
@@ -51,7 +50,13 @@ TINY = ["preset=tiny", "collector.num_threads=1"]
 def specs(env) -> dict[str, str]:
     return {
         name: repr(getattr(env, name))
-        for name in ("full_observation_spec", "full_action_spec", "full_reward_spec", "full_done_spec", "full_state_spec")
+        for name in (
+            "full_observation_spec",
+            "full_action_spec",
+            "full_reward_spec",
+            "full_done_spec",
+            "full_state_spec",
+        )
     }
 
 
@@ -81,7 +86,6 @@ def errors() -> dict[str, str]:
     cfg = make_config(TINY)
     env = build(cfg, 2, 0, True)
     env.reset()
-    from equievo import keys
 
     cases = {
         "unknown task": lambda: make_config(["task=walker"]),

@@ -52,8 +52,17 @@ def deterministic_outputs(actor):
 
 def padded_graph(batch, real_nodes, num_nodes, seed=0, stage=None, dtype=torch.float64, min_nodes=2):
     """A random graph batch with at most ``real_nodes`` real nodes, padded to ``num_nodes`` rows."""
-    td = random_graph_batch(batch, real_nodes, S, C, A, min_nodes=min_nodes, stage=stage, dtype=dtype,
-                            generator=torch.Generator().manual_seed(seed))  # fmt: skip
+    td = random_graph_batch(
+        batch,
+        real_nodes,
+        S,
+        C,
+        A,
+        min_nodes=min_nodes,
+        stage=stage,
+        dtype=dtype,
+        generator=torch.Generator().manual_seed(seed),
+    )
     out = td.clone()
     for key in td.keys(True, True):
         value = td.get(key)

@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from module_helpers import A, C, N, S, build_actor, build_critic, log_prob_and_entropy
 from tensordict.nn import (
     CompositeDistribution,
     ProbabilisticTensorDictModule,
@@ -21,8 +22,6 @@ from equievo import keys
 from equievo.episode import Stage
 from equievo.modules import heads, make_actor, make_critic
 from equievo.testing import random_graph_batch
-
-from module_helpers import A, C, N, S, build_actor, build_critic, log_prob_and_entropy
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -57,9 +56,11 @@ def _ref_stage_log_prob_and_entropy(td):
     actuator = td.get(keys.ACTUATOR_MASK) & node_mask[..., None]
     lp = (
         _ref_categorical_log_prob(td.get(keys.STRUCTURE_LOGITS), td.get(keys.STRUCTURE_ACTION), node_mask),
-        _ref_gaussian_log_prob(td.get(keys.ATTRIBUTE_SAMPLE), td.get(keys.ATTRIBUTE_LOC), td.get(keys.ATTRIBUTE_SCALE), attr_mask),
+        _ref_gaussian_log_prob(
+            td.get(keys.ATTRIBUTE_SAMPLE), td.get(keys.ATTRIBUTE_LOC), td.get(keys.ATTRIBUTE_SCALE), attr_mask
+        ),
         _ref_gaussian_log_prob(td.get(keys.ACTION_SAMPLE), td.get(keys.LOC), td.get(keys.SCALE), actuator),
-    )  # fmt: skip
+    )
     ent = (
         _ref_categorical_entropy(td.get(keys.STRUCTURE_LOGITS), node_mask),
         _ref_gaussian_entropy(td.get(keys.ATTRIBUTE_SCALE), attr_mask),
@@ -73,8 +74,9 @@ def _ref_stage_log_prob_and_entropy(td):
 
 
 def _graph(batch=8, stage=None, seed=3, dtype=torch.float64):
-    return random_graph_batch(batch, N, S, C, A, min_nodes=2, stage=stage, dtype=dtype,
-                              generator=torch.Generator().manual_seed(seed))  # fmt: skip
+    return random_graph_batch(
+        batch, N, S, C, A, min_nodes=2, stage=stage, dtype=dtype, generator=torch.Generator().manual_seed(seed)
+    )
 
 
 MIXED = torch.tensor([0, 1, 2, 0, 1, 2, 2, 0])
@@ -119,8 +121,9 @@ def test_log_probs_equal_the_hand_written_ones(method):
     other = td.clone()
     other.set(keys.ACTION_SAMPLE, 2 * torch.randn_like(td.get(keys.ACTION_SAMPLE)))
     other.set(keys.ATTRIBUTE_SAMPLE, 2 * torch.randn_like(td.get(keys.ATTRIBUTE_SAMPLE)))
-    torch.testing.assert_close(log_prob_and_entropy(actor, other)[0], _ref_stage_log_prob_and_entropy(other)[0],
-                               atol=1e-12, rtol=1e-12)  # fmt: skip
+    torch.testing.assert_close(
+        log_prob_and_entropy(actor, other)[0], _ref_stage_log_prob_and_entropy(other)[0], atol=1e-12, rtol=1e-12
+    )
 
 
 def test_distributions_equal_the_hand_written_ones():
@@ -137,8 +140,9 @@ def test_distributions_equal_the_hand_written_ones():
     logits = heads.masked_logits(torch.randn(5, N, 3, generator=g, dtype=torch.float64), valid & node_mask[..., None])
     cat = heads.MaskedNodeCategorical(logits, valid, node_mask)
     choice = cat.sample()
-    torch.testing.assert_close(cat.log_prob(choice), _ref_categorical_log_prob(logits, choice, node_mask),
-                               atol=1e-12, rtol=0)  # fmt: skip
+    torch.testing.assert_close(
+        cat.log_prob(choice), _ref_categorical_log_prob(logits, choice, node_mask), atol=1e-12, rtol=0
+    )
     torch.testing.assert_close(cat.entropy(), _ref_categorical_entropy(logits, node_mask), atol=1e-12, rtol=0)
 
 
@@ -151,14 +155,18 @@ def test_unused_entries_contribute_exactly_zero():
     control_used = td.get(keys.ACTUATOR_MASK) & node_mask[..., None] & (stage == int(Stage.CONTROL))[:, None, None]
     attr_used = td.get(keys.ATTRIBUTE_MASK) & (stage == int(Stage.ATTRIBUTE))[:, None, None]
     struct_used = node_mask & (stage == int(Stage.STRUCTURE))[:, None]
-    for key, used in ((keys.ACTION_SAMPLE, control_used), (keys.ATTRIBUTE_SAMPLE, attr_used),
-                      (keys.STRUCTURE_ACTION, struct_used)):  # fmt: skip
+    for key, used in (
+        (keys.ACTION_SAMPLE, control_used),
+        (keys.ATTRIBUTE_SAMPLE, attr_used),
+        (keys.STRUCTURE_ACTION, struct_used),
+    ):
         value = td.get(key)
         bump = torch.ones_like(value) if value.dtype == torch.long else 3.0 * torch.ones_like(value)
         unused = td.clone().set(key, torch.where(used, value, value + bump))
         torch.testing.assert_close(log_prob_and_entropy(actor, unused)[0], lp, atol=0, rtol=0)
-        used_changed = td.clone().set(key, torch.where(used, (value + bump) % 3 if value.dtype == torch.long
-                                                       else value + bump, value))  # fmt: skip
+        used_changed = td.clone().set(
+            key, torch.where(used, (value + bump) % 3 if value.dtype == torch.long else value + bump, value)
+        )
         changed = log_prob_and_entropy(actor, used_changed)[0] != lp
         assert changed.any()  # negative control: a used entry counts
         assert (changed <= used.flatten(1).any(-1)).all()  # ... and only in its own samples
@@ -315,7 +323,7 @@ def test_state_dict_keeps_the_single_network_layout():
     for layout in (state, {"module.0." + key: value for key, value in state.items()}):
         fresh = build_actor("equievo", init_log_std=0.5)
         fresh.load_state_dict(layout)
-        for (name, a), b in zip(state.items(), fresh.state_dict().values()):
+        for (name, a), b in zip(state.items(), fresh.state_dict().values(), strict=True):
             assert torch.equal(a, b), name
     nested = torch.nn.ModuleDict({"actor": actor}).state_dict()  # a prefix: the loss, a checkpoint bundle
     assert "actor.frame.w_u" in nested and not any(".module.0." in key for key in nested)
@@ -331,8 +339,15 @@ def test_attribute_mask_shape_is_checked():
 
 
 def test_attribute_std_has_its_own_initial_value():
-    actor = make_actor(method="equievo", num_scalars=S, num_vectors=C, attribute_dim=A, max_nodes=N,
-                       init_log_std=0.0, attribute_init_log_std=-2.3)  # fmt: skip
+    actor = make_actor(
+        method="equievo",
+        num_scalars=S,
+        num_vectors=C,
+        attribute_dim=A,
+        max_nodes=N,
+        init_log_std=0.0,
+        attribute_init_log_std=-2.3,
+    )
     assert torch.allclose(actor.attribute_log_std, torch.full((A,), -2.3))
     assert torch.allclose(actor.control_log_std, torch.zeros(3))
 
@@ -340,9 +355,11 @@ def test_attribute_std_has_its_own_initial_value():
 def make_custom_policy(num_nodes=N, num_scalars=S):
     """A user's policy from plain TorchRL modules: an MLP on the flattened node scalars, masked Gaussian."""
     net = nn.Sequential(
-        nn.Flatten(-2), MLP(in_features=num_nodes * num_scalars, out_features=num_nodes * 6, num_cells=[32]),
-        nn.Unflatten(-1, (num_nodes, 6)), NormalParamExtractor(),
-    )  # fmt: skip
+        nn.Flatten(-2),
+        MLP(in_features=num_nodes * num_scalars, out_features=num_nodes * 6, num_cells=[32]),
+        nn.Unflatten(-1, (num_nodes, 6)),
+        NormalParamExtractor(),
+    )
     return ProbabilisticActor(
         TensorDictModule(net, in_keys=[keys.NODE_SCALARS], out_keys=[keys.LOC, keys.SCALE]),
         in_keys={"loc": keys.LOC, "scale": keys.SCALE, "mask": keys.ACTUATOR_MASK},

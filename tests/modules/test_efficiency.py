@@ -4,18 +4,27 @@ from __future__ import annotations
 
 import pytest
 import torch
+from module_helpers import N, build_actor, build_critic, log_prob_and_entropy, padded_graph
 
 from equievo import keys
 from equievo.episode import Stage
 from equievo.modules import heads
-from equievo.modules.inputs import pad_nodes, real_rows, read_graph
-
-from module_helpers import N, build_actor, build_critic, log_prob_and_entropy, padded_graph
+from equievo.modules.inputs import pad_nodes, read_graph, real_rows
 
 OUT_KEYS = (
-    keys.ACTION, keys.ACTION_SAMPLE, keys.LOC, keys.SCALE, keys.STRUCTURE_ACTION, keys.STRUCTURE_LOGITS,
-    keys.ATTRIBUTE_ACTION, keys.ATTRIBUTE_SAMPLE, keys.ATTRIBUTE_LOC, keys.ATTRIBUTE_SCALE, keys.LOG_PROB, keys.LRF,
-)  # fmt: skip
+    keys.ACTION,
+    keys.ACTION_SAMPLE,
+    keys.LOC,
+    keys.SCALE,
+    keys.STRUCTURE_ACTION,
+    keys.STRUCTURE_LOGITS,
+    keys.ATTRIBUTE_ACTION,
+    keys.ATTRIBUTE_SAMPLE,
+    keys.ATTRIBUTE_LOC,
+    keys.ATTRIBUTE_SCALE,
+    keys.LOG_PROB,
+    keys.LRF,
+)
 
 
 def _run(actor, td, seed=5):
@@ -61,7 +70,7 @@ def test_trimming_keeps_actor_outputs(method, jsmlp):
     torch.testing.assert_close(ent_b, ent_a, atol=1e-6, rtol=1e-6)
     (lp_a.sum() + ent_a.sum()).backward()
     (lp_b.sum() + ent_b.sum()).backward()
-    for (name, p), q in zip(full.named_parameters(), trim.parameters()):
+    for (name, p), q in zip(full.named_parameters(), trim.parameters(), strict=True):
         torch.testing.assert_close(q.grad, p.grad, atol=1e-6, rtol=1e-6, msg=lambda m, k=name: f"{k}: {m}")
 
 
@@ -92,8 +101,9 @@ def test_heads_run_per_stage(method, jsmlp):
         idx = (stage == s).nonzero().squeeze(-1)
         alone = _run(actor, td[idx])  # one stage: no indexing, its own trimming
         for key in out_keys:
-            torch.testing.assert_close(mixed.get(key)[idx], alone.get(key), atol=1e-6, rtol=1e-6,
-                                       msg=lambda m, k=key: f"{k}: {m}")  # fmt: skip
+            torch.testing.assert_close(
+                mixed.get(key)[idx], alone.get(key), atol=1e-6, rtol=1e-6, msg=lambda m, k=key: f"{k}: {m}"
+            )
     lp, ent = log_prob_and_entropy(actor, mixed)
     torch.testing.assert_close(lp, mixed.get(keys.LOG_PROB))
     assert torch.isfinite(ent).all()

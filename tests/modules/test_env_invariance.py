@@ -6,16 +6,14 @@ import math
 
 import pytest
 import torch
+from module_helpers import PARAM_KEYS
+from test_actor import make_custom_policy
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
 from equievo.envs import AntNavigation
 from equievo.modules import make_actor, make_critic
 from equievo.testing import assert_invariant, default_atol, max_abs_difference, random_og3_element
-
-from module_helpers import PARAM_KEYS
-from test_actor import make_custom_policy
-
 
 #: Elements of the scene batch: the same physical scene moved by an element of O_g(3)
 #: x horizontal translations, and one moved vertically (a negative control).

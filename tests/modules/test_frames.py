@@ -11,8 +11,14 @@ from equievo.modules.frames import orthonormal_frame
 from equievo.testing import assert_equivariant, random_graph_batch, random_og3_element, rotation_x
 
 FRAME_ARGS = (
-    keys.NODE_VECTORS, keys.NODE_SCALARS, keys.NODE_POSITIONS, keys.GRAVITY, keys.PARENT, keys.NODE_MASK, keys.GOAL,
-)  # fmt: skip
+    keys.NODE_VECTORS,
+    keys.NODE_SCALARS,
+    keys.NODE_POSITIONS,
+    keys.GRAVITY,
+    keys.PARENT,
+    keys.NODE_MASK,
+    keys.GOAL,
+)
 FRAME_AXES = [-2, None, -1, None, None, None, -1]
 
 

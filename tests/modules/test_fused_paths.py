@@ -76,7 +76,7 @@ def test_split_mlp_matches_concatenated(basis_vectors):
     torch.testing.assert_close(vec, ref_vec, **TOL)
     torch.testing.assert_close(sca, ref_sca, **TOL)
     total, ref_total = torch.cat([vec.flatten(-2), sca], -1), torch.cat([ref_vec.flatten(-2), ref_sca], -1)
-    for a, b in zip(_grads(total, params), _grads(ref_total, params)):
+    for a, b in zip(_grads(total, params), _grads(ref_total, params), strict=True):
         torch.testing.assert_close(a, b, **TOL)
     with torch.no_grad():  # inference: the plain branch of the Gram triangle
         nv, ns = f(z, h, g)
@@ -105,7 +105,7 @@ def test_packed_messages_and_update_match_concatenated(basis_vectors, read):
     torch.testing.assert_close(m_vec, ref_vec, **TOL)
     torch.testing.assert_close(m_sca, ref_sca, **TOL)
     out, ref = torch.cat([m_vec.flatten(-2), m_sca], -1), torch.cat([ref_vec.flatten(-2), ref_sca], -1)
-    for a, b in zip(_grads(out, params), _grads(ref, params)):
+    for a, b in zip(_grads(out, params), _grads(ref, params), strict=True):
         torch.testing.assert_close(a, b, **TOL)
 
     zk, hk, gk = level.kept(z), level.kept(h), level.kept(g)
@@ -118,7 +118,7 @@ def test_packed_messages_and_update_match_concatenated(basis_vectors, read):
     params = [z, h, agg_vec, agg_sca, *layer.psi.parameters()]
     out = torch.cat([new_z.flatten(-2), new_h], -1)
     ref = torch.cat([(zk + dz).flatten(-2), hk + dh], -1)
-    for a, b in zip(_grads(out, params), _grads(ref, params)):
+    for a, b in zip(_grads(out, params), _grads(ref, params), strict=True):
         torch.testing.assert_close(a, b, **TOL)
     with torch.inference_mode():
         inf_vec, inf_sca = layer.packed_messages(z, h, p, g, level)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from module_helpers import A, C, N, S, build_actor, build_critic, deterministic_outputs
 
 from equievo import keys
 from equievo.testing import assert_invariant, random_graph_batch, random_og3_element, rotation_x
-
-from module_helpers import A, C, N, S, build_actor, build_critic, deterministic_outputs
 
 EQUI_CASES = [("equi", None), ("equievo", None), ("evo", "goal"), ("evo", "heading"), ("equievo", "learned")]
 

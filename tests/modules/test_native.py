@@ -105,8 +105,15 @@ def _network_outputs(net, td, key):
 
 @pytest.mark.parametrize("which", ["actor", "critic"])
 def test_networks_match_with_kernels_off(which):
-    td = random_graph_batch(6, N, S, C, stage=torch.tensor([2, 2, 2, 2, 0, 1]),
-                            generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    td = random_graph_batch(
+        6,
+        N,
+        S,
+        C,
+        stage=torch.tensor([2, 2, 2, 2, 0, 1]),
+        generator=torch.Generator().manual_seed(3),
+        dtype=torch.float64,
+    )
     if which == "actor":
         net, key = build_actor("equievo").networks, keys.LRF
     else:
@@ -115,7 +122,7 @@ def test_networks_match_with_kernels_off(which):
     with native.disabled():
         plain, plain_grads = _network_outputs(net, td, key)
     torch.testing.assert_close(fast, plain, **TOL)
-    for a, b in zip(fast_grads, plain_grads):
+    for a, b in zip(fast_grads, plain_grads, strict=True):
         torch.testing.assert_close(a, b, **TOL)
 
 
@@ -129,15 +136,19 @@ def test_missing_compiler_falls_back_with_a_log_line(monkeypatch, caplog, tmp_pa
     assert "no C compiler" in caplog.text
     assert native.gram_slog(torch.randn(3, 3, 4, dtype=torch.float64), True) is None
     critic = build_critic("equievo")
-    value = critic(random_graph_batch(3, N, S, C, generator=torch.Generator().manual_seed(0), dtype=torch.float64)).get(keys.STATE_VALUE)
+    value = critic(random_graph_batch(3, N, S, C, generator=torch.Generator().manual_seed(0), dtype=torch.float64)).get(
+        keys.STATE_VALUE
+    )
     assert torch.isfinite(value).all()
 
 
 @pytest.mark.parametrize(("k", "m"), [(1, 1), (6, 16), (16, 16), (16, 7)])
 def test_basis_outer_matches_bmm(k, m):
     gen = torch.Generator().manual_seed(2)
-    basis, grad = torch.randn(30, 3, k, generator=gen, dtype=torch.float64), torch.randn(30, 3, m, generator=gen,
-                                                                                         dtype=torch.float64)
+    basis, grad = (
+        torch.randn(30, 3, k, generator=gen, dtype=torch.float64),
+        torch.randn(30, 3, m, generator=gen, dtype=torch.float64),
+    )
     torch.testing.assert_close(native.basis_outer(basis, grad), basis.transpose(-1, -2) @ grad, **TOL)
     assert native.basis_outer(basis, grad[:, :2]) is None
 
@@ -150,11 +161,15 @@ def test_apply_basis_matches_matmul_with_gradients():
     fast = apply_basis(basis, coeff)
     plain = basis @ coeff
     torch.testing.assert_close(fast, plain, **TOL)
-    for a, b in zip(torch.autograd.grad((fast * weight).sum(), (basis, coeff)),
-                    torch.autograd.grad((plain * weight).sum(), (basis, coeff))):
+    for a, b in zip(
+        torch.autograd.grad((fast * weight).sum(), (basis, coeff)),
+        torch.autograd.grad((plain * weight).sum(), (basis, coeff)),
+        strict=True,
+    ):
         torch.testing.assert_close(a, b, **TOL)
-    assert torch.autograd.gradcheck(apply_basis, (basis[0, :3].detach().requires_grad_(),
-                                                  coeff[0, :3].detach().requires_grad_()))
+    assert torch.autograd.gradcheck(
+        apply_basis, (basis[0, :3].detach().requires_grad_(), coeff[0, :3].detach().requires_grad_())
+    )
 
 
 def test_loading_the_kernels_keeps_denormals():
@@ -174,8 +189,9 @@ def test_basis_apply_and_basis_grad_match_bmm(k, m):
     torch.testing.assert_close(native.basis_apply(basis, coeff), torch.bmm(basis, coeff), **TOL)
     torch.testing.assert_close(native.basis_grad(grad, coeff), torch.bmm(grad, coeff.transpose(1, 2)), **TOL)
     # non-contiguous inputs are made contiguous, not misread
-    torch.testing.assert_close(native.basis_apply(basis, coeff.transpose(1, 2).contiguous().transpose(1, 2)),
-                               torch.bmm(basis, coeff), **TOL)
+    torch.testing.assert_close(
+        native.basis_apply(basis, coeff.transpose(1, 2).contiguous().transpose(1, 2)), torch.bmm(basis, coeff), **TOL
+    )
     assert native.basis_apply(basis[:, :2], coeff) is None  # not 3-vectors
     assert native.basis_apply(basis, coeff[:-1]) is None  # row counts differ
     assert native.basis_grad(grad[:, :2], coeff) is None
@@ -185,10 +201,12 @@ def test_basis_apply_float32_at_its_precision():
     gen = torch.Generator().manual_seed(6)
     basis, coeff = torch.randn(500, 3, 16, generator=gen), torch.randn(500, 16, 16, generator=gen)
     grad = torch.randn(500, 3, 16, generator=gen)
-    torch.testing.assert_close(native.basis_apply(basis, coeff), (basis.double() @ coeff.double()).float(),
-                               atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(native.basis_grad(grad, coeff),
-                               (grad.double() @ coeff.double().transpose(1, 2)).float(), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        native.basis_apply(basis, coeff), (basis.double() @ coeff.double()).float(), atol=1e-5, rtol=1e-5
+    )
+    torch.testing.assert_close(
+        native.basis_grad(grad, coeff), (grad.double() @ coeff.double().transpose(1, 2)).float(), atol=1e-5, rtol=1e-5
+    )
 
 
 def test_basis_products_split_over_threads_match_one_call():
@@ -204,7 +222,7 @@ def test_basis_products_split_over_threads_match_one_call():
         split = native.basis_apply(basis, coeff), native.basis_grad(grad, coeff)
     finally:
         torch.set_num_threads(before)
-    assert all(torch.equal(a, b) for a, b in zip(one, split))
+    assert all(torch.equal(a, b) for a, b in zip(one, split, strict=True))
 
 
 @pytest.mark.parametrize("mode", ["no_grad", "inference_mode"])

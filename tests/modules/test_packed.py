@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from module_helpers import C, N, S, build_actor, build_critic, log_prob_and_entropy, padded_graph
 
 from equievo import keys
 from equievo.episode import Stage
@@ -16,8 +17,6 @@ from equievo.modules import GraphConvNet, LocalReferenceFrame, SubequivariantGNN
 from equievo.modules.inputs import read_graph
 from equievo.modules.packed import PackedGraph
 from equievo.testing import assert_equivariant, random_og3_element
-
-from module_helpers import C, N, S, build_actor, build_critic, log_prob_and_entropy, padded_graph
 
 TOL = dict(atol=1e-10, rtol=1e-10)
 
@@ -33,8 +32,13 @@ def _with_empty_sample(inputs):
     parent = inputs.parent.clone()
     parent[1] = -1
     zero = lambda x: x * mask.reshape(*mask.shape, *([1] * (x.ndim - 2))).to(x.dtype)  # noqa: E731
-    return inputs._replace(scalars=zero(inputs.scalars), vectors=zero(inputs.vectors),
-                           positions=zero(inputs.positions), parent=parent, node_mask=mask)  # fmt: skip
+    return inputs._replace(
+        scalars=zero(inputs.scalars),
+        vectors=zero(inputs.vectors),
+        positions=zero(inputs.positions),
+        parent=parent,
+        node_mask=mask,
+    )
 
 
 def test_packed_graph_indices():
@@ -77,8 +81,9 @@ def test_packed_layer_matches_padded(basis):
     ref_z, ref_h = layer(z, h, x.positions, x.gravity, x.parent, x.node_mask)
     graph = PackedGraph.from_padded(x.parent, x.node_mask)
     (level,) = graph.plan(1, "all").levels
-    out_z, out_h, _, _ = layer.forward_packed(graph.pack(z), graph.pack(h), graph.pack(x.positions),
-                                              graph.per_node(x.gravity), level)  # fmt: skip
+    out_z, out_h, _, _ = layer.forward_packed(
+        graph.pack(z), graph.pack(h), graph.pack(x.positions), graph.per_node(x.gravity), level
+    )
     torch.testing.assert_close(graph.unpack(out_z), ref_z, **TOL)
     torch.testing.assert_close(graph.unpack(out_h), ref_h, **TOL)
     (g_ref,) = torch.autograd.grad(ref_z.square().sum() + ref_h.sum(), z)
@@ -97,13 +102,18 @@ def test_root_pruned_gnn_matches_unpruned_and_padded(layers):
     for read in ("all", "root"):
         plan = graph.plan(layers, read)
         rows = plan.input_rows
-        z, h = gnn.forward_packed(graph.pack(x.vectors, rows), graph.pack(x.scalars, rows),
-                                  graph.pack(x.positions, rows), graph.per_node(x.gravity, rows), plan)  # fmt: skip
+        z, h = gnn.forward_packed(
+            graph.pack(x.vectors, rows),
+            graph.pack(x.scalars, rows),
+            graph.pack(x.positions, rows),
+            graph.per_node(x.gravity, rows),
+            plan,
+        )
         if read == "all":
             torch.testing.assert_close(graph.unpack(z), ref_z, **TOL)
             torch.testing.assert_close(graph.unpack(h), ref_h, **TOL)
         roots[read] = (graph.at_roots(z, plan.output_rows), graph.at_roots(h, plan.output_rows))
-    for a, b, ref in zip(roots["root"], roots["all"], (ref_z[:, 0], ref_h[:, 0])):
+    for a, b, ref in zip(roots["root"], roots["all"], (ref_z[:, 0], ref_h[:, 0]), strict=True):
         torch.testing.assert_close(a, ref, **TOL)
         torch.testing.assert_close(a, b, **TOL)
 
@@ -142,7 +152,7 @@ def test_lrf_fast_paths_match_padded(empty_sample):
         got = results[key]
         torch.testing.assert_close(got[0], ref[0], **TOL)
         torch.testing.assert_close(got[1], ref[1], **TOL)
-        for a, b in zip(got[2], ref[2]):
+        for a, b in zip(got[2], ref[2], strict=True):
             torch.testing.assert_close(a, b, **TOL)
 
 
@@ -182,7 +192,7 @@ def test_packed_actor_matches_padded(method, jsmlp, stage):
         torch.testing.assert_close(a.get(key), b.get(key), **TOL, msg=lambda m, k=key: f"{k}: {m}")
     torch.testing.assert_close(lp_a, lp_b, **TOL)
     torch.testing.assert_close(ent_a, ent_b, **TOL)
-    for ga, gb in zip(g_a, g_b):
+    for ga, gb in zip(g_a, g_b, strict=True):
         if ga is None or gb is None:
             assert ga is None and gb is None
         else:
@@ -203,7 +213,7 @@ def test_packed_critic_matches_padded(method, prune):
         value.square().sum().backward()
         values.append((value, [p.grad for p in critic.parameters()]))
     torch.testing.assert_close(values[0][0], values[1][0], **TOL)
-    for ga, gb in zip(values[0][1], values[1][1]):
+    for ga, gb in zip(values[0][1], values[1][1], strict=True):
         torch.testing.assert_close(ga, gb, **TOL)
 
 

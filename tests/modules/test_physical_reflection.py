@@ -16,12 +16,12 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from equievo import keys
-from equievo.envs import compile_scene, preset
-from equievo.testing.mirror import mirror_state, mirrored_observations, scene_observation, vertical_mirror
-from equievo.envs.morphology.tree import Hinge, Morphology, Node
 from equievo.channels import NUM_SCALARS, NUM_VECTORS
+from equievo.envs import compile_scene, preset
+from equievo.envs.morphology.tree import Hinge, Morphology, Node
 from equievo.modules import make_actor, make_critic
 from equievo.testing import apply_og3, max_abs_difference, random_og3_element
+from equievo.testing.mirror import mirror_state, mirrored_observations, scene_observation, vertical_mirror
 
 N = 10
 ATOL = 1e-5
@@ -37,11 +37,16 @@ def grown_body() -> Morphology:
     nodes.append(Node(2, (-0.3, 0.2, -0.25), 0.06, [Hinge((0.3, -0.8, 0.5), (-0.6, 0.5), 110.0)]))
     nodes.append(
         Node(
-            5, (-0.2, 0.05, -0.3), 0.05,
-            [Hinge((0.9, 0.3, 0.1), (-0.4, 0.8), 70.0), Hinge((0.0, 0.4, 1.0), (-0.9, 0.3), 50.0),
-             Hinge((0.2, 1.0, -0.3), (-0.3, 0.3), 35.0)],
+            5,
+            (-0.2, 0.05, -0.3),
+            0.05,
+            [
+                Hinge((0.9, 0.3, 0.1), (-0.4, 0.8), 70.0),
+                Hinge((0.0, 0.4, 1.0), (-0.9, 0.3), 50.0),
+                Hinge((0.2, 1.0, -0.3), (-0.3, 0.3), 35.0),
+            ],
         )
-    )  # fmt: skip
+    )
     two = [Hinge((1.0, 1.0, 0.2), (-0.5, 0.5), 90.0), Hinge((0.0, 0.0, 1.0), (-0.2, 0.7), 40.0)]
     nodes.append(Node(1, (0.25, 0.25, -0.2), 0.05, two))
     return Morphology(nodes)

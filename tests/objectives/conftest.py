@@ -70,13 +70,21 @@ def TinyStageActor() -> ProbabilisticTensorDictSequential:  # noqa: N802 (a fact
     return ProbabilisticTensorDictSequential(
         TensorDictModule(TinyHeads(), in_keys=[keys.NODE_SCALARS], out_keys=[LOC, SCALE, LOGITS, ATTR_LOC, ATTR_SCALE]),
         ProbabilisticTensorDictModule(
-            in_keys={"loc": LOC, "scale": SCALE, "logits": LOGITS, "attr_loc": ATTR_LOC, "attr_scale": ATTR_SCALE,
-                     "node_mask": keys.NODE_MASK, "actuator_mask": keys.ACTUATOR_MASK, "stage": keys.STAGE},
+            in_keys={
+                "loc": LOC,
+                "scale": SCALE,
+                "logits": LOGITS,
+                "attr_loc": ATTR_LOC,
+                "attr_scale": ATTR_SCALE,
+                "node_mask": keys.NODE_MASK,
+                "actuator_mask": keys.ACTUATOR_MASK,
+                "stage": keys.STAGE,
+            },
             out_keys=[keys.STRUCTURE_ACTION, keys.ATTRIBUTE_ACTION, keys.ACTION],
             distribution_class=tiny_distribution,
             return_log_prob=True,
         ),
-    )  # fmt: skip
+    )
 
 
 def lp_ent(policy, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,6 +8,7 @@ import torch
 
 from equievo import keys
 from equievo.objectives import CoEvolutionPPOLoss, make_advantage_module
+
 GAMMA, LMBDA = 0.995, 0.95
 
 

@@ -14,8 +14,9 @@ B, T, S, C, N = 3, 5, 6, 8, 7
 
 def _trajectories(seed=0):
     """``[B, T]`` transitions, ``next`` the following observation, one episode end."""
-    obs = random_graph_batch(B * (T + 1), N, S, C, 5, min_nodes=2, dtype=torch.float64,
-                             generator=torch.Generator().manual_seed(seed)).reshape(B, T + 1)  # fmt: skip
+    obs = random_graph_batch(
+        B * (T + 1), N, S, C, 5, min_nodes=2, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+    ).reshape(B, T + 1)
     root, nxt = obs[:, :T].clone(), obs[:, 1:].clone()
     done = torch.zeros(B, T, 1, dtype=torch.bool)
     done[1, 2] = True

@@ -6,11 +6,10 @@ import math
 
 import pytest
 import torch
+from conftest import CONTROL_LP, STRUCTURE_LP, lp_ent, stored_log_prob
 
 from equievo import keys
 from equievo.objectives import STAGE_NAMES, CoEvolutionPPOLoss
-
-from conftest import CONTROL_LP, STRUCTURE_LP, lp_ent, stored_log_prob
 
 
 def direct_ppo(log_prob, old_log_prob, advantage, eps, normalize):
@@ -24,7 +23,7 @@ def direct_ppo(log_prob, old_log_prob, advantage, eps, normalize):
         std = math.sqrt(sum((a - mean) ** 2 for a in adv) / (n - 1))
         adv = [(a - mean) / std for a in adv]
     terms, clipped, kls = [], [], []
-    for lp_i, old_i, a in zip(lp, old, adv):
+    for lp_i, old_i, a in zip(lp, old, adv, strict=True):
         r = math.exp(lp_i - old_i)
         rc = min(max(r, 1 - eps), 1 + eps)
         terms.append(min(r * a, rc * a))
@@ -39,11 +38,11 @@ def test_objective_matches_direct_computation(actor, critic, batch, normalize):
     out = loss(batch)
     with torch.no_grad():
         lp, ent = lp_ent(actor, batch)
-    expected, clipped, kls = direct_ppo(
-        lp, stored_log_prob(batch, actor), batch[keys.ADVANTAGE], 0.2, normalize
-    )
+    expected, clipped, kls = direct_ppo(lp, stored_log_prob(batch, actor), batch[keys.ADVANTAGE], 0.2, normalize)
     assert 0 < sum(clipped) < len(clipped), "the batch must mix clipped and unclipped"
-    torch.testing.assert_close(out["loss_objective"].double(), torch.tensor(expected, dtype=torch.float64), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(
+        out["loss_objective"].double(), torch.tensor(expected, dtype=torch.float64), rtol=1e-5, atol=1e-6
+    )
     assert out["clip_fraction"].item() == pytest.approx(sum(clipped) / len(clipped))
     assert out["approx_kl"].item() == pytest.approx(sum(kls) / len(kls), rel=1e-5)
     assert out["entropy"].item() == pytest.approx(ent.mean().item(), rel=1e-6)
@@ -67,9 +66,7 @@ def test_per_stage_diagnostics_use_only_their_stage(actor, critic, batch):
     # Moving the stored log-probs of structure samples changes only structure's figures.
     edited = batch.clone()
     is_structure = edited[keys.STAGE] == 0
-    edited[STRUCTURE_LP] = torch.where(
-        is_structure, edited[STRUCTURE_LP] - 2.0, edited[STRUCTURE_LP]
-    )
+    edited[STRUCTURE_LP] = torch.where(is_structure, edited[STRUCTURE_LP] - 2.0, edited[STRUCTURE_LP])
     out2 = loss(edited)
     assert out2["kl_structure"] > out["kl_structure"] + 0.1
     for name in ("attribute", "control"):
@@ -98,7 +95,7 @@ def test_value_loss(actor, critic, batch, kind):
         value = critic(batch.clone())[keys.STATE_VALUE].reshape(-1).tolist()
     target = batch[keys.VALUE_TARGET].reshape(-1).tolist()
     per = []
-    for v, t in zip(value, target):
+    for v, t in zip(value, target, strict=True):
         d = abs(v - t)
         per.append(d * d if kind == "l2" else (0.5 * d * d if d < 1 else d - 0.5))
     assert out["loss_critic"].item() == pytest.approx(0.5 * sum(per) / len(per), rel=1e-5)
@@ -112,7 +109,7 @@ def test_clipped_value_loss(actor, critic, batch):
     old = batch[keys.STATE_VALUE].reshape(-1).tolist()
     target = batch[keys.VALUE_TARGET].reshape(-1).tolist()
     per, n_clip = [], 0
-    for v, o, t in zip(value, old, target):
+    for v, o, t in zip(value, old, target, strict=True):
         vc = o + min(max(v - o, -1.0), 1.0)
         plain, clipped = (v - t) ** 2, (vc - t) ** 2
         per.append(max(plain, clipped))
@@ -199,9 +196,7 @@ def test_batch_shape_two_dims(actor, critic, batch):
     """A [B, T] minibatch gives the same loss as its flat view."""
     flat = CoEvolutionPPOLoss(actor, critic)(batch)
     two = batch.reshape(3, 4)
-    critic_2d = type(critic)(
-        module=critic.module, in_keys=critic.in_keys, out_keys=critic.out_keys
-    )
+    critic_2d = type(critic)(module=critic.module, in_keys=critic.in_keys, out_keys=critic.out_keys)
     from equievo.objectives import FlatBatchModule
 
     out = CoEvolutionPPOLoss(actor, FlatBatchModule(critic_2d))(two)

@@ -73,8 +73,8 @@ def test_ppo_update_applies_finite_step(actor, critic, batch):
     out, applied = ppo_update(loss, batch, optimizers, max_grad_norm=40.0)
     assert applied
     assert torch.isfinite(out["grad_norm_policy"]) and torch.isfinite(out["grad_norm_value"])
-    assert any(not torch.equal(a, b) for a, b in zip(actor_before, snapshot(actor)))
-    assert any(not torch.equal(a, b) for a, b in zip(critic_before, snapshot(critic)))
+    assert any(not torch.equal(a, b) for a, b in zip(actor_before, snapshot(actor), strict=True))
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, snapshot(critic), strict=True))
 
 
 def test_ppo_update_skips_non_finite_loss(actor, critic, batch, caplog):
@@ -87,8 +87,8 @@ def test_ppo_update_skips_non_finite_loss(actor, critic, batch, caplog):
         out, applied = ppo_update(loss, poisoned, optimizers)
     assert not applied
     assert "non-finite loss" in caplog.text
-    assert all(torch.equal(a, b) for a, b in zip(actor_before, snapshot(actor)))
-    assert all(torch.equal(a, b) for a, b in zip(critic_before, snapshot(critic)))
+    assert all(torch.equal(a, b) for a, b in zip(actor_before, snapshot(actor), strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(critic_before, snapshot(critic), strict=True))
     assert all(not opt.state for opt in optimizers)
     assert torch.isnan(out["grad_norm_policy"])
 
@@ -131,12 +131,12 @@ def test_ppo_update_with_the_critic_in_a_thread_matches_one_thread(threads):
     for key in plain.keys():
         torch.testing.assert_close(threaded[key], plain[key], atol=1e-12, rtol=1e-10, msg=key)
     assert len(actor_a) == len(actor_b) and len(critic_a) == len(critic_b)
-    for x, y in zip(actor_a + critic_a, actor_b + critic_b):
+    for x, y in zip(actor_a + critic_a, actor_b + critic_b, strict=True):
         torch.testing.assert_close(y, x, atol=1e-12, rtol=1e-10)
     # the step moved both networks (so the comparison above compares real updates)
     actor0, critic0, _ = _real_update_setup()
-    assert any(not torch.equal(x, y) for x, y in zip(snapshot(actor0), actor_a))
-    assert any(not torch.equal(x, y) for x, y in zip(snapshot(critic0), critic_a))
+    assert any(not torch.equal(x, y) for x, y in zip(snapshot(actor0), actor_a, strict=True))
+    assert any(not torch.equal(x, y) for x, y in zip(snapshot(critic0), critic_a, strict=True))
 
 
 def test_ppo_update_with_the_critic_in_a_thread_skips_a_non_finite_critic_loss(caplog):
@@ -149,7 +149,9 @@ def test_ppo_update_with_the_critic_in_a_thread_skips_a_non_finite_critic_loss(c
         out, applied = ppo_update(loss, td, optimizers, critic_thread=True)
     assert not applied and "non-finite loss" in caplog.text
     assert torch.isnan(out[keys.LOSS_CRITIC])
-    assert all(torch.equal(a, b) for a, b in zip(actor_before + critic_before, snapshot(actor) + snapshot(critic)))
+    assert all(
+        torch.equal(a, b) for a, b in zip(actor_before + critic_before, snapshot(actor) + snapshot(critic), strict=True)
+    )
     assert all(p.grad is None for p in [*actor.parameters(), *critic.parameters()])
 
 

@@ -26,9 +26,7 @@ def test_collect_gae_update_with_coevolution_networks():
     small = dict(control_hidden=(8,), structure_hidden=(8,), attribute_hidden=(8,))
     actor = make_actor(env, method="equievo", **small)
     critic = make_critic(env, method="equievo", gnn_hidden=(8,), mlp_hidden=(8,))
-    collector = Collector(
-        env, actor, frames_per_batch=24, total_frames=24, auto_register_policy_transforms=False
-    )
+    collector = Collector(env, actor, frames_per_batch=24, total_frames=24, auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
     assert batch.shape == (2, 12)

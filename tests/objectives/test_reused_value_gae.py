@@ -16,8 +16,9 @@ B, T, S, C, N = 3, 6, 6, 8, 7
 
 def _trajectories(seed=0):
     """``[B, T]`` transitions; env 1 is reset after step 2 (its root at 3 is a new episode's start)."""
-    obs = random_graph_batch(B * (T + 2), N, S, C, 5, min_nodes=2, dtype=torch.float64,
-                             generator=torch.Generator().manual_seed(seed)).reshape(B, T + 2)  # fmt: skip
+    obs = random_graph_batch(
+        B * (T + 2), N, S, C, 5, min_nodes=2, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+    ).reshape(B, T + 2)
     root, nxt = obs[:, :T].clone(), obs[:, 1 : T + 1].clone()
     root[1, 3] = obs[1, T + 1]  # the reset observation, not next[1, 2]
     done = torch.zeros(B, T, 1, dtype=torch.bool)

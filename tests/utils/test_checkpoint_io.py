@@ -25,8 +25,12 @@ def make_state(value: float = 1.0) -> dict:
         "rng": {"global": ckpt.get_rng_states(), "env": gen.get_state()},
         "iteration": 3,
         "frames": 1234,
-        "config": {"ppo": {"lr_policy": 5e-5, "epochs": 10}, "method": {"name": "equievo"},
-                   "network": {"hidden": (64, 64)}, "clip_value": None},
+        "config": {
+            "ppo": {"lr_policy": 5e-5, "epochs": 10},
+            "method": {"name": "equievo"},
+            "network": {"hidden": (64, 64)},
+            "clip_value": None,
+        },
     }
 
 
@@ -39,7 +43,7 @@ def assert_same(a, b):
             assert_same(a[k], b[k])
     elif isinstance(a, (list, tuple)):
         assert len(a) == len(b)
-        for x, y in zip(a, b):
+        for x, y in zip(a, b, strict=True):
             assert_same(x, y)
     else:
         assert a == b

@@ -17,26 +17,56 @@ from equievo.policy_loading import make_networks
 
 EXPECTED = json.loads((Path(__file__).parent / "data" / "resolved_configs.json").read_text())
 # a run of docs/runs still in progress (its checkpoint predates network.parity and Hydra)
-_RUNS = sorted((Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt"))
+_RUNS = sorted(
+    (Path(__file__).resolve().parents[2] / "docs" / "runs" / "standard_equievo").glob("*/checkpoints/last.pt")
+)
 RUN = _RUNS[0].parents[1] if _RUNS else Path("/nonexistent")
 #: Fields added after the fixture was written: (section or None, field) -> default value.
-NEW_FIELDS = {(None, "resume"): "", (None, "chunk"): 0, ("ppo", "update_threads"): 2, (None, "device"): "cpu",
-              ("collector", "kind"): "local", ("collector", "workers"): 2, ("collector", "ray_address"): "",
-              ("collector", "worker_cpus"): 1.0, ("logging", "wandb_group"): "", ("logging", "wandb_tags"): [],
-              ("logging", "wandb_entity"): "", ("task", "friction_cone"): "pyramidal",
-              ("network", "plain_network"): "mlp", ("selfplay", "side_samples"): "full",
-              ("selfplay", "opponent_draw"): "episode", ("ppo", "advantage_scope"): "batch",
-              ("logging", "eval_every"): 0, ("logging", "log_video"): False}
+NEW_FIELDS = {
+    (None, "resume"): "",
+    (None, "chunk"): 0,
+    ("ppo", "update_threads"): 2,
+    (None, "device"): "cpu",
+    ("collector", "kind"): "local",
+    ("collector", "workers"): 2,
+    ("collector", "ray_address"): "",
+    ("collector", "worker_cpus"): 1.0,
+    ("logging", "wandb_group"): "",
+    ("logging", "wandb_tags"): [],
+    ("logging", "wandb_entity"): "",
+    ("task", "friction_cone"): "pyramidal",
+    ("network", "plain_network"): "mlp",
+    ("selfplay", "side_samples"): "full",
+    ("selfplay", "opponent_draw"): "episode",
+    ("ppo", "advantage_scope"): "batch",
+    ("logging", "eval_every"): 0,
+    ("logging", "log_video"): False,
+}
 #: Fields whose stored form changed since: (section, field) -> the old value's new form.
 CHANGED_FIELDS = {("logging", "backend"): lambda old: [old] if isinstance(old, str) else old}
 #: Task fields added by issue 18 (Humanoid Navigation's own settings, the first-child rule) with the
 #: value every other task keeps.
-NEW_TASK_FIELDS = {"frozen_nodes": [], "time_base": "control", "ctrl_range": None, "joint_damping": 1.0,
-                   "joint_armature": 1.0, "freeze_first_child": None, "mask_structure_choices": False}
+NEW_TASK_FIELDS = {
+    "frozen_nodes": [],
+    "time_base": "control",
+    "ctrl_range": None,
+    "joint_damping": 1.0,
+    "joint_armature": 1.0,
+    "freeze_first_child": None,
+    "mask_structure_choices": False,
+}
 #: Issue 18: values changed on purpose to follow the paper's code (docs/design.md), per task.
-HUMANOID_18 = {"initial_morphology": "gym_humanoid", "fixed_morphology": "gym_humanoid", "gear_scale": 0.15,
-               "frozen_nodes": [13, 14, 16, 17], "time_base": "timestep", "ctrl_range": 0.4, "joint_damping": 5.0,
-               "joint_armature": 0.01, "start": "paper_code_humanoid"}
+HUMANOID_18 = {
+    "initial_morphology": "gym_humanoid",
+    "fixed_morphology": "gym_humanoid",
+    "gear_scale": 0.15,
+    "frozen_nodes": [13, 14, 16, 17],
+    "time_base": "timestep",
+    "ctrl_range": 0.4,
+    "joint_damping": 5.0,
+    "joint_armature": 0.01,
+    "start": "paper_code_humanoid",
+}
 
 
 def _issue_18(task: str, preset: str, expected: dict) -> dict:
@@ -103,7 +133,9 @@ def test_resolved_config_equals_the_old_one(combination):
     assert cfg.run_name == expected["run_name"]
     iterations = changed["config"]["collector"]["iterations"] / expected["config"]["collector"]["iterations"]
     assert (cfg.collector.frames_per_env, cfg.collector.total_frames) == (
-        expected["frames_per_env"], expected["total_frames"] * iterations)  # fmt: skip
+        expected["frames_per_env"],
+        expected["total_frames"] * iterations,
+    )
     assert (cfg.method.actor_frame, cfg.method.critic_frame) == (expected["actor_frame"], expected["critic_frame"])
     assert [vars(m) for m in cfg.selfplay.side_methods(cfg.method)] == expected["side_methods"]
     old = config_from_dict(expected["config"])  # an old-layout dict reads back (an old run keeps its values)
@@ -132,7 +164,11 @@ def test_a_checkpoint_of_the_running_experiments_loads():
     assert "resume" not in checkpoint["config"]
     cfg = config_from_dict(checkpoint["config"])
     assert (cfg.preset, cfg.task.name, cfg.method.name, cfg.run_name) == (
-        "standard", "ant_navigation", "equievo", RUN.name)
+        "standard",
+        "ant_navigation",
+        "equievo",
+        RUN.name,
+    )
     assert cfg.collector.iterations == 45 and cfg.logging.output_dir == "outputs/standard_equievo"
     data = cfg.to_dict()
     assert data["network"].pop("plain_network") == "gnn"  # written before the plain MLP: what it ran with

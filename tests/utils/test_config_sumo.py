@@ -41,7 +41,10 @@ def test_opponent_method_alias_sets_side_one():
 @pytest.mark.parametrize(
     "args, pattern",
     [
-        (["collector.num_envs=3", "collector.frames_per_batch=60", "ppo.minibatch_size=30"], r"collector.num_envs.*even"),
+        (
+            ["collector.num_envs=3", "collector.frames_per_batch=60", "ppo.minibatch_size=30"],
+            r"collector.num_envs.*even",
+        ),
         (["selfplay.delta=1.0"], r"selfplay.delta"),
         (["task.arena_radius=[3,2]"], r"task.arena_radius"),
         (["task.win_reward=-1"], r"task.win_reward"),

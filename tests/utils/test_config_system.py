@@ -46,12 +46,23 @@ def test_methods(method, evolve, frame):
 
 
 def test_typed_overrides():
-    cfg = make_config([
-        "ppo.lr_policy=1e-4", "ppo.epochs=3", "seed=7", "method=evo", "method.frame=goal",
-        "method.jsmlp=true", "ppo.clip_value=null", "network.value_mlp=[128,64]",
-        "task.forward_reward_weight=5", "collector.frames_per_batch=8000", "logging.backend=wandb",
-        "ppo.loss_critic_type=smooth_l1", "task.goal_distance=[2.5,3]",
-    ])
+    cfg = make_config(
+        [
+            "ppo.lr_policy=1e-4",
+            "ppo.epochs=3",
+            "seed=7",
+            "method=evo",
+            "method.frame=goal",
+            "method.jsmlp=true",
+            "ppo.clip_value=null",
+            "network.value_mlp=[128,64]",
+            "task.forward_reward_weight=5",
+            "collector.frames_per_batch=8000",
+            "logging.backend=wandb",
+            "ppo.loss_critic_type=smooth_l1",
+            "task.goal_distance=[2.5,3]",
+        ]
+    )
     assert cfg.ppo.lr_policy == 1e-4 and isinstance(cfg.ppo.epochs, int) and cfg.ppo.epochs == 3
     assert cfg.seed == 7 and cfg.method.name == "evo" and cfg.method.frame == "goal"
     assert cfg.method.jsmlp is True and cfg.ppo.clip_value is None
@@ -64,8 +75,16 @@ def test_typed_overrides():
 
 
 def test_a_typical_command_line():
-    cfg = make_config(["task=humanoid_navigation", "method=plain", "preset=quick", "ppo.lr_policy=1e-4",
-                       "collector.num_envs=8", "seed=2"])
+    cfg = make_config(
+        [
+            "task=humanoid_navigation",
+            "method=plain",
+            "preset=quick",
+            "ppo.lr_policy=1e-4",
+            "collector.num_envs=8",
+            "seed=2",
+        ]
+    )
     assert (cfg.task.name, cfg.method.name, cfg.collector.num_envs, cfg.seed) == ("humanoid_navigation", "plain", 8, 2)
     assert cfg.run_name == "humanoid_navigation_plain_seed2"
 
@@ -90,7 +109,10 @@ def test_ablation_frames():
     "args, pattern",
     [
         # Hydra's own messages list the group's options
-        (["task=humanoid_walk"], r"(?s)task/humanoid_walk.*Available options in 'task'.*ant_navigation.*ants_sumo.*humanoid_navigation"),
+        (
+            ["task=humanoid_walk"],
+            r"(?s)task/humanoid_walk.*Available options in 'task'.*ant_navigation.*ants_sumo.*humanoid_navigation",
+        ),
         (["method=equievo2"], r"(?s)Available options in 'method'.*equi.*equievo.*evo.*plain"),
         (["preset=huge"], r"(?s)Available options in 'preset'.*paper.*quick.*standard.*tiny"),
         (["opponent_method=fancy"], r"(?s)Available options in 'opponent_method'.*plain"),
@@ -136,7 +158,11 @@ def test_errors_name_key_and_choices(args, pattern):
         ("task.max_nodes=0", r"task.max_nodes"),
         ("task.size_scale=1", r"task.size_scale: expected a number >= 0 and < 1, got 1"),
         ("task.init_noise=-0.1", r"task.init_noise: expected a number >= 0"),
-        ("task.start=sideways", r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose', 'paper_code_humanoid', 'paper_code_sumo'\]"),
+        (
+            "task.start=sideways",
+            r"task.start: expected one of \['paper_code', 'transform2act', 'rest_pose', "
+            r"'paper_code_humanoid', 'paper_code_sumo'\]",
+        ),
         ("selfplay.delta=1.0", r"selfplay.delta: expected a number >= 0 and < 1"),
         ("network.value_hidden=[64,0]", r"network.value_hidden: expected a number >= 1, got 0"),
         ("logging.checkpoint_every=0", r"logging.checkpoint_every"),
@@ -154,7 +180,11 @@ def test_logging_backends_are_a_list_with_csv_implied():
     assert make_config([]).logging.backend == ("csv",)
     assert make_config(["logging.backend=[wandb,tensorboard,wandb]"]).logging.backend == ("csv", "wandb", "tensorboard")
     cfg = make_config(["logging.wandb_group=fig4", "logging.wandb_tags=[quick,ant]", "logging.wandb_entity=lab"])
-    assert (cfg.logging.wandb_group, cfg.logging.wandb_tags, cfg.logging.wandb_entity) == ("fig4", ("quick", "ant"), "lab")
+    assert (cfg.logging.wandb_group, cfg.logging.wandb_tags, cfg.logging.wandb_entity) == (
+        "fig4",
+        ("quick", "ant"),
+        "lab",
+    )
     old = make_config([]).to_dict()
     old["logging"]["backend"] = "wandb"  # a config.json / checkpoint written before the list
     assert config_from_dict(old).logging.backend == ("csv", "wandb")
@@ -202,7 +232,11 @@ def test_presets_that_reproduce_the_paper_run_1000_step_episodes():
 def test_new_defaults_follow_the_papers_code():
     t, n = make_config().task, make_config().network
     assert t.initial_morphology == "four_leg" and t.structure_rules() == {
-        "max_depth": 4, "max_children": 2, "root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True,
+        "max_depth": 4,
+        "max_children": 2,
+        "root_max_children": 0,
+        "min_remove_depth": 2,
+        "freeze_first_child": True,
     }
     assert t.start_state() == {"start_height": 0.75, "start_height_noise": 0.0, "init_noise": 0.0}
     bounds = (t.bone_plane, t.bone_bound, t.radius_bounds, t.gear_bounds)

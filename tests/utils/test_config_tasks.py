@@ -33,9 +33,14 @@ def _plain(value):
     return tuple(value) if isinstance(value, list) else value
 
 
-@pytest.mark.parametrize(("task", "cls"), [("ant_navigation", NavigationConfig),
-                                           ("humanoid_navigation", HumanoidNavigationConfig),
-                                           ("ants_sumo", AntsSumoConfig)])
+@pytest.mark.parametrize(
+    ("task", "cls"),
+    [
+        ("ant_navigation", NavigationConfig),
+        ("humanoid_navigation", HumanoidNavigationConfig),
+        ("ants_sumo", AntsSumoConfig),
+    ],
+)
 def test_the_task_group_picks_its_class(task, cls):
     cfg = make_config([*TINY, f"task={task}"])
     assert type(cfg.task) is cls and TASK_CONFIGS[task] is cls
@@ -50,13 +55,16 @@ def test_each_task_takes_only_its_own_fields():
     assert not {"goal_radius", "healthy_z", "success_reward"} & sumo and not {"arena_radius"} & humanoid
 
 
-@pytest.mark.parametrize(("overrides", "field", "task"), [
-    (["task.contact_cost_weight=1e-6"], "contact_cost_weight", "ant_navigation"),
-    (["task=ants_sumo", "task.goal_radius=0.3"], "goal_radius", "ants_sumo"),
-    (["task=humanoid_navigation", "task.arena_radius=[2,3]"], "arena_radius", "humanoid_navigation"),
-    (["task=ants_sumo", "task.healthy_z=[0.2,0.9]"], "healthy_z", "ants_sumo"),
-    (["task.bogus=1"], "bogus", "ant_navigation"),
-])
+@pytest.mark.parametrize(
+    ("overrides", "field", "task"),
+    [
+        (["task.contact_cost_weight=1e-6"], "contact_cost_weight", "ant_navigation"),
+        (["task=ants_sumo", "task.goal_radius=0.3"], "goal_radius", "ants_sumo"),
+        (["task=humanoid_navigation", "task.arena_radius=[2,3]"], "arena_radius", "humanoid_navigation"),
+        (["task=ants_sumo", "task.healthy_z=[0.2,0.9]"], "healthy_z", "ants_sumo"),
+        (["task.bogus=1"], "bogus", "ant_navigation"),
+    ],
+)
 def test_a_field_the_task_lacks_is_refused_naming_task_and_fields(overrides, field, task):
     with pytest.raises(ConfigError, match=rf"task\.{field}: task '{task}' has no such field") as error:
         make_config([*TINY, *overrides])
@@ -115,15 +123,23 @@ def test_another_tasks_field_at_its_old_default_is_dropped(task, caplog):
     assert dropped and all(any(f"task.{f}:" in r.getMessage() for r in caplog.records) for f in dropped)
 
 
-@pytest.mark.parametrize(("task", "field", "value"), [
-    ("ants_sumo", "goal_radius", 0.3), ("ant_navigation", "contact_cost_weight", 1e-6),
-    ("humanoid_navigation", "win_reward", 5.0), ("ant_navigation", "time_base", "timestep"),
-])
+@pytest.mark.parametrize(
+    ("task", "field", "value"),
+    [
+        ("ants_sumo", "goal_radius", 0.3),
+        ("ant_navigation", "contact_cost_weight", 1e-6),
+        ("humanoid_navigation", "win_reward", 5.0),
+        ("ant_navigation", "time_base", "timestep"),
+    ],
+)
 def test_another_tasks_field_at_another_value_is_refused(task, field, value):
     data = _old_dict(task)
     data["task"][field] = value
-    with pytest.raises(ConfigError, match=rf"task\.{field}: the saved config's task '{task}' does not take it.*"
-                                          rf"got {value!r}"):
+    with pytest.raises(
+        ConfigError,
+        match=rf"task\.{field}: the saved config's task '{task}' does not take it.*"
+        rf"got {value!r}",
+    ):
         config_from_dict(data)
     with pytest.raises(ConfigError, match=rf"task\.{field}"):
         resume_config(data, ["collector.iterations=3"])

@@ -9,8 +9,7 @@ from equievo.utils import loggers
 from equievo.utils.loggers import log_metrics, make_logger
 
 CONFIG = {"ppo": {"epochs": 3, "sizes": [4, 4]}, "seed": 1}
-ITERATION = {"train/episode_return": 2.5, "train/episode_length": 10.0, "loss/loss_objective": -0.1,
-             "time/fps": 100.0}
+ITERATION = {"train/episode_return": 2.5, "train/episode_length": 10.0, "loss/loss_objective": -0.1, "time/fps": 100.0}
 
 
 def _csv_rows(run, metric):

@@ -53,9 +53,15 @@ GYM_HUMANOID_JOINT_ARMATURE = 0.01
 """Hinge armature for this body: the code's hip value (its joints range 0.003 to 0.02)."""
 
 CODE_BODY_MASSES = {
-    "torso": 8.907, "lwaist": 2.262, "pelvis": 6.616, "thigh": 4.752, "shin": 2.756, "foot": 1.767,
-    "upper_arm": 1.661, "lower_arm": 1.230,
-}  # fmt: skip
+    "torso": 8.907,
+    "lwaist": 2.262,
+    "pelvis": 6.616,
+    "thigh": 4.752,
+    "shin": 2.756,
+    "foot": 1.767,
+    "upper_arm": 1.661,
+    "lower_arm": 1.230,
+}
 """Mass (kg) of each body of the code's humanoid, MuJoCo 4.0.1 (sides alike); 42.12 kg in all."""
 
 _WELD_RADIUS = 0.01
@@ -119,35 +125,61 @@ def gym_humanoid() -> Morphology:
     uwaist = add(0, uwaist_bone, capsule_radius(math.dist((0, 0, 0), uwaist_bone), uwaist_volume), [], "uwaist")
     lwaist_bone = (0.0, 0.0, -0.13)
     lwaist = add(
-        uwaist, lwaist_bone, _radius(lwaist_bone, "lwaist"),
-        [Hinge((0.0, 0.0, 1.0), _deg(-45, 45), 100.0), Hinge((0.0, 1.0, 0.0), _deg(-75, 30), 100.0)], "lwaist",
-    )  # fmt: skip
+        uwaist,
+        lwaist_bone,
+        _radius(lwaist_bone, "lwaist"),
+        [Hinge((0.0, 0.0, 1.0), _deg(-45, 45), 100.0), Hinge((0.0, 1.0, 0.0), _deg(-75, 30), 100.0)],
+        "lwaist",
+    )
     pelvis_bone = (0.0, 0.0, -0.14)
-    pelvis = add(lwaist, pelvis_bone, _radius(pelvis_bone, "pelvis"), [Hinge((1.0, 0.0, 0.0), _deg(-35, 35), 100.0)], "pelvis")
+    pelvis = add(
+        lwaist, pelvis_bone, _radius(pelvis_bone, "pelvis"), [Hinge((1.0, 0.0, 0.0), _deg(-35, 35), 100.0)], "pelvis"
+    )
     for side, s in (("right", -1.0), ("left", 1.0)):
         hip = add(pelvis, (0.0, s * 0.1, 0.0), _WELD_RADIUS, [], f"{side}_hip")
         thigh_bone = (0.0, -s * 0.01, -0.383)
         thigh = add(
-            hip, thigh_bone, _radius(thigh_bone, "thigh"),
-            [Hinge((-s, 0.0, 0.0), _deg(-25, 5), 100.0), Hinge((0.0, 0.0, -s), _deg(-60, 35), 100.0),
-             Hinge((0.0, 1.0, 0.0), _deg(-110, 20) if s < 0 else _deg(-120, 20), 300.0)],
+            hip,
+            thigh_bone,
+            _radius(thigh_bone, "thigh"),
+            [
+                Hinge((-s, 0.0, 0.0), _deg(-25, 5), 100.0),
+                Hinge((0.0, 0.0, -s), _deg(-60, 35), 100.0),
+                Hinge((0.0, 1.0, 0.0), _deg(-110, 20) if s < 0 else _deg(-120, 20), 300.0),
+            ],
             f"{side}_thigh",
-        )  # fmt: skip
+        )
         shin_bone = (0.0, 0.0, -0.36)
-        shin = add(thigh, shin_bone, _radius(shin_bone, "shin"), [Hinge((0.0, -1.0, 0.0), _deg(-160, -2), 200.0)], f"{side}_shin")
+        shin = add(
+            thigh,
+            shin_bone,
+            _radius(shin_bone, "shin"),
+            [Hinge((0.0, -1.0, 0.0), _deg(-160, -2), 200.0)],
+            f"{side}_shin",
+        )
         foot_bone = (0.0, 0.0, -_FOOT_BONE)
         add(shin, foot_bone, _radius(foot_bone, "foot"), [], f"{side}_foot")
     for side, s in (("right", -1.0), ("left", 1.0)):
         shoulder = add(0, (0.0, s * 0.17, 0.06), _WELD_RADIUS, [], f"{side}_shoulder")
         upper_bone = (0.18, s * 0.18, -0.18)
         upper = add(
-            shoulder, upper_bone, _radius(upper_bone, "upper_arm"),
-            [Hinge((2.0, -s, 1.0), _deg(-85, 60) if s < 0 else _deg(-60, 85), 25.0),
-             Hinge((0.0, s, 1.0), _deg(-85, 60) if s < 0 else _deg(-60, 85), 25.0)],
+            shoulder,
+            upper_bone,
+            _radius(upper_bone, "upper_arm"),
+            [
+                Hinge((2.0, -s, 1.0), _deg(-85, 60) if s < 0 else _deg(-60, 85), 25.0),
+                Hinge((0.0, s, 1.0), _deg(-85, 60) if s < 0 else _deg(-60, 85), 25.0),
+            ],
             f"{side}_upper_arm",
-        )  # fmt: skip
+        )
         lower_bone = (0.18, -s * 0.18, 0.18)
-        add(upper, lower_bone, _radius(lower_bone, "lower_arm"), [Hinge((0.0, -1.0, -s), _deg(-90, 50), 25.0)], f"{side}_lower_arm")
+        add(
+            upper,
+            lower_bone,
+            _radius(lower_bone, "lower_arm"),
+            [Hinge((0.0, -1.0, -s), _deg(-90, 50), 25.0)],
+            f"{side}_lower_arm",
+        )
     return Morphology(nodes)
 
 
@@ -169,7 +201,14 @@ def node_indices(morphology: Morphology, names: tuple[str, ...]) -> tuple[int, .
 
 
 __all__ = [
-    "CODE_BODY_MASSES", "GYM_HUMANOID_ARMS", "GYM_HUMANOID_CTRL_RANGE", "GYM_HUMANOID_DENSITY",
-    "GYM_HUMANOID_JOINT_ARMATURE", "GYM_HUMANOID_JOINT_DAMPING", "GYM_HUMANOID_START_HEIGHT",
-    "capsule_radius", "gym_humanoid", "node_indices",
-]  # fmt: skip
+    "CODE_BODY_MASSES",
+    "GYM_HUMANOID_ARMS",
+    "GYM_HUMANOID_CTRL_RANGE",
+    "GYM_HUMANOID_DENSITY",
+    "GYM_HUMANOID_JOINT_ARMATURE",
+    "GYM_HUMANOID_JOINT_DAMPING",
+    "GYM_HUMANOID_START_HEIGHT",
+    "capsule_radius",
+    "gym_humanoid",
+    "node_indices",
+]

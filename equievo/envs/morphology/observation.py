@@ -172,8 +172,9 @@ def morphology_statics(morphology: TensorDictBase, dtype: torch.dtype = torch.fl
     bone = morphology[BONE_KEY].to(dtype)
     b, n = mask.shape
     is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
-    state_channels = {name: bone.new_zeros(b, n, SCALAR_LAYOUT[name].stop - SCALAR_LAYOUT[name].start)
-                      for name in _STATE_SCALARS}
+    state_channels = {
+        name: bone.new_zeros(b, n, SCALAR_LAYOUT[name].stop - SCALAR_LAYOUT[name].start) for name in _STATE_SCALARS
+    }
     parts = {
         **state_channels,
         "hinge_mask": hinge,

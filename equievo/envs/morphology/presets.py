@@ -48,15 +48,18 @@ from equievo.envs.morphology.tree import Hinge, Morphology, Node
 PRESETS = ("four_leg", "atomic", "ant", "humanoid", "gym_humanoid", "ant_no_aux")
 """Names accepted by ``preset``."""
 
-START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType({
-    "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}),
-    "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1, "freeze_first_child": False}),
-})
+START_STRUCTURE_RULES: Mapping[str, Mapping[str, int]] = MappingProxyType(
+    {
+        "four_leg": MappingProxyType({"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}),
+        "atomic": MappingProxyType({"root_max_children": 4, "min_remove_depth": 1, "freeze_first_child": False}),
+    }
+)
 """Structure rules that go with an initial body (``StructureLimits`` fields); read-only.
 
 The paper's code: the four-leg start's root adds no children, its depth-1 legs
 cannot be removed, and the first child of each leg grows nothing and is never edited
-(its ``UNCHANGED`` rule, ``StructureLimits.freeze_first_child``). The atomic start's root must grow (up to four legs), and every leaf
+(its ``UNCHANGED`` rule, ``StructureLimits.freeze_first_child``). The atomic start's root must
+grow (up to four legs), and every leaf
 but the root is removable. Any other preset uses the ``StructureLimits`` defaults.
 """
 
@@ -74,7 +77,7 @@ def _atomic() -> Morphology:
 def _four_leg() -> Morphology:
     nodes = [Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")]
     half = 1.0 / math.sqrt(2.0)
-    for leg, (sx, sy) in zip(("fl", "bl", "br", "fr"), ((1, 1), (-1, 1), (-1, -1), (1, -1))):
+    for leg, (sx, sy) in zip(("fl", "bl", "br", "fr"), ((1, 1), (-1, 1), (-1, -1), (1, -1)), strict=True):
         c, s = sx * half, sy * half
         nodes.append(
             Node(
@@ -92,12 +95,14 @@ def _ant(aux: bool = True) -> Morphology:
     nodes = [Node(parent=-1, bone=(0.0, 0.0, 0.0), radius=0.25, hinges=[], name="torso")]
     hip_len, ankle_len = 0.2 * math.sqrt(2.0), 0.4 * math.sqrt(2.0)
     slope = ANT_ANKLE_SLOPE
-    for leg, deg in zip(("fl", "bl", "br", "fr"), (45.0, 135.0, 225.0, 315.0)):
+    for leg, deg in zip(("fl", "bl", "br", "fr"), (45.0, 135.0, 225.0, 315.0), strict=True):
         c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
         base = 0
         if aux:
             base = len(nodes)
-            nodes.append(Node(parent=0, bone=(hip_len * c, hip_len * s, 0.0), radius=0.08, hinges=[], name=f"aux_{leg}"))
+            nodes.append(
+                Node(parent=0, bone=(hip_len * c, hip_len * s, 0.0), radius=0.08, hinges=[], name=f"aux_{leg}")
+            )
         hip = len(nodes)
         nodes.append(
             Node(
@@ -158,8 +163,11 @@ def _humanoid() -> Morphology:
             hip,
             (0.0, 0.0, -0.5),
             0.065,
-            [Hinge(_X, _deg(-25, 5) if sign > 0 else _deg(-5, 25), 100.0), Hinge(_Z, _deg(-60, 35), 100.0),
-             Hinge(_Y, _deg(-110, 20), 300.0)],
+            [
+                Hinge(_X, _deg(-25, 5) if sign > 0 else _deg(-5, 25), 100.0),
+                Hinge(_Z, _deg(-60, 35), 100.0),
+                Hinge(_Y, _deg(-110, 20), 300.0),
+            ],
             f"thigh_{side}",
         )
         shin = add(thigh, (0.0, 0.0, -0.5), 0.045, [Hinge(_Y, _deg(-2, 160), 200.0)], f"shin_{side}")
@@ -169,9 +177,13 @@ def _humanoid() -> Morphology:
 
 
 _BUILDERS = {
-    "four_leg": _four_leg, "atomic": _atomic, "ant": _ant, "humanoid": _humanoid, "gym_humanoid": gym_humanoid,
+    "four_leg": _four_leg,
+    "atomic": _atomic,
+    "ant": _ant,
+    "humanoid": _humanoid,
+    "gym_humanoid": gym_humanoid,
     "ant_no_aux": lambda: _ant(aux=False),
-}  # fmt: skip
+}
 
 
 def preset(name: str) -> Morphology:

@@ -181,7 +181,7 @@ class Morphology:
     def rest_height(self) -> float:
         """Root height at which the lowest point of the rest pose touches ``z = 0``."""
         lowest = math.inf
-        for origin, node in zip(self.rest_positions(), self.nodes):
+        for origin, node in zip(self.rest_positions(), self.nodes, strict=True):
             lowest = min(lowest, origin[2] - node.radius, origin[2] + node.bone[2] - node.radius)
         return -lowest
 
@@ -266,9 +266,7 @@ class Morphology:
         if not (math.isfinite(node.radius) and node.radius > 0.0):
             raise MorphologyError(f"{where} field 'radius': expected a finite positive value, got {node.radius}")
         if len(node.hinges) > MAX_HINGES:
-            raise MorphologyError(
-                f"{where} field 'hinges': expected 0 to {MAX_HINGES} hinges, got {len(node.hinges)}"
-            )
+            raise MorphologyError(f"{where} field 'hinges': expected 0 to {MAX_HINGES} hinges, got {len(node.hinges)}")
         for k, hinge in enumerate(node.hinges):
             axis = tuple(hinge.axis)
             if len(axis) != 3 or not _finite(axis) or sum(float(a) ** 2 for a in axis) <= 1e-18:
@@ -377,9 +375,7 @@ class Morphology:
         nodes = []
         for i in range(n):
             hinges = [
-                Hinge(tuple(axis[i][k]), tuple(rng[i][k]), gear[i][k])
-                for k in range(MAX_HINGES)
-                if joint_mask[i][k]
+                Hinge(tuple(axis[i][k]), tuple(rng[i][k]), gear[i][k]) for k in range(MAX_HINGES) if joint_mask[i][k]
             ]
             nodes.append(Node(int(parent[i]), tuple(bone[i]), radius[i], hinges))
         return cls(nodes).validate(max_nodes=mask.shape[-1])

@@ -112,14 +112,18 @@ class SceneOptions:
                 f"SceneOptions field 'integrator': expected one of {sorted(_INTEGRATORS)}, got {self.integrator!r}"
             )
         if self.friction_cone not in FRICTION_CONES:
-            raise ValueError(f"SceneOptions field 'friction_cone': expected one of {sorted(FRICTION_CONES)}, "
-                             f"got {self.friction_cone!r}")
+            raise ValueError(
+                f"SceneOptions field 'friction_cone': expected one of {sorted(FRICTION_CONES)}, "
+                f"got {self.friction_cone!r}"
+            )
         for name in ("timestep", "floor_size", "density", "goal_size", "arena_height"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SceneOptions field {name!r}: expected a finite positive value, got {value}")
         if self.ctrl_range is not None and not (math.isfinite(self.ctrl_range) and self.ctrl_range > 0):
-            raise ValueError(f"SceneOptions field 'ctrl_range': expected None or a finite value > 0, got {self.ctrl_range}")
+            raise ValueError(
+                f"SceneOptions field 'ctrl_range': expected None or a finite value > 0, got {self.ctrl_range}"
+            )
         if self.arena_radius is not None and not (math.isfinite(self.arena_radius) and self.arena_radius > 0):
             raise ValueError(f"SceneOptions field 'arena_radius': expected None or > 0, got {self.arena_radius}")
 
@@ -387,7 +391,7 @@ def _build(
     _add_world(spec, options)
     _set_defaults(spec, options)
     elements = []
-    for slot, (morphology, name) in enumerate(zip(agents, agent_names)):
+    for slot, (morphology, name) in enumerate(zip(agents, agent_names, strict=True)):
         try:
             morphology.validate(max_nodes=max_nodes)
         except MorphologyError as error:
@@ -472,7 +476,7 @@ def _agent_index(
     actuator_id = np.full((max_nodes, MAX_HINGES), -1, dtype=np.int64)
     body_id[:n] = [b.id for b in elements.bodies]
     for i in range(n):
-        for k, (joint, actuator) in enumerate(zip(elements.joints[i], elements.actuators[i])):
+        for k, (joint, actuator) in enumerate(zip(elements.joints[i], elements.actuators[i], strict=True)):
             qpos_adr[i, k] = model.jnt_qposadr[joint.id]
             dof_adr[i, k] = model.jnt_dofadr[joint.id]
             actuator_id[i, k] = actuator.id
@@ -519,7 +523,7 @@ def compile_scene(
     options = options if options is not None else SceneOptions()
     spec, agent_names, elements = _build(agents, options, names, max_nodes)
     model = _compile(spec, agent_names)
-    index = [_agent_index(model, m, n, e, max_nodes) for m, n, e in zip(agents, agent_names, elements)]
+    index = [_agent_index(model, m, n, e, max_nodes) for m, n, e in zip(agents, agent_names, elements, strict=True)]
     goal_body = model.body(GOAL_BODY).id if options.goal_marker else -1
     return model, SceneIndex(
         agents=index,

@@ -12,8 +12,8 @@ import xml.etree.ElementTree as ET
 
 from dm_control import mjcf
 
-from equievo.envs.scene.builder import SceneOptions, to_mjcf
 from equievo.envs.morphology.tree import MAX_NODES, Morphology
+from equievo.envs.scene.builder import SceneOptions, to_mjcf
 
 _AGENT = "agent0"
 

@@ -16,9 +16,9 @@ import mujoco
 import torch
 from tensordict import TensorDictBase
 
-from equievo.envs.scene.builder import AgentIndex
-from equievo.envs.morphology.tree import MORPHOLOGY_LEAVES
 from equievo.envs.morphology.observation import MorphologyStatics, morphology_statics
+from equievo.envs.morphology.tree import MORPHOLOGY_LEAVES
+from equievo.envs.scene.builder import AgentIndex
 
 CompiledAgent = tuple[mujoco.MjModel, AgentIndex, int]
 """A compiled one-agent scene: the model, its agent's index and the goal marker's mocap id."""
@@ -80,10 +80,15 @@ class StaticsCache:
         leaves = list(morphology.values())
         versions = [leaf._version for leaf in leaves]
         cached = self._cached
-        if cached is not None and cached[1] == versions and all(a is b for a, b in zip(cached[0], leaves)):
+        if cached is not None and cached[1] == versions and all(a is b for a, b in zip(cached[0], leaves, strict=True)):
             return cached[3]
-        if cached is not None and len(cached[2]) == len(leaves) and all(
-            a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b) for a, b in zip(cached[2], leaves)
+        if (
+            cached is not None
+            and len(cached[2]) == len(leaves)
+            and all(
+                a.shape == b.shape and a.dtype == b.dtype and torch.equal(a, b)
+                for a, b in zip(cached[2], leaves, strict=True)
+            )
         ):
             self._cached = (leaves, versions, cached[2], cached[3])
             return cached[3]

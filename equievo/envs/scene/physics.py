@@ -42,8 +42,8 @@ import mujoco
 import numpy as np
 import torch
 
-from equievo.envs.scene.builder import AgentIndex
 from equievo.envs.morphology.observation import BodyState
+from equievo.envs.scene.builder import AgentIndex
 
 logger = logging.getLogger(__name__)
 
@@ -160,9 +160,7 @@ class BatchedPhysics:
         self._actuator_index[self._actuator_index >= nu] = nu
         body = torch.from_numpy(self._np["body"])
         self._body_flat = body.view(b * nbody, _BODY_WIDTH)
-        self._flat_body_index = torch.from_numpy(
-            (self._body_id + np.arange(b)[:, None] * nbody).reshape(-1)
-        )
+        self._flat_body_index = torch.from_numpy((self._body_id + np.arange(b)[:, None] * nbody).reshape(-1))
         self.raw = RawState(
             xpos=body[..., _XPOS],
             xmat=body[..., _XMAT],
@@ -179,9 +177,9 @@ class BatchedPhysics:
     def _ensure_capacity(self, model: mujoco.MjModel) -> None:
         cap = (self._np["body"].shape[1], self._np["qpos"].shape[1], self._np["qvel"].shape[1], self._ctrl.shape[1] - 1)
         need = (model.nbody, model.nq, model.nv, model.nu)
-        if any(n > c for n, c in zip(need, cap)):
+        if any(n > c for n, c in zip(need, cap, strict=True)):
             old_sink = cap[3]
-            self._allocate(*(max(n, c) for n, c in zip(need, cap)))
+            self._allocate(*(max(n, c) for n, c in zip(need, cap, strict=True)))
             self._actuator_index[self._actuator_index == old_sink] = self._ctrl.shape[1] - 1
 
     def _link(self, i: int) -> None:
@@ -300,7 +298,13 @@ class BatchedPhysics:
         self._ctrl[self._rows, self._actuator_index] = action
 
     def _run(self, ids, copy_out: bool) -> None:
-        models, datas, ctrl_links, links, nstep = self.models, self.datas, self._ctrl_links, self._links, self.frame_skip
+        models, datas, ctrl_links, links, nstep = (
+            self.models,
+            self.datas,
+            self._ctrl_links,
+            self._links,
+            self.frame_skip,
+        )
         copyto, step = np.copyto, mujoco.mj_step
         kinematics, com_pos, com_vel = mujoco.mj_kinematics, mujoco.mj_comPos, mujoco.mj_comVel
         for i in ids:

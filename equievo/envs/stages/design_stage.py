@@ -114,9 +114,7 @@ class DesignStage(Transform):
                 break
         if not bool(design.any()):
             return
-        observation = base.observe(rest_pose=design).exclude(
-            self.counter_key, self.other_counter_key, self.stage_key
-        )
+        observation = base.observe(rest_pose=design).exclude(self.counter_key, self.other_counter_key, self.stage_key)
         tensordict_reset.update(observation.to(tensordict_reset.device))
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -88,10 +88,17 @@ class SumoAttributeStage(AttributeStage):
     ) -> None:
         check_steps(type(self).__name__, n_steps, allow_bool=False)  # before the mode, unlike AttributeStage
         super().__init__(
-            n_steps, mode, bounds, edit_range,
-            action_key=action_key, mask_key=mask_key, counter_key=counter_key,
-            other_counter_key=other_counter_key, stage_key=stage_key, morphology_key=morphology_key,
-        )  # fmt: skip
+            n_steps,
+            mode,
+            bounds,
+            edit_range,
+            action_key=action_key,
+            mask_key=mask_key,
+            counter_key=counter_key,
+            other_counter_key=other_counter_key,
+            stage_key=stage_key,
+            morphology_key=morphology_key,
+        )
 
 
 __all__ = ["SumoAttributeStage"]

@@ -58,14 +58,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import Composite, TensorSpec, Unbounded
 
 from equievo import keys
-from equievo.envs.scene.builder import SceneOptions, compile_scene, to_mjcf
-from equievo.envs.scene.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
-from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
-from equievo.envs.morphology.observation import BodyState, graph_observation_from_statics, rest_pose_state
 from equievo.channels import VECTOR_CHANNEL_NAMES
-from equievo.envs.scene.physics import BatchedPhysics
-from equievo.envs.scene.render import SceneRenderer
-from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
 from equievo.envs.inputs import (
     check_batch_size,
     check_nonnegative,
@@ -74,6 +67,13 @@ from equievo.envs.inputs import (
     select_rows,
     step_entry,
 )
+from equievo.envs.morphology.observation import BodyState, graph_observation_from_statics, rest_pose_state
+from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
+from equievo.envs.scene.builder import SceneOptions, compile_scene, to_mjcf
+from equievo.envs.scene.model_cache import CompiledAgent, ModelCache, StaticsCache, content_key
+from equievo.envs.scene.physics import BatchedPhysics
+from equievo.envs.scene.render import SceneRenderer
+from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
 from equievo.envs.tasks.specs import task_specs
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
@@ -144,16 +144,23 @@ class MorphologyTaskEnv(BatchedSceneEnv):
         if not (math.isfinite(low) and math.isfinite(high) and low < high):
             raise ValueError(f"argument 'healthy_z': expected finite (low, high) with low < high, got {healthy_z}")
         check_nonnegative(
-            init_noise=init_noise, start_xy_range=start_xy_range, start_height=start_height,
-            start_height_noise=start_height_noise, start_lift=start_lift,
-        )  # fmt: skip
+            init_noise=init_noise,
+            start_xy_range=start_xy_range,
+            start_height=start_height,
+            start_height_noise=start_height_noise,
+            start_lift=start_lift,
+        )
         if num_threads is not None:
             check_positive("num_threads", num_threads, integer=True)
         super().__init__(
-            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip,
+            batch_size,
+            max_nodes=max_nodes,
+            timestep=timestep,
+            frame_skip=frame_skip,
             max_control_steps=max_control_steps,
-            device=device, seed=seed,
-        )  # fmt: skip
+            device=device,
+            seed=seed,
+        )
         b = batch_size[0]
         self.healthy_z = (low, high)
         self.init_noise = float(init_noise)
@@ -431,7 +438,9 @@ class MorphologyTaskEnv(BatchedSceneEnv):
                 leaf(keys.END_REASON): self._end_reason.unsqueeze(-1).clone(),
             },
             leaf(keys.REWARD_TERMS): self._term_entries(terms),
-            leaf(keys.TASK): {leaf(k): v.reshape(self.state_spec[k].shape).clone() for k, v in self._task_state().items()},
+            leaf(keys.TASK): {
+                leaf(k): v.reshape(self.state_spec[k].shape).clone() for k, v in self._task_state().items()
+            },
         }
         if terms is not None:
             total = torch.stack([terms[name] for name in self.reward_terms], dim=-1).sum(-1, keepdim=True)

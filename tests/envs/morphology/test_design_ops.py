@@ -188,8 +188,12 @@ def _reference_step(m: Morphology, action: list[int], limits: D.StructureLimits,
         real = i < n
         if choice == 2 and real and i > 0 and children[i] == 0:
             remove.add(i)
-        elif choice == 1 and real and depth[i] + 1 < limits.max_depth and n < n_max and children[i] < (
-            limits.root_max_children if i == 0 else limits.max_children
+        elif (
+            choice == 1
+            and real
+            and depth[i] + 1 < limits.max_depth
+            and n < n_max
+            and children[i] < (limits.root_max_children if i == 0 else limits.max_children)
         ):
             add.append(i)
         else:
@@ -234,7 +238,9 @@ def test_smooth_squash_stays_in_bounds_and_is_identity_at_zero():
     assert (up > inside).all()
     # from the middle, a = +-1 with phase pi / 2 reaches the bounds
     mid = torch.tensor([0.065, 0.065])
-    torch.testing.assert_close(D.smooth_squash(mid, torch.tensor([-1.0, 1.0]), 0.03, 0.10, math.pi / 2), torch.tensor([0.03, 0.10]))
+    torch.testing.assert_close(
+        D.smooth_squash(mid, torch.tensor([-1.0, 1.0]), 0.03, 0.10, math.pi / 2), torch.tensor([0.03, 0.10])
+    )
 
 
 @pytest.mark.parametrize("edit_range", [False, True])
@@ -278,7 +284,9 @@ def test_attributes_within_bounds(edit_range, bone_plane):
             Morphology.from_tensordict(new[i])
         td = new
     if not edit_range:
-        assert torch.equal(td[JOINT_RANGE_KEY], stack_morphologies([_tree(), _atomic(), _chain(4)] * 4, 8)[JOINT_RANGE_KEY])
+        assert torch.equal(
+            td[JOINT_RANGE_KEY], stack_morphologies([_tree(), _atomic(), _chain(4)] * 4, 8)[JOINT_RANGE_KEY]
+        )
 
 
 def test_attribute_action_zero_keeps_in_bound_morphology():

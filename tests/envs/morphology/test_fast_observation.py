@@ -16,7 +16,13 @@ from tensordict import TensorDictBase
 
 from equievo import keys
 from equievo.envs import AntNavigation, preset
-from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.morphology.observation import (
+    BodyState,
+    graph_observation,
+    graph_observation_from_statics,
+    morphology_statics,
+    rest_pose_state,
+)
 from equievo.envs.morphology.tree import (
     BONE_KEY,
     DEPTH_KEY,
@@ -28,13 +34,7 @@ from equievo.envs.morphology.tree import (
     RADIUS_KEY,
     stack_morphologies,
 )
-from equievo.envs.morphology.observation import (
-    BodyState,
-    graph_observation,
-    graph_observation_from_statics,
-    morphology_statics,
-    rest_pose_state,
-)
+from equievo.envs.scene.builder import SceneOptions, compile_scene
 from equievo.envs.scene.physics import BatchedPhysics
 
 N = 32
@@ -70,22 +70,25 @@ def _plain_graph_observation(state, morphology: TensorDictBase, target, target_v
     ) * node_f.unsqueeze(-1)
     n = mask.shape[1]
     is_root = (torch.arange(n) == 0).unsqueeze(0) & mask
-    scalars = torch.cat(
-        [
-            state.joint_position * hinge_f,
-            state.joint_velocity * hinge_f,
-            hinge_f,
-            state.position[..., 2:3],
-            bone,
-            bone.norm(dim=-1, keepdim=True),
-            morphology[RADIUS_KEY].float().unsqueeze(-1),
-            morphology[GEAR_KEY].float(),
-            morphology[JOINT_RANGE_KEY].float().flatten(-2),
-            morphology[DEPTH_KEY].float().unsqueeze(-1),
-            is_root.float().unsqueeze(-1),
-        ],
-        dim=-1,
-    ) * node_f
+    scalars = (
+        torch.cat(
+            [
+                state.joint_position * hinge_f,
+                state.joint_velocity * hinge_f,
+                hinge_f,
+                state.position[..., 2:3],
+                bone,
+                bone.norm(dim=-1, keepdim=True),
+                morphology[RADIUS_KEY].float().unsqueeze(-1),
+                morphology[GEAR_KEY].float(),
+                morphology[JOINT_RANGE_KEY].float().flatten(-2),
+                morphology[DEPTH_KEY].float().unsqueeze(-1),
+                is_root.float().unsqueeze(-1),
+            ],
+            dim=-1,
+        )
+        * node_f
+    )
     return {"node_scalars": scalars, "node_vectors": vectors, "node_positions": rel, "goal": goal}
 
 
@@ -95,7 +98,7 @@ def _plain_body_state(phys: BatchedPhysics) -> BodyState:
     out = {name: np.zeros((b, N, 3)) for name in ("position", "linear", "angular", "qpos", "qvel")}
     rotation = np.zeros((b, N, 3, 3))
     rotation[:] = np.eye(3)  # padding reads the world body, whose frame is the identity
-    for i, (d, index) in enumerate(zip(phys.datas, phys.indices)):
+    for i, (d, index) in enumerate(zip(phys.datas, phys.indices, strict=True)):
         com = d.subtree_com[index.root_body_id]
         for node in range(N):
             body = max(int(index.body_id[node]), 0)

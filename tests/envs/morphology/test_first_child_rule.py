@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 
 from equievo.envs.morphology import design_ops as D
-from equievo.envs.morphology.tree import BONE_KEY, GEAR_KEY, NODE_MASK_KEY, RADIUS_KEY, stack_morphologies
 from equievo.envs.morphology.presets import START_STRUCTURE_RULES, preset
+from equievo.envs.morphology.tree import BONE_KEY, GEAR_KEY, NODE_MASK_KEY, RADIUS_KEY, stack_morphologies
 
 RULES = {k: v for k, v in START_STRUCTURE_RULES["four_leg"].items()}
 N = 32
@@ -65,7 +65,9 @@ def test_attribute_edits_leave_frozen_nodes_and_mask_them():
     edited = D.keep_frozen(D.apply_attributes(td, action, bounds), td, frozen)
     for key in (BONE_KEY, RADIUS_KEY, GEAR_KEY):
         assert torch.equal(edited.get(key)[frozen], td.get(key)[frozen]), key
-        assert not torch.equal(edited.get(key)[~frozen & td.get(NODE_MASK_KEY)], td.get(key)[~frozen & td.get(NODE_MASK_KEY)])
+        assert not torch.equal(
+            edited.get(key)[~frozen & td.get(NODE_MASK_KEY)], td.get(key)[~frozen & td.get(NODE_MASK_KEY)]
+        )
     assert not D.attribute_mask(td, "transform2act", bounds)[frozen].any()
     assert D.attribute_mask(td, "transform2act", D.AttributeBounds())[frozen].any()
 

@@ -2,16 +2,14 @@
 
 import math
 
-import mujoco
-import numpy as np
 import pytest
 import torch
 
 from equievo import keys
 from equievo.envs import HumanoidNavigation, preset
-from equievo.envs.scene.builder import SceneOptions, compile_scene
 from equievo.envs.morphology.gym_humanoid import CODE_BODY_MASSES, GYM_HUMANOID_ARMS, capsule_radius, node_indices
 from equievo.envs.morphology.tree import Morphology
+from equievo.envs.scene.builder import SceneOptions, compile_scene
 
 # The code's 17 motors (dev_humanoid_body.xml): joint -> (gear, range in degrees, unit axis).
 _S2, _S6 = 1 / math.sqrt(2), 1 / math.sqrt(6)
@@ -29,11 +27,19 @@ CODE_MOTORS = {
 }
 # The code's bodies and their parents (13 bodies; equievo adds welded offsets between some).
 CODE_PARENTS = {
-    "lwaist": "torso", "pelvis": "lwaist", "right_thigh": "pelvis", "right_shin": "right_thigh",
-    "right_foot": "right_shin", "left_thigh": "pelvis", "left_shin": "left_thigh", "left_foot": "left_shin",
-    "right_upper_arm": "torso", "right_lower_arm": "right_upper_arm", "left_upper_arm": "torso",
+    "lwaist": "torso",
+    "pelvis": "lwaist",
+    "right_thigh": "pelvis",
+    "right_shin": "right_thigh",
+    "right_foot": "right_shin",
+    "left_thigh": "pelvis",
+    "left_shin": "left_thigh",
+    "left_foot": "left_shin",
+    "right_upper_arm": "torso",
+    "right_lower_arm": "right_upper_arm",
+    "left_upper_arm": "torso",
     "left_lower_arm": "left_upper_arm",
-}  # fmt: skip
+}
 WELDED = {"uwaist", "right_hip", "left_hip", "right_foot", "left_foot", "right_shoulder", "left_shoulder"}
 # Control steps a zero-action code humanoid keeps its torso inside (1, 2), dropped from z 1.4 (its start),
 # measured from its XML in MuJoCo 4.0.1 (RK4, timestep 0.003, 5 substeps per control step, PGS): 40.
@@ -44,17 +50,17 @@ def test_topology_hinges_gears_ranges_axes_as_the_code():
     body = preset("gym_humanoid")
     names = [n.name for n in body.nodes]
     assert body.num_nodes == 18 and body.num_hinges == 17
-    index = dict(zip(names, range(len(names))))
+    index = dict(zip(names, range(len(names)), strict=True))
     for child, parent in CODE_PARENTS.items():  # the code's parent, through welded offsets only
         j = body.nodes[index[child]].parent
         while names[j] in WELDED:
             j = body.nodes[j].parent
         assert names[j] == parent, child
-    for i, node in enumerate(body.nodes[1:], start=1):
+    for node in body.nodes[1:]:
         expected = CODE_MOTORS.get(node.name, [])
         assert (node.name in WELDED) == (not expected), node.name
         assert len(node.hinges) == len(expected), node.name
-        for hinge, (gear, rng, axis) in zip(node.hinges, expected):
+        for hinge, (gear, rng, axis) in zip(node.hinges, expected, strict=True):
             assert hinge.gear == gear
             assert hinge.range == pytest.approx(tuple(math.radians(r) for r in rng))
             assert hinge.unit_axis() == pytest.approx(axis)
@@ -98,7 +104,10 @@ def test_the_humanoid_task_config_agrees_with_the_preset():
     t = make_config(["task=humanoid_navigation"]).task
     assert tuple(t.frozen_nodes) == node_indices(preset("gym_humanoid"), GYM_HUMANOID_ARMS)
     assert (t.ctrl_range, t.joint_damping, t.joint_armature) == (
-        G.GYM_HUMANOID_CTRL_RANGE, G.GYM_HUMANOID_JOINT_DAMPING, G.GYM_HUMANOID_JOINT_ARMATURE)
+        G.GYM_HUMANOID_CTRL_RANGE,
+        G.GYM_HUMANOID_JOINT_DAMPING,
+        G.GYM_HUMANOID_JOINT_ARMATURE,
+    )
     assert t.start_state()["start_height"] == G.GYM_HUMANOID_START_HEIGHT
 
 

@@ -15,7 +15,16 @@ import pytest
 import torch
 
 from equievo import keys
+from equievo.channels import (
+    NUM_SCALARS,
+    NUM_VECTORS,
+    PSEUDOSCALAR_INDICES,
+    SCALAR_LAYOUT,
+    VECTOR_LAYOUT,
+    channel_parity,
+)
 from equievo.envs import compile_scene, preset
+from equievo.envs.morphology.tree import Hinge, Morphology, Node
 from equievo.testing.mirror import (
     BODY_MIRROR,
     body_state_of,
@@ -25,8 +34,6 @@ from equievo.testing.mirror import (
     scene_observation,
     vertical_mirror,
 )
-from equievo.envs.morphology.tree import Hinge, Morphology, Node
-from equievo.channels import NUM_SCALARS, NUM_VECTORS, PSEUDOSCALAR_INDICES, SCALAR_LAYOUT, VECTOR_LAYOUT, channel_parity
 
 N = 12
 FOUR_LEG_SWAP = np.array([0, 4, 3, 2, 1])  # fl <-> fr, bl <-> br (y -> -y)
@@ -41,11 +48,16 @@ def evolved_body() -> Morphology:
     nodes.append(Node(1, (0.3, 0.1, -0.2), 0.06, two))
     nodes.append(
         Node(
-            3, (-0.1, -0.35, -0.15), 0.05,
-            [Hinge((0.6, 0.1, -0.8), (-0.4, 0.9), 120.0), Hinge((0.1, 0.2, 1.0), (-1.0, 0.2), 40.0),
-             Hinge((1.0, 0.5, 0.0), (-0.2, 0.2), 30.0)],
+            3,
+            (-0.1, -0.35, -0.15),
+            0.05,
+            [
+                Hinge((0.6, 0.1, -0.8), (-0.4, 0.9), 120.0),
+                Hinge((0.1, 0.2, 1.0), (-1.0, 0.2), 40.0),
+                Hinge((1.0, 0.5, 0.0), (-0.2, 0.2), 30.0),
+            ],
         )
-    )  # fmt: skip
+    )
     nodes.append(Node(5, (0.2, -0.2, -0.1), 0.05, [Hinge((0.0, 1.0, 1.0), (-0.6, 0.6), 80.0)]))
     return Morphology(nodes)
 
@@ -146,7 +158,7 @@ def test_four_leg_is_its_own_mirror_with_legs_swapped():
         a, b = mirrored.nodes[i], body.nodes[j]
         assert a.parent == (b.parent if b.parent < 0 else FOUR_LEG_SWAP[b.parent])
         assert np.allclose(a.bone, b.bone) and a.radius == b.radius
-        assert [(np.allclose(h.axis, g.axis), h.range, h.gear) for h, g in zip(a.hinges, b.hinges)] == [
+        assert [(np.allclose(h.axis, g.axis), h.range, h.gear) for h, g in zip(a.hinges, b.hinges, strict=True)] == [
             (True, g.range, g.gear) for g in b.hinges
         ]
     r = MIRRORS[3]
@@ -227,7 +239,7 @@ def test_humanoid_preset_mixes_both_conventions():
                 continue
             right = body.nodes[names.index(node.name[:-2] + "_r")]
             assert np.allclose(mirrored.nodes[i].bone, right.bone)
-            for k, (h, g) in enumerate(zip(mirrored.nodes[i].hinges, right.hinges)):
+            for k, (h, g) in enumerate(zip(mirrored.nodes[i].hinges, right.hinges, strict=True)):
                 if np.allclose(h.axis, g.axis) and np.allclose(h.range, g.range):
                     kinds[(node.name, k)] = sign
     axis_of = {(n.name, k): h.axis for n in body.nodes if n.name.endswith("_l") for k, h in enumerate(n.hinges)}

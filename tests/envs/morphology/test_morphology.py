@@ -6,12 +6,13 @@ import math
 import random
 import re
 
-import pytest
 import mujoco
 import numpy as np
+import pytest
 import torch
 
 from equievo import keys
+from equievo.envs.morphology.presets import PRESETS, preset
 from equievo.envs.morphology.tree import (
     MAX_HINGES,
     MORPHOLOGY_LEAVES,
@@ -22,7 +23,6 @@ from equievo.envs.morphology.tree import (
     depth_from_parent,
     stack_morphologies,
 )
-from equievo.envs.morphology.presets import PRESETS, preset
 
 
 def _random_morphology(rng: random.Random, max_nodes: int = 12) -> Morphology:
@@ -52,12 +52,12 @@ def _assert_td_equal(a, b) -> None:
 
 def _assert_close(a: Morphology, b: Morphology, tol: float = 1e-6) -> None:
     assert a.num_nodes == b.num_nodes
-    for na, nb in zip(a.nodes, b.nodes):
+    for na, nb in zip(a.nodes, b.nodes, strict=True):
         assert na.parent == nb.parent
         assert na.bone == pytest.approx(nb.bone, abs=tol)
         assert na.radius == pytest.approx(nb.radius, abs=tol)
         assert len(na.hinges) == len(nb.hinges)
-        for ha, hb in zip(na.hinges, nb.hinges):
+        for ha, hb in zip(na.hinges, nb.hinges, strict=True):
             assert ha.unit_axis() == pytest.approx(hb.unit_axis(), abs=tol)
             assert ha.range == pytest.approx(hb.range, abs=tol)
             assert ha.gear == pytest.approx(hb.gear, rel=tol)
@@ -248,9 +248,12 @@ VALIDATION_CASES = {
     "self_cycle": (_chain({}, {"parent": 2}), {}, "node 2", "parent"),
     "cycle": (_chain({"parent": 2}, {"parent": 1}), {}, "node 1", "parent"),
     "not_topological": (
-        Morphology([Node(-1, (0, 0, 0), 0.2), Node(2, (0.1, 0, 0), 0.05, [_hinge()]),
-                    Node(0, (0.1, 0, 0), 0.05, [_hinge()])]),
-        {}, "node 1", "parent",
+        Morphology(
+            [Node(-1, (0, 0, 0), 0.2), Node(2, (0.1, 0, 0), 0.05, [_hinge()]), Node(0, (0.1, 0, 0), 0.05, [_hinge()])]
+        ),
+        {},
+        "node 1",
+        "parent",
     ),
     "depth": (_chain({}, {}, {}), dict(max_depth=2), "node 3", "depth"),
     "radius_zero": (_chain({}, {"radius": 0.0}), {}, "node 2", "radius"),
@@ -366,11 +369,17 @@ def test_ant_has_the_codes_fixed_hip_segment():
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     root = data.xpos[index[0].root_body_id]
-    hips = sorted(tuple(np.round(data.xanchor[j][:2] - root[:2], 6)) for j in range(model.njnt)
-                  if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 1.0)
+    hips = sorted(
+        tuple(np.round(data.xanchor[j][:2] - root[:2], 6))
+        for j in range(model.njnt)
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 1.0
+    )
     assert hips == sorted((sx * 0.2, sy * 0.2) for sx in (-1, 1) for sy in (-1, 1))
-    ankles = sorted(tuple(np.round(data.xanchor[j][:2] - root[:2], 6)) for j in range(model.njnt)
-                    if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 0.0)
+    ankles = sorted(
+        tuple(np.round(data.xanchor[j][:2] - root[:2], 6))
+        for j in range(model.njnt)
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and model.jnt_axis[j][2] == 0.0
+    )
     assert ankles == sorted((sx * 0.4, sy * 0.4) for sx in (-1, 1) for sy in (-1, 1))
     assert [len(ant.nodes[i].hinges) for i in (1, 4, 7, 10)] == [0, 0, 0, 0]  # the welded segments
     assert model.nu == 8 and int(np.count_nonzero(model.actuator_gear[:, 0] == 150.0)) == 8
@@ -391,7 +400,11 @@ def test_module_level_tables_are_read_only():
             table["new"] = 0
     with pytest.raises(TypeError):
         START_STRUCTURE_RULES["atomic"]["root_max_children"] = 1
-    assert dict(START_STRUCTURE_RULES["four_leg"]) == {"root_max_children": 0, "min_remove_depth": 2, "freeze_first_child": True}
+    assert dict(START_STRUCTURE_RULES["four_leg"]) == {
+        "root_max_children": 0,
+        "min_remove_depth": 2,
+        "freeze_first_child": True,
+    }
     # negative control: the plain dict these replace accepts the write
     plain = dict(START_STRUCTURE_RULES)
     plain["new"] = 0

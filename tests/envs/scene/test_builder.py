@@ -8,6 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from equievo.envs.morphology.presets import PRESETS, preset
+from equievo.envs.morphology.tree import Hinge, Morphology, MorphologyError, Node
 from equievo.envs.scene.builder import (
     SceneOptions,
     build_scene,
@@ -15,8 +17,6 @@ from equievo.envs.scene.builder import (
     kinematic_rest_height,
     to_mjcf,
 )
-from equievo.envs.morphology.tree import Hinge, Morphology, MorphologyError, Node
-from equievo.envs.morphology.presets import PRESETS, preset
 
 HUMANOID = SceneOptions(density=1000.0)
 

@@ -79,10 +79,14 @@ def rollouts(cone: str, seed: int = 0, steps: int = STEPS) -> dict[str, float]:
         worst["contacts"] = max(worst["contacts"], data.ncon)
         expect_r, _ = rotated_state(data.qpos, data.qvel, rot)
         expect_m, _ = mirror_state(data.qpos, data.qvel, index[0], index_m[0], mirror)
-        worst["rotated"] = max(worst["rotated"], np.abs(data_r.qpos[:3] - expect_r[:3]).max(),
-                               np.abs(data_r.qpos[7:] - expect_r[7:]).max())
-        worst["mirrored"] = max(worst["mirrored"], np.abs(data_m.qpos[:3] - expect_m[:3]).max(),
-                                np.abs(data_m.qpos[7:] - expect_m[7:]).max())
+        worst["rotated"] = max(
+            worst["rotated"], np.abs(data_r.qpos[:3] - expect_r[:3]).max(), np.abs(data_r.qpos[7:] - expect_r[7:]).max()
+        )
+        worst["mirrored"] = max(
+            worst["mirrored"],
+            np.abs(data_m.qpos[:3] - expect_m[:3]).max(),
+            np.abs(data_m.qpos[7:] - expect_m[7:]).max(),
+        )
     return worst
 
 

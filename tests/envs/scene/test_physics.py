@@ -1,16 +1,15 @@
 """Batched physics stepping and the state gather (equievo.envs.scene.physics, observation)."""
 
-
 import mujoco
 import numpy as np
 import pytest
 import torch
 
-from equievo.envs.scene.builder import SceneOptions, compile_scene
-from equievo.envs.morphology.tree import stack_morphologies
 from equievo.envs.morphology.observation import graph_observation, rest_pose_state
-from equievo.envs.scene.physics import BatchedPhysics
 from equievo.envs.morphology.presets import preset
+from equievo.envs.morphology.tree import stack_morphologies
+from equievo.envs.scene.builder import SceneOptions, compile_scene
+from equievo.envs.scene.physics import BatchedPhysics
 
 
 def _physics(names, num_threads=2, frame_skip=3):
@@ -35,7 +34,7 @@ def test_body_state_matches_mujoco_world_velocities():
     phys = _physics(["ant", "humanoid"])
     _perturb(phys, 0)
     state = phys.body_state()
-    for i, (m, d, index) in enumerate(zip(phys.models, phys.datas, phys.indices)):
+    for i, (m, d, index) in enumerate(zip(phys.models, phys.datas, phys.indices, strict=True)):
         for node in range(index.num_nodes):
             body = int(index.body_id[node])
             vel = np.zeros(6)

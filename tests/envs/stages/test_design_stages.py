@@ -19,12 +19,12 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from equievo import keys
 from equievo.envs.morphology import design_ops as D
-from equievo.envs.scene.builder import to_mjcf
-from equievo.envs.morphology.tree import Morphology, stack_morphologies
 from equievo.envs.morphology.presets import preset
-from equievo.episode import Stage
+from equievo.envs.morphology.tree import Morphology, stack_morphologies
+from equievo.envs.scene.builder import to_mjcf
 from equievo.envs.stages.attribute import AttributeStage
 from equievo.envs.stages.structure import StructureStage
+from equievo.episode import Stage
 from equievo.testing import StageContractEnv
 
 N = 12
@@ -40,7 +40,9 @@ def _stages(variant: str):
 
 @pytest.mark.parametrize("variant", ["both", "attribute", "none"])
 def test_check_env_specs(variant):
-    env = TransformedEnv(StageContractEnv(morphology="ant_no_aux" if variant == "attribute" else "atomic"), _stages(variant))
+    env = TransformedEnv(
+        StageContractEnv(morphology="ant_no_aux" if variant == "attribute" else "atomic"), _stages(variant)
+    )
     check_env_specs(env, seed=0)
 
 
@@ -50,7 +52,9 @@ def test_specs_added():
     assert env.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, D.attribute_dim())
     assert env.full_observation_spec[keys.STRUCTURE_MASK].shape == (3, N, 3)
     assert env.full_observation_spec[keys.INVALID_ACTIONS].dtype == torch.int64
-    competevo = TransformedEnv(StageContractEnv(batch_size=3, morphology="ant_no_aux"), AttributeStage(1, mode="competevo"))
+    competevo = TransformedEnv(
+        StageContractEnv(batch_size=3, morphology="ant_no_aux"), AttributeStage(1, mode="competevo")
+    )
     assert competevo.full_action_spec[keys.ATTRIBUTE_ACTION].shape == (3, N, 5)
     assert keys.STRUCTURE_ACTION not in competevo.full_action_spec.keys(True)
 
@@ -128,7 +132,9 @@ def test_design_result_converts_to_mjcf():
 
 def test_collector_runs_through_stage_transitions():
     env = TransformedEnv(StageContractEnv(batch_size=4, episode_len=4), Compose(StructureStage(5), AttributeStage(1)))
-    collector = Collector(env, None, frames_per_batch=4 * 25, total_frames=4 * 50, auto_register_policy_transforms=False)
+    collector = Collector(
+        env, None, frames_per_batch=4 * 25, total_frames=4 * 50, auto_register_policy_transforms=False
+    )
     seen = set()
     for batch in collector:
         seen.update(batch[keys.STAGE].flatten().tolist())
@@ -206,7 +212,7 @@ def test_ant_navigation_specs_and_timing(variant):
     assert rollout["next", keys.REWARD][..., 0][design].eq(0).all()
     assert rollout["next", keys.DONE][..., 0][design].logical_not().all()
     first = len(expected) - 4  # the first control step of the episode
-    steps = rollout["next", keys.CONTROL_STEPS][:, first:len(expected), 0]
+    steps = rollout["next", keys.CONTROL_STEPS][:, first : len(expected), 0]
     assert steps.tolist() == [[1, 2, 3, 4]] * 3
     for key in (keys.NODE_SCALARS, keys.NODE_VECTORS, keys.GOAL):
         assert torch.isfinite(rollout["next", key]).all()
@@ -240,7 +246,9 @@ def test_ant_navigation_reset_restores_initial_morphology():
 
 def test_ant_navigation_collector_through_stages():
     _, env = _ant_env("both", batch=4, max_control_steps=6)
-    collector = Collector(env, None, frames_per_batch=4 * 15, total_frames=4 * 30, auto_register_policy_transforms=False)
+    collector = Collector(
+        env, None, frames_per_batch=4 * 15, total_frames=4 * 30, auto_register_policy_transforms=False
+    )
     stages = set()
     for batch in collector:
         stages.update(batch[keys.STAGE].flatten().tolist())
@@ -331,8 +339,12 @@ def test_attribute_mask_is_published_and_follows_the_morphology():
 
 @pytest.mark.parametrize(
     ("field", "value", "body"),
-    [("max_depth", 2, "ant_no_aux"), ("max_children", 0, "ant_no_aux"), ("root_max_children", 0, "atomic"),
-     ("min_remove_depth", 2, "four_leg")],
+    [
+        ("max_depth", 2, "ant_no_aux"),
+        ("max_children", 0, "ant_no_aux"),
+        ("root_max_children", 0, "atomic"),
+        ("min_remove_depth", 2, "four_leg"),
+    ],
 )
 def test_every_structure_rule_changes_the_mask(field, value, body):
     td = TensorDict({keys.MORPHOLOGY: stack_morphologies([preset(body)], max_nodes=N)}, batch_size=[1])

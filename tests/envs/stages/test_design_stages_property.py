@@ -23,12 +23,12 @@ from torchrl.envs.utils import step_mdp
 
 from equievo import keys
 from equievo.envs.morphology import design_ops as D
-from equievo.envs.scene.builder import compile_scene
-from equievo.envs.morphology.tree import Morphology, depth_from_parent, stack_morphologies
 from equievo.envs.morphology.presets import preset
-from equievo.episode import Stage, stage_from_counters
+from equievo.envs.morphology.tree import Morphology, depth_from_parent, stack_morphologies
+from equievo.envs.scene.builder import compile_scene
 from equievo.envs.stages.attribute import AttributeStage
 from equievo.envs.stages.structure import StructureStage
+from equievo.episode import Stage, stage_from_counters
 
 EPISODES = 2000
 N = 12
@@ -125,12 +125,16 @@ def test_random_episodes_through_ant_navigation():
     from equievo.envs.tasks.navigation.ant import AntNavigation
 
     batch, episode = 16, 5 + 1 + 3
-    base = AntNavigation(batch_size=[batch], morphology="atomic", max_nodes=N, max_control_steps=3, seed=0,
-                         num_threads=1)
+    base = AntNavigation(
+        batch_size=[batch], morphology="atomic", max_nodes=N, max_control_steps=3, seed=0, num_threads=1
+    )
     env = TransformedEnv(base, Compose(StructureStage(5, **LIMITS), AttributeStage(1, edit_range=True)))
     env.set_seed(0)
     collector = Collector(
-        env, None, frames_per_batch=batch * episode * 2, total_frames=batch * episode * 4,
+        env,
+        None,
+        frames_per_batch=batch * episode * 2,
+        total_frames=batch * episode * 4,
         auto_register_policy_transforms=False,
     )
     limits = D.StructureLimits(**LIMITS)
@@ -150,8 +154,8 @@ def _design_to_control(start: str, count: int, seed: int, **attribute_options):
     """Random structure (uniform over valid choices) and attribute (uniform in [-1, 1])
     actions for ``count`` bodies from ``start``; returns the env after the attribute step
     and the TensorDict of the first control step's input."""
-    from equievo.envs.tasks.navigation.ant import AntNavigation
     from equievo.envs.morphology.presets import START_STRUCTURE_RULES
+    from equievo.envs.tasks.navigation.ant import AntNavigation
 
     gen = torch.Generator().manual_seed(seed)
     base = AntNavigation(batch_size=[count], morphology=start, max_nodes=N, seed=seed, num_threads=2)
@@ -171,7 +175,7 @@ def _design_to_control(start: str, count: int, seed: int, **attribute_options):
 
 def _start_heights(base) -> torch.Tensor:
     return torch.tensor(
-        [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(base._physics.datas, base._physics.indices)],
+        [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(base._physics.datas, base._physics.indices, strict=True)],
         dtype=torch.float64,
     )
 

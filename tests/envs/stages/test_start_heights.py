@@ -18,18 +18,25 @@ from equievo.testing import StageContractEnv
 def test_the_fixed_ant_with_design_stages_is_refused_naming_body_rules_and_bound():
     # the 9-node fixed ant without the gym ant's hip segment (the default ``ant`` before issue 18):
     # its grown bodies rest at up to 0.95 m; the default ``ant`` (13 nodes, the code's geometry) stays inside
-    env = TransformedEnv(AntNavigation(batch_size=[2], morphology="ant_no_aux", seed=0, num_threads=1),
-                         Compose(StructureStage(5), AttributeStage(1)))
-    with pytest.raises(ValueError, match=r"(?s)start body of element 0 \(9 nodes.*root_max_children=4, "
-                                         r"min_remove_depth=1.*rest at up to 0\.9\d m.*healthy_z\[1\]=0\.8"):
+    env = TransformedEnv(
+        AntNavigation(batch_size=[2], morphology="ant_no_aux", seed=0, num_threads=1),
+        Compose(StructureStage(5), AttributeStage(1)),
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"(?s)start body of element 0 \(9 nodes.*root_max_children=4, "
+        r"min_remove_depth=1.*rest at up to 0\.9\d m.*healthy_z\[1\]=0\.8",
+    ):
         env.reset()
     env.close()
 
 
 @pytest.mark.parametrize("start", sorted(START_STRUCTURE_RULES))
 def test_the_paper_combinations_start_inside_the_bounds(start):
-    env = TransformedEnv(AntNavigation(batch_size=[3], morphology=start, seed=0, num_threads=1),
-                         Compose(StructureStage(5, **START_STRUCTURE_RULES[start]), AttributeStage(1)))
+    env = TransformedEnv(
+        AntNavigation(batch_size=[3], morphology=start, seed=0, num_threads=1),
+        Compose(StructureStage(5, **START_STRUCTURE_RULES[start]), AttributeStage(1)),
+    )
     td = env.reset()
     assert td[keys.STAGE].eq(int(Stage.STRUCTURE)).all()  # in design: no refusal
     env.close()

@@ -23,8 +23,8 @@ from equievo.envs import (
     AntNavigation,
     AntsSumo,
     AttributeStage,
-    HumanoidNavigation,
     Hinge,
+    HumanoidNavigation,
     Morphology,
     MorphologyError,
     Node,
@@ -78,8 +78,10 @@ ENVS = {
 
 
 def _named(key, expected, got=None) -> str:
-    text = f"{key}: missing from the step input (expected shape {expected})" if got is None else (
-        f"{key}: expected shape {expected}, got {got}"
+    text = (
+        f"{key}: missing from the step input (expected shape {expected})"
+        if got is None
+        else (f"{key}: expected shape {expected}, got {got}")
     )
     return re.escape(text)
 
@@ -240,7 +242,7 @@ def test_table_rows_name_existing_tests():
 
     root = Path(__file__).resolve().parents[3]
     lines = (root / "docs" / "bad_inputs.md").read_text().splitlines()
-    headers = {line for line, below in zip(lines, lines[1:]) if below.startswith("| ---")}  # any table's
+    headers = {line for line, below in zip(lines, lines[1:], strict=True) if below.startswith("| ---")}  # any table's
     rows = [line for line in lines if line.startswith("| ") and line not in headers and not line.startswith("| ---")]
     assert len(rows) >= 20
     for row in rows:

@@ -15,8 +15,22 @@ from equievo.envs.scene.physics import BatchedPhysics
 
 N = 32
 # Everything a step reads or an episode accumulates, beside the state itself.
-_FIELDS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied", "mocap_pos",
-           "mocap_quat", "qacc", "xpos", "cvel", "efc_force", "contact")
+_FIELDS = (
+    "qpos",
+    "qvel",
+    "act",
+    "qacc_warmstart",
+    "ctrl",
+    "qfrc_applied",
+    "xfrc_applied",
+    "mocap_pos",
+    "mocap_quat",
+    "qacc",
+    "xpos",
+    "cvel",
+    "efc_force",
+    "contact",
+)
 
 
 def _model(name):
@@ -60,7 +74,7 @@ def test_reuse_is_bit_identical_to_fresh_datas_across_model_switches():
     assert fresh_datas[2] is not fresh_datas[0]
     assert any(s.get("ncon", 0) > 0 for s in reused)  # the floor was touched
     assert len(reused) == len(fresh)
-    for a, b in zip(reused, fresh):
+    for a, b in zip(reused, fresh, strict=True):
         for name in a:
             np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     phys.close()
@@ -93,7 +107,9 @@ def test_reused_data_starts_as_a_new_data():
 
 
 def test_spare_limit_and_forget():
-    ant, atomic, humanoid, ant2 = (_model(name) for name in ("ant_no_aux", "atomic", "humanoid", "ant_no_aux"))  # ant2: another model
+    ant, atomic, humanoid, ant2 = (
+        _model(name) for name in ("ant_no_aux", "atomic", "humanoid", "ant_no_aux")
+    )  # ant2: another model
     phys = BatchedPhysics(1, N, frame_skip=1, num_threads=1, spare_datas=2)
     first = phys.set_element(0, *ant)
     for model in (atomic, humanoid, ant2):
@@ -138,4 +154,4 @@ def test_coevolution_rollout_with_reuse_equals_fresh_datas():
     (reused, reused_count), (fresh, fresh_count) = runs
     assert reused_count < fresh_count  # datas were taken again
     assert len(reused) == len(fresh)
-    assert all(torch.equal(a, b) for a, b in zip(reused, fresh))
+    assert all(torch.equal(a, b) for a, b in zip(reused, fresh, strict=True))

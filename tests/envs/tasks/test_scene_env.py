@@ -5,9 +5,9 @@ import torch
 
 from equievo import keys
 from equievo.envs import AntNavigation, AntsSumo, AttributeStage, HumanoidNavigation, SumoAttributeStage
+from equievo.envs.inputs import check_nonnegative
 from equievo.envs.tasks.navigation.task import NavigationTask
 from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
-from equievo.envs.inputs import check_nonnegative
 from equievo.episode import EndReason
 
 

@@ -89,7 +89,11 @@ def test_distance_reward_follows_the_tensordict_goal_and_distance(cls):
     torch.testing.assert_close(out[keys.TARGET], goal)  # not reached: kept
     distance = out[keys.GOAL][:, :2].norm(dim=-1)
     # Humanoid Navigation divides by the physics timestep, as the paper's code (time_base="timestep")
-    rate_dt = edited_env.scene_options.timestep if getattr(edited_env, "time_base", "control") == "timestep" else edited_env.control_dt
+    rate_dt = (
+        edited_env.scene_options.timestep
+        if getattr(edited_env, "time_base", "control") == "timestep"
+        else edited_env.control_dt
+    )
     expected = edited_env.weights["distance"] * (10.0 - distance) / rate_dt
     got = out[keys.REWARD_TERMS, "distance"][:, 0]
     torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-3)
@@ -115,7 +119,9 @@ def test_a_goal_edited_without_its_distance_is_refused(cls):
     goal = edited[keys.TARGET].clone()
     goal[1, 0] += 5.0  # element 1's goal moved 5 m, its distance left as it was
     edited.set(keys.TARGET, goal)
-    with pytest.raises(ValueError, match=r"\('task', 'target_distance'\): element 1 carries .* from its \('task', 'target'\)"):
+    with pytest.raises(
+        ValueError, match=r"\('task', 'target_distance'\): element 1 carries .* from its \('task', 'target'\)"
+    ):
         edited_env.step(edited)
     # positive control: the distance set with the goal steps, with the true progress
     root = _root(twin)[1, :2]

@@ -37,10 +37,10 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from equievo.envs.morphology.observation import BodyState
 from equievo.envs.morphology.tree import Morphology
 from equievo.envs.tasks.navigation.goals import GoalProcess, heading_velocity, horizontal_distance, reward_weights
 from equievo.envs.tasks.navigation.task import NavigationTask
-from equievo.envs.morphology.observation import BodyState
 
 
 class AntNavigation(NavigationTask):
@@ -94,15 +94,25 @@ class AntNavigation(NavigationTask):
         init_noise: float = 0.0,
         **kwargs,
     ):
-        weights = reward_weights({
-            "success": ("success_reward", success_reward), "distance": ("distance_weight", distance_weight),
-            "control": ("ctrl_cost_weight", ctrl_cost_weight), "survive": ("survive_reward", survive_reward),
-            "forward": ("forward_reward_weight", forward_reward_weight),
-        })  # fmt: skip
+        weights = reward_weights(
+            {
+                "success": ("success_reward", success_reward),
+                "distance": ("distance_weight", distance_weight),
+                "control": ("ctrl_cost_weight", ctrl_cost_weight),
+                "survive": ("survive_reward", survive_reward),
+                "forward": ("forward_reward_weight", forward_reward_weight),
+            }
+        )
         super().__init__(
-            batch_size, morphology, weights=weights, goals=GoalProcess(goal_distance, goal_radius),
-            healthy_z=healthy_z, start_height=start_height, init_noise=init_noise, **kwargs,
-        )  # fmt: skip
+            batch_size,
+            morphology,
+            weights=weights,
+            goals=GoalProcess(goal_distance, goal_radius),
+            healthy_z=healthy_z,
+            start_height=start_height,
+            init_noise=init_noise,
+            **kwargs,
+        )
 
     def _draw_goals(self, ids: torch.Tensor, root: torch.Tensor) -> None:
         """Draws new goals for elements ``ids`` around their root positions ``root [k, 3]``."""

@@ -51,12 +51,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from equievo.envs.scene.builder import SceneOptions
-from equievo.envs.morphology.gym_humanoid import GYM_HUMANOID_CTRL_RANGE, GYM_HUMANOID_JOINT_ARMATURE, GYM_HUMANOID_JOINT_DAMPING
+from equievo.envs.morphology.gym_humanoid import (
+    GYM_HUMANOID_CTRL_RANGE,
+    GYM_HUMANOID_JOINT_ARMATURE,
+    GYM_HUMANOID_JOINT_DAMPING,
+)
+from equievo.envs.morphology.observation import BodyState
 from equievo.envs.morphology.tree import Morphology
+from equievo.envs.scene.builder import SceneOptions
 from equievo.envs.tasks.navigation.goals import GoalProcess, heading_velocity, horizontal_distance, reward_weights
 from equievo.envs.tasks.navigation.task import NavigationTask
-from equievo.envs.morphology.observation import BodyState
 
 TIME_BASES = ("timestep", "control")
 """``time_base`` values: what the forward and distance terms divide a step's displacement by."""
@@ -149,11 +153,16 @@ class HumanoidNavigation(NavigationTask):
         scene_options: SceneOptions | None = None,
         **kwargs,
     ):
-        weights = reward_weights({
-            "success": ("success_reward", success_reward), "forward": ("forward_reward_weight", forward_reward_weight),
-            "distance": ("distance_weight", distance_weight), "control": ("ctrl_cost_weight", ctrl_cost_weight),
-            "contact": ("contact_cost_weight", contact_cost_weight), "survive": ("survive_reward", survive_reward),
-        })  # fmt: skip
+        weights = reward_weights(
+            {
+                "success": ("success_reward", success_reward),
+                "forward": ("forward_reward_weight", forward_reward_weight),
+                "distance": ("distance_weight", distance_weight),
+                "control": ("ctrl_cost_weight", ctrl_cost_weight),
+                "contact": ("contact_cost_weight", contact_cost_weight),
+                "survive": ("survive_reward", survive_reward),
+            }
+        )
         if not (math.isfinite(contact_cost_max) and contact_cost_max >= 0):
             raise ValueError(f"argument 'contact_cost_max': expected a finite value >= 0, got {contact_cost_max!r}")
         self.contact_cost_max = float(contact_cost_max)
@@ -163,13 +172,22 @@ class HumanoidNavigation(NavigationTask):
         goals = GoalProcess(goal_distance, goal_radius)
         options = scene_options if scene_options is not None else SceneOptions()
         options = dataclasses.replace(
-            options, density=float(density), ctrl_range=None if ctrl_range is None else float(ctrl_range),
-            joint_damping=float(joint_damping), joint_armature=float(joint_armature),
+            options,
+            density=float(density),
+            ctrl_range=None if ctrl_range is None else float(ctrl_range),
+            joint_damping=float(joint_damping),
+            joint_armature=float(joint_armature),
         )  # SceneOptions checks the values
         super().__init__(
-            batch_size, morphology, weights=weights, goals=goals, healthy_z=healthy_z,
-            init_noise=init_noise, scene_options=options, **kwargs,
-        )  # fmt: skip
+            batch_size,
+            morphology,
+            weights=weights,
+            goals=goals,
+            healthy_z=healthy_z,
+            init_noise=init_noise,
+            scene_options=options,
+            **kwargs,
+        )
 
     # ------------------------------------------------------------------ hooks
     def _navigation_terms(

@@ -28,17 +28,17 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import Tensor
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
+from torch import Tensor
 from torchrl.data import TensorSpec, Unbounded
 
 from equievo import keys
-from equievo.envs.tasks.task_env import MorphologyTaskEnv
-from equievo.envs.scene.builder import SceneOptions
-from equievo.envs.morphology.tree import Morphology
-from equievo.envs.tasks.navigation.goals import GoalProcess, horizontal_distance
 from equievo.envs.morphology.observation import BodyState
+from equievo.envs.morphology.tree import Morphology
+from equievo.envs.scene.builder import SceneOptions
+from equievo.envs.tasks.navigation.goals import GoalProcess, horizontal_distance
+from equievo.envs.tasks.task_env import MorphologyTaskEnv
 from equievo.episode import Stage
 
 #: Metres by which a carried ``keys.TARGET_DISTANCE`` may differ from the distance of the

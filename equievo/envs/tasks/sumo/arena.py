@@ -17,17 +17,18 @@ import mujoco
 import numpy as np
 import torch
 
-from equievo.envs.scene.builder import AgentIndex, SceneIndex
-from equievo.envs.morphology.tree import Morphology
 from equievo.envs.morphology.observation import BodyState
-from equievo.envs.scene.physics import RawState
 from equievo.envs.morphology.presets import preset
+from equievo.envs.morphology.tree import Morphology
+from equievo.envs.scene.builder import AgentIndex, SceneIndex
+from equievo.envs.scene.physics import RawState
 
 NUM_AGENTS = 2
 
 
 def resolve_pairs(morphology: str | Morphology | Sequence, batch: int) -> list[tuple[Morphology, Morphology]]:
     """Reads the ``morphology`` argument of ``AntsSumo``: one for both, one pair, or ``B`` pairs."""
+
     def one(item, where: str) -> Morphology:
         if isinstance(item, str):
             return preset(item)

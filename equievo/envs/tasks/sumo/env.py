@@ -59,13 +59,22 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from equievo import keys
+from equievo.envs.inputs import check_batch_size, check_nonnegative, step_entry
+from equievo.envs.morphology.observation import BodyState
+from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
 from equievo.envs.scene.builder import SceneIndex, SceneOptions
 from equievo.envs.scene.model_cache import content_key
-from equievo.envs.morphology.tree import JOINT_MASK_KEY, Morphology, stack_morphologies
-from equievo.envs.morphology.observation import BodyState
 from equievo.envs.scene.physics import BatchedPhysics
 from equievo.envs.scene.render import SceneRenderer
 from equievo.envs.tasks.scene_env import BatchedSceneEnv, end_reasons, mask_control
+from equievo.envs.tasks.sumo.arena import (
+    NUM_AGENTS,
+    PairTables,
+    pair_index,
+    resolve_pairs,
+    set_arena_radius,
+    start_layout,
+)
 from equievo.envs.tasks.sumo.models import CONES as _CONES
 from equievo.envs.tasks.sumo.models import PairTemplates
 from equievo.envs.tasks.sumo.observation import (
@@ -84,9 +93,7 @@ from equievo.envs.tasks.sumo.outcome import (
     is_out,
     sparse_terms,
 )
-from equievo.envs.tasks.sumo.arena import NUM_AGENTS, PairTables, pair_index, resolve_pairs, set_arena_radius, start_layout
 from equievo.envs.tasks.sumo.specs import sumo_specs
-from equievo.envs.inputs import check_batch_size, check_nonnegative, step_entry
 from equievo.episode import EndReason, Stage, stage_from_counters
 from equievo.keys import leaf
 
@@ -170,13 +177,18 @@ class AntsSumo(BatchedSceneEnv):
         seed: int | None = None,
     ):
         batch_size = check_batch_size(batch_size)
-        for name, value in (("max_nodes", max_nodes), ("frame_skip", frame_skip),
-                            ("max_control_steps", max_control_steps)):
+        for name, value in (
+            ("max_nodes", max_nodes),
+            ("frame_skip", frame_skip),
+            ("max_control_steps", max_control_steps),
+        ):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"argument {name!r}: expected a positive int, got {value!r}")
         low, high = (float(r) for r in arena_radius)
         if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high):
-            raise ValueError(f"argument 'arena_radius': expected finite (low, high) with 0 < low <= high, got {arena_radius}")
+            raise ValueError(
+                f"argument 'arena_radius': expected finite (low, high) with 0 < low <= high, got {arena_radius}"
+            )
         gap = start_inner + low / 2 if start_gap is None else float(start_gap)
         if not (0 <= start_inner and start_inner < low - gap):
             raise ValueError(
@@ -189,10 +201,14 @@ class AntsSumo(BatchedSceneEnv):
         if start_height is not None and not (math.isfinite(start_height) and start_height >= 0):
             raise ValueError(f"argument 'start_height': expected None or a finite value >= 0, got {start_height!r}")
         super().__init__(
-            batch_size, max_nodes=max_nodes, timestep=timestep, frame_skip=frame_skip,
+            batch_size,
+            max_nodes=max_nodes,
+            timestep=timestep,
+            frame_skip=frame_skip,
             max_control_steps=max_control_steps,
-            device=device, seed=seed,
-        )  # fmt: skip
+            device=device,
+            seed=seed,
+        )
         b = batch_size[0]
         self.arena_radius = (low, high)
         self.arena_height = float(arena_height)
@@ -207,9 +223,13 @@ class AntsSumo(BatchedSceneEnv):
         self.trim_padding = bool(trim_padding)
         options = scene_options if scene_options is not None else SceneOptions()
         self.scene_options = dataclasses.replace(
-            options, timestep=float(timestep), integrator=integrator, arena_radius=high,
-            arena_height=self.arena_height, goal_marker=False,
-        )  # fmt: skip
+            options,
+            timestep=float(timestep),
+            integrator=integrator,
+            arena_radius=high,
+            arena_height=self.arena_height,
+            goal_marker=False,
+        )
         pairs = resolve_pairs(morphology, b)
         self._initial_td = torch.stack([stack_morphologies(list(p), max_nodes) for p in pairs], dim=0)
         self._initial_keys = [content_key(self._initial_td[i]) for i in range(b)]
@@ -439,7 +459,11 @@ class AntsSumo(BatchedSceneEnv):
             agents[leaf(keys.REWARD)] = combine_terms(terms, self.dense_weight).unsqueeze(-1)
         if done is not None:
             terminated, truncated = done
-            for key, value in ((keys.DONE, terminated | truncated), (keys.TERMINATED, terminated), (keys.TRUNCATED, truncated)):
+            for key, value in (
+                (keys.DONE, terminated | truncated),
+                (keys.TERMINATED, terminated),
+                (keys.TRUNCATED, truncated),
+            ):
                 root[key] = value.unsqueeze(-1)
                 agents[key] = value.view(b, 1, 1).expand(b, NUM_AGENTS, 1).clone()
         # Every value is a fresh CPU tensor of the right batch shape: skip TensorDict's checks
@@ -523,7 +547,10 @@ class AntsSumo(BatchedSceneEnv):
         out = is_out(root, self._radius, self.arena_height, self.fall_height) & valid.unsqueeze(-1)
         time_up = valid & (self._steps >= self.max_control_steps)
         outcome = decide(out, time_up)
-        terms = {**sparse_terms(outcome, self.weights), **dense_terms(root, root_velocity, ctrl.view(b, NUM_AGENTS, n, 3), self.weights)}
+        terms = {
+            **sparse_terms(outcome, self.weights),
+            **dense_terms(root, root_velocity, ctrl.view(b, NUM_AGENTS, n, 3), self.weights),
+        }
         terms = {name: torch.where(valid.unsqueeze(-1), value, 0.0) for name, value in terms.items()}
         non_finite = stepped & ~finite
         task_end = out.any(-1)

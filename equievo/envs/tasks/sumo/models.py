@@ -71,4 +71,5 @@ class PairTemplates:
         self._templates[key] = entry
         return entry
 
+
 __all__ = ["AGENT1_RGBA", "CONES", "MODEL_CACHE_SIZE", "PairTemplates", "Template"]

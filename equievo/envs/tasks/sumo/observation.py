@@ -22,9 +22,9 @@ import torch
 from tensordict import TensorDictBase
 
 from equievo import keys
-from equievo.envs.morphology.tree import JOINT_MASK_KEY, NODE_MASK_KEY
-from equievo.envs.morphology.observation import BodyState, graph_observation, rest_pose_state
 from equievo.channels import NUM_SCALARS, NUM_VECTORS, VECTOR_CHANNEL_NAMES
+from equievo.envs.morphology.observation import BodyState, graph_observation, rest_pose_state
+from equievo.envs.morphology.tree import JOINT_MASK_KEY, NODE_MASK_KEY
 from equievo.envs.tasks.sumo.arena import NUM_AGENTS
 from equievo.keys import leaf
 
@@ -91,10 +91,16 @@ def sumo_observation(
     to_centre = (centre - state.position) * node
     opponent_velocity = _opponent(state.linear_velocity[:, 0]) * node[:, 0]
     vectors = torch.cat(
-        [graph[leaf(keys.NODE_VECTORS)], to_centre.unsqueeze(-1), (opponent_velocity.unsqueeze(1) * node).unsqueeze(-1)],
+        [
+            graph[leaf(keys.NODE_VECTORS)],
+            to_centre.unsqueeze(-1),
+            (opponent_velocity.unsqueeze(1) * node).unsqueeze(-1),
+        ],
         dim=-1,
     )
-    scalars = torch.cat([graph[leaf(keys.NODE_SCALARS)], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1)
+    scalars = torch.cat(
+        [graph[leaf(keys.NODE_SCALARS)], radius.repeat_interleave(agents).view(-1, 1, 1) * node], dim=-1
+    )
     shape = (b, agents)
     return {
         leaf(keys.NODE_SCALARS): _pad(scalars, full).view(*shape, full, SUMO_NUM_SCALARS),

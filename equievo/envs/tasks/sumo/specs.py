@@ -16,9 +16,9 @@ import torch
 from torchrl.data import Composite, Unbounded
 
 from equievo import keys
-from equievo.envs.tasks.sumo.observation import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS
-from equievo.envs.tasks.sumo.arena import NUM_AGENTS
 from equievo.envs.tasks.specs import agent_observation_spec, control_specs
+from equievo.envs.tasks.sumo.arena import NUM_AGENTS
+from equievo.envs.tasks.sumo.observation import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS
 
 
 def sumo_specs(b: int, n: int, reward_terms: Sequence[str]) -> dict[str, Composite]:
@@ -29,11 +29,14 @@ def sumo_specs(b: int, n: int, reward_terms: Sequence[str]) -> dict[str, Composi
     """
     shape = (b, NUM_AGENTS)
     agents = agent_observation_spec(
-        shape, n, reward_terms,
-        num_scalars=SUMO_NUM_SCALARS, num_vectors=SUMO_NUM_VECTORS,
+        shape,
+        n,
+        reward_terms,
+        num_scalars=SUMO_NUM_SCALARS,
+        num_vectors=SUMO_NUM_VECTORS,
         world_vectors=(keys.GRAVITY, keys.GOAL, keys.OPPONENT_VELOCITY[1:]),
         counters=(keys.CONTROL_STEPS, keys.END_REASON, keys.OUTCOME[1:]),
-    )  # fmt: skip
+    )
     obs = Composite(shape=(b,))
     obs[keys.AGENTS] = agents
     obs[keys.ARENA_RADIUS] = Unbounded(shape=(b, 1), dtype=torch.float32)

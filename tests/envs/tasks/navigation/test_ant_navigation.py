@@ -10,9 +10,9 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
+from equievo.channels import SCALAR_LAYOUT, VECTOR_LAYOUT
 from equievo.envs import AntNavigation, Morphology, MorphologyError, preset
 from equievo.episode import EndReason, Stage
-from equievo.channels import SCALAR_LAYOUT, VECTOR_LAYOUT
 
 
 def _env(b=2, **kwargs):
@@ -82,8 +82,8 @@ def test_same_seed_same_rollout_bit_for_bit():
             frames += [td[keys.NODE_SCALARS].clone(), td[keys.NODE_VECTORS].clone(), out["next", keys.REWARD].clone()]
         runs.append(frames)
         env.close()
-    assert all(torch.equal(a, b) for a, b in zip(runs[0], runs[1]))
-    assert not all(torch.equal(a, b) for a, b in zip(runs[0], runs[2]))
+    assert all(torch.equal(a, b) for a, b in zip(runs[0], runs[1], strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(runs[0], runs[2], strict=True))
 
 
 def test_set_seed_restarts_the_generator():
@@ -154,7 +154,7 @@ def test_terminates_outside_height_bounds():
 def test_truncates_at_max_steps():
     env = _env(1, max_control_steps=3)
     td = env.reset()
-    for t in range(3):
+    for _ in range(3):
         out, td = _step(env, td, torch.zeros(1, 32, 3))
     assert out["next", keys.TRUNCATED].item() and not out["next", keys.TERMINATED].item()
     assert out["next", keys.END_REASON].item() == EndReason.TRUNCATED
@@ -289,9 +289,7 @@ def test_observation_rotates_with_the_scene():
 
 def test_collector_with_random_policy():
     env = _env(2)
-    collector = Collector(
-        env, policy=None, frames_per_batch=20, total_frames=40, auto_register_policy_transforms=False
-    )
+    collector = Collector(env, policy=None, frames_per_batch=20, total_frames=40, auto_register_policy_transforms=False)
     batches = [batch for batch in collector]
     collector.shutdown()
     assert len(batches) == 2
@@ -378,13 +376,15 @@ def test_set_state_with_a_target_resets_the_previous_distance():
 def test_control_starts_at_the_absolute_start_height():
     env = _env(8, morphology="four_leg")
     env.reset()
-    z = [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices)]
+    z = [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices, strict=True)]
     assert z == pytest.approx([0.75] * 8)
     env.close()
     # Transform2Act's start: 0.4 +- 0.1 with joint noise, never under the floor or the bound
     env = _env(64, morphology="four_leg", start_height=0.4, start_height_noise=0.1, init_noise=0.1)
     env.reset()
-    z = torch.tensor([float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices)])
+    z = torch.tensor(
+        [float(d.qpos[i.root_qpos_adr + 2]) for d, i in zip(env._physics.datas, env._physics.indices, strict=True)]
+    )
     floor = max(env._physics.indices[0].rest_height, env.healthy_z[0]) + env.start_lift
     assert z.min() >= floor - 1e-9 and z.max() <= 0.5 + 1e-9 and z.std() > 0.01
     assert bool((z > floor + 1e-6).any())
@@ -400,8 +400,8 @@ def test_forward_term_is_zero_for_a_vertical_heading():
     former guard) would give half the horizontal speed, so the case can fail. Element 1
     is a plain horizontal heading, the normalised dot product.
     """
-    from equievo.envs.tasks.navigation.goals import HORIZONTAL_EPS
     from equievo.envs.morphology.observation import BodyState
+    from equievo.envs.tasks.navigation.goals import HORIZONTAL_EPS
 
     env = _env(2, forward_reward_weight=5.0)
     env.reset()

@@ -13,10 +13,10 @@ from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
 from equievo.envs import AttributeStage, HumanoidNavigation, preset
-from equievo.episode import EndReason, Stage
 from equievo.envs.scene.builder import kinematic_rest_height
-from equievo.envs.tasks.navigation.humanoid import contact_cost
 from equievo.envs.tasks.navigation.goals import GoalProcess
+from equievo.envs.tasks.navigation.humanoid import contact_cost
+from equievo.episode import EndReason, Stage
 
 N = 32
 
@@ -59,7 +59,12 @@ def test_defaults_follow_spec():
     assert env.healthy_z == (1.0, 2.0)
     assert env.goals == GoalProcess((3.0, 4.0), 0.5)
     assert env.weights == {
-        "success": 1000.0, "forward": 1.25, "distance": 1.0, "control": 0.1, "contact": 0.5e-6, "survive": 5.0
+        "success": 1000.0,
+        "forward": 1.25,
+        "distance": 1.0,
+        "control": 0.1,
+        "contact": 0.5e-6,
+        "survive": 5.0,
     }
     assert env.contact_cost_max == 10.0
     root = env._physics.indices[0].root_body_id
@@ -283,8 +288,9 @@ def test_contact_cost_of_rotated_forces_exact():
     forces = torch.randn(3, 18, 6, generator=g, dtype=torch.float64) * 300
     r = torch.as_tensor(_yaw(0.7))
     rotated = torch.cat([forces[..., :3] @ r.T, forces[..., 3:] @ r.T], dim=-1)
-    torch.testing.assert_close(contact_cost(rotated, 0.5e-6, math.inf), contact_cost(forces, 0.5e-6, math.inf),
-                               rtol=1e-12, atol=0)
+    torch.testing.assert_close(
+        contact_cost(rotated, 0.5e-6, math.inf), contact_cost(forces, 0.5e-6, math.inf), rtol=1e-12, atol=0
+    )
     assert not torch.allclose(_l1_squared(rotated), _l1_squared(forces), rtol=1e-3)
 
 
@@ -302,8 +308,8 @@ def test_same_seed_same_rollout_bit_for_bit():
             frames += [out["next", keys.REWARD_TERMS, name].clone() for name in HumanoidNavigation.reward_terms]
         runs.append(frames)
         env.close()
-    assert all(torch.equal(a, b) for a, b in zip(runs[0], runs[1]))
-    assert not all(torch.equal(a, b) for a, b in zip(runs[0], runs[2]))
+    assert all(torch.equal(a, b) for a, b in zip(runs[0], runs[1], strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(runs[0], runs[2], strict=True))
 
 
 def test_start_stands_on_the_floor_above_the_lower_bound():

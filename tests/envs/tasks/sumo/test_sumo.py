@@ -13,10 +13,10 @@ from torchrl.envs.utils import check_env_specs
 
 from equievo import keys
 from equievo.envs import SceneOptions, compile_scene, preset
-from equievo.episode import EndReason, Stage
+from equievo.envs.stages.sumo_attribute import SumoAttributeStage
 from equievo.envs.tasks.sumo.env import SUMO_NUM_SCALARS, SUMO_NUM_VECTORS, AntsSumo, set_arena_radius, start_layout
 from equievo.envs.tasks.sumo.outcome import Outcome, SumoRewardWeights
-from equievo.envs.stages.sumo_attribute import SumoAttributeStage
+from equievo.episode import EndReason, Stage
 from equievo.matches import AgentPolicies
 from equievo.modules import make_actor, make_critic
 from equievo.objectives.advantage import make_advantage_module
@@ -104,7 +104,10 @@ def test_defaults_follow_spec():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        dict(arena_radius=(3.0, 2.0)), dict(max_control_steps=0), dict(start_inner=2.0), dict(dense_weight=1.5),
+        dict(arena_radius=(3.0, 2.0)),
+        dict(max_control_steps=0),
+        dict(start_inner=2.0),
+        dict(dense_weight=1.5),
         dict(friction_cone="round"),
     ],
 )
@@ -134,7 +137,7 @@ def test_set_arena_radius_equals_a_recompile():
     assert not np.array_equal(template.bvh_aabb, fresh.bvh_aabb)
     # and the two models step the same state to the same bits
     datas = [mujoco.MjData(m) for m in (edited, fresh)]
-    for m, d in zip((edited, fresh), datas):
+    for m, d in zip((edited, fresh), datas, strict=True):
         d.qpos[0:3] = (3.9, 0.3, 1.1)  # an agent over the edge of the ring
         d.ctrl[:] = 0.5
         mujoco.mj_step(m, d, nstep=200)
@@ -204,7 +207,9 @@ def test_start_height_drops_the_agents_as_the_code():
         assert [_root(data, agent)[0][2] for agent in scene] == pytest.approx([1.5, 1.5])
     env.close()
     assert make_config(["task=ants_sumo"], config_name="train_sumo").task.start_state() == {
-        "start_height": 1.5, "start_height_noise": 0.0, "init_noise": 0.1,
+        "start_height": 1.5,
+        "start_height_noise": 0.0,
+        "init_noise": 0.1,
     }
     with pytest.raises(ValueError, match="start_height"):
         _env(1, start_height=float("nan"))
@@ -447,10 +452,15 @@ def test_collector_and_gae_with_the_agents_group():
     assert bool(batch["next", keys.DONE].any())  # 1 design + 8 control steps < 10
     # TorchRL's GAE (equievo's configuration) on the per-agent keys, as in TorchRL's multi-agent PPO recipe
     gae = make_advantage_module(
-        AgentPolicies(critic), gamma=0.99, advantage_key=(keys.AGENTS, keys.ADVANTAGE),
-        value_target_key=(keys.AGENTS, keys.VALUE_TARGET), value_key=(keys.AGENTS, keys.STATE_VALUE),
-        reward_key=keys.AGENT_REWARD, done_key=keys.AGENT_DONE, terminated_key=keys.AGENT_TERMINATED,
-    )  # fmt: skip
+        AgentPolicies(critic),
+        gamma=0.99,
+        advantage_key=(keys.AGENTS, keys.ADVANTAGE),
+        value_target_key=(keys.AGENTS, keys.VALUE_TARGET),
+        value_key=(keys.AGENTS, keys.STATE_VALUE),
+        reward_key=keys.AGENT_REWARD,
+        done_key=keys.AGENT_DONE,
+        terminated_key=keys.AGENT_TERMINATED,
+    )
     with torch.no_grad():
         gae(batch)
     assert batch[(keys.AGENTS, keys.ADVANTAGE)].shape == (2, 10, 2, 1)

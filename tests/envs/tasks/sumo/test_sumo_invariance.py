@@ -31,10 +31,14 @@ AGENT_VECTORS = {keys.NODE_VECTORS: -2, keys.NODE_POSITIONS: -1, keys.GOAL: -1, 
 def _quat_mul(a, b):
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])  # fmt: skip
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _yaw(theta):
@@ -54,9 +58,7 @@ def scene_pair():
     joints = [rng.uniform(-0.3, 0.3, size=(N, 3)) for _ in range(2)]
     _, data0, scene = env.scene(0)
     qvel = rng.normal(size=data0.qvel.shape)
-    for i, (r, qs) in enumerate(
-        [(np.eye(3), quats), (rot, [_quat_mul(_yaw(ANGLE), q) for q in quats])]
-    ):
+    for i, (r, qs) in enumerate([(np.eye(3), quats), (rot, [_quat_mul(_yaw(ANGLE), q) for q in quats])]):
         env.set_state(i, [r @ p for p in roots], qs, joints, radius=3.3)
         _, data, _ = env.scene(i)
         data.qvel[:] = qvel
@@ -95,8 +97,13 @@ def _networks(env, method, parity="physical"):
     torch.manual_seed(0)
     dims = env.graph_dims()
     actor = make_actor(method=method, parity=parity, plain_network="gnn", **dims)  # the graph networks' invariance
-    critic = make_critic(method=method, num_scalars=dims["num_scalars"], num_vectors=dims["num_vectors"], parity=parity,
-                         plain_network="gnn")
+    critic = make_critic(
+        method=method,
+        num_scalars=dims["num_scalars"],
+        num_vectors=dims["num_vectors"],
+        parity=parity,
+        plain_network="gnn",
+    )
     return actor, critic
 
 

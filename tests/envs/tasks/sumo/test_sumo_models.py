@@ -31,7 +31,9 @@ def test_friction_cone_set_and_agent_1_recoloured(cone):
     assert model.opt.cone == CONES[cone]
     expected = np.tile(np.float32(AGENT1_RGBA), (len(scene[1].geom_ids), 1))
     np.testing.assert_array_equal(model.geom_rgba[scene[1].geom_ids], expected)
-    assert not np.allclose(model.geom_rgba[scene[0].geom_ids], AGENT1_RGBA)  # negative control: agent 0 keeps its colour
+    assert not np.allclose(
+        model.geom_rgba[scene[0].geom_ids], AGENT1_RGBA
+    )  # negative control: agent 0 keeps its colour
 
 
 def test_the_oldest_evolved_pair_is_evicted_and_pinned_pairs_stay(monkeypatch):

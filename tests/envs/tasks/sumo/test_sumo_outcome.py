@@ -87,7 +87,10 @@ def test_dense_terms_invariant_under_og3_about_the_centre(reflect):
 
 
 def test_combine_terms_and_annealing():
-    terms = {name: torch.tensor([float(i + 1)]) for i, name in enumerate(["win", "lose", "draw", "control", "push", "move", "survive"])}
+    terms = {
+        name: torch.tensor([float(i + 1)])
+        for i, name in enumerate(["win", "lose", "draw", "control", "push", "move", "survive"])
+    }
     assert combine_terms(terms).item() == 28.0
     assert combine_terms(terms, 0.25).item() == pytest.approx(0.25 * 22 + 0.75 * 6)
     assert competevo_dense_weight(0) == 1.0 and competevo_dense_weight(250) == 0.75
