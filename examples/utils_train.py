@@ -78,7 +78,9 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
         flat = standardise_advantage(flat)
     for _ in range(p.epochs):
         for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
-            loss_td, applied = ppo_update(loss_module, flat[idx], optimizers, p.max_grad_norm)
+            loss_td, applied = ppo_update(
+                loss_module, flat[idx], optimizers, p.max_grad_norm, critic_thread=p.critic_thread
+            )
             skipped += not applied
             n_steps += 1
             for k, v in loss_td.items():

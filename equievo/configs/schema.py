@@ -132,6 +132,13 @@ class PPOConfig:
             machine: measured idle, 1.5-1.6x faster updates than 1 thread
             (``benchmarks/train_throughput.py --update-threads 1 2``); on a machine whose
             cores are busy with other work, 1 can be faster (thread barriers).
+        critic_thread: run the critic's loss term, forward and backward, in a worker
+            thread beside the actor's terms, one torch thread each
+            (:func:`equievo.objectives.ppo_update`; the actor and critic share no
+            parameter, so the step's gradients are those of the plain step). Needs
+            ``update_threads >= 2`` (it uses two cores). Off by default; measured on the
+            idle 2-core machine (``benchmarks/roofline.py``): equievo's PPO step 0.76x the
+            time of the 2-thread plain step, plain's (the MLP) 1.14x.
     """
 
     lr_policy: float = setting(5e-5, gt=0)
@@ -149,9 +156,15 @@ class PPOConfig:
     advantage_scope: str = setting("batch", choices=("batch", "minibatch"))
     clip_value: float | None = setting(None, gt=0)
     update_threads: int = setting(2, ge=1)
+    critic_thread: bool = setting(False)
 
     def __post_init__(self) -> None:
         check_section(self, "ppo")
+        if self.critic_thread and self.update_threads < 2:
+            raise ConfigError(
+                f"ppo.critic_thread: runs the actor and the critic on one thread each, expected "
+                f"ppo.update_threads >= 2, got {self.update_threads}."
+            )
 
 
 @dataclasses.dataclass

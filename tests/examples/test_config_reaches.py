@@ -223,15 +223,15 @@ def test_ppo_field_reaches_the_loss(field):
 
 
 # epochs, minibatch_size and max_grad_norm act in the update loop: count its calls
-UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5"}
+UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5", "critic_thread": "true"}
 
 
 def _update_calls(monkeypatch, overrides):
     cfg = make_config(BASE + ["ppo.advantage_scope=minibatch"] + overrides)  # a bare tensor: no advantage to scale
     calls = []
 
-    def record(loss, batch, optimizers, max_grad_norm):
-        calls.append((batch.numel(), max_grad_norm))
+    def record(loss, batch, optimizers, max_grad_norm, critic_thread=False):
+        calls.append((batch.numel(), max_grad_norm, critic_thread))
         return {}, True
 
     monkeypatch.setattr(utils_train, "ppo_update", record)
@@ -247,9 +247,11 @@ def test_update_field_reaches_the_loop(monkeypatch, field):
     if field == "epochs":
         assert len(changed) == 3 * len(default)
     elif field == "minibatch_size":
-        assert max(n for n, _ in changed) == 16 and max(n for n, _ in default) == 32
+        assert max(n for n, _, _ in changed) == 16 and max(n for n, _, _ in default) == 32
+    elif field == "critic_thread":
+        assert {c for _, _, c in changed} == {True} and {c for _, _, c in default} == {False}
     else:
-        assert {g for _, g in changed} == {7.5} and {g for _, g in default} == {40.0}
+        assert {g for _, g, _ in changed} == {7.5} and {g for _, g, _ in default} == {40.0}
 
 
 def _collector_objects(overrides):
@@ -277,7 +279,9 @@ def test_advantage_standardisation_scope(monkeypatch):
         loss = _objective(overrides)[0]
         got = []
         monkeypatch.setattr(
-            utils_train, "ppo_update", lambda loss, batch, o, g: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1]
+            utils_train,
+            "ppo_update",
+            lambda loss, batch, o, g, critic_thread=False: (got.append(batch.get(keys.ADVANTAGE)), ({}, True))[1],
         )
         adv = torch.arange(cfg.collector.frames_per_batch, dtype=torch.float32)[:, None] * 3.0 + 7.0
         flat = TensorDict({keys.ADVANTAGE: adv}, batch_size=[adv.shape[0]])

@@ -26,6 +26,7 @@ NEW_FIELDS = {
     (None, "resume"): "",
     (None, "chunk"): 0,
     ("ppo", "update_threads"): 2,
+    ("ppo", "critic_thread"): False,
     (None, "device"): "cpu",
     ("collector", "kind"): "local",
     ("collector", "workers"): 2,

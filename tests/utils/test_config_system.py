@@ -176,6 +176,12 @@ def test_out_of_range_values_are_refused_when_the_config_is_built(arg, pattern):
         make_config([arg])
 
 
+def test_critic_thread_needs_two_update_threads():
+    assert make_config(["ppo.critic_thread=true"]).ppo.critic_thread is True
+    with pytest.raises(ConfigError, match=r"ppo.critic_thread: .* expected ppo.update_threads >= 2, got 1"):
+        make_config(["ppo.critic_thread=true", "ppo.update_threads=1"])
+
+
 def test_logging_backends_are_a_list_with_csv_implied():
     assert make_config([]).logging.backend == ("csv",)
     assert make_config(["logging.backend=[wandb,tensorboard,wandb]"]).logging.backend == ("csv", "wandb", "tensorboard")
