@@ -15,6 +15,7 @@ so one ``--multirun`` sweep ``variant=a,b seed=0,1,2`` is the whole grid.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -283,7 +284,7 @@ def verdict(summaries: Mapping[str, Summary], ordering: Sequence[str], seeds: in
     if min(counts.values()) < 2:
         return "not at this budget", "fewer than 2 seeds per variant: no error bar"
     pairs = []
-    for a, b in zip(ordering, ordering[1:], strict=True):
+    for a, b in itertools.pairwise(ordering):
         d, s = summaries[a].mean - summaries[b].mean, max(summaries[a].stderr, summaries[b].stderr)
         pairs.append((a, b, d, s))
     reversed_ = [p for p in pairs if p[2] < -p[3]]

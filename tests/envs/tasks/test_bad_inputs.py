@@ -10,6 +10,7 @@ stages off and on. A NaN action inside a collector ends that element's episode w
 
 from __future__ import annotations
 
+import itertools
 import re
 
 import mujoco
@@ -242,7 +243,7 @@ def test_table_rows_name_existing_tests():
 
     root = Path(__file__).resolve().parents[3]
     lines = (root / "docs" / "bad_inputs.md").read_text().splitlines()
-    headers = {line for line, below in zip(lines, lines[1:], strict=True) if below.startswith("| ---")}  # any table's
+    headers = {line for line, below in itertools.pairwise(lines) if below.startswith("| ---")}  # any table's
     rows = [line for line in lines if line.startswith("| ") and line not in headers and not line.startswith("| ---")]
     assert len(rows) >= 20
     for row in rows:
