@@ -73,8 +73,8 @@ def main(argv: list[str] | None = None) -> dict:
 
         return Checked()
 
-    def update(loss_module, minibatch, optimizers, max_grad_norm):
-        loss_td, applied = ppo_update(loss_module, minibatch, optimizers, max_grad_norm)
+    def update(loss_module, minibatch, optimizers, max_grad_norm, critic_thread=False):
+        loss_td, applied = ppo_update(loss_module, minibatch, optimizers, max_grad_norm, critic_thread=critic_thread)
         on_device([v for k, v in loss_td.items() if k.startswith("loss_")], "loss terms")
         seen["losses"] += 1
         return loss_td, applied
