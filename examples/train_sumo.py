@@ -64,7 +64,7 @@ from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
-from equievo.utils.run_dir import LOG_SIZES_KEY, log_sizes, open_run
+from equievo.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train_sumo")

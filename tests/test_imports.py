@@ -102,3 +102,34 @@ def test_mujoco_gl_default_set_before_torchrl_imports_mujoco():
     result = _run(code)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "egl"
+
+
+#: Package -> the equievo packages and top-floor modules it must not import (docs/design.md, Layout).
+_TOP_FLOOR = {"collectors", "evaluation", "matches", "selfplay", "tournament", "policy_loading", "run_dir", "testing"}
+FORBIDDEN = {
+    "utils": {"configs", "envs", "modules", "objectives", "analysis", *_TOP_FLOOR},
+    "modules": {"configs", "envs", "objectives", "utils", "analysis", *_TOP_FLOOR},
+    "objectives": {"configs", "envs", "utils", "analysis", *_TOP_FLOOR},
+    "configs": {"modules", "objectives", "analysis", *_TOP_FLOOR},
+}
+
+
+def _equievo_imports(path: Path) -> set[str]:
+    """The first component under ``equievo.`` of every module-level or deferred import of ``path``."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names = [node.module] if node.module != "equievo" else [f"equievo.{a.name}" for a in node.names]
+        found |= {n.split(".")[1] for n in names if n.startswith("equievo.")}
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_no_package_imports_a_floor_above_it(package):
+    wrong = {
+        f"{path.relative_to(PACKAGE).as_posix()} imports equievo.{name}"
+        for path in sorted((PACKAGE / package).rglob("*.py"))
+        for name in _equievo_imports(path) & FORBIDDEN[package]
+    }
+    assert not wrong, sorted(wrong)

@@ -1,7 +1,7 @@
 """What a run records about each invocation: commit, package versions, command line, time.
 
 :func:`invocation_record` is one entry of ``metadata.json``'s ``invocations`` list
-(:mod:`equievo.utils.run_dir` writes the file): the git commit of the ``equievo`` tree
+(:mod:`equievo.run_dir` writes the file): the git commit of the ``equievo`` tree
 (``None`` outside a git checkout, ``dirty`` when tracked files differ from it), the
 versions of the packages a result depends on, the command line, working directory, host,
 pid, start time, and where the invocation started (a fresh run, or the checkpoint and
