@@ -59,11 +59,11 @@ from equievo.configs import (
 )
 from equievo.evaluation import evaluate_policy
 from equievo.policy_loading import make_networks
+from equievo.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import EpisodeStatistics, time_metrics
-from equievo.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train")

@@ -58,13 +58,13 @@ from equievo.configs import (
 from equievo.envs.tasks.sumo.outcome import competevo_dense_weight
 from equievo.matches import play_matches
 from equievo.policy_loading import make_side_networks
+from equievo.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.selfplay import NUM_SIDES, OpponentPool, SelfPlayPolicy, control_only, side_batch, side_metrics
 from equievo.tournament import fixed_design
 from equievo.utils.atomic import atomic_write_text
 from equievo.utils.checkpoint import get_rng_states, save_checkpoint, set_rng_states
 from equievo.utils.loggers import log_metrics, make_logger
 from equievo.utils.metrics import time_metrics
-from equievo.run_dir import LOG_SIZES_KEY, log_sizes, open_run
 from equievo.utils.threads import intra_op_threads
 
 log = logging.getLogger("equievo.train_sumo")

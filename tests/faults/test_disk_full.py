@@ -16,8 +16,8 @@ import pytest
 import torch
 import train  # noqa: E402  (examples/, see conftest.py)
 
-from equievo.configs import make_config
 from equievo import run_dir as rd
+from equievo.configs import make_config
 from equievo.utils.atomic import TMP_SUFFIX, DiskFullError, atomic_write_text
 from equievo.utils.checkpoint import load_checkpoint, save_checkpoint
 

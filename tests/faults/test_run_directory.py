@@ -17,8 +17,8 @@ import pytest
 import torch
 import train  # noqa: E402  (examples/, see conftest.py)
 
-from equievo.configs import make_config
 from equievo import run_dir as rd
+from equievo.configs import make_config
 from equievo.utils.run_lock import LOCK_NAME, RunLock, RunLockedError
 
 #: The cheapest real run: no design stages, one iteration.
