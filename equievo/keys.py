@@ -128,6 +128,21 @@ OUTCOME: NestedKey = (AGENTS, INFO, "outcome")  # [B, M, 1] int64, envs.tasks.su
 ARENA_RADIUS: NestedKey = (INFO, "arena_radius")  # [B, 1] this episode's ring radius
 AGENT_RESET: NestedKey = (AGENTS, RESET)  # [B, M] bool, TorchRL's per-group partial reset
 
+#: What every value network reads (equievo's critics, the flat MLP critic): the graph
+#: observation, the tree and the stage.
+CRITIC_INPUTS: tuple[NestedKey, ...] = (
+    NODE_SCALARS,
+    NODE_VECTORS,
+    NODE_POSITIONS,
+    GRAVITY,
+    GOAL,
+    NODE_MASK,
+    PARENT,
+    STAGE,
+)
+#: What every policy reads: the critic's inputs and the structure stage's choice mask.
+ACTOR_INPUTS: tuple[NestedKey, ...] = (*CRITIC_INPUTS, STRUCTURE_MASK)
+
 
 def leaf(key: NestedKey) -> str:
     """The entry name of ``key`` inside its parent sub-TensorDict (its last element).

@@ -153,17 +153,7 @@ class StageHeads(TensorDictModuleBase):
     ) -> None:
         super().__init__()
         self.pseudo = pseudo
-        self.in_keys = [
-            keys.NODE_SCALARS,
-            keys.NODE_VECTORS,
-            keys.NODE_POSITIONS,
-            keys.GRAVITY,
-            keys.GOAL,
-            keys.NODE_MASK,
-            keys.PARENT,
-            keys.STAGE,
-            keys.STRUCTURE_MASK,
-        ]
+        self.in_keys = list(keys.ACTOR_INPUTS)
         self.out_keys = [
             keys.LOC,
             keys.SCALE,

@@ -57,16 +57,7 @@ class CoEvolutionCritic(TensorDictModuleBase):
     ) -> None:
         super().__init__()
         self.pseudo = pseudo
-        self.in_keys = [
-            keys.NODE_SCALARS,
-            keys.NODE_VECTORS,
-            keys.NODE_POSITIONS,
-            keys.GRAVITY,
-            keys.GOAL,
-            keys.NODE_MASK,
-            keys.PARENT,
-            keys.STAGE,
-        ]
+        self.in_keys = list(keys.CRITIC_INPUTS)
         self.out_keys = [keys.STATE_VALUE]
         self.frame = frame
         self.normalizer = normalizer

@@ -49,18 +49,6 @@ VALUE_HIDDEN = (64, 64, 64)
 #: Scale of the output layer's initial weights (the code: ``weight.data.mul_(0.1)``, bias 0).
 OUTPUT_INIT_SCALE = 0.1
 
-_IN_KEYS = [
-    keys.NODE_SCALARS,
-    keys.NODE_VECTORS,
-    keys.NODE_POSITIONS,
-    keys.GRAVITY,
-    keys.GOAL,
-    keys.NODE_MASK,
-    keys.PARENT,
-    keys.STAGE,
-    keys.STRUCTURE_MASK,
-]
-
 
 def tanh_mlp(in_features: int, hidden: tuple[int, ...], out_features: int) -> nn.Sequential:
     """``Linear -> tanh`` per hidden width, then a linear output scaled by ``OUTPUT_INIT_SCALE``, bias 0."""
@@ -112,7 +100,7 @@ class FlatMLPHeads(TensorDictModuleBase):
         attribute_dim: int = 0,
     ) -> None:
         super().__init__()
-        self.in_keys = list(_IN_KEYS)
+        self.in_keys = list(keys.ACTOR_INPUTS)
         self.out_keys = [
             keys.LOC,
             keys.SCALE,

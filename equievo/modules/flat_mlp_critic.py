@@ -8,7 +8,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from equievo import keys
-from equievo.modules.flat_mlp import _IN_KEYS, VALUE_HIDDEN, flat_features, tanh_mlp
+from equievo.modules.flat_mlp import VALUE_HIDDEN, flat_features, tanh_mlp
 from equievo.modules.inputs import NUM_STAGES, read_graph
 from equievo.modules.normalizer import GraphObsNormalizer
 
@@ -33,7 +33,7 @@ class FlatMLPCritic(TensorDictModuleBase):
         normalizer: GraphObsNormalizer | None = None,
     ) -> None:
         super().__init__()
-        self.in_keys = [k for k in _IN_KEYS if k != keys.STRUCTURE_MASK]
+        self.in_keys = list(keys.CRITIC_INPUTS)
         self.out_keys = [keys.STATE_VALUE]
         self.max_nodes = max_nodes
         self.normalizer = normalizer
