@@ -25,6 +25,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
+from equievo.envs.morphology.tree import Morphology
 from equievo.episode import Stage
 
 logger = logging.getLogger(__name__)
@@ -66,8 +67,10 @@ def evaluate_policy(
     Returns:
         A JSON-ready dict: ``return_mean``, ``return_std``, ``goals_mean``,
         ``goals_std``, ``length_mean`` (control steps), ``episodes`` and per-episode
-        lists ``returns``, ``goals``, ``lengths``, ``end_reasons`` and ``nodes``
-        (node count of the body that was controlled).
+        lists ``returns``, ``goals``, ``lengths``, ``end_reasons``, ``nodes`` (node
+        count of the body that was controlled) and ``bodies`` (that body,
+        ``Morphology.to_dict``; pictures of the evolved bodies are drawn from it). Envs
+        without ``keys.MORPHOLOGY`` (several agents) leave ``bodies`` out.
     """
     batch = env.batch_size[0]
     returns = torch.zeros(batch, dtype=torch.float64)
@@ -76,6 +79,7 @@ def evaluate_policy(
     lengths = torch.zeros(batch, dtype=torch.int64)
     reasons = torch.zeros(batch, dtype=torch.int64)
     nodes = torch.zeros(batch, dtype=torch.int64)
+    bodies: list[dict | None] = [None] * batch
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     td = env.reset()
     limit = _step_limit(td, env, max_steps)
@@ -93,6 +97,9 @@ def evaluate_policy(
             lengths[done] = nxt[keys.CONTROL_STEPS].squeeze(-1)[done]
             reasons[done] = nxt[keys.END_REASON].squeeze(-1)[done]
             nodes[done] = nxt[keys.NODE_MASK].sum(-1)[done]
+            if keys.MORPHOLOGY in nxt.keys():
+                for i in done.nonzero().flatten().tolist():
+                    bodies[i] = Morphology.from_tensordict(nxt[keys.MORPHOLOGY][i].cpu()).to_dict()
             finished |= done
             if finished.all():
                 break
@@ -101,7 +108,7 @@ def evaluate_policy(
         logger.warning("evaluate_policy: %d episodes did not end within %d steps", int((~finished).sum()), limit)
     r = returns[finished].tolist()
     g = goals[finished].double().tolist()
-    return {
+    result = {
         "episodes": len(r),
         "return_mean": float(np.mean(r)) if r else math.nan,
         "return_std": _std(r),
@@ -114,6 +121,9 @@ def evaluate_policy(
         "end_reasons": reasons[finished].tolist(),
         "nodes": nodes[finished].tolist(),
     }
+    if any(body is not None for body in bodies):
+        result["bodies"] = [body for body, done in zip(bodies, finished.tolist(), strict=True) if done]
+    return result
 
 
 #: Frames each design step is shown for in :func:`record_episode` (0.5 s at 30 fps).

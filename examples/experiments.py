@@ -533,6 +533,57 @@ def plot_morphologies(exp: Experiment, args: dict[str, str], fractions=(0.25, 0.
     return out
 
 
+def final_body(directory: Path):
+    """The body a finished run controlled in its final evaluation (``eval.json``'s first
+    ``bodies`` entry), rendered in its task scene from the run's ``config.json``; ``None``
+    when the run has no such record (unfinished, or older than the record)."""
+    from utils_train import make_env
+
+    from equievo.configs import config_from_dict
+    from equievo.envs import Morphology
+
+    path = directory / "eval.json"
+    bodies = json.loads(path.read_text()).get("bodies") if path.exists() else None
+    if not bodies:
+        return None
+    cfg = config_from_dict(json.loads((directory / "config.json").read_text()))
+    env = make_env(cfg, 1, 12345)
+    try:
+        body = Morphology.from_dict(bodies[0], max_nodes=cfg.task.max_nodes)
+        return env.base_env.render_morphology(body, width=320, height=240), body.num_nodes
+    finally:
+        env.close()
+
+
+def plot_final_bodies(exp: Experiment, args: dict[str, str]) -> Path | None:
+    """Figs. 10-11 from the logs alone: one picture per finished run of each evolving
+    variant (a row per variant, a column per seed), drawn from ``eval.json``; ``None``
+    when no run holds a body record. Writes ``<exp>_bodies.png`` and ``.pdf``."""
+    import matplotlib.pyplot as plt
+
+    _, seeds, variants = grid(exp, args)
+    evolving = [v for v in variants if make_config(exp.overrides(v, 0)).method.evolve]
+    pictures = {(v, s): final_body(run_dir(exp, args, v, s)) for v in evolving for s in seeds}
+    if not any(pictures.values()):
+        return None
+    fig, axes = plt.subplots(len(evolving), len(seeds), figsize=(3 * len(seeds), 2.4 * len(evolving)), squeeze=False)
+    for row, variant in enumerate(evolving):
+        for col, seed in enumerate(seeds):
+            ax = axes[row][col]
+            ax.axis("off")
+            picture = pictures[(variant, seed)]
+            if picture is not None:
+                ax.imshow(picture[0])
+                ax.set_title(f"{variant} seed {seed}: {picture[1]} nodes", fontsize=8)
+    fig.tight_layout()
+    out, *others = output_paths(figure_dir(exp, args) / f"{exp.name}_bodies.png")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for path in (out, *others):
+        fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return out
+
+
 # ---- report ------------------------------------------------------------------------
 
 
@@ -589,6 +640,9 @@ def report(exp: Experiment | None, args: dict[str, str]) -> str:
         results.append(result)
         written.append(store_dir(e, e_args) / "reports" / f"{e.name}.md")
         written.append(plot_curves(e, {**e_args, "out": args["out"]}))
+        bodies = plot_final_bodies(e, {**e_args, "out": args["out"]})
+        if bodies is not None:
+            written.append(bodies)
     store = store_dir(experiments[0], args)
     (store / "reports").mkdir(parents=True, exist_ok=True)
     claims = store / "reports" / "claims.md"

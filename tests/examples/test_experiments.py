@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import experiments
@@ -257,6 +258,21 @@ def test_fig10_pictures_of_the_evolved_bodies(sweeps, tmp_path):
     assert path == tmp_path / "fig10_morphology.png" and path.stat().st_size > 5000
     curve = experiments.plot_curves(FIG4, {**args, "variants": "equievo"})
     assert curve.exists()
+
+
+def test_final_bodies_are_drawn_from_the_logs_alone(sweeps, tmp_path):
+    # the committed logs carry no checkpoints: eval.json's body record is enough
+    store = tmp_path / "store"
+    source = FIG4.run_dir("equievo", 0, "tiny", sweeps["straight"])
+    copy = store / source.name
+    shutil.copytree(source, copy, ignore=shutil.ignore_patterns("checkpoints"))
+    args = {**experiments.DEFAULTS, "store": str(store), "seeds": "0", "variants": "plain,equievo", "out": ""}
+    path = experiments.plot_final_bodies(FIG4, args)
+    assert path == store / "reports" / "figures" / "fig4_ant_navigation_bodies.png" and path.stat().st_size > 5000
+    body = json.loads((copy / "eval.json").read_text())["bodies"][0]
+    picture, nodes = experiments.final_body(copy)
+    assert picture.shape == (240, 320, 3) and picture.std() > 0 and nodes == len(body["nodes"])
+    assert experiments.final_body(tmp_path) is None  # no eval.json: nothing to draw
 
 
 # ---- the cluster path: Hydra's submitit launcher, locally -------------------------------------

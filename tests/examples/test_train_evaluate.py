@@ -10,6 +10,7 @@ import torch
 import train  # noqa: E402
 
 from equievo.configs import ConfigError
+from equievo.envs import Morphology
 from equievo.utils.checkpoint import load_checkpoint
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
@@ -34,6 +35,8 @@ def test_train_writes_logs_checkpoints_and_eval(tiny_run):
     assert len(lines) == 4
     evaluation = json.loads((run / "eval.json").read_text())
     assert evaluation["episodes"] == 1 and evaluation["iteration"] == 4
+    (body,) = evaluation["bodies"]  # the controlled body, for the pictures of evolved bodies
+    assert Morphology.from_dict(body).num_nodes == evaluation["nodes"][0]
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     assert ckpt["iteration"] == 4 and ckpt["frames"] == 4 * 64
 

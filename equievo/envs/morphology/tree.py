@@ -380,6 +380,65 @@ class Morphology:
             nodes.append(Node(int(parent[i]), tuple(bone[i]), radius[i], hinges))
         return cls(nodes).validate(max_nodes=mask.shape[-1])
 
+    def to_dict(self) -> dict:
+        """A JSON-ready form: ``{"nodes": [{"parent", "bone", "radius", "hinges": [...]}]}``.
+
+        Floats are kept as given (no float32 rounding); names are dropped as in the
+        tensor form. :meth:`from_dict` reads it back.
+        """
+        return {
+            "nodes": [
+                {
+                    "parent": int(node.parent),
+                    "bone": [float(b) for b in node.bone],
+                    "radius": float(node.radius),
+                    "hinges": [
+                        {
+                            "axis": [float(a) for a in h.axis],
+                            "range": [float(r) for r in h.range],
+                            "gear": float(h.gear),
+                        }
+                        for h in node.hinges
+                    ],
+                }
+                for node in self.nodes
+            ]
+        }
+
+    @classmethod
+    def from_dict(cls, record: dict, max_nodes: int = MAX_NODES) -> Morphology:
+        """Reads the form written by :meth:`to_dict` (an ``eval.json`` body, for instance).
+
+        Args:
+            record: ``{"nodes": [...]}``, each node with ``parent``, ``bone``, ``radius``
+                and ``hinges`` (each with ``axis``, ``range``, ``gear``).
+            max_nodes: the node limit the result is validated against.
+
+        Returns:
+            The morphology (validated).
+
+        Raises:
+            MorphologyError: a field is missing or has the wrong shape, or the tree is invalid.
+        """
+        if not isinstance(record, dict) or not isinstance(record.get("nodes"), list):
+            raise MorphologyError(f"from_dict: expected a dict with a list under 'nodes', got {type(record).__name__}")
+        nodes = []
+        for i, entry in enumerate(record["nodes"]):
+            missing = [k for k in ("parent", "bone", "radius", "hinges") if k not in entry]
+            if missing:
+                raise MorphologyError(f"from_dict node {i}: missing fields {missing}")
+            if len(entry["bone"]) != 3:
+                raise MorphologyError(f"from_dict node {i} field 'bone': expected 3 numbers, got {entry['bone']}")
+            hinges = []
+            for k, h in enumerate(entry["hinges"]):
+                if len(h.get("axis", ())) != 3 or len(h.get("range", ())) != 2 or "gear" not in h:
+                    raise MorphologyError(
+                        f"from_dict node {i} hinge {k}: expected axis (3), range (2) and gear, got {h}"
+                    )
+                hinges.append(Hinge(tuple(map(float, h["axis"])), tuple(map(float, h["range"])), float(h["gear"])))
+            nodes.append(Node(int(entry["parent"]), tuple(map(float, entry["bone"])), float(entry["radius"]), hinges))
+        return cls(nodes).validate(max_nodes=max_nodes)
+
 
 def stack_morphologies(morphologies: Sequence[Morphology], max_nodes: int = MAX_NODES) -> TensorDict:
     """Stacks morphologies into one ``[B]`` TensorDict of their tensor forms.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import random
 import re
@@ -139,6 +140,36 @@ def test_batched_round_trip_and_stack():
         back = Morphology.from_tensordict(td[i])
         _assert_close(back, m, tol=1e-5)
         _assert_td_equal(back.to_tensordict(), td[i])
+
+
+def test_dict_round_trip_is_exact_and_json_ready():
+    rng = random.Random(1)
+    for m in [preset(name) for name in PRESETS] + [_random_morphology(rng) for _ in range(20)]:
+        record = json.loads(json.dumps(m.to_dict()))
+        assert Morphology.from_dict(record) == m  # floats kept as given, not rounded to float32
+
+
+@pytest.mark.parametrize(
+    "record, words",
+    [
+        ([], "a dict with a list under 'nodes'"),
+        ({"nodes": [{"parent": -1, "bone": [0, 0, 0], "radius": 0.1}]}, "node 0: missing fields ['hinges']"),
+        ({"nodes": [{"parent": -1, "bone": [0, 0], "radius": 0.1, "hinges": []}]}, "node 0 field 'bone'"),
+        (
+            {
+                "nodes": [
+                    {"parent": -1, "bone": [0, 0, 0], "radius": 0.1, "hinges": []},
+                    {"parent": 0, "bone": [0.2, 0, 0], "radius": 0.05, "hinges": [{"axis": [0, 1], "gear": 1.0}]},
+                ]
+            },
+            "node 1 hinge 0",
+        ),
+        ({"nodes": [{"parent": 0, "bone": [0, 0, 0], "radius": 0.1, "hinges": []}]}, "parent"),
+    ],
+)
+def test_from_dict_names_what_is_wrong(record, words):
+    with pytest.raises(MorphologyError, match=re.escape(words)):
+        Morphology.from_dict(record)
 
 
 def test_from_tensordict_reads_a_nested_morphology_entry():
