@@ -34,7 +34,8 @@ are drawn with ``equievo.analysis`` (the grouping and axis of ``plot.py``). Argu
         ``submitit_local`` or ``submitit_slurm`` (``pip install equievo[cluster]``).
     episodes: matches per pair in the Ants Sumo tournament (``fig5_ants_sumo``). Default 10.
     metric: the curve ``plot`` draws. Default ``train/episode_return``.
-    x: the curve's axis, ``frames``, ``wall`` (training wall-clock time) or ``iteration``.
+    x: the curve's axis, ``frames``, ``wall`` (training wall-clock time), ``cpu`` (the
+        training process's CPU seconds, immune to a shared machine's load) or ``iteration``.
     smooth: trailing moving average over this many iterations (0: off). Default 0.
     out: where ``table`` and ``plot`` write. Default ``<store>/reports`` (table),
         ``<store>/reports/figures`` (plot and report: PNG and PDF).
@@ -84,7 +85,7 @@ ARGUMENTS = {
     "launcher": ("basic", "run: Hydra's launcher, basic, submitit_local or submitit_slurm"),
     "episodes": ("10", "run: matches per pair in the Ants Sumo tournament (fig5_ants_sumo)"),
     "metric": ("train/episode_return", "plot: the logged curve to draw"),
-    "x": ("frames", f"plot: x axis, one of {list(AXES)} (wall: training wall-clock time)"),
+    "x": ("frames", f"plot: x axis, one of {list(AXES)} (wall: training wall-clock time; cpu: its CPU seconds)"),
     "smooth": ("0", "plot: trailing moving average over this many iterations (0: off)"),
     "out": ("", "table: directory (default <store>/reports); plot: figure directory (default <store>/reports/figures)"),
 }

@@ -151,7 +151,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     # ---- the loop --------------------------------------------------------------------
     metrics: dict[str, float] = {}
     iteration = start_iteration
-    t_collect = time.perf_counter()
+    t_collect, cpu_start = time.perf_counter(), time.process_time()
     for offset, batch in enumerate(collector if iterations else ()):
         iteration = start_iteration + offset + 1
         collect_s = time.perf_counter() - t_collect
@@ -171,6 +171,9 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
         metrics.update({f"loss/{k}": v / n_steps for k, v in loss_sums.items()})
         metrics["loss/skipped_updates"] = float(skipped)
         metrics.update(time_metrics(batch.numel(), collect_s, update_s))
+        # CPU seconds of the process (every thread): a machine shared with other runs
+        # stretches the wall-clock time, not this.
+        metrics["time/cpu_s"] = time.process_time() - cpu_start
         metrics["time/frames"] = float(frames)
         log_metrics(logger, metrics, iteration)
         bar.update(1)
@@ -185,7 +188,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
         if cfg.logging.eval_every and iteration % cfg.logging.eval_every == 0 and iteration < c.iterations:
             log_metrics(logger, evaluate_during_training(cfg, actor, iteration), iteration)  # RNG restored
-        t_collect = time.perf_counter()
+        t_collect, cpu_start = time.perf_counter(), time.process_time()
     bar.close()
     collector.shutdown()
     if iteration < c.iterations:  # chunk=N stopped it: the next invocation resumes last.pt

@@ -227,7 +227,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
     metrics: dict[str, float] = {}
     prepare(start_iteration + 1)
     iteration = start_iteration
-    t_collect = time.perf_counter()
+    t_collect, cpu_start = time.perf_counter(), time.process_time()
     for offset, batch in enumerate(collector if iterations else ()):
         iteration = start_iteration + offset + 1
         collect_s = time.perf_counter() - t_collect
@@ -256,6 +256,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
                 metrics[f"loss/side{k}_skipped_updates"] = float(skipped)
         update_s = time.perf_counter() - t_update
         metrics.update(time_metrics(batch.numel(), collect_s, update_s))
+        metrics["time/cpu_s"] = time.process_time() - cpu_start  # all threads; immune to other processes
         metrics["time/frames"] = float(frames)
         log_metrics(logger, metrics, iteration)
         bar.update(1)
@@ -266,7 +267,7 @@ def train_run(cfg: Config, checkpoint: dict | None, run_dir: Path) -> dict:
             save_checkpoint(ckpt_dir / "last.pt", state(iteration))
         if iteration < c.iterations:
             prepare(iteration + 1)
-        t_collect = time.perf_counter()
+        t_collect, cpu_start = time.perf_counter(), time.process_time()
     bar.close()
     collector.shutdown()
     if iteration < c.iterations:  # chunk=N stopped it: the next invocation resumes last.pt

@@ -5,7 +5,8 @@ A run directory (written by ``examples/train.py`` or ``examples/train_sumo.py``)
 the step being the iteration). Two series give the x axes: ``time/frames`` (frames
 collected by the end of the iteration) and ``time/collect_s`` + ``time/update_s`` (the
 iteration's wall-clock seconds, summed into the run's training time; the final
-evaluation is not counted).
+evaluation is not counted); ``time/cpu_s`` the iteration's CPU seconds of the training
+process, all threads (the same sum, immune to other processes on a shared machine).
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 #: The x axes a curve can be drawn against.
-Axis = Literal["frames", "wall", "iteration"]
-AXES: tuple[str, ...] = ("frames", "wall", "iteration")
+Axis = Literal["frames", "wall", "cpu", "iteration"]
+AXES: tuple[str, ...] = ("frames", "wall", "cpu", "iteration")
+#: Axis -> the per-iteration series summed into it.
+_SUMMED = {"wall": ("time/collect_s", "time/update_s"), "cpu": ("time/cpu_s",)}
 
 
 def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -124,7 +127,8 @@ def run_series(run: Run, metric: str, axis: Axis = "frames") -> tuple[np.ndarray
         run: the run.
         metric: the logged metric (``scalars/<metric>.csv``), e.g. ``train/episode_return``.
         axis: ``frames`` (``time/frames``), ``wall`` (seconds of training: the running sum
-            of ``time/collect_s + time/update_s``) or ``iteration``.
+            of ``time/collect_s + time/update_s``), ``cpu`` (CPU seconds of training:
+            the running sum of ``time/cpu_s``) or ``iteration``.
 
     Returns:
         The two arrays, or ``None`` if the run did not log ``metric``.
@@ -152,14 +156,14 @@ def run_series(run: Run, metric: str, axis: Axis = "frames") -> tuple[np.ndarray
             raise ValueError(f"run {run.path}: {metric} has iterations {missing[:5]} without time/frames.")
         return np.array([frames[s] for s in steps], dtype=float), y
     seconds: dict[int, float] = {}
-    for part in ("time/collect_s", "time/update_s"):
+    for part in _SUMMED[axis]:
         part_path = _scalars(run, part)
         if not part_path.exists():
-            raise ValueError(f"run {run.path}: axis 'wall' needs {part_path}, which does not exist.")
+            raise ValueError(f"run {run.path}: axis {axis!r} needs {part_path}, which does not exist.")
         for step, value in read_series(part_path).items():
             seconds[step] = seconds.get(step, 0.0) + value
     elapsed = dict(zip(sorted(seconds), np.cumsum([seconds[s] for s in sorted(seconds)]), strict=True))
     missing = [s for s in steps if s not in elapsed]
     if missing:
-        raise ValueError(f"run {run.path}: {metric} has iterations {missing[:5]} without time/collect_s.")
+        raise ValueError(f"run {run.path}: {metric} has iterations {missing[:5]} without {_SUMMED[axis][0]}.")
     return np.array([elapsed[s] for s in steps], dtype=float), y

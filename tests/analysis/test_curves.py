@@ -41,6 +41,16 @@ def test_wall_clock_axis_sums_collect_and_update(tmp_path):
         run_series(record, "train/episode_return", "wall")
 
 
+def test_cpu_axis_sums_the_process_cpu_seconds(tmp_path):
+    run = fake_run(tmp_path, "r")
+    (record,) = load_runs(tmp_path)
+    with pytest.raises(ValueError, match="axis 'cpu' needs .*cpu_s"):
+        run_series(record, "train/episode_return", "cpu")
+    (run / "scalars" / "time" / "cpu_s.csv").write_text("1,4.0\n2,1.5\n3,0.5\n")
+    x, y = run_series(record, "train/episode_return", "cpu")
+    assert x.tolist() == [4.0, 5.5, 6.0] and y.tolist() == [1.0, 2.0, 3.0]
+
+
 def test_group_curve_uses_seeds_of_different_lengths_on_the_common_range(tmp_path):
     fake_run(tmp_path, "s0", seed=0, values=(1.0, 2.0, 3.0), frames=(10, 20, 30))
     fake_run(tmp_path, "s1", seed=1, values=(3.0, 4.0), frames=(10, 20), seconds=(1.0, 1.0))

@@ -29,7 +29,7 @@ def test_train_writes_logs_checkpoints_and_eval(tiny_run):
     assert (run / "checkpoints" / "last.pt").exists()
     assert sorted(p.name for p in (run / "checkpoints").glob("iter_*.pt")) == [f"iter_{i:04d}.pt" for i in range(1, 5)]
     scalars = run / "scalars"
-    for metric in ("loss/loss_objective", "loss/loss_critic", "time/fps", "train/reward_per_step"):
+    for metric in ("loss/loss_objective", "loss/loss_critic", "time/fps", "time/cpu_s", "train/reward_per_step"):
         assert (scalars / f"{metric}.csv").exists(), metric
     lines = (scalars / "loss" / "loss_objective.csv").read_text().strip().splitlines()
     assert len(lines) == 4

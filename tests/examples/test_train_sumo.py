@@ -50,6 +50,7 @@ def test_train_writes_logs_checkpoints_pool_and_eval(runs):
         "train/side1_opponent_iteration",
         "train/dense_weight",
         "time/fps",
+        "time/cpu_s",
     ):
         assert (scalars / f"{metric}.csv").exists(), metric
     dense = [float(line.split(",")[-1]) for line in (scalars / "train" / "dense_weight.csv").read_text().split()]
