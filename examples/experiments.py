@@ -376,17 +376,20 @@ def _number(value, digits: int = 4) -> str:
 
 def runs_markdown(records: list[dict]) -> str:
     """One line per run: its final deterministic evaluation, its body size, its training frames
-    and seconds, and the first frame and second at which a training episode reached a goal."""
+    and seconds (wall-clock; CPU where logged), and the first frame and second at which a
+    training episode reached a goal."""
     lines = [
-        "| run | eval return | eval goals | eval length | body nodes | frames | training s | first goal: frame, s |",
-        "|---|---|---|---|---|---|---|---|",
+        "| run | eval return | eval goals | eval length | body nodes | frames | training s | CPU s "
+        "| first goal: frame, s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         goal = r["first_goal"]
         first = "none" if goal is None else f"{goal['frames']:,.0f}, {goal['wall_s']:.0f}"
+        cpu = "-" if r.get("cpu_s") is None else f"{r['cpu_s']:.0f}"
         lines.append(
             f"| {r['run']} | {_number(r['return'])} | {_number(r['goals'], 3)} | {_number(r['length'])} | "
-            f"{_number(r['nodes'], 3)} | {r['frames']:,.0f} | {r['wall_s']:.0f} | {first} |"
+            f"{_number(r['nodes'], 3)} | {r['frames']:,.0f} | {r['wall_s']:.0f} | {cpu} | {first} |"
         )
     return "\n".join(lines)
 

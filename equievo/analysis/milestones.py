@@ -6,7 +6,9 @@ the training episodes that ended in an iteration, so it is above 0 exactly in th
 iterations in which at least one training episode reached a goal; :func:`first_above`
 finds the first such iteration and reads its frame count (``time/frames``) and its
 training wall-clock time (the running sum of ``time/collect_s + time/update_s``, the
-``wall`` axis of :func:`equievo.analysis.runs.run_series`).
+``wall`` axis of :func:`equievo.analysis.runs.run_series`), and, where the run logged
+``time/cpu_s``, its CPU seconds of training (the ``cpu`` axis, which other processes on a
+shared machine do not stretch).
 """
 
 from __future__ import annotations
@@ -30,12 +32,23 @@ class Milestone:
         frames: frames collected by the end of that iteration.
         wall_s: seconds of training (collection + update) by the end of that iteration.
         value: the metric's value there.
+        cpu_s: CPU seconds of training by the end of that iteration (``None`` for runs
+            that did not log ``time/cpu_s``).
     """
 
     iteration: int
     frames: float
     wall_s: float
     value: float
+    cpu_s: float | None = None
+
+
+def _cpu_series(run: Run, metric: str):
+    """``run_series(run, metric, "cpu")``, or ``None`` for a run without ``time/cpu_s``."""
+    try:
+        return run_series(run, metric, "cpu")
+    except ValueError:
+        return None
 
 
 def first_above(run: Run, metric: str = GOAL_METRIC, level: float = 0.0) -> Milestone | None:
@@ -59,9 +72,11 @@ def first_above(run: Run, metric: str = GOAL_METRIC, level: float = 0.0) -> Mile
     iterations, values = by_iteration
     frames, _ = run_series(run, metric, "frames")
     wall, _ = run_series(run, metric, "wall")
+    cpu = _cpu_series(run, metric)
     for i, value in enumerate(values):
         if not math.isnan(value) and value > level:
-            return Milestone(int(iterations[i]), float(frames[i]), float(wall[i]), float(value))
+            cpu_s = None if cpu is None else float(cpu[0][i])
+            return Milestone(int(iterations[i]), float(frames[i]), float(wall[i]), float(value), cpu_s)
     return None
 
 
@@ -72,12 +87,14 @@ def run_record(run: Run) -> dict[str, Any]:
         ``run`` (directory name), ``seed``, ``finished``, the final deterministic
         evaluation's ``return``, ``goals``, ``length`` and ``nodes`` (means over its
         episodes; ``None`` until ``eval.json`` exists, or where an older ``eval.json``
-        lacks one), ``frames`` and ``wall_s`` of training so far, and ``first_goal``
+        lacks one), ``frames``, ``wall_s`` and ``cpu_s`` (``None`` without
+        ``time/cpu_s``) of training so far, and ``first_goal``
         (a :class:`Milestone` as a dict, or ``None``).
     """
     result = run.result()
     frames = run_series(run, "time/frames", "iteration")
     wall = run_series(run, "time/frames", "wall")
+    cpu = _cpu_series(run, "time/frames")
     nodes = (result or {}).get("nodes")
     goal = first_above(run)
     return {
@@ -90,6 +107,7 @@ def run_record(run: Run) -> dict[str, Any]:
         "nodes": sum(nodes) / len(nodes) if nodes else None,
         "frames": float(frames[1][-1]) if frames is not None and len(frames[1]) else 0.0,
         "wall_s": float(wall[0][-1]) if wall is not None and len(wall[0]) else 0.0,
+        "cpu_s": float(cpu[0][-1]) if cpu is not None and len(cpu[0]) else None,
         "first_goal": None if goal is None else dataclasses.asdict(goal),
     }
 

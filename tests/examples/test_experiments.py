@@ -380,5 +380,5 @@ def test_table_lists_every_run_with_its_evaluation_and_first_goal(tmp_path):
     text, result = experiments.write_table(FIG4, args)
     assert [r["run"] for r in result["runs"]] == ["ant_navigation_plain_seed0", "ant_navigation_plain_seed1"]
     assert result["runs"][0]["first_goal"]["frames"] == 128 and result["runs"][1]["first_goal"] is None
-    assert "| ant_navigation_plain_seed0 | 10 | 0 | 50 | 9 | 128 | 5 | 128, 5 |" in text
-    assert "| ant_navigation_plain_seed1 | 11 | 0 | 50 | 9 | 128 | 5 | none |" in text
+    assert "| ant_navigation_plain_seed0 | 10 | 0 | 50 | 9 | 128 | 5 | - | 128, 5 |" in text
+    assert "| ant_navigation_plain_seed1 | 11 | 0 | 50 | 9 | 128 | 5 | - | none |" in text
