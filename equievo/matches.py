@@ -26,6 +26,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from equievo import keys
+from equievo.envs.morphology.tree import Morphology
 from equievo.envs.tasks.sumo.outcome import Outcome
 from equievo.episode import Stage
 
@@ -122,7 +123,9 @@ def play_matches(
     Returns:
         A JSON-ready dict: ``episodes``, ``win_rate``, ``lose_rate``, ``draw_rate`` (of
         ``policy_a``), ``length_mean`` (control steps) and per-episode lists
-        ``outcomes`` (``Outcome`` of agent 0), ``lengths``, ``radii``.
+        ``outcomes`` (``Outcome`` of agent 0), ``lengths``, ``radii`` and ``bodies``
+        (per episode the two agents' bodies, ``[agent 0, agent 1]``, each a
+        ``Morphology.to_dict``).
     """
     batch = env.batch_size[0]
     episodes = batch if episodes is None else int(episodes)
@@ -134,6 +137,7 @@ def play_matches(
     outcomes: list[int] = []
     lengths: list[int] = []
     radii: list[float] = []
+    bodies: list[list[dict]] = []
     with set_exploration_type(mode):
         while len(outcomes) < episodes:
             td = env.reset()
@@ -142,6 +146,7 @@ def play_matches(
             result = torch.zeros(batch, dtype=torch.int64)
             length = torch.zeros(batch, dtype=torch.int64)
             radius = torch.zeros(batch)
+            body: list[list[dict] | None] = [None] * batch
             for _ in range(limit):
                 td = env.step(both(td))
                 nxt = td[keys.NEXT]
@@ -149,6 +154,9 @@ def play_matches(
                 result[done] = nxt[keys.OUTCOME][:, 0, 0][done]
                 length[done] = nxt[keys.AGENT_CONTROL_STEPS][:, 0, 0][done]
                 radius[done] = nxt[keys.ARENA_RADIUS][:, 0][done]
+                for i in done.nonzero().flatten().tolist():
+                    agents = nxt[keys.AGENT_MORPHOLOGY][i]
+                    body[i] = [Morphology.from_tensordict(agents[k]).to_dict() for k in range(agents.batch_size[0])]
                 finished |= done
                 if bool(finished.all()):
                     break
@@ -162,6 +170,7 @@ def play_matches(
             outcomes += result[ids].tolist()
             lengths += length[ids].tolist()
             radii += radius[ids].tolist()
+            bodies += [body[i] for i in ids.tolist()]
     n = len(outcomes)
 
     def rate(outcome: Outcome) -> float:
@@ -176,6 +185,7 @@ def play_matches(
         "outcomes": outcomes,
         "lengths": lengths,
         "radii": radii,
+        "bodies": bodies,
     }
 
 

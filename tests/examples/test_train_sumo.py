@@ -10,6 +10,7 @@ import tournament  # noqa: E402  (examples/, see conftest.py)
 import train  # noqa: E402
 import train_sumo  # noqa: E402
 
+from equievo.envs import Morphology
 from equievo.utils.checkpoint import load_checkpoint
 
 TINY = ["preset=tiny", "collector.num_threads=1"]
@@ -64,6 +65,8 @@ def test_train_writes_logs_checkpoints_pool_and_eval(runs):
         evaluation["episodes"] == 1
         and evaluation["win_rate"] + evaluation["lose_rate"] + evaluation["draw_rate"] == 1.0
     )
+    (pair,) = evaluation["bodies"]  # the two agents' bodies of the one episode
+    assert [Morphology.from_dict(body).num_nodes for body in pair] == [13, 13]  # attributes only: the ant's tree
 
 
 def test_mixed_methods_train_side_by_side(runs):
