@@ -42,6 +42,7 @@ import train  # noqa: E402
 
 from equievo.configs import make_config  # noqa: E402
 from equievo.objectives import ppo_update  # noqa: E402
+from equievo.utils.allocator import keep_freed_memory  # noqa: E402
 
 METHODS = ("plain", "equi", "evo", "equievo")
 
@@ -79,6 +80,8 @@ class Pipeline:
         if max_steps is not None:
             overrides.append(f"task.max_control_steps={max_steps}")
         self.cfg = make_config(overrides)
+        if self.cfg.ppo.keep_freed_memory:  # as the training scripts do
+            keep_freed_memory()
         self.env = train.make_env(self.cfg, num_envs, seed=0)
         self.actor, self.critic = train.make_networks(self.cfg, self.env)
         self.loss, self.gae, self.optimizers = train.make_objective(self.cfg, self.actor, self.critic)

@@ -21,6 +21,7 @@ from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import Config
 from equievo.evaluation import evaluate_policy, record_episode
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update, standardise_advantage
+from equievo.utils.allocator import keep_freed_memory
 from equievo.utils.checkpoint import get_rng_states, set_rng_states
 
 log = logging.getLogger("equievo.train")
@@ -34,10 +35,14 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) 
 
 
 def configure_torch(cfg: Config) -> None:
-    """Seeds torch with ``seed`` and sets its intra-op threads to ``collector.torch_threads``
-    (the update switches to ``ppo.update_threads`` for its own phase)."""
+    """Seeds torch with ``seed``, sets its intra-op threads to ``collector.torch_threads``
+    (the update switches to ``ppo.update_threads`` for its own phase) and, with
+    ``ppo.keep_freed_memory``, keeps freed heap blocks for reuse (no page faults on the
+    update's big tensors)."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.collector.torch_threads)
+    if cfg.ppo.keep_freed_memory:
+        keep_freed_memory()
 
 
 def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torch.nn.Module, tuple]:

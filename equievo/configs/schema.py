@@ -139,6 +139,10 @@ class PPOConfig:
             ``update_threads >= 2`` (it uses two cores). Off by default; measured on the
             idle 2-core machine (``benchmarks/roofline.py``): equievo's PPO step 0.76x the
             time of the 2-thread plain step, plain's (the MLP) 1.14x.
+        keep_freed_memory: keep freed heap blocks in the training process for reuse
+            (:func:`equievo.utils.allocator.keep_freed_memory`, glibc only): the update's
+            big per-edge tensors then stop page-faulting (about 20-30k minor faults per
+            equievo minibatch otherwise). Same numbers; the process keeps its peak heap.
     """
 
     lr_policy: float = setting(5e-5, gt=0)
@@ -157,6 +161,7 @@ class PPOConfig:
     clip_value: float | None = setting(None, gt=0)
     update_threads: int = setting(2, ge=1)
     critic_thread: bool = setting(False)
+    keep_freed_memory: bool = setting(True)
 
     def __post_init__(self) -> None:
         check_section(self, "ppo")

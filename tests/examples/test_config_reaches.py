@@ -157,7 +157,7 @@ def test_every_field_is_covered():
     task = {f.name for cls in TASK_CONFIGS.values() for f in dataclasses.fields(cls)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
     assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY) | {"opponent_draw"}
-    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE | ALLOCATOR
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
 
@@ -264,6 +264,7 @@ def _collector_objects(overrides):
 
 # update_threads acts around GAE and the epochs of the training loop: read it there
 THREADS = {"update_threads"}
+ALLOCATOR = {"keep_freed_memory"}  # test_keep_freed_memory_reaches_the_allocator
 ADVANTAGE = {"normalize_advantage", "advantage_scope"}  # test_advantage_standardisation_scope
 
 
@@ -295,6 +296,19 @@ def test_advantage_standardisation_scope(monkeypatch):
     assert in_loss is True and float(raw.mean()) > 7.0
     in_loss, raw = seen(["ppo.normalize_advantage=false"])
     assert in_loss is False and float(raw.mean()) > 7.0
+
+
+def test_keep_freed_memory_reaches_the_allocator(monkeypatch):
+    calls = []
+    monkeypatch.setattr(utils_train, "keep_freed_memory", lambda: calls.append(True) or True)
+    before = torch.get_num_threads()
+    try:
+        utils_train.configure_torch(make_config(BASE + ["ppo.keep_freed_memory=false"]))
+        assert calls == []
+        utils_train.configure_torch(make_config(BASE))  # on by default
+        assert calls == [True]
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("script", [train, train_sumo])
