@@ -27,6 +27,7 @@ NEW_FIELDS = {
     (None, "chunk"): 0,
     ("ppo", "update_threads"): 2,
     ("ppo", "critic_thread"): False,
+    ("ppo", "keep_freed_memory"): True,
     (None, "device"): "cpu",
     ("collector", "kind"): "local",
     ("collector", "workers"): 2,
