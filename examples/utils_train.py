@@ -71,6 +71,16 @@ def make_collector(cfg: Config, env, actor, iterations: int):
     return collectors.make_collector(cfg, env, actor, iterations, resolve_device(cfg.device))
 
 
+def use_critic_thread(cfg: Config) -> bool:
+    """``ppo.critic_thread``, its default (``None``) resolved: on for a graph-network critic
+    (every method but ``plain`` with ``network.plain_network=mlp``, whose small MLP step is
+    slower split over two threads) when ``ppo.update_threads >= 2``."""
+    if cfg.ppo.critic_thread is not None:
+        return cfg.ppo.critic_thread
+    flat_mlp = cfg.method.name == "plain" and cfg.network.plain_network == "mlp"
+    return cfg.ppo.update_threads >= 2 and not flat_mlp
+
+
 def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, float], int, int]:
     """``ppo.epochs`` passes over the batch in shuffled minibatches of ``ppo.minibatch_size``.
 
@@ -84,7 +94,7 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     for _ in range(p.epochs):
         for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
             loss_td, applied = ppo_update(
-                loss_module, flat[idx], optimizers, p.max_grad_norm, critic_thread=p.critic_thread
+                loss_module, flat[idx], optimizers, p.max_grad_norm, critic_thread=use_critic_thread(cfg)
             )
             skipped += not applied
             n_steps += 1

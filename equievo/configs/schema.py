@@ -135,10 +135,13 @@ class PPOConfig:
         critic_thread: run the critic's loss term, forward and backward, in a worker
             thread beside the actor's terms, one torch thread each
             (:func:`equievo.objectives.ppo_update`; the actor and critic share no
-            parameter, so the step's gradients are those of the plain step). Needs
-            ``update_threads >= 2`` (it uses two cores). Off by default; measured on the
-            idle 2-core machine (``benchmarks/roofline.py``): equievo's PPO step 0.76x the
-            time of the 2-thread plain step, plain's (the MLP) 1.14x.
+            parameter, so the step's gradients are those of the plain step). ``true``
+            needs ``update_threads >= 2`` (it uses two cores). ``null`` (the default):
+            on for a graph-network critic (every method but ``plain`` with
+            ``network.plain_network=mlp``) when ``update_threads >= 2``, off otherwise
+            (``examples/utils_train.py::use_critic_thread``). Measured on the idle 2-core
+            machine (``benchmarks/roofline.py``): equievo's PPO step 0.76x the time of the
+            2-thread plain step, plain's MLP 1.14x (hence off for it).
         keep_freed_memory: keep freed heap blocks in the training process for reuse
             (:func:`equievo.utils.allocator.keep_freed_memory`, glibc only): the update's
             big per-edge tensors then stop page-faulting (about 20-30k minor faults per
@@ -160,12 +163,12 @@ class PPOConfig:
     advantage_scope: str = setting("batch", choices=("batch", "minibatch"))
     clip_value: float | None = setting(None, gt=0)
     update_threads: int = setting(2, ge=1)
-    critic_thread: bool = setting(False)
+    critic_thread: bool | None = setting(None)
     keep_freed_memory: bool = setting(True)
 
     def __post_init__(self) -> None:
         check_section(self, "ppo")
-        if self.critic_thread and self.update_threads < 2:
+        if self.critic_thread is True and self.update_threads < 2:
             raise ConfigError(
                 f"ppo.critic_thread: runs the actor and the critic on one thread each, expected "
                 f"ppo.update_threads >= 2, got {self.update_threads}."

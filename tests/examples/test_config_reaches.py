@@ -223,7 +223,7 @@ def test_ppo_field_reaches_the_loss(field):
 
 
 # epochs, minibatch_size and max_grad_norm act in the update loop: count its calls
-UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5", "critic_thread": "true"}
+UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5", "critic_thread": "false"}
 
 
 def _update_calls(monkeypatch, overrides):
@@ -248,8 +248,8 @@ def test_update_field_reaches_the_loop(monkeypatch, field):
         assert len(changed) == 3 * len(default)
     elif field == "minibatch_size":
         assert max(n for n, _, _ in changed) == 16 and max(n for n, _, _ in default) == 32
-    elif field == "critic_thread":
-        assert {c for _, _, c in changed} == {True} and {c for _, _, c in default} == {False}
+    elif field == "critic_thread":  # the default (null) resolves to on for equievo's graph critic
+        assert {c for _, _, c in changed} == {False} and {c for _, _, c in default} == {True}
     else:
         assert {g for _, g, _ in changed} == {7.5} and {g for _, g, _ in default} == {40.0}
 
@@ -296,6 +296,22 @@ def test_advantage_standardisation_scope(monkeypatch):
     assert in_loss is True and float(raw.mean()) > 7.0
     in_loss, raw = seen(["ppo.normalize_advantage=false"])
     assert in_loss is False and float(raw.mean()) > 7.0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ([], True),
+        (["method=plain"], False),  # the flat MLP: its small step is slower on two threads
+        (["method=plain", "network.plain_network=gnn"], True),
+        (["method=evo"], True),
+        (["ppo.update_threads=1"], False),
+        (["method=plain", "ppo.critic_thread=true"], True),
+        (["ppo.critic_thread=false"], False),
+    ],
+)
+def test_critic_thread_default_is_on_for_graph_critics_on_two_threads(overrides, expected):
+    assert utils_train.use_critic_thread(make_config(BASE + overrides)) is expected
 
 
 def test_keep_freed_memory_reaches_the_allocator(monkeypatch):

@@ -26,7 +26,7 @@ NEW_FIELDS = {
     (None, "resume"): "",
     (None, "chunk"): 0,
     ("ppo", "update_threads"): 2,
-    ("ppo", "critic_thread"): False,
+    ("ppo", "critic_thread"): None,
     ("ppo", "keep_freed_memory"): True,
     (None, "device"): "cpu",
     ("collector", "kind"): "local",
