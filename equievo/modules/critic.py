@@ -16,6 +16,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from equievo import keys
+from equievo.modules.activations import Tanh
 from equievo.modules.graph_conv import GraphConvNet
 from equievo.modules.inputs import NUM_STAGES, node_features, packed_node_features, read_graph
 from equievo.modules.normalizer import GraphObsNormalizer
@@ -65,7 +66,7 @@ class CoEvolutionCritic(TensorDictModuleBase):
         self.packed = packed
         self.prune = prune
         self.gnn = GraphConvNet(num_scalars + 3 * num_vectors + NUM_STAGES, gnn_hidden)
-        self.mlp = make_mlp(self.gnn.out_features, mlp_hidden, 1, nn.Tanh)
+        self.mlp = make_mlp(self.gnn.out_features, mlp_hidden, 1, Tanh)
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         """Writes ``keys.STATE_VALUE``.

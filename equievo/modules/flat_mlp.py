@@ -29,6 +29,7 @@ from torch import nn
 
 from equievo import keys
 from equievo.modules import heads
+from equievo.modules.activations import Tanh
 from equievo.modules.actor import (
     DISTRIBUTION_KEYS,
     HINGES,
@@ -55,7 +56,7 @@ def tanh_mlp(in_features: int, hidden: tuple[int, ...], out_features: int) -> nn
     layers: list[nn.Module] = []
     width = in_features
     for h in hidden:
-        layers += [nn.Linear(width, h), nn.Tanh()]
+        layers += [nn.Linear(width, h), Tanh()]
         width = h
     out = nn.Linear(width, out_features)
     with torch.no_grad():

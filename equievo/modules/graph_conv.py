@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from equievo.modules.activations import Tanh
 from equievo.modules.graph import neighbour_sum
 from equievo.modules.packed import GraphLevel, GraphPlan, sum_messages
 
@@ -23,7 +24,7 @@ class GraphConvLayer(nn.Module):
         activation: activation class (fresh instance).
     """
 
-    def __init__(self, in_features: int, out_features: int, activation: type[nn.Module] = nn.Tanh) -> None:
+    def __init__(self, in_features: int, out_features: int, activation: type[nn.Module] = Tanh) -> None:
         super().__init__()
         self.self_weight = nn.Linear(in_features, out_features)
         self.neighbour_weight = nn.Linear(in_features, out_features, bias=False)
@@ -68,7 +69,7 @@ class GraphConvNet(nn.Module):
     """
 
     def __init__(
-        self, in_features: int, hidden: tuple[int, ...] = (64, 64, 64), activation: type[nn.Module] = nn.Tanh
+        self, in_features: int, hidden: tuple[int, ...] = (64, 64, 64), activation: type[nn.Module] = Tanh
     ) -> None:
         super().__init__()
         widths = (in_features, *hidden)
@@ -130,7 +131,7 @@ class JSMLP(nn.Module):
         in_features: int,
         hidden: tuple[int, ...],
         out_features: int,
-        activation: type[nn.Module] = nn.Tanh,
+        activation: type[nn.Module] = Tanh,
     ) -> None:
         super().__init__()
         widths = (in_features, *hidden, out_features)

@@ -19,6 +19,10 @@ registers instead:
   ``k = m = 16`` constant); measured 4x faster than MKL's batched GEMM at ``k = m = 16``
   and 20-50x at the input embedding's ``k = 6`` (issue 17, second pass).
 
+Besides, ``tanh`` is glibc's vector ``tanh`` (about 3x torch's CPU ``tanh``, to about one
+ulp), the activation of the GraphConv layers and of the value MLPs
+(``equievo.modules.activations.Tanh``).
+
 They are compiled once with the system C compiler (``$CC``, ``cc`` or ``gcc``; ``-O3
 -march=native -ffast-math``, the latter so that gcc calls glibc's vector ``log1p``;
 no torch headers, about a second), cached under ``$XDG_CACHE_HOME/equievo`` (default
@@ -168,6 +172,11 @@ void basis_grad_##S(const T* restrict g, const T* restrict c, T* restrict out, i
 }
 DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
+/* y = tanh(x) elementwise (glibc's vector tanh: about 3x torch's at about 1 ulp) */
+#define DEFINE_TANH(T, S, TANH) \
+void tanh_##S(const T* restrict x, T* restrict y, int64_t n) { _Pragma("omp simd") for (int64_t i = 0; i < n; ++i) y[i] = TANH(x[i]); }
+DEFINE_TANH(float, f32, tanhf)
+DEFINE_TANH(double, f64, tanh)
 """
 
 #: ``-ffast-math`` lets gcc call glibc's vector ``log1p`` (libmvec, glibc >= 2.35) in the simd
@@ -234,6 +243,7 @@ def _build() -> ctypes.CDLL | None:
         getattr(lib, f"basis_outer_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
         getattr(lib, f"basis_apply_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
         getattr(lib, f"basis_grad_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
+        getattr(lib, f"tanh_{suffix}").argtypes = [ptr, ptr, i64]
     return lib
 
 
@@ -454,4 +464,16 @@ def basis_grad(grad: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None:
         k,
         m,
     )
+    return out
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor | None:
+    """``torch.tanh(x)`` by glibc's vector ``tanh`` (same values to about 1 ulp); ``None``: not applicable."""
+    lib = _usable(x)
+    if lib is None:
+        return None
+    x = x.contiguous()
+    out = torch.empty_like(x)
+    item = x.element_size()
+    _run(getattr(lib, f"tanh_{_suffix(x)}"), x.numel(), [(x.data_ptr(), item), (out.data_ptr(), item)])
     return out

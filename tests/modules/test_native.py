@@ -258,3 +258,53 @@ def test_apply_basis_gradients_through_the_kernels_with_one_input_constant():
         (fast,) = torch.autograd.grad((apply_basis(b, c) * weight).sum(), b if grad_of == "basis" else c)
         target = weight @ coeff.transpose(1, 2) if grad_of == "basis" else basis.transpose(1, 2) @ weight
         torch.testing.assert_close(fast, target, **TOL)
+
+
+def _tanh_inputs(dtype, n=20_011):
+    gen = torch.Generator().manual_seed(11)
+    x = torch.randn(n, generator=gen, dtype=torch.float64) * torch.logspace(-6, 1.5, n, dtype=torch.float64)
+    x[:4] = torch.tensor([0.0, -0.0, 30.0, -30.0], dtype=torch.float64)  # zero, saturation
+    return x.to(dtype)
+
+
+def test_tanh_kernel_matches_torch_float64():
+    x = _tanh_inputs(torch.float64)
+    out = native.tanh(x)
+    torch.testing.assert_close(out, torch.tanh(x), atol=0, rtol=4e-16)
+    assert torch.equal(out[:2].signbit(), torch.tensor([False, True]))  # tanh(-0) = -0
+
+
+def test_tanh_kernel_float32_within_an_ulp_of_float64():
+    x = _tanh_inputs(torch.float32)
+    exact = torch.tanh(x.double())
+    err = (native.tanh(x).double() - exact).abs() / exact.abs().clamp_min(1e-38)
+    assert float(err.max()) <= torch.finfo(torch.float32).eps  # torch's own is at most 0.5 eps here
+    assert native.tanh(x[:4].reshape(2, 2).t()) is not None  # non-contiguous input: copied, same values
+    torch.testing.assert_close(native.tanh(x[:4].reshape(2, 2).t()), torch.tanh(x[:4].reshape(2, 2).t()))
+
+
+def test_tanh_module_values_gradients_and_gradcheck():
+    from equievo.modules.activations import Tanh, tanh
+
+    gen = torch.Generator().manual_seed(12)
+    x = (torch.randn(64, 70, generator=gen, dtype=torch.float64) * 3).requires_grad_()
+    weight = torch.randn(64, 70, generator=gen, dtype=torch.float64)
+    (fast_grad,) = torch.autograd.grad((Tanh()(x) * weight).sum(), x)
+    (plain_grad,) = torch.autograd.grad((torch.tanh(x) * weight).sum(), x)
+    torch.testing.assert_close(Tanh()(x), torch.tanh(x), atol=0, rtol=4e-16)
+    torch.testing.assert_close(fast_grad, plain_grad, atol=1e-15, rtol=1e-14)
+    assert torch.autograd.gradcheck(tanh, (x[:6, :5].detach().clone().requires_grad_(),))
+    with native.disabled():
+        assert torch.equal(Tanh()(x), torch.tanh(x))
+
+
+@pytest.mark.parametrize("mode", ["grad", "no_grad"])
+def test_graph_conv_and_value_mlp_run_the_tanh_kernel(monkeypatch, mode):
+    calls = []
+    kernel = native.tanh
+    monkeypatch.setattr(native, "tanh", lambda x: calls.append(x.shape) or kernel(x))
+    td = random_graph_batch(4, N, S, C, generator=torch.Generator().manual_seed(5), dtype=torch.float64)
+    critic = build_critic("equievo")
+    with torch.set_grad_enabled(mode == "grad"):
+        critic(td)
+    assert len(calls) == len(critic.gnn.layers) + 2  # every GraphConv layer, the two MLP hidden layers
