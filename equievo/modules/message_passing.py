@@ -249,12 +249,13 @@ class SubequivariantMessagePassing(nn.Module):
             [(z @ w_r + g.unsqueeze(-1) * w_g).flatten(-2), nn.functional.linear(h, a_r, bias)], dim=-1
         ).index_select(0, level.receiver_inputs)
         sender = torch.cat([(z @ w_s).flatten(-2), nn.functional.linear(h, a_s)], dim=-1)
-        r_vec, r_sca = receiver.split([3 * k, hidden], dim=-1)
-        s_vec, s_sca = sender.index_select(0, level.senders).split([3 * k, hidden], dim=-1)
+        # both sides' node terms summed per edge before the split: one add and one split
+        # (whose backward is a concatenation) per layer instead of two each, same sums
+        edge_vec, edge_sca = (receiver + sender.index_select(0, level.senders)).split([3 * k, hidden], dim=-1)
         rel = (p.index_select(0, level.senders) - p.index_select(0, level.receiver_inputs)).unsqueeze(-1)
         dist = rel.square().sum(dim=-2).clamp_min(1e-12).sqrt()
-        basis = (r_vec + s_vec).unflatten(-1, (3, k)) + rel * w_rel
-        coeff, scalars = self.phi.coefficients(basis, r_sca + s_sca + dist * a_dist.squeeze(-1))
+        basis = edge_vec.unflatten(-1, (3, k)) + rel * w_rel
+        coeff, scalars = self.phi.coefficients(basis, edge_sca + dist * a_dist.squeeze(-1))
         return apply_basis(basis, coeff), scalars
 
     def packed_update(
@@ -300,11 +301,10 @@ class SubequivariantMessagePassing(nn.Module):
             kept rows (positions and gravity passed through for the next layer).
         """
         m_vec, m_sca = self.packed_messages(z, h, p, g, level)
-        m = m_vec.shape[-1]
-        total = sum_messages(torch.cat([m_vec.flatten(-2), m_sca], dim=-1), level)
-        m_vec, m_sca = total.split([3 * m, m_sca.shape[-1]], dim=-1)
+        # summed separately: no [E, 3m + d] concatenation (nor its split) per layer, same sums
+        m_vec, m_sca = sum_messages(m_vec, level), sum_messages(m_sca, level)
         z, h, p, g = level.kept(z), level.kept(h), level.kept(p), level.kept(g)
-        z, h = self.packed_update(z, h, m_vec.unflatten(-1, (3, m)), m_sca, g)
+        z, h = self.packed_update(z, h, m_vec, m_sca, g)
         return z, h, p, g
 
 
