@@ -24,6 +24,12 @@ logger = logging.getLogger(__name__)
 
 #: The one worker thread of ``ppo_update(critic_thread=True)`` (created on first use, per process).
 _critic_worker: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
+#: ``ppo_update(critic_thread=True)``: the share of the minibatch whose critic term the worker
+#: runs; the calling thread runs the rest after the actor's terms. The critic's networks cost
+#: more than the actor's (its frame network runs on every sample, the actor's on the control
+#: samples only): equievo's 2048-sample step on 1 thread, CPU time, was about 490 ms for the
+#: critic's term and 360 ms for the actor's (issue 17), so the worker takes about 7/8.
+CRITIC_SHARE = 0.875
 
 
 def make_optimizers(
@@ -111,6 +117,7 @@ def ppo_update(
     max_grad_norm: float | None = 40.0,
     names: tuple[str, ...] = ("policy", "value"),
     critic_thread: bool = False,
+    critic_share: float = CRITIC_SHARE,
 ) -> tuple[TensorDictBase, bool]:
     """One guarded gradient step on a minibatch.
 
@@ -123,9 +130,12 @@ def ppo_update(
     whose actor and critic share no parameter) the critic's term runs forward and
     backward in a worker thread while this thread runs the actor's terms, each on one
     torch thread (restored afterwards): two cores used by two independent graphs instead
-    of intra-op threads on their thin products. The gradients, the step and the loss
-    entries are the same as without it (tested in float64); the critic's entries come
-    last in the returned TensorDict.
+    of intra-op threads on their thin products. The worker takes the critic's term of
+    the first ``critic_share`` of the samples; the calling thread, once the actor's
+    terms are done, that of the rest (its gradient added after the worker's, so the sum
+    is in a fixed order), which balances the two threads. The gradients, the step and
+    the loss entries are those of the plain step up to float rounding (tested in
+    float64); the critic's entries come last in the returned TensorDict.
 
     Args:
         loss_module: e.g. :class:`~equievo.objectives.CoEvolutionPPOLoss`.
@@ -134,6 +144,8 @@ def ppo_update(
         max_grad_norm: per-optimiser global norm clip; ``None`` disables clipping.
         names: one name per optimiser, used for the ``grad_norm_<name>`` entries.
         critic_thread: run the critic's term beside the actor's (above).
+        critic_share: with ``critic_thread``, the share of the samples whose critic term
+            the worker runs (``0 < critic_share <= 1``; 1: all of them).
 
     Returns:
         ``(loss_td, applied)``: the detached loss output with ``grad_norm_<name>``
@@ -145,10 +157,12 @@ def ppo_update(
     """
     if len(names) != len(optimizers):
         raise ValueError(f"names: expected one name per optimiser ({len(optimizers)}), got {list(names)}.")
+    if not 0 < critic_share <= 1:
+        raise ValueError(f"critic_share: expected 0 < critic_share <= 1, got {critic_share}.")
     if critic_thread:
         for opt in optimizers:
             opt.zero_grad(set_to_none=True)
-        loss_td, applied = _backward_beside_critic(loss_module, minibatch)
+        loss_td, applied = _backward_beside_critic(loss_module, minibatch, critic_share)
     else:
         loss_td = loss_module(minibatch)
         for opt in optimizers:
@@ -177,17 +191,40 @@ def ppo_update(
     return loss_td, applied
 
 
-def _critic_step(loss_module: torch.nn.Module, minibatch: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """The worker's part: the critic's term, back-propagated when finite."""
+def _critic_step(
+    loss_module: torch.nn.Module, minibatch: TensorDictBase, weight: float
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The worker's part: the critic's term of ``minibatch``, back-propagated (times ``weight``) when finite."""
     torch.set_num_threads(1)
     with torch.enable_grad():
         loss, clip_fraction = loss_module.critic_loss(minibatch)
         if bool(torch.isfinite(loss).all()) and loss.requires_grad:
-            loss.backward()
+            (loss * weight).backward()
     return loss, clip_fraction
 
 
-def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictBase) -> tuple[TensorDictBase, bool]:
+def _critic_rest(
+    loss_module: torch.nn.Module, minibatch: TensorDictBase, weight: float
+) -> tuple[torch.Tensor, torch.Tensor | None, list[tuple[torch.Tensor, torch.Tensor]]]:
+    """The calling thread's part of the critic's term: its loss and its weighted gradients
+    (returned, not accumulated, so they are added after the worker's in a fixed order)."""
+    loss, clip_fraction = loss_module.critic_loss(minibatch)
+    params = [p for p in loss_module.critic_network.parameters() if p.requires_grad]
+    if not (bool(torch.isfinite(loss).all()) and loss.requires_grad and params):
+        return loss, clip_fraction, []
+    grads = torch.autograd.grad(loss * weight, params, allow_unused=True)
+    return loss, clip_fraction, [(p, g) for p, g in zip(params, grads, strict=True) if g is not None]
+
+
+def _weighted(a: torch.Tensor | None, b: torch.Tensor | None, wa: float, wb: float) -> torch.Tensor | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return (a.detach() * wa + b.detach() * wb).to(a.dtype)
+
+
+def _backward_beside_critic(
+    loss_module: torch.nn.Module, minibatch: TensorDictBase, critic_share: float = 1.0
+) -> tuple[TensorDictBase, bool]:
     """The loss forward and backward with the critic's term in the worker thread.
 
     Returns:
@@ -204,6 +241,9 @@ def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictB
         worker = _critic_worker[os.getpid()] = concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="equievo-critic"
         )
+    flat = minibatch.reshape(-1)
+    total = flat.numel()
+    first = max(1, min(total, round(critic_share * total)))  # the worker's samples
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     # TorchRL's loss methods enter process-wide contexts (the sampling mode, the recurrent
@@ -213,13 +253,16 @@ def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictB
     modes = (set_exploration_type(getattr(loss_module, "deterministic_sampling_mode", None)), set_recurrent_mode(True))
     for mode in modes:
         mode.__enter__()
+    rest = None
     try:
-        future = worker.submit(_critic_step, loss_module, minibatch.clone(False))
+        future = worker.submit(_critic_step, loss_module, flat[:first].clone(False), first / total)
         try:
             loss_td = loss_module(minibatch, critic=False)
             actor_finite = is_finite_loss(loss_td)
             if actor_finite:
                 total_loss(loss_td).backward()
+            if first < total:
+                rest = _critic_rest(loss_module, flat[first:], (total - first) / total)
         finally:
             concurrent.futures.wait([future])
         loss_critic, clip_fraction = future.result()
@@ -227,7 +270,17 @@ def _backward_beside_critic(loss_module: torch.nn.Module, minibatch: TensorDictB
         for mode in reversed(modes):
             mode.__exit__(None, None, None)
         torch.set_num_threads(threads)
-    loss_td.set(keys.LOSS_CRITIC, loss_critic)
+    finite = actor_finite and bool(torch.isfinite(loss_critic).all())
+    if rest is not None:
+        rest_loss, rest_clip, rest_grads = rest
+        w_first, w_rest = first / total, (total - first) / total
+        loss_critic = _weighted(loss_critic, rest_loss, w_first, w_rest)
+        clip_fraction = _weighted(clip_fraction, rest_clip, w_first, w_rest)
+        finite = finite and bool(torch.isfinite(loss_critic).all())
+        if finite:
+            for param, grad in rest_grads:
+                param.grad = grad if param.grad is None else param.grad + grad
+    loss_td.set(keys.LOSS_CRITIC, loss_critic.detach() if rest is not None else loss_critic)
     if clip_fraction is not None:
         loss_td.set(keys.VALUE_CLIP_FRACTION, clip_fraction)
-    return loss_td, actor_finite and bool(torch.isfinite(loss_critic).all())
+    return loss_td, finite

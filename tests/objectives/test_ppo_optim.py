@@ -109,18 +109,27 @@ def _real_update_setup(seed: int = 0):
     return actor, critic, td
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_ppo_update_with_the_critic_in_a_thread_matches_one_thread(threads):
+@pytest.mark.parametrize(("threads", "share"), [(1, None), (2, None), (2, 1.0), (2, 0.5), (1, 1 / 12)])
+def test_ppo_update_with_the_critic_in_a_thread_matches_one_thread(threads, share):
+    # share None: the default split (the worker's 7/8, the calling thread the rest), 1.0: all in
+    # the worker, 1/12: one sample in the worker
     runs = []
     before = torch.get_num_threads()
+    split = {} if share is None else {"critic_share": share}
     try:
         torch.set_num_threads(threads)
         for critic_thread in (False, True):
             actor, critic, td = _real_update_setup()
-            loss = CoEvolutionPPOLoss(actor, critic, entropy_coef=0.01)
+            with torch.no_grad():  # stored values for the value clipping, some of them clipped
+                critic(td)
+                td[keys.STATE_VALUE] += torch.linspace(-0.3, 0.3, td.numel(), dtype=torch.float64)[:, None]
+            loss = CoEvolutionPPOLoss(actor, critic, entropy_coef=0.01, clip_value=0.1)
             # SGD: the step is the (clipped) gradient itself, so equal parameters mean equal gradients
             optimizers = (torch.optim.SGD(actor.parameters(), lr=0.1), torch.optim.SGD(critic.parameters(), lr=0.1))
-            out, applied = ppo_update(loss, td, optimizers, max_grad_norm=0.5, critic_thread=critic_thread)
+            extra = split if critic_thread else {}
+            out, applied = ppo_update(
+                loss, td, optimizers, max_grad_norm=0.5, critic_thread=critic_thread, **extra
+            )
             assert applied
             assert torch.get_num_threads() == threads  # restored
             runs.append((out, snapshot(actor), snapshot(critic)))
@@ -152,6 +161,37 @@ def test_ppo_update_with_the_critic_in_a_thread_skips_a_non_finite_critic_loss(c
     assert all(
         torch.equal(a, b) for a, b in zip(actor_before + critic_before, snapshot(actor) + snapshot(critic), strict=True)
     )
+    assert all(p.grad is None for p in [*actor.parameters(), *critic.parameters()])
+
+
+def test_the_critic_share_splits_the_critic_term_and_is_checked(monkeypatch, actor, critic, batch):
+    from equievo.objectives import optim
+
+    actor, critic, td = _real_update_setup()
+    loss = CoEvolutionPPOLoss(actor, critic)
+    sizes = []
+    critic_loss = loss.critic_loss
+    monkeypatch.setattr(loss, "critic_loss", lambda minibatch: sizes.append(minibatch.numel()) or critic_loss(minibatch))
+    _, applied = ppo_update(loss, td, make_optimizers(actor, critic), critic_thread=True, critic_share=0.75)
+    assert applied and sorted(sizes) == [3, 9]
+    sizes.clear()
+    ppo_update(loss, td, make_optimizers(actor, critic), critic_thread=True)
+    assert sorted(sizes) == [12 - round(optim.CRITIC_SHARE * 12), round(optim.CRITIC_SHARE * 12)]
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match=f"critic_share: expected 0 < critic_share <= 1, got {bad}"):
+            ppo_update(loss, td, make_optimizers(actor, critic), critic_thread=True, critic_share=bad)
+
+
+def test_a_non_finite_critic_loss_in_the_calling_threads_share_skips_the_step(caplog):
+    actor, critic, td = _real_update_setup()
+    td[keys.VALUE_TARGET][-1] = float("nan")  # the last sample: the calling thread's share
+    loss = CoEvolutionPPOLoss(actor, critic)
+    optimizers = make_optimizers(actor, critic, policy_lr=1e-2, value_lr=1e-2)
+    before = snapshot(actor) + snapshot(critic)
+    with caplog.at_level(logging.WARNING, logger="equievo.objectives.optim"):
+        out, applied = ppo_update(loss, td, optimizers, critic_thread=True, critic_share=0.5)
+    assert not applied and "non-finite loss" in caplog.text and torch.isnan(out[keys.LOSS_CRITIC])
+    assert all(torch.equal(a, b) for a, b in zip(before, snapshot(actor) + snapshot(critic), strict=True))
     assert all(p.grad is None for p in [*actor.parameters(), *critic.parameters()])
 
 
