@@ -174,7 +174,9 @@ DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
 /* y = tanh(x) elementwise (glibc's vector tanh: about 3x torch's at about 1 ulp) */
 #define DEFINE_TANH(T, S, TANH) \
-void tanh_##S(const T* restrict x, T* restrict y, int64_t n) { _Pragma("omp simd") for (int64_t i = 0; i < n; ++i) y[i] = TANH(x[i]); }
+void tanh_##S(const T* restrict x, T* restrict y, int64_t n) {                               \
+  _Pragma("omp simd") for (int64_t i = 0; i < n; ++i) y[i] = TANH(x[i]);                   \
+}
 DEFINE_TANH(float, f32, tanhf)
 DEFINE_TANH(double, f64, tanh)
 """

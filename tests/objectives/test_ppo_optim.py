@@ -127,9 +127,7 @@ def test_ppo_update_with_the_critic_in_a_thread_matches_one_thread(threads, shar
             # SGD: the step is the (clipped) gradient itself, so equal parameters mean equal gradients
             optimizers = (torch.optim.SGD(actor.parameters(), lr=0.1), torch.optim.SGD(critic.parameters(), lr=0.1))
             extra = split if critic_thread else {}
-            out, applied = ppo_update(
-                loss, td, optimizers, max_grad_norm=0.5, critic_thread=critic_thread, **extra
-            )
+            out, applied = ppo_update(loss, td, optimizers, max_grad_norm=0.5, critic_thread=critic_thread, **extra)
             assert applied
             assert torch.get_num_threads() == threads  # restored
             runs.append((out, snapshot(actor), snapshot(critic)))
@@ -171,7 +169,12 @@ def test_the_critic_share_splits_the_critic_term_and_is_checked(monkeypatch, act
     loss = CoEvolutionPPOLoss(actor, critic)
     sizes = []
     critic_loss = loss.critic_loss
-    monkeypatch.setattr(loss, "critic_loss", lambda minibatch: sizes.append(minibatch.numel()) or critic_loss(minibatch))
+
+    def counted(minibatch):
+        sizes.append(minibatch.numel())
+        return critic_loss(minibatch)
+
+    monkeypatch.setattr(loss, "critic_loss", counted)
     _, applied = ppo_update(loss, td, make_optimizers(actor, critic), critic_thread=True, critic_share=0.75)
     assert applied and sorted(sizes) == [3, 9]
     sizes.clear()
