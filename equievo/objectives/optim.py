@@ -244,6 +244,8 @@ def _backward_beside_critic(
     flat = minibatch.reshape(-1)
     total = flat.numel()
     first = max(1, min(total, round(critic_share * total)))  # the worker's samples
+    if not hasattr(loss_module, "critic_network"):  # no critic parameters to take gradients of here
+        first = total
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     # TorchRL's loss methods enter process-wide contexts (the sampling mode, the recurrent
