@@ -21,6 +21,7 @@ from equievo.collectors import make_task_env, resolve_device
 from equievo.configs import Config
 from equievo.evaluation import evaluate_policy, record_episode
 from equievo.objectives import CoEvolutionPPOLoss, make_optimizers, ppo_update, standardise_advantage
+from equievo.utils.allocator import keep_freed_memory
 from equievo.utils.checkpoint import get_rng_states, set_rng_states
 
 log = logging.getLogger("equievo.train")
@@ -34,10 +35,14 @@ def make_env(cfg: Config, num_envs: int, seed: int, evolve: bool | None = None) 
 
 
 def configure_torch(cfg: Config) -> None:
-    """Seeds torch with ``seed`` and sets its intra-op threads to ``collector.torch_threads``
-    (the update switches to ``ppo.update_threads`` for its own phase)."""
+    """Seeds torch with ``seed``, sets its intra-op threads to ``collector.torch_threads``
+    (the update switches to ``ppo.update_threads`` for its own phase) and, with
+    ``ppo.keep_freed_memory``, keeps freed heap blocks for reuse (no page faults on the
+    update's big tensors)."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.collector.torch_threads)
+    if cfg.ppo.keep_freed_memory:
+        keep_freed_memory()
 
 
 def make_objective(cfg: Config, actor, critic) -> tuple[CoEvolutionPPOLoss, torch.nn.Module, tuple]:
@@ -66,6 +71,16 @@ def make_collector(cfg: Config, env, actor, iterations: int):
     return collectors.make_collector(cfg, env, actor, iterations, resolve_device(cfg.device))
 
 
+def use_critic_thread(cfg: Config) -> bool:
+    """``ppo.critic_thread``, its default (``None``) resolved: on for a graph-network critic
+    (every method but ``plain`` with ``network.plain_network=mlp``, whose small MLP step is
+    slower split over two threads) when ``ppo.update_threads >= 2``."""
+    if cfg.ppo.critic_thread is not None:
+        return cfg.ppo.critic_thread
+    flat_mlp = cfg.method.name == "plain" and cfg.network.plain_network == "mlp"
+    return cfg.ppo.update_threads >= 2 and not flat_mlp
+
+
 def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, float], int, int]:
     """``ppo.epochs`` passes over the batch in shuffled minibatches of ``ppo.minibatch_size``.
 
@@ -79,7 +94,7 @@ def optimise(cfg: Config, loss_module, optimizers, flat) -> tuple[dict[str, floa
     for _ in range(p.epochs):
         for idx in torch.randperm(flat.numel()).split(p.minibatch_size):
             loss_td, applied = ppo_update(
-                loss_module, flat[idx], optimizers, p.max_grad_norm, critic_thread=p.critic_thread
+                loss_module, flat[idx], optimizers, p.max_grad_norm, critic_thread=use_critic_thread(cfg)
             )
             skipped += not applied
             n_steps += 1

@@ -157,7 +157,7 @@ def test_every_field_is_covered():
     task = {f.name for cls in TASK_CONFIGS.values() for f in dataclasses.fields(cls)}
     assert task == set(TASK) | set(PLAIN_TASK) | set(HUMANOID_TASK) | set(SUMO_TASK) | SUMO_ANNEAL | UNTESTABLE
     assert {f.name for f in dataclasses.fields(SelfPlayConfig)} == set(SELFPLAY) | {"opponent_draw"}
-    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE
+    assert {f.name for f in dataclasses.fields(PPOConfig)} == set(PPO) | set(UPDATE) | THREADS | ADVANTAGE | ALLOCATOR
     assert {f.name for f in dataclasses.fields(CollectorConfig)} == set(COLLECTOR)
 
 
@@ -223,7 +223,7 @@ def test_ppo_field_reaches_the_loss(field):
 
 
 # epochs, minibatch_size and max_grad_norm act in the update loop: count its calls
-UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5", "critic_thread": "true"}
+UPDATE = {"epochs": "3", "minibatch_size": "16", "max_grad_norm": "7.5", "critic_thread": "false"}
 
 
 def _update_calls(monkeypatch, overrides):
@@ -248,8 +248,8 @@ def test_update_field_reaches_the_loop(monkeypatch, field):
         assert len(changed) == 3 * len(default)
     elif field == "minibatch_size":
         assert max(n for n, _, _ in changed) == 16 and max(n for n, _, _ in default) == 32
-    elif field == "critic_thread":
-        assert {c for _, _, c in changed} == {True} and {c for _, _, c in default} == {False}
+    elif field == "critic_thread":  # the default (null) resolves to on for equievo's graph critic
+        assert {c for _, _, c in changed} == {False} and {c for _, _, c in default} == {True}
     else:
         assert {g for _, g, _ in changed} == {7.5} and {g for _, g, _ in default} == {40.0}
 
@@ -264,6 +264,7 @@ def _collector_objects(overrides):
 
 # update_threads acts around GAE and the epochs of the training loop: read it there
 THREADS = {"update_threads"}
+ALLOCATOR = {"keep_freed_memory"}  # test_keep_freed_memory_reaches_the_allocator
 ADVANTAGE = {"normalize_advantage", "advantage_scope"}  # test_advantage_standardisation_scope
 
 
@@ -295,6 +296,35 @@ def test_advantage_standardisation_scope(monkeypatch):
     assert in_loss is True and float(raw.mean()) > 7.0
     in_loss, raw = seen(["ppo.normalize_advantage=false"])
     assert in_loss is False and float(raw.mean()) > 7.0
+
+
+@pytest.mark.parametrize(
+    ("overrides", "expected"),
+    [
+        ([], True),
+        (["method=plain"], False),  # the flat MLP: its small step is slower on two threads
+        (["method=plain", "network.plain_network=gnn"], True),
+        (["method=evo"], True),
+        (["ppo.update_threads=1"], False),
+        (["method=plain", "ppo.critic_thread=true"], True),
+        (["ppo.critic_thread=false"], False),
+    ],
+)
+def test_critic_thread_default_is_on_for_graph_critics_on_two_threads(overrides, expected):
+    assert utils_train.use_critic_thread(make_config(BASE + overrides)) is expected
+
+
+def test_keep_freed_memory_reaches_the_allocator(monkeypatch):
+    calls = []
+    monkeypatch.setattr(utils_train, "keep_freed_memory", lambda: calls.append(True) or True)
+    before = torch.get_num_threads()
+    try:
+        utils_train.configure_torch(make_config(BASE + ["ppo.keep_freed_memory=false"]))
+        assert calls == []
+        utils_train.configure_torch(make_config(BASE))  # on by default
+        assert calls == [True]
+    finally:
+        torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("script", [train, train_sumo])
