@@ -54,6 +54,7 @@ from torch import nn
 from equievo import keys
 from equievo.episode import Stage
 from equievo.modules import heads
+from equievo.modules.graph_cache import GraphCache
 from equievo.modules.graph_conv import JSMLP, GraphConvNet
 from equievo.modules.inputs import (
     NUM_STAGES,
@@ -130,6 +131,12 @@ class StageHeads(TensorDictModuleBase):
             multiplied by the frame's handedness (docs/design.md "Reflections");
             ``None``: the paper's treatment. Hinge controls are true scalars under
             the mirror construction used, so the action needs no sign.
+        graph_cache: packed graphs (and their plans) kept for calls without an autograd
+            graph (the collector's), keyed on the exact content of ``keys.PARENT`` and
+            ``keys.NODE_MASK`` (``equievo.modules.graph_cache``): during the control steps
+            of a body they are the same at every step. Entries kept (each head that runs
+            on a batch with mixed stages has its own sub-batch, so one per head and one
+            spare); ``0`` builds them at every call.
     """
 
     def __init__(
@@ -150,9 +157,11 @@ class StageHeads(TensorDictModuleBase):
         trim_padding: bool = True,
         packed: bool = True,
         pseudo: PseudoChannels | None = None,
+        graph_cache: int = 4,
     ) -> None:
         super().__init__()
         self.pseudo = pseudo
+        self.graph_cache = GraphCache(graph_cache)
         self.in_keys = list(keys.ACTOR_INPUTS)
         self.out_keys = [
             keys.LOC,
@@ -264,8 +273,14 @@ class StageHeads(TensorDictModuleBase):
         outs = head(sub, num_nodes)
         return tuple(full.index_copy(0, index, out) for full, out in zip(neutral, outs, strict=True))
 
+    def _packed_graph(self, inputs: GraphInputs) -> PackedGraph:
+        """The batch's packed graph: from the cache when no autograd graph is built."""
+        if torch.is_grad_enabled():
+            return PackedGraph.from_padded(inputs.parent, inputs.node_mask)
+        return self.graph_cache.graph(inputs.parent, inputs.node_mask)
+
     def _control_head(self, inputs: GraphInputs, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
-        graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask) if self.packed else None
+        graph = self._packed_graph(inputs) if self.packed else None
         frame = self.frame(
             inputs.vectors,
             inputs.scalars,
@@ -289,7 +304,7 @@ class StageHeads(TensorDictModuleBase):
         if not self.packed:
             h = gnn(self._design_input(inputs), inputs.parent, inputs.node_mask)
             return self._node_output(out, h, inputs.node_mask, num_nodes)
-        graph = PackedGraph.from_padded(inputs.parent, inputs.node_mask)
+        graph = self._packed_graph(inputs)
         h = gnn.forward_packed(packed_design_features(inputs, graph), graph.plan(len(gnn.layers), "all"))
         return graph.unpack(out(h), num_nodes)
 

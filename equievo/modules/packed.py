@@ -85,6 +85,8 @@ class PackedGraph:
     parent: torch.Tensor
     child_rows: torch.Tensor
     parent_rows: torch.Tensor
+    #: ``plan``'s results by ``(num_layers, read)``: a graph is immutable, so are its plans.
+    _plans: dict = dataclasses.field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     @torch.no_grad()
@@ -168,8 +170,15 @@ class PackedGraph:
                 updates only the nodes within ``L - l`` edges of their root (slot 0).
 
         Returns:
-            The ``GraphPlan``.
+            The ``GraphPlan`` (built once per graph and ``(num_layers, read)``, then reused).
         """
+        key = (num_layers, read)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = self._build_plan(num_layers, read)
+        return plan
+
+    def _build_plan(self, num_layers: int, read: str) -> GraphPlan:
         src = torch.cat([self.parent_rows, self.child_rows])  # every edge, both directions
         dst = torch.cat([self.child_rows, self.parent_rows])
         if read == "all":
