@@ -9,15 +9,15 @@ For each ``--batch`` size it builds plain and equievo as ``examples/train.py`` d
 (``preset=paper``), collects ``--steps`` steps with each method's own policy, and times,
 interleaved call by call on the same control-stage observations (time step
 ``--at``), one policy call in ``torch.inference_mode`` (as the collector calls it):
-equievo with its graph cache off (``StageHeads.graph_cache`` emptied, size 0: every
-call builds the packed graph and plans, the code before the cache) and on, and
-plain. It reports the median wall time and the median CPU time of the calling thread
+equievo "before" (``StageHeads.graph_cache`` size 0: every call builds the packed graph
+and plans; ``direct_sampling`` off: tensordict's sampling module; the code before both),
+with the graph cache, with the cache and direct sampling, and plain. It reports the median wall time and the median CPU time of the calling thread
 (``time.thread_time``, less sensitive to other processes on a shared machine), and
-the largest output difference between cache off and on (expected 0).
+the largest output difference between "before" and the fast variant, sampled from the
+same seed (expected 0).
 
 With ``--collect-rounds R`` it then times ``R`` interleaved rounds of one collector batch
-at the first batch size: equievo with the cache off, on, and plain (frames per second,
-medians), on ``--collect-threads`` torch threads and ``--threads`` physics threads.
+at the first batch size: each equievo variant and plain (frames per second, medians), on ``--collect-threads`` torch threads and ``--threads`` physics threads.
 """
 
 from __future__ import annotations
@@ -38,12 +38,18 @@ from equievo import keys  # noqa: E402
 from equievo.modules.actor import CoEvolutionActor  # noqa: E402
 
 
-def set_cache(actor, size: int) -> None:
-    """Sets the size of the actor's graph cache (0: off) and empties it (no-op for actors without one)."""
-    cache = getattr(actor.networks, "graph_cache", None) if isinstance(actor, CoEvolutionActor) else None
-    if cache is not None:
-        cache.size = size
-        cache.clear()
+#: The variants timed: (graph cache size, direct sampling). "before" is the code before both.
+VARIANTS = {"equievo, before": (0, False), "equievo, graph cache": (4, False), "equievo, cache + direct": (4, True)}
+
+
+def set_variant(actor, cache_size: int, direct: bool) -> None:
+    """Sets the actor's graph cache size (0: off; emptied) and direct sampling (no-op for actors without them)."""
+    if not isinstance(actor, CoEvolutionActor) or "direct_sampling" not in actor.__dict__:
+        return
+    cache = actor.networks.graph_cache
+    cache.size = cache_size
+    cache.clear()
+    actor.direct_sampling = direct
 
 
 def observations(batch, at: int):
@@ -93,10 +99,10 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
             return run
 
         with torch.inference_mode():
-            set_cache(equi, 0)
+            set_variant(equi, *VARIANTS["equievo, before"])
             torch.manual_seed(0)
             off = call(equi, obs["equievo"])()
-            set_cache(equi, 4)
+            set_variant(equi, *VARIANTS["equievo, cache + direct"])
             call(equi, obs["equievo"])()
             torch.manual_seed(0)
             on = call(equi, obs["equievo"])()
@@ -106,15 +112,13 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
             if off.get(k).is_floating_point()
         )
         torch.set_num_threads(1)
-        times = time_calls(
-            {
-                "equievo, cache off": (lambda: set_cache(equi, 0), call(equi, obs["equievo"])),
-                "equievo, cache on": (lambda: set_cache(equi, 4), call(equi, obs["equievo"])),
-                "plain": (lambda: None, call(plain, obs["plain"])),
-            },
-            args.repeats,
-        )
-        set_cache(equi, 4)
+        cases = {
+            name: (lambda v=variant: set_variant(equi, *v), call(equi, obs["equievo"]))
+            for name, variant in VARIANTS.items()
+        }
+        cases["plain"] = (lambda: None, call(plain, obs["plain"]))
+        times = time_calls(cases, args.repeats)
+        set_variant(equi, *VARIANTS["equievo, cache + direct"])
         return {"times": times, "diff": diff, "stages": control}
     finally:
         for p in pipes.values():
@@ -123,7 +127,7 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
 
 def measure_collection(batch_size: int, args: argparse.Namespace) -> dict[str, float]:
     pipes = {m: Pipeline(m, batch_size, args.steps, 2048, None, args.threads, ("preset=paper",)) for m in ("equievo", "plain")}
-    fps: dict[str, list[float]] = {"equievo, cache off": [], "equievo, cache on": [], "plain": []}
+    fps: dict[str, list[float]] = {name: [] for name in (*VARIANTS, "plain")}
     try:
         for p in pipes.values():
             p.collect(args.collect_threads)  # warm-up
@@ -131,10 +135,10 @@ def measure_collection(batch_size: int, args: argparse.Namespace) -> dict[str, f
         for _ in range(args.collect_rounds):
             for name in fps:
                 pipe = pipes["plain" if name == "plain" else "equievo"]
-                set_cache(pipe.actor, 0 if name.endswith("off") else 4)
+                set_variant(pipe.actor, *VARIANTS.get(name, (4, True)))
                 _, seconds = pipe.collect(args.collect_threads)
                 fps[name].append(frames / seconds)
-        set_cache(pipes["equievo"].actor, 4)
+        set_variant(pipes["equievo"].actor, *VARIANTS["equievo, cache + direct"])
     finally:
         for p in pipes.values():
             p.close()
@@ -162,20 +166,20 @@ def main(argv: list[str] | None = None) -> dict:
             r = measure_calls(b, args)
             results[f"calls@{b}"] = r
             print(f"policy call, B={b} ({r['stages']}), 1 torch thread, median of {args.repeats} interleaved:")
-            base = r["times"]["equievo, cache off"]
+            base = r["times"]["equievo, before"]
             for name, t in r["times"].items():
                 print(
-                    f"  {name:20s} wall {t['wall_ms']:7.2f} ms   thread CPU {t['cpu_ms']:7.2f} ms"
-                    f"   ({t['cpu_ms'] / base['cpu_ms']:.2f}x cache off)"
+                    f"  {name:24s} wall {t['wall_ms']:7.2f} ms   thread CPU {t['cpu_ms']:7.2f} ms"
+                    f"   ({t['cpu_ms'] / base['cpu_ms']:.2f}x before)"
                 )
-            print(f"  largest output difference, cache off vs on: {r['diff']:.3g}")
+            print(f"  largest output difference, before vs cache + direct (same seed): {r['diff']:.3g}")
         if args.collect_rounds:
             b = args.batch[0]
             fps = measure_collection(b, args)
             results[f"collect@{b}"] = fps
             print(f"collection, B={b} x T={args.steps}, median of {args.collect_rounds} interleaved rounds:")
             for name, value in fps.items():
-                print(f"  {name:20s} {value:7.0f} fps   ({value / fps['plain']:.2f}x plain)")
+                print(f"  {name:24s} {value:7.0f} fps   ({value / fps['plain']:.2f}x plain)")
     finally:
         torch.set_num_threads(threads)
     return results

@@ -46,9 +46,11 @@ from tensordict.nn import (
     ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
     TensorDictModuleBase,
+    composite_lp_aggregate,
 )
 from tensordict.utils import NestedKey
 from torch import distributions as D
+from torchrl.envs.utils import exploration_type
 from torch import nn
 
 from equievo import keys
@@ -389,6 +391,11 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
         frame: frame module (``LocalReferenceFrame``, ``GoalFrame``, ``HeadingFrame``,
             ``IdentityFrame``).
         clamp_actions: clamp ``ACTION`` / ``ATTRIBUTE_ACTION`` to [-1, 1].
+        direct_sampling: sample the heads directly in calls that build no autograd graph and
+            sample at random (the collector's; :meth:`forward`), instead of through tensordict's
+            ``ProbabilisticTensorDictModule``: the same distributions, samples (the same
+            random draws in the same order), log-probabilities and keys, without the
+            composite's tensordict bookkeeping. ``False``: always tensordict's path.
         **head_kwargs: the other :class:`StageHeads` arguments (``control_hidden``,
             ``structure_hidden``, ``attribute_hidden``, ``jsmlp``, ``jsmlp_hidden``,
             ``init_log_std``, ``attribute_init_log_std``, ``normalizer``,
@@ -403,6 +410,7 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
         max_nodes: int,
         frame: nn.Module,
         clamp_actions: bool = True,
+        direct_sampling: bool = True,
         **head_kwargs,
     ) -> None:
         networks = StageHeads(num_scalars, num_vectors, attribute_dim, max_nodes, frame, **head_kwargs)
@@ -414,6 +422,7 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
             default_interaction_type=InteractionType.RANDOM,
         )
         super().__init__(networks, distribution, StageActions(clamp_actions))
+        self.direct_sampling = direct_sampling
         # The state dict keeps the single-network layout (``frame.*``, ``normalizer.*``, ...):
         # the other two modules hold no state, and checkpoints load across versions.
         self.register_state_dict_post_hook(_network_state_dict_keys)
@@ -433,6 +442,53 @@ class CoEvolutionActor(ProbabilisticTensorDictSequential):
             if name.startswith("_") or name in ("module", "networks"):
                 raise
             return getattr(self.networks, name)
+
+    def forward(self, *args, **kwargs) -> TensorDictBase:
+        """Networks, sampling and actions (tensordict's ``ProbabilisticTensorDictSequential.forward``).
+
+        A call on one tensordict that builds no autograd graph and samples at random
+        (the interaction type, torchrl's ``exploration_type()``, unset or ``RANDOM``, per-head log-probabilities: the
+        collector's call) samples the heads of :func:`heads.stage_heads` directly when
+        ``direct_sampling`` is on (:meth:`_samples_directly`); every other call runs tensordict's path.
+        Both write the same keys and values (tested).
+        """
+        if len(args) == 1 and not kwargs and isinstance(args[0], TensorDictBase) and self._samples_directly():
+            return self._sample_directly(args[0])
+        return super().forward(*args, **kwargs)
+
+    def _samples_directly(self) -> bool:
+        """Whether this call may bypass tensordict's sampling module (same result, see ``forward``)."""
+        if not self.__dict__.get("direct_sampling", False) or torch.is_grad_enabled():
+            return False
+        if exploration_type() not in (None, InteractionType.RANDOM) or composite_lp_aggregate(nowarn=True):
+            return False
+        prob = self.module[1]
+        return (
+            prob.default_interaction_type is InteractionType.RANDOM
+            and prob.return_log_prob
+            and prob.num_samples is None
+            and getattr(prob, "_generator", None) is None
+            and getattr(prob, "_generator_key", None) is None
+            and list(prob.log_prob_keys) == list(HEAD_LOG_PROB_KEYS)
+            and list(prob.dist_sample_keys) == list(heads.STAGE_SAMPLE_KEYS)
+            and self.return_composite
+            and self.inplace is None
+            and not self._select_before_return
+        )
+
+    def _sample_directly(self, td: TensorDictBase) -> TensorDictBase:
+        """What tensordict's path does at random without a graph, minus its bookkeeping: the
+        composite samples each head (``dist.sample(())``, in ``STAGE_SAMPLE_KEYS`` order) and
+        writes the samples and their log-probabilities (``HEAD_LOG_PROB_KEYS``)."""
+        td = self.module[0](td)
+        dists = heads.stage_heads(**{name: td.get(key, None) for name, key in DISTRIBUTION_KEYS.items()})
+        no_shape = torch.Size(())
+        samples = {key: dist.sample(no_shape) for key, dist in dists.items()}
+        for key, value in samples.items():
+            td.set(key, value)
+        for (key, dist), lp_key in zip(dists.items(), HEAD_LOG_PROB_KEYS, strict=True):
+            td.set(lp_key, dist.log_prob(samples[key]))
+        return self.module[2](td)
 
     def get_dist(
         self, tensordict: TensorDictBase, tensordict_out: TensorDictBase | None = None, **kwargs

@@ -35,6 +35,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from equievo.modules import native
 from equievo.modules.message_passing import SubequivariantGNN
 from equievo.modules.packed import PackedGraph
 from equievo.modules.pseudo import PseudoChannels
@@ -115,11 +116,17 @@ def orthonormal_frame(
         tiny: squared-norm floor of the normalisations and of the hard last resort.
 
     Returns:
-        ``[B, 3, 3]`` frame ``O`` with columns ``e1, e2, e3``.
+        ``[B, 3, 3]`` frame ``O`` with columns ``e1, e2, e3``. Without a graph (the policy
+        call) the C kernel ``native.orthonormal_frame`` computes it where it applies:
+        bitwise the same frame (tested).
     """
-    e3 = -gravity / _safe_norm(gravity, tiny)
     if fallbacks is None:
         fallbacks = u.new_zeros(*u.shape, 0)
+    if not torch.is_grad_enabled() and native.is_enabled():
+        out = native.orthonormal_frame(u, v, gravity, fallbacks, eps, tiny)
+        if out is not None:
+            return out
+    e3 = -gravity / _safe_norm(gravity, tiny)
 
     def horizontal(x: torch.Tensor) -> torch.Tensor:
         return x - (x * e3).sum(-1, keepdim=True) * e3

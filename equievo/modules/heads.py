@@ -208,7 +208,22 @@ class MaskedNodeCategorical(MaskedCategorical):
         return _event_sum(torch.where(self.entry_mask, ent, torch.zeros_like(ent)), self.event_dims)
 
 
-def stage_distribution(
+def stage_distribution(**params: torch.Tensor | None) -> CompositeDistribution:
+    """The composite distribution of ``CoEvolutionActor``'s three heads (paper Eqs. 3, 13).
+
+    tensordict's ``CompositeDistribution`` over :func:`stage_heads` (same arguments), with the
+    batch ``*B`` as batch shape and each head keyed by its sample key (``STAGE_SAMPLE_KEYS``).
+
+    Returns:
+        A ``CompositeDistribution`` with batch shape ``*B``.
+    """
+    dists = stage_heads(**params)
+    node_mask = params["node_mask"]
+    batch = node_mask.shape[:-1]
+    return CompositeDistribution.from_distributions(TensorDict(batch_size=batch, device=node_mask.device), dists)
+
+
+def stage_heads(
     *,
     loc: torch.Tensor,
     scale: torch.Tensor,
@@ -220,8 +235,8 @@ def stage_distribution(
     structure_mask: torch.Tensor | None = None,
     attribute_mask: torch.Tensor | None = None,
     stage: torch.Tensor | None = None,
-) -> CompositeDistribution:
-    """The composite distribution of ``CoEvolutionActor``'s three heads (paper Eqs. 3, 13).
+) -> dict:
+    """The three heads of ``CoEvolutionActor``'s distribution, by sample key (paper Eqs. 3, 13).
 
     Heads, each over ``[*B, N, ...]`` with the batch ``*B`` as batch shape and keyed by
     its sample key (``STAGE_SAMPLE_KEYS``): structure (:class:`MaskedNodeCategorical`
@@ -243,7 +258,8 @@ def stage_distribution(
         stage: ``[*B]`` stage ids (``None``: CONTROL).
 
     Returns:
-        A ``CompositeDistribution`` with batch shape ``*B``.
+        ``{sample key: distribution}`` in ``STAGE_SAMPLE_KEYS`` order (the order in which
+        the composite distribution samples them).
 
     Raises:
         ValueError: if ``attribute_mask`` does not have the attributes' shape.
@@ -264,9 +280,8 @@ def stage_distribution(
     attr_mask = in_stage(Stage.ATTRIBUTE)[..., None].expand(attribute_loc.shape)
     if attribute_mask is not None:
         attr_mask = attr_mask & attribute_mask
-    heads = {
+    return {
         keys.STRUCTURE_ACTION: MaskedNodeCategorical(logits, structure_mask, in_stage(Stage.STRUCTURE)),
         keys.ATTRIBUTE_SAMPLE: MaskedNormal(attribute_loc, attribute_scale, attr_mask),
         keys.ACTION_SAMPLE: MaskedNormal(loc, scale, actuator_mask & in_stage(Stage.CONTROL)[..., None]),
     }
-    return CompositeDistribution.from_distributions(TensorDict(batch_size=batch, device=node_mask.device), heads)

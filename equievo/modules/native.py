@@ -17,7 +17,11 @@ registers instead:
 - ``basis_grad``: ``G @ C^T`` (``[E, 3, m] x [E, k, m]``), its basis gradient. These two
   keep each edge's ``3 x m`` accumulators in registers (the inner loops are inlined with
   ``k = m = 16`` constant); measured 4x faster than MKL's batched GEMM at ``k = m = 16``
-  and 20-50x at the input embedding's ``k = 6`` (issue 17, second pass).
+  and 20-50x at the input embedding's ``k = 6`` (issue 17, second pass);
+- ``orthonormal_frame``: the guarded Gram-Schmidt frame of Eqs. 9-11 without a graph (the
+  policy call), bitwise the torch ops' frame (compiled with strict IEEE arithmetic; the
+  square roots and one cross product stay in torch), one pass per sample instead of about
+  250 ops on ``[B, 3]`` tensors.
 
 They are compiled once with the system C compiler (``$CC``, ``cc`` or ``gcc``; ``-O3
 -march=native -ffast-math``, the latter so that gcc calls glibc's vector ``log1p``;
@@ -168,6 +172,70 @@ void basis_grad_##S(const T* restrict g, const T* restrict c, T* restrict out, i
 }
 DEFINE(float, f32, fabsf, log1pf, copysignf)
 DEFINE(double, f64, fabs, log1p, copysign)
+/* The guarded Gram-Schmidt frame of equievo.modules.frames.orthonormal_frame, without a graph, in
+   phases between which the caller takes the square roots and the cross product with torch (whose
+   vectorised sqrt and contracted cross product differ from libm's in the last bit): each phase does
+   the elementwise ops of the torch code in the same order, so the frame is bitwise the same. Strict
+   IEEE arithmetic here, whatever the flags of the rest of the file (no fast-math, no contraction). */
+#pragma GCC push_options
+#pragma GCC optimize("no-fast-math", "fp-contract=off")
+#define FRAME(T, S)                                                                          \
+static inline T dot3_##S(const T* x, const T* y) { T s = x[0] * y[0]; s = s + x[1] * y[1]; return s + x[2] * y[2]; } \
+static inline void horiz_##S(const T* x, const T* e3, T* o) {                               \
+  T d = dot3_##S(x, e3); for (int i = 0; i < 3; ++i) o[i] = x[i] - d * e3[i];                \
+}                                                                                            \
+static inline void perp_##S(const T* x, const T* e3, const T* e1, T* o) {                   \
+  T h[3]; horiz_##S(x, e3, h); T d = dot3_##S(h, e1); for (int i = 0; i < 3; ++i) o[i] = h[i] - d * e1[i]; \
+}                                                                                            \
+static inline void blend_step_##S(T* a, const T* c, T eps) {                                \
+  T w = ((T)1 / (dot3_##S(a, a) + eps)) * eps; for (int i = 0; i < 3; ++i) a[i] = a[i] + w * c[i]; \
+}                                                                                            \
+/* phase 0: sq = |x|^2 + tiny per row (x [n, 3]) */                                          \
+void frame_sqnorm_##S(const T* x, T* sq, int64_t n, T tiny) {                               \
+  for (int64_t b = 0; b < n; ++b) sq[b] = dot3_##S(x + 3 * b, x + 3 * b) + tiny;            \
+}                                                                                            \
+/* phase 1: e3 = -g / gn; a = blend of the horizontal parts (u, then v, then fb); where; sq = |a|^2 + tiny */ \
+void frame_first_##S(const T* u, const T* v, const T* g, const T* gn, const T* fb, T* e3o, T* ao, T* sq, int64_t n, int64_t k, T eps, T tiny) { \
+  for (int64_t b = 0; b < n; ++b) {                                                          \
+    const T* gb = g + 3 * b; const T* f = fb + 3 * k * b; T* e3 = e3o + 3 * b; T* a = ao + 3 * b; T c[3], x[3]; \
+    for (int i = 0; i < 3; ++i) e3[i] = -gb[i] / gn[b];                                      \
+    horiz_##S(u + 3 * b, e3, a);                                                             \
+    horiz_##S(v + 3 * b, e3, c); blend_step_##S(a, c, eps);                                  \
+    for (int64_t j = 0; j < k; ++j) {                                                        \
+      x[0] = f[j]; x[1] = f[k + j]; x[2] = f[2 * k + j]; horiz_##S(x, e3, c); blend_step_##S(a, c, eps); \
+    }                                                                                        \
+    if (!(dot3_##S(a, a) > tiny)) { x[0] = 1; x[1] = 0; x[2] = 0; horiz_##S(x, e3, a); }    \
+    sq[b] = dot3_##S(a, a) + tiny;                                                           \
+  }                                                                                          \
+}                                                                                            \
+/* phase 2: e1 = a / an; b = perp blend; where; sq = |b|^2 + tiny; e1 written */             \
+void frame_e1_##S(const T* ao, const T* an, T* e1o, int64_t n) {                            \
+  for (int64_t b = 0; b < n; ++b) for (int i = 0; i < 3; ++i) e1o[3 * b + i] = ao[3 * b + i] / an[b]; \
+}                                                                                            \
+void frame_second_##S(const T* v, const T* e3o, const T* e1o, const T* cr, const T* fb, T* bo, T* sq, int64_t n, int64_t k, T eps, T tiny) { \
+  for (int64_t b = 0; b < n; ++b) {                                                          \
+    const T* e3 = e3o + 3 * b; const T* f = fb + 3 * k * b; const T* e1 = e1o + 3 * b; T* x = bo + 3 * b; \
+    T a[3], c[3], y[3];                                                                      \
+    perp_##S(v + 3 * b, e3, e1, a);                                                          \
+    for (int64_t j = 0; j < k; ++j) {                                                        \
+      y[0] = f[j]; y[1] = f[k + j]; y[2] = f[2 * k + j]; perp_##S(y, e3, e1, c); blend_step_##S(a, c, eps); \
+    }                                                                                        \
+    perp_##S(a, e3, e1, x);                                                                  \
+    if (!(dot3_##S(x, x) > tiny)) {                                                          \
+      x[0] = cr[3 * b]; x[1] = cr[3 * b + 1]; x[2] = cr[3 * b + 2];                          \
+    }                                                                                        \
+    sq[b] = dot3_##S(x, x) + tiny;                                                           \
+  }                                                                                          \
+}                                                                                            \
+/* phase 3: out[b, i, :] = (e1[i], b[i] / bn, e3[i]) */                                     \
+void frame_last_##S(const T* e1, const T* bo, const T* bn, const T* e3, T* out, int64_t n) { \
+  for (int64_t b = 0; b < n; ++b) for (int i = 0; i < 3; ++i) {                             \
+    T* o = out + 9 * b + 3 * i; o[0] = e1[3 * b + i]; o[1] = bo[3 * b + i] / bn[b]; o[2] = e3[3 * b + i]; \
+  }                                                                                          \
+}
+FRAME(float, f32)
+FRAME(double, f64)
+#pragma GCC pop_options
 """
 
 #: ``-ffast-math`` lets gcc call glibc's vector ``log1p`` (libmvec, glibc >= 2.35) in the simd
@@ -234,6 +302,12 @@ def _build() -> ctypes.CDLL | None:
         getattr(lib, f"basis_outer_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
         getattr(lib, f"basis_apply_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
         getattr(lib, f"basis_grad_{suffix}").argtypes = [ptr, ptr, ptr, i64, i64, i64]
+        real = ctypes.c_float if suffix == "f32" else ctypes.c_double
+        getattr(lib, f"frame_sqnorm_{suffix}").argtypes = [ptr, ptr, i64, real]
+        getattr(lib, f"frame_first_{suffix}").argtypes = [ptr] * 8 + [i64, i64, real, real]
+        getattr(lib, f"frame_e1_{suffix}").argtypes = [ptr, ptr, ptr, i64]
+        getattr(lib, f"frame_second_{suffix}").argtypes = [ptr] * 7 + [i64, i64, real, real]
+        getattr(lib, f"frame_last_{suffix}").argtypes = [ptr] * 5 + [i64]
     return lib
 
 
@@ -454,4 +528,52 @@ def basis_grad(grad: torch.Tensor, coeff: torch.Tensor) -> torch.Tensor | None:
         k,
         m,
     )
+    return out
+
+
+def orthonormal_frame(
+    u: torch.Tensor, v: torch.Tensor, gravity: torch.Tensor, fallbacks: torch.Tensor, eps: float, tiny: float
+) -> torch.Tensor | None:
+    """``equievo.modules.frames.orthonormal_frame`` for ``[B, 3]`` inputs, without autograd.
+
+    Four kernel phases (the blends of ``e1`` and ``e2`` over the candidates, one pass per
+    sample each) with the three square roots and the cross product ``e3 x e1`` taken by
+    torch in between, so the frame is bitwise the one of the torch ops (tested); about 25
+    calls instead of about 250 small ops at ``K = 6`` candidates.
+
+    Args:
+        u: ``[B, 3]``. v: ``[B, 3]``. gravity: ``[B, 3]``. fallbacks: ``[B, 3, K]``.
+        eps: blend scale. tiny: squared-norm floor.
+
+    Returns:
+        ``[B, 3, 3]`` frame (columns ``e1, e2, e3``), or ``None``: not applicable.
+    """
+    if u.ndim != 2 or u.shape[-1] != 3 or v.shape != u.shape or gravity.shape != u.shape:
+        return None
+    if fallbacks.ndim != 3 or fallbacks.shape[:2] != u.shape:
+        return None
+    lib = _usable(u, v, gravity, fallbacks)
+    if lib is None:
+        return None
+    u, v, gravity, fallbacks = u.contiguous(), v.contiguous(), gravity.contiguous(), fallbacks.contiguous()
+    n, k, sx = u.shape[0], fallbacks.shape[-1], _suffix(u)
+    sq = u.new_empty(n)
+    getattr(lib, f"frame_sqnorm_{sx}")(gravity.data_ptr(), sq.data_ptr(), n, tiny)
+    g_norm = sq.sqrt()
+    e3, a, sq = u.new_empty(n, 3), u.new_empty(n, 3), u.new_empty(n)
+    getattr(lib, f"frame_first_{sx}")(
+        u.data_ptr(), v.data_ptr(), gravity.data_ptr(), g_norm.data_ptr(), fallbacks.data_ptr(),
+        e3.data_ptr(), a.data_ptr(), sq.data_ptr(), n, k, eps, tiny,
+    )  # fmt: skip
+    a_norm = sq.sqrt()
+    e1, b, sq = u.new_empty(n, 3), u.new_empty(n, 3), u.new_empty(n)
+    getattr(lib, f"frame_e1_{sx}")(a.data_ptr(), a_norm.data_ptr(), e1.data_ptr(), n)
+    cross = torch.linalg.cross(e3, e1, dim=-1)
+    getattr(lib, f"frame_second_{sx}")(
+        v.data_ptr(), e3.data_ptr(), e1.data_ptr(), cross.data_ptr(), fallbacks.data_ptr(),
+        b.data_ptr(), sq.data_ptr(), n, k, eps, tiny,
+    )  # fmt: skip
+    b_norm = sq.sqrt()
+    out = u.new_empty(n, 3, 3)
+    getattr(lib, f"frame_last_{sx}")(e1.data_ptr(), b.data_ptr(), b_norm.data_ptr(), e3.data_ptr(), out.data_ptr(), n)
     return out
