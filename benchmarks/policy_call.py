@@ -10,8 +10,9 @@ For each ``--batch`` size it builds plain and equievo as ``examples/train.py`` d
 interleaved call by call on the same control-stage observations (time step
 ``--at``), one policy call in ``torch.inference_mode`` (as the collector calls it):
 equievo "before" (``StageHeads.graph_cache`` size 0: every call builds the packed graph
-and plans; ``direct_sampling`` off: tensordict's sampling module; the code before both),
-with the graph cache, with the cache and direct sampling, and plain. It reports the median wall time and the median CPU time of the calling thread
+and plans; the frame's torch ops instead of ``native.orthonormal_frame``; ``direct_sampling``
+off: tensordict's sampling module; the code before all three), then with each added in
+turn, and plain. It reports the median wall time and the median CPU time of the calling thread
 (``time.thread_time``, less sensitive to other processes on a shared machine), and
 the largest output difference between "before" and the fast variant, sampled from the
 same seed (expected 0).
@@ -35,21 +36,30 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from train_throughput import Pipeline  # noqa: E402
 
 from equievo import keys  # noqa: E402
+from equievo.modules import native  # noqa: E402
 from equievo.modules.actor import CoEvolutionActor  # noqa: E402
 
 
-#: The variants timed: (graph cache size, direct sampling). "before" is the code before both.
-VARIANTS = {"equievo, before": (0, False), "equievo, graph cache": (4, False), "equievo, cache + direct": (4, True)}
+#: The variants timed: (graph cache size, direct sampling, frame kernel). "before" is the code before all three.
+VARIANTS = {
+    "equievo, before": (0, False, False),
+    "equievo, graph cache": (4, False, False),
+    "equievo, + frame kernel": (4, False, True),
+    "equievo, + direct": (4, True, True),
+}
+_FRAME_KERNEL = native.orthonormal_frame
 
 
-def set_variant(actor, cache_size: int, direct: bool) -> None:
-    """Sets the actor's graph cache size (0: off; emptied) and direct sampling (no-op for actors without them)."""
+def set_variant(actor, cache_size: int, direct: bool, frame_kernel: bool) -> None:
+    """Sets the actor's graph cache size (0: off; emptied), direct sampling and the frame kernel
+    (``native.orthonormal_frame``, process-wide; off: the torch ops). No-op for actors without them."""
     if not isinstance(actor, CoEvolutionActor) or "direct_sampling" not in actor.__dict__:
         return
     cache = actor.networks.graph_cache
     cache.size = cache_size
     cache.clear()
     actor.direct_sampling = direct
+    native.orthonormal_frame = _FRAME_KERNEL if frame_kernel else (lambda *args: None)
 
 
 def observations(batch, at: int):
@@ -102,7 +112,7 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
             set_variant(equi, *VARIANTS["equievo, before"])
             torch.manual_seed(0)
             off = call(equi, obs["equievo"])()
-            set_variant(equi, *VARIANTS["equievo, cache + direct"])
+            set_variant(equi, *VARIANTS["equievo, + direct"])
             call(equi, obs["equievo"])()
             torch.manual_seed(0)
             on = call(equi, obs["equievo"])()
@@ -118,7 +128,7 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
         }
         cases["plain"] = (lambda: None, call(plain, obs["plain"]))
         times = time_calls(cases, args.repeats)
-        set_variant(equi, *VARIANTS["equievo, cache + direct"])
+        set_variant(equi, *VARIANTS["equievo, + direct"])
         return {"times": times, "diff": diff, "stages": control}
     finally:
         for p in pipes.values():
@@ -135,10 +145,10 @@ def measure_collection(batch_size: int, args: argparse.Namespace) -> dict[str, f
         for _ in range(args.collect_rounds):
             for name in fps:
                 pipe = pipes["plain" if name == "plain" else "equievo"]
-                set_variant(pipe.actor, *VARIANTS.get(name, (4, True)))
+                set_variant(pipe.actor, *VARIANTS.get(name, VARIANTS["equievo, + direct"]))
                 _, seconds = pipe.collect(args.collect_threads)
                 fps[name].append(frames / seconds)
-        set_variant(pipes["equievo"].actor, *VARIANTS["equievo, cache + direct"])
+        set_variant(pipes["equievo"].actor, *VARIANTS["equievo, + direct"])
     finally:
         for p in pipes.values():
             p.close()
@@ -172,7 +182,7 @@ def main(argv: list[str] | None = None) -> dict:
                     f"  {name:24s} wall {t['wall_ms']:7.2f} ms   thread CPU {t['cpu_ms']:7.2f} ms"
                     f"   ({t['cpu_ms'] / base['cpu_ms']:.2f}x before)"
                 )
-            print(f"  largest output difference, before vs cache + direct (same seed): {r['diff']:.3g}")
+            print(f"  largest output difference, before vs + direct (same seed): {r['diff']:.3g}")
         if args.collect_rounds:
             b = args.batch[0]
             fps = measure_collection(b, args)
