@@ -18,7 +18,8 @@ the largest output difference between "before" and the fast variant, sampled fro
 same seed (expected 0).
 
 With ``--collect-rounds R`` it then times ``R`` interleaved rounds of one collector batch
-at the first batch size: each equievo variant and plain (frames per second, medians), on ``--collect-threads`` torch threads and ``--threads`` physics threads.
+at the first batch size: each equievo variant and plain (frames per second, medians), on
+``--collect-threads`` torch threads and ``--threads`` physics threads.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ from train_throughput import Pipeline  # noqa: E402
 from equievo import keys  # noqa: E402
 from equievo.modules import native  # noqa: E402
 from equievo.modules.actor import CoEvolutionActor  # noqa: E402
-
 
 #: The variants timed: (graph cache size, direct sampling, frame kernel). "before" is the code before all three.
 VARIANTS = {
@@ -91,7 +91,10 @@ def time_calls(cases: dict, repeats: int) -> dict[str, dict[str, float]]:
 
 
 def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
-    pipes = {m: Pipeline(m, batch_size, args.steps, 2048, None, args.threads, ("preset=paper",)) for m in ("equievo", "plain")}
+    pipes = {
+        m: Pipeline(m, batch_size, args.steps, 2048, None, args.threads, ("preset=paper",))
+        for m in ("equievo", "plain")
+    }
     try:
         obs = {}
         for m, p in pipes.items():
@@ -136,7 +139,10 @@ def measure_calls(batch_size: int, args: argparse.Namespace) -> dict:
 
 
 def measure_collection(batch_size: int, args: argparse.Namespace) -> dict[str, float]:
-    pipes = {m: Pipeline(m, batch_size, args.steps, 2048, None, args.threads, ("preset=paper",)) for m in ("equievo", "plain")}
+    pipes = {
+        m: Pipeline(m, batch_size, args.steps, 2048, None, args.threads, ("preset=paper",))
+        for m in ("equievo", "plain")
+    }
     fps: dict[str, list[float]] = {name: [] for name in (*VARIANTS, "plain")}
     try:
         for p in pipes.values():

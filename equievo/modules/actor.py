@@ -50,8 +50,8 @@ from tensordict.nn import (
 )
 from tensordict.utils import NestedKey
 from torch import distributions as D
-from torchrl.envs.utils import exploration_type
 from torch import nn
+from torchrl.envs.utils import exploration_type
 
 from equievo import keys
 from equievo.episode import Stage

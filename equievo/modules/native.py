@@ -195,7 +195,8 @@ void frame_sqnorm_##S(const T* x, T* sq, int64_t n, T tiny) {                   
   for (int64_t b = 0; b < n; ++b) sq[b] = dot3_##S(x + 3 * b, x + 3 * b) + tiny;            \
 }                                                                                            \
 /* phase 1: e3 = -g / gn; a = blend of the horizontal parts (u, then v, then fb); where; sq = |a|^2 + tiny */ \
-void frame_first_##S(const T* u, const T* v, const T* g, const T* gn, const T* fb, T* e3o, T* ao, T* sq, int64_t n, int64_t k, T eps, T tiny) { \
+void frame_first_##S(const T* u, const T* v, const T* g, const T* gn, const T* fb, T* e3o, T* ao, T* sq, \
+                     int64_t n, int64_t k, T eps, T tiny) {                                  \
   for (int64_t b = 0; b < n; ++b) {                                                          \
     const T* gb = g + 3 * b; const T* f = fb + 3 * k * b; T* e3 = e3o + 3 * b; T* a = ao + 3 * b; T c[3], x[3]; \
     for (int i = 0; i < 3; ++i) e3[i] = -gb[i] / gn[b];                                      \
@@ -208,11 +209,14 @@ void frame_first_##S(const T* u, const T* v, const T* g, const T* gn, const T* f
     sq[b] = dot3_##S(a, a) + tiny;                                                           \
   }                                                                                          \
 }                                                                                            \
-/* phase 2: e1 = a / an; b = perp blend; where; sq = |b|^2 + tiny; e1 written */             \
+/* e1 = a / |a| (the norm taken by torch) */                                                 \
 void frame_e1_##S(const T* ao, const T* an, T* e1o, int64_t n) {                            \
   for (int64_t b = 0; b < n; ++b) for (int i = 0; i < 3; ++i) e1o[3 * b + i] = ao[3 * b + i] / an[b]; \
 }                                                                                            \
-void frame_second_##S(const T* v, const T* e3o, const T* e1o, const T* cr, const T* fb, T* bo, T* sq, int64_t n, int64_t k, T eps, T tiny) { \
+/* phase 2: b = blend of the parts orthogonal to e3 and e1 (v, then fb), projected again; where (cr:     \
+   torch's e3 x e1); sq = |b|^2 + tiny */                                                    \
+void frame_second_##S(const T* v, const T* e3o, const T* e1o, const T* cr, const T* fb, T* bo, T* sq, \
+                      int64_t n, int64_t k, T eps, T tiny) {                                 \
   for (int64_t b = 0; b < n; ++b) {                                                          \
     const T* e3 = e3o + 3 * b; const T* f = fb + 3 * k * b; const T* e1 = e1o + 3 * b; T* x = bo + 3 * b; \
     T a[3], c[3], y[3];                                                                      \

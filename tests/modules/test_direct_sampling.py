@@ -57,9 +57,7 @@ def test_other_calls_take_tensordicts_path(monkeypatch, context):
     td = padded_graph(5, 6, N, seed=0)
     built = []
     original = heads.stage_distribution
-    monkeypatch.setattr(
-        actor.module[1], "distribution_class", lambda **kw: built.append(1) or original(**kw)
-    )
+    monkeypatch.setattr(actor.module[1], "distribution_class", lambda **kw: built.append(1) or original(**kw))
     with torch.no_grad():
         actor(td.clone())
     assert not built  # the collector's call: direct

@@ -29,7 +29,7 @@ def _assert_same_graph(a: PackedGraph, b: PackedGraph) -> None:
         if field.name == "_plans":
             continue
         x, y = getattr(a, field.name), getattr(b, field.name)
-        assert (torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y), field.name
+        assert torch.equal(x, y) if isinstance(x, torch.Tensor) else x == y, field.name
 
 
 def test_a_hit_returns_the_graph_from_padded_builds():
