@@ -562,9 +562,12 @@ def final_body(directory: Path):
 def plot_final_bodies(exp: Experiment, args: dict[str, str]) -> Path | None:
     """Figs. 10-11 from the logs alone: one picture per finished run of each evolving
     variant (a row per variant, a column per seed), drawn from ``eval.json``; ``None``
-    when no run holds a body record. Writes ``<exp>_bodies.png`` and ``.pdf``."""
+    when no run holds a body record, and for the two-agent experiments (their ``eval.json``
+    holds both agents' bodies per match). Writes ``<exp>_bodies.png`` and ``.pdf``."""
     import matplotlib.pyplot as plt
 
+    if exp.script != "train":  # Ants Sumo: two bodies per match and no single-body scene to draw them in
+        return None
     _, seeds, variants = grid(exp, args)
     evolving = [v for v in variants if make_config(exp.overrides(v, 0)).method.evolve]
     pictures = {(v, s): final_body(run_dir(exp, args, v, s)) for v in evolving for s in seeds}

@@ -273,6 +273,12 @@ def test_final_bodies_are_drawn_from_the_logs_alone(sweeps, tmp_path):
     picture, nodes = experiments.final_body(copy)
     assert picture.shape == (240, 320, 3) and picture.std() > 0 and nodes == len(body["nodes"])
     assert experiments.final_body(tmp_path) is None  # no eval.json: nothing to draw
+    sumo = EXPERIMENTS["fig5_ants_sumo"]
+    match = store / sumo.run_name("evo", 0)  # train_sumo's eval.json: both agents' bodies per match
+    match.mkdir()
+    (match / "eval.json").write_text(json.dumps({"bodies": [[body, body]]}))
+    shutil.copy(copy / "config.json", match / "config.json")
+    assert experiments.plot_final_bodies(sumo, args) is None
 
 
 # ---- the cluster path: Hydra's submitit launcher, locally -------------------------------------
