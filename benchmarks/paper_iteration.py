@@ -13,6 +13,11 @@ epochs of PPO minibatches, and the normaliser updates. Prints the wall time of e
 part, the equievo iteration's ratio to the paper code's iteration on this machine
 (``PAPER_CODE_S``, about 690 s: float64, 1 thread, see issue 9) and to plain's
 iteration in the same run.
+
+Also prints what each method's batch held, since the collection times compare different
+work: the episodes that ended in it, their mean control length, and the share of frames
+in the design stages (every new episode of an evolving method designs and compiles a new
+body; with untrained policies equievo's bodies fall several times sooner than plain's ant).
 """
 
 from __future__ import annotations
@@ -24,12 +29,29 @@ from pathlib import Path
 
 import torch
 
+from equievo import keys
+from equievo.episode import Stage
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from train_throughput import Pipeline  # noqa: E402
 
 #: Seconds of one paper-scale Ant Navigation iteration of the paper's own code here.
 PAPER_CODE_S = 690.0
+
+
+def episode_structure(batch) -> dict[str, float]:
+    """What a collected ``[B, T]`` batch held: ``episodes`` ended in it, their ``mean_length``
+    (control steps; NaN if none ended) and ``design_share``, the fraction of its frames in a
+    design stage."""
+    done = batch["next", "done"].reshape(-1)
+    lengths = batch["next", *keys.CONTROL_STEPS].reshape(-1)[done].double()
+    design = batch[keys.STAGE].reshape(-1) != int(Stage.CONTROL)
+    return {
+        "episodes": float(done.sum()),
+        "mean_length": float(lengths.mean()) if lengths.numel() else float("nan"),
+        "design_share": float(design.double().mean()),
+    }
 
 
 def run_iteration(method: str, args: argparse.Namespace) -> dict[str, float]:
@@ -49,6 +71,7 @@ def run_iteration(method: str, args: argparse.Namespace) -> dict[str, float]:
     finally:
         pipe.close()
     return {
+        **episode_structure(batch),
         "frames": float(batch.numel()),
         "collect_s": collect_s,
         "gae_s": gae_s,
@@ -99,6 +122,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             f"{m:10s} {r['collect_s']:10.1f} {r['frames'] / r['collect_s']:7.0f} {r['gae_s']:7.1f}"
             f" {r['update_s']:9.1f} {r['iteration_s']:12.1f}"
         )
+    print(f"{'method':10s} {'episodes ended':>15s} {'mean control steps':>19s} {'design frames':>14s}")
+    for m, r in results.items():
+        print(f"{m:10s} {r['episodes']:15.0f} {r['mean_length']:19.1f} {r['design_share']:13.1%}")
     if "equievo" in results:
         eq = results["equievo"]["iteration_s"]
         scale = 50_000 / args.frames

@@ -80,6 +80,9 @@ class Pipeline:
         if max_steps is not None:
             overrides.append(f"task.max_control_steps={max_steps}")
         self.cfg = make_config(overrides)
+        # Seeded as the training scripts seed (utils_train.configure_torch): the same networks and
+        # samples every run, so the episodes, and with them the design stages, repeat too.
+        torch.manual_seed(self.cfg.seed)
         if self.cfg.ppo.keep_freed_memory:  # as the training scripts do
             keep_freed_memory()
         self.env = train.make_env(self.cfg, num_envs, seed=0)

@@ -53,10 +53,37 @@ def test_train_throughput_quick_reports_every_part(capsys):
 
 def test_paper_iteration_smoke(capsys):
     results = _load("paper_iteration").main(
-        ["--frames", "32", "--envs", "4", "--epochs", "1", "--minibatch", "16", "--max-steps", "6"]
+        ["--frames", "64", "--envs", "4", "--epochs", "1", "--minibatch", "16", "--max-steps", "6"]
     )
     out = capsys.readouterr().out
     assert set(results) == {"equievo", "plain"}
     for r in results.values():
-        assert r["frames"] == 32 and r["iteration_s"] >= r["collect_s"] + r["gae_s"] + r["update_s"] > 0
+        assert r["frames"] == 64 and r["iteration_s"] >= r["collect_s"] + r["gae_s"] + r["update_s"] > 0
+        assert r["episodes"] >= 1  # 16 steps per env; at most 6 design + 6 control steps an episode
+        assert 1 <= r["mean_length"] <= 6
+    # equievo designs every new episode's body (6 design steps from the four-legged base); plain has none
+    assert results["plain"]["design_share"] == 0.0 < results["equievo"]["design_share"]
+    assert "design frames" in out
     assert "equievo / paper code (690 s):" in out and "equievo / plain:" in out
+
+
+def test_pipelines_are_seeded_so_their_batches_repeat():
+    """Two benchmark pipelines of one method collect the same batch: the same networks and
+    samples, so the same episodes and design stages (an unseeded pipeline drew other
+    networks each run, and equievo's collection did other work from run to run)."""
+    import torch
+
+    pipeline = _load("train_throughput").Pipeline
+    batches = []
+    for _ in range(2):
+        torch.manual_seed(len(batches) + 123)  # whatever the global state was before
+        pipe = pipeline("equievo", 2, 12, 16, 6, 1)
+        try:
+            batches.append(pipe.collect(1)[0])
+        finally:
+            pipe.close()
+    first, second = batches
+    names = sorted(first.keys(True, True), key=str)
+    assert bool(first["next", "done"].any()) and names == sorted(second.keys(True, True), key=str)
+    for key in names:
+        assert torch.equal(first[key], second[key]), key
