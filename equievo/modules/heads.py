@@ -96,6 +96,18 @@ class MaskedNormal(D.Distribution):
         split = self.loc.ndim - event_dims
         super().__init__(self.loc.shape[:split], self.loc.shape[split:], validate_args=False)
 
+    def _log_scale(self) -> torch.Tensor:
+        """``log(scale)`` at ``loc``'s shape, for ``log_prob`` and ``entropy``.
+
+        The scale is usually a state-independent vector expanded over the batch and the
+        nodes; torch's unary ``log`` on such a broadcast view runs an inner loop as long as
+        the last dimension (30x slower at ``[2048, 32, 3]``), so the view is copied first.
+        The values and gradients are the same bits as ``scale.log()`` (computed at each
+        use, as before: one shared log would sum the two uses' gradients before dividing
+        by the scale, another rounding).
+        """
+        return self.scale.contiguous().log()
+
     def _masked(self, x: torch.Tensor) -> torch.Tensor:
         return torch.where(self.mask, x, torch.zeros((), dtype=x.dtype, device=x.device))
 
@@ -126,11 +138,11 @@ class MaskedNormal(D.Distribution):
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         value = torch.where(self.mask, value, self.loc)  # ignored entries: no NaN, no gradient
-        lp = -0.5 * ((value - self.loc) / self.scale).square() - self.scale.log() - _LOG_SQRT_2PI
+        lp = -0.5 * ((value - self.loc) / self.scale).square() - self._log_scale() - _LOG_SQRT_2PI
         return _event_sum(self._masked(lp), self.event_dims)
 
     def entropy(self) -> torch.Tensor:
-        return _event_sum(self._masked(0.5 + _LOG_SQRT_2PI + self.scale.log()), self.event_dims)
+        return _event_sum(self._masked(0.5 + _LOG_SQRT_2PI + self._log_scale()), self.event_dims)
 
 
 def valid_choices(valid: torch.Tensor) -> torch.Tensor:

@@ -146,6 +146,43 @@ def test_distributions_equal_the_hand_written_ones():
     torch.testing.assert_close(cat.entropy(), _ref_categorical_entropy(logits, node_mask), atol=1e-12, rtol=0)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("expanded", [True, False])
+def test_masked_normal_log_scale_is_the_plain_log_bit_for_bit(dtype, expanded):
+    """``log_prob`` and ``entropy`` take ``log(scale)`` from a contiguous copy (the fast path
+    for a state-independent scale expanded over the batch): values and the gradients of
+    ``loc`` and the log-std parameter are the same bits as with ``scale.log()`` itself."""
+    g = torch.Generator().manual_seed(3)
+    loc = torch.randn(64, N, 7, generator=g, dtype=dtype).requires_grad_()
+    log_std = (0.3 * torch.randn(7, generator=g, dtype=dtype)).requires_grad_()
+    mask = (torch.rand(64, N, 1, generator=g) > 0.3) & (torch.rand(64, 1, 7, generator=g) > 0.2)
+    x = torch.randn(64, N, 7, generator=g, dtype=dtype)
+
+    def scale():
+        return log_std.exp().expand_as(loc) if expanded else log_std.exp() * torch.ones_like(loc)
+
+    def plain_terms():  # the formulas with scale.log() on the (broadcast) scale itself
+        s = scale()
+        value = torch.where(mask, x, loc)
+        lp = -0.5 * ((value - loc) / s).square() - s.log() - _LOG_SQRT_2PI
+        zero = torch.zeros((), dtype=dtype)
+        return (
+            torch.where(mask, lp, zero).sum((-2, -1)),
+            torch.where(mask, 0.5 + _LOG_SQRT_2PI + s.log(), zero).sum((-2, -1)),
+        )
+
+    dist = heads.MaskedNormal(loc, scale(), mask)
+    fast = (dist.log_prob(x), dist.entropy())
+    plain = plain_terms()
+    weights = torch.randn(2, 64, generator=g, dtype=dtype)
+    grads = []
+    for lp, ent in (fast, plain):
+        assert lp.shape == ent.shape == (64,)
+        grads.append(torch.autograd.grad((weights[0] * lp + weights[1] * ent).sum(), (loc, log_std)))
+    for a, b in zip((*fast, *grads[0]), (*plain, *grads[1]), strict=True):
+        assert torch.equal(a, b)
+
+
 def test_unused_entries_contribute_exactly_zero():
     """Padding, absent hinges, entries outside ATTRIBUTE_MASK, inactive heads: any value, same log-prob."""
     actor = build_actor("equievo")
