@@ -561,7 +561,7 @@ def final_body(directory: Path):
 
 def plot_final_bodies(exp: Experiment, args: dict[str, str]) -> Path | None:
     """Figs. 10-11 from the logs alone: one picture per finished run of each evolving
-    variant (a row per variant, a column per seed), drawn from ``eval.json``; ``None``
+    variant (a row per variant with a finished run, a column per seed), drawn from ``eval.json``; ``None``
     when no run holds a body record, and for the two-agent experiments (their ``eval.json``
     holds both agents' bodies per match). Writes ``<exp>_bodies.png`` and ``.pdf``."""
     import matplotlib.pyplot as plt
@@ -571,7 +571,8 @@ def plot_final_bodies(exp: Experiment, args: dict[str, str]) -> Path | None:
     _, seeds, variants = grid(exp, args)
     evolving = [v for v in variants if make_config(exp.overrides(v, 0)).method.evolve]
     pictures = {(v, s): final_body(run_dir(exp, args, v, s)) for v in evolving for s in seeds}
-    if not any(pictures.values()):
+    evolving = [v for v in evolving if any(pictures[(v, s)] is not None for s in seeds)]  # rows with a picture
+    if not evolving:
         return None
     fig, axes = plt.subplots(len(evolving), len(seeds), figsize=(3 * len(seeds), 2.4 * len(evolving)), squeeze=False)
     for row, variant in enumerate(evolving):

@@ -14,6 +14,7 @@ import shutil
 from pathlib import Path
 
 import experiments
+import matplotlib.pyplot as plt
 import pytest
 import torch
 import train
@@ -266,9 +267,11 @@ def test_final_bodies_are_drawn_from_the_logs_alone(sweeps, tmp_path):
     source = FIG4.run_dir("equievo", 0, "tiny", sweeps["straight"])
     copy = store / source.name
     shutil.copytree(source, copy, ignore=shutil.ignore_patterns("checkpoints"))
-    args = {**experiments.DEFAULTS, "store": str(store), "seeds": "0", "variants": "plain,equievo", "out": ""}
+    args = {**experiments.DEFAULTS, "store": str(store), "seeds": "0", "variants": "plain,evo,equievo", "out": ""}
     path = experiments.plot_final_bodies(FIG4, args)
     assert path == store / "reports" / "figures" / "fig4_ant_navigation_bodies.png" and path.stat().st_size > 5000
+    # one row: evo evolves too but has no finished run, so no empty row is drawn for it (2.4 in at 150 dpi)
+    assert plt.imread(path).shape[:2] == (360, 450)
     body = json.loads((copy / "eval.json").read_text())["bodies"][0]
     picture, nodes = experiments.final_body(copy)
     assert picture.shape == (240, 320, 3) and picture.std() > 0 and nodes == len(body["nodes"])
