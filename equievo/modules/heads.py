@@ -216,8 +216,32 @@ class MaskedNodeCategorical(MaskedCategorical):
         return _event_sum(torch.where(self.entry_mask, lp, torch.zeros_like(lp)), self.event_dims)
 
     def entropy(self) -> torch.Tensor:
-        ent = super().entropy()
+        ent = categorical_entropy(self.logits, self.mask)
         return _event_sum(torch.where(self.entry_mask, ent, torch.zeros_like(ent)), self.event_dims)
+
+
+def categorical_entropy(logits: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Entropy over the last dimension of a masked categorical, with no NaN in its gradient.
+
+    The arithmetic of TorchRL's ``MaskedCategorical.entropy`` (invalid or non-finite logits
+    filled with the dtype's most negative value, renormalised, ``-sum(p log p)``), except that
+    the invalid choices' ``p log p`` terms are dropped by a ``where`` instead of multiplied out
+    as ``finfo.min * 0``: their backward multiplied ``finfo.min`` by the incoming gradient,
+    which overflows to infinity and then NaN as soon as a sample's entropy gradient is larger
+    than 1 in size (a loss that sums entropies, or weighs them by more than 1). The values,
+    and the gradients where TorchRL's are finite, are the same bits.
+
+    Args:
+        logits: ``[..., K]`` logits. valid: ``[..., K]`` bool, the choices with probability.
+
+    Returns:
+        ``[...]`` entropies.
+    """
+    dropped = ~valid | ~logits.isfinite()
+    filled = logits.masked_fill(dropped, torch.finfo(logits.dtype).min)
+    log_p = filled - filled.logsumexp(-1, keepdim=True)
+    p_log_p = torch.where(dropped, torch.zeros((), dtype=logits.dtype, device=logits.device), log_p * log_p.exp())
+    return -p_log_p.sum(-1)
 
 
 def stage_distribution(**params: torch.Tensor | None) -> CompositeDistribution:

@@ -183,6 +183,32 @@ def test_masked_normal_log_scale_is_the_plain_log_bit_for_bit(dtype, expanded):
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_structure_entropy_is_torchrls_and_its_gradient_stays_finite(dtype):
+    """``categorical_entropy`` is TorchRL's masked entropy bit for bit (values, and gradients
+    where those are finite); a per-sample gradient above 1 in size (here 2) leaves it finite:
+    exactly twice the gradient of weight 1, where TorchRL's ``finfo.min * gradient`` overflowed."""
+    from torchrl.modules import MaskedCategorical
+
+    g = torch.Generator().manual_seed(4)
+    raw = torch.randn(16, N, 3, generator=g, dtype=dtype).requires_grad_()
+    valid = heads.valid_choices(torch.rand(16, N, 3, generator=g) > 0.4)
+    logits = heads.masked_logits(raw, valid)  # as CoEvolutionActor passes them
+    theirs = MaskedCategorical(logits=logits, mask=valid)
+    ours = heads.categorical_entropy(theirs.logits, valid)
+    assert torch.equal(ours, theirs.entropy()) and bool((~valid).any())
+    weights = torch.rand(16, N, generator=g, dtype=dtype) - 0.5
+
+    def grad(entropy, scale=1.0):
+        return torch.autograd.grad((scale * weights * entropy).sum(), raw, retain_graph=True)[0]
+
+    assert torch.equal(grad(ours), grad(theirs.entropy()))
+    doubled = grad(ours, scale=4.0)  # |4 w| up to 2
+    assert bool(doubled.isfinite().all()) and torch.equal(doubled, 4.0 * grad(ours))
+    dist = heads.MaskedNodeCategorical(logits, valid, torch.rand(16, N, generator=g) > 0.3)
+    assert bool(torch.autograd.grad(3.0 * dist.entropy().sum(), raw)[0].isfinite().all())
+
+
 def test_unused_entries_contribute_exactly_zero():
     """Padding, absent hinges, entries outside ATTRIBUTE_MASK, inactive heads: any value, same log-prob."""
     actor = build_actor("equievo")
