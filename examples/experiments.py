@@ -160,7 +160,12 @@ def run_status(exp: Experiment, variant: str, seed: int, args: dict[str, str], o
     directory = run_dir(exp, args, variant, seed)
     state = run_state(directory)
     run_overrides = [o for o in overrides if not o.lstrip("+~").startswith("hydra")]  # the launcher's, not the run's
-    planned = make_config([*exp.overrides(variant, seed, preset, root), *run_overrides], exp.script).collector
+    planned = make_config([*exp.overrides(variant, seed, preset, root), *run_overrides], exp.script)
+    if exp.script == "train_sumo":  # the arena collects both sides' transitions (selfplay.side_samples)
+        import train_sumo  # examples/train_sumo.py, with the MuJoCo stack: only for the sumo grid
+
+        planned = train_sumo.collection(planned)
+    planned = planned.collector
     row = {
         "run": directory.name,
         "variant": variant,

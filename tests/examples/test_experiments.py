@@ -148,6 +148,18 @@ def test_table_gives_mean_std_frames_claim_and_verdict(tmp_path):
     assert experiments.table(FIG4, args)["verdict"] == "not at this budget"
 
 
+@pytest.mark.parametrize(("side_samples", "sides"), [("full", 2), ("half", 1)])
+def test_sumo_status_budget_counts_the_frames_train_sumo_counts(tmp_path, side_samples, sides):
+    # train_sumo's frames are the arena's transitions: with side_samples=full each side's learner
+    # collects frames_per_batch of its own, so a finished run holds twice the per-side budget
+    exp = EXPERIMENTS["fig5_ants_sumo"]
+    args = {**experiments.DEFAULTS, "root": str(tmp_path), "preset": "tiny"}
+    overrides = [f"selfplay.side_samples={side_samples}"]
+    row = experiments.run_status(exp, "plain", 0, args, overrides)
+    collector = make_config([*exp.overrides("plain", 0, "tiny", tmp_path), *overrides], exp.script).collector
+    assert row["budget_frames"] == sides * collector.iterations * collector.frames_per_batch > 0
+
+
 def test_sumo_table_reads_the_tournament_win_rates(tmp_path):
     exp = EXPERIMENTS["fig5_ants_sumo"]
     names = list(exp.variants)  # plain, equi, evo, equievo; a strength per player
