@@ -154,10 +154,16 @@ def run_tournament(players: Sequence[Player], make_env: Callable[[bool], object]
     return {"players": [p.name for p in players], "episodes": int(episodes), **table}
 
 
+def _episodes(result: Mapping) -> str:
+    """``"1 episode"``, ``"10 episodes"``: the matches per cell of a tournament result."""
+    n = result["episodes"]
+    return f"{n} episode" + ("" if n == 1 else "s")
+
+
 def markdown_table(result: Mapping) -> str:
     """The row player's ``win / lose / draw`` per cell as a markdown table."""
     names = result["players"]
-    lines = [f"Row player's win / lose / draw over {result['episodes']} episodes per cell (mean actions).", ""]
+    lines = [f"Row player's win / lose / draw over {_episodes(result)} per cell (mean actions).", ""]
     lines.append("| row \\ column | " + " | ".join(names) + " |")
     lines.append("|---" * (len(names) + 1) + "|")
     for i, name in enumerate(names):
@@ -190,7 +196,7 @@ def heatmap(result: Mapping, path: str | Path) -> Path:
             win, lose, draw = (result[r][i][j] for r in RATES)
             ax.text(j, i, f"{win:.2f}/{lose:.2f}/{draw:.2f}", ha="center", va="center", fontsize=7)
     fig.colorbar(image, ax=ax, label="win rate - lose rate (row)")
-    ax.set_title(f"Ants Sumo: row's win/lose/draw, {result['episodes']} episodes per cell", fontsize=9)
+    ax.set_title(f"Ants Sumo: row's win/lose/draw, {_episodes(result)} per cell", fontsize=9)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

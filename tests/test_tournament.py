@@ -65,6 +65,8 @@ def test_write_results_json_markdown_png(tmp_path):
     table = markdown_table(_result())
     assert "| a | 0.25 / 0.25 / 0.50 | 0.50 / 0.25 / 0.25 |" in table
     assert "| b | 0.00 / 0.75 / 0.25 | 0.50 / 0.25 / 0.25 |" in table
+    assert "over 4 episodes per cell" in table
+    assert "over 1 episode per cell" in markdown_table({**_result(), "episodes": 1})
 
 
 def test_run_tournament_plays_every_ordered_pair(monkeypatch):
