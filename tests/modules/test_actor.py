@@ -16,7 +16,7 @@ from tensordict.nn import (
 )
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, NormalParamExtractor, ProbabilisticActor
+from torchrl.modules import MLP, MaskedCategorical, NormalParamExtractor, ProbabilisticActor
 
 from equievo import keys
 from equievo.episode import Stage
@@ -186,10 +186,9 @@ def test_masked_normal_log_scale_is_the_plain_log_bit_for_bit(dtype, expanded):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_structure_entropy_is_torchrls_and_its_gradient_stays_finite(dtype):
     """``categorical_entropy`` is TorchRL's masked entropy bit for bit (values, and gradients
-    where those are finite); a per-sample gradient above 1 in size (here 2) leaves it finite:
-    exactly twice the gradient of weight 1, where TorchRL's ``finfo.min * gradient`` overflowed."""
-    from torchrl.modules import MaskedCategorical
-
+    where those are finite); per-sample gradients above 1 in size (weights up to 2, and 3 on a
+    summed entropy) leave it finite: weight 4 gives exactly 4x weight 1's gradient, where
+    TorchRL's ``finfo.min * gradient`` overflowed to NaN."""
     g = torch.Generator().manual_seed(4)
     raw = torch.randn(16, N, 3, generator=g, dtype=dtype).requires_grad_()
     valid = heads.valid_choices(torch.rand(16, N, 3, generator=g) > 0.4)

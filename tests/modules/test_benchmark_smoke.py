@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import torch
+
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "policy_throughput.py"
 
 
@@ -71,8 +73,6 @@ def test_pipelines_are_seeded_so_their_batches_repeat():
     """Two benchmark pipelines of one method collect the same batch: the same networks and
     samples, so the same episodes and design stages (an unseeded pipeline drew other
     networks each run, and equievo's collection did other work from run to run)."""
-    import torch
-
     pipeline = _load("train_throughput").Pipeline
     batches = []
     for _ in range(2):
